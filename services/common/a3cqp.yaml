@@ -15,3 +15,20 @@ clock:
   mode: lockstep
   dt: 0.001
   agent_decimation: 10
+
+agents:
+  e_max: 0.10
+  f_env_max: 20.0
+  f_ope_max: 20.0
+  fd_max: 20.0
+  sigma_w: 6.0
+  sigma_f: 10.0
+  alpha: [2.5, 3.0, 2.0, 0.1]
+  policy: training/policies/default.pt
+
+training:
+  mass: 10.0
+  kp: 200.0
+  kv: 28.28
+  lambda_d: 2.0
+  c_d: 40.0

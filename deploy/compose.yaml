@@ -1,0 +1,76 @@
+# The a3cqp stack, docker-compose style. `a3cqp up` reads this file without Docker: it starts the
+# services in depends_on order, waits for each one's liveliness token (x-a3cqp.liveliness, default
+# the service name), restarts by `restart` with deploy.restart_policy's delay doubling each time,
+# and stops everything in reverse order on Ctrl-C / SIGTERM / `a3cqp down`.
+# ${VAR:-default} are set with `a3cqp up --set VAR=value`.
+name: a3cqp
+
+x-service: &service
+  image: a3cqp:latest
+  restart: on-failure
+  deploy:
+    restart_policy: {condition: on-failure, delay: 1s, max_attempts: 5}
+  environment:
+    A3CQP_ROBOT: ${ROBOT:-panda}
+
+services:
+  router:
+    <<: *service
+    command: ["a3cqp", "router"]
+    ports: ["7447:7447"]
+    healthcheck:
+      test: ["CMD", "a3cqp", "alive", "router"]
+      start_period: 20s
+
+  sim:
+    <<: *service
+    command: ["a3cqp", "sim", "--scene", "${SCENE:-peg_in_hole}"]
+    depends_on: {router: {condition: service_healthy}}
+    healthcheck:
+      test: ["CMD", "a3cqp", "alive", "sim"]
+      start_period: 60s
+
+  controller:
+    <<: *service
+    command: ["a3cqp", "controller"]
+    depends_on: {sim: {condition: service_healthy}}
+    healthcheck:
+      test: ["CMD", "a3cqp", "alive", "controller"]
+      start_period: 60s
+
+  agents:
+    <<: *service
+    command: ["a3cqp", "agent", "--axis", "${AXIS}"]
+    depends_on: {controller: {condition: service_healthy}}
+    x-a3cqp:
+      replicas: {AXIS: [x, y, z, rx, ry, rz]}
+      liveliness: agent-${AXIS}
+    healthcheck:
+      test: ["CMD", "a3cqp", "alive", "agent-x"]
+      start_period: 60s
+
+  job:
+    <<: *service
+    command: ["a3cqp", "job", "${JOB:-peg-in-hole}"]
+    depends_on: {agents: {condition: service_healthy}}
+    healthcheck:
+      test: ["CMD", "a3cqp", "alive", "job"]
+      start_period: 60s
+
+  dashboard:
+    <<: *service
+    command: ["a3cqp", "dashboard", "--port", "${DASHBOARD_PORT:-8080}"]
+    depends_on: {router: {condition: service_healthy}}
+    ports: ["8080:8080"]
+    healthcheck:
+      test: ["CMD", "a3cqp", "alive", "dashboard"]
+      start_period: 60s
+
+  recorder:
+    <<: *service
+    command: ["a3cqp", "record", "${RECORDING:-runs/recording.mcap}"]
+    depends_on: {router: {condition: service_healthy}}
+    profiles: [record]
+    healthcheck:
+      test: ["CMD", "a3cqp", "alive", "recorder"]
+      start_period: 30s

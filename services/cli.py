@@ -1,0 +1,97 @@
+"""``a3cqp``: one command line with a sub-command per service and per job.
+
+Each sub-command is registered here with its module; the module's ``add_arguments(parser)``
+declares its flags and its ``main(args)`` runs it.  Modules are imported only when their
+sub-command runs, so ``a3cqp --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import logging
+import sys
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "up": ("services.launcher.cli", "start the whole stack from deploy/compose.yaml"),
+    "down": ("services.launcher.cli", "stop a stack started by `a3cqp up`"),
+    "ps": ("services.launcher.cli", "list the services of a running stack"),
+    "logs": ("services.launcher.cli", "print the log of one service of a running stack"),
+    "router": ("services.common.router_cli", "run a Zenoh router (from the eclipse-zenoh package)"),
+    "alive": ("services.common.router_cli", "exit 0 when a service's liveliness token is on the bus"),
+    "sim": ("services.sim.node", "the PyBullet simulator of the Panda (1 kHz)"),
+    "controller": ("services.controller.node", "the weighted QP controller (1 kHz)"),
+    "agent": ("services.agents.node", "one per-axis adaptation agent (100 Hz)"),
+    "operator": ("services.operator.node", "scripted operator forces on link 7"),
+    "job": ("services.job.node", "a job sequencer: peg-in-hole or polishing"),
+    "eval": ("services.job.evaluate", "evaluation campaigns (Table VI)"),
+    "dashboard": ("services.dashboard.node", "the Viser web dashboard"),
+    "record": ("services.recorder.record", "record the bus into an MCAP file"),
+    "replay": ("services.recorder.replay", "replay an MCAP file onto the bus"),
+    "report": ("services.recorder.report", "figures and tables from an MCAP file"),
+    "train": ("training.cli", "train the adaptation policy (TorchRL A2C)"),
+    "rollout-worker": ("training.cli", "run training environments and publish rollouts"),
+    "tune": ("training.cli", "genetic-algorithm tuning of the A2C hyper-parameters"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    """The sub-commands whose module is present in this installation."""
+    found = {}
+    for name, (module, help_text) in COMMANDS.items():
+        try:
+            present = importlib.util.find_spec(module) is not None
+        except ModuleNotFoundError:
+            present = False
+        if present:
+            found[name] = (module, help_text)
+    return found
+
+
+def _selected(argv: list[str]) -> str | None:
+    """The sub-command named on the command line (the first word that is one)."""
+    return next((word for word in argv if word in COMMANDS), None)
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser; only the selected sub-command's module is imported (heavy libraries wait)."""
+    parser = argparse.ArgumentParser(prog="a3cqp", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", help="configuration file (default: $A3CQP_CONFIG or the shipped one)")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    selected = _selected(argv)
+    for name, (module_name, help_text) in _available().items():
+        cmd = sub.add_parser(name, help=help_text, description=help_text)
+        if name != selected:
+            continue
+        module = importlib.import_module(module_name)
+        suffix = name.replace("-", "_")
+        adder = getattr(module, f"add_{suffix}_arguments", None) or module.add_arguments
+        adder(cmd)
+        cmd.set_defaults(run=getattr(module, f"main_{suffix}", None) or module.main)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "run", None):
+        parser.print_help()
+        return 2
+    from services.common.config import ConfigError
+
+    try:
+        return int(args.run(args) or 0)
+    except ConfigError as exc:
+        print(f"a3cqp {args.command}: configuration error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

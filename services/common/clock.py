@@ -1,0 +1,61 @@
+"""The system's two clocks (design section 3) and a fixed-rate loop with deadline accounting.
+
+``lockstep``: the simulation step ``k`` is the time; the simulator advances only when the torque
+for step ``k`` has arrived.  ``realtime``: the simulator is paced by the wall clock with
+:class:`RealtimePacer`; a step that starts after its deadline is counted late.
+"""
+
+from __future__ import annotations
+
+import time
+
+from services.common.stats import LoopTimer
+
+SPIN_MARGIN_S = 2e-4  # sleep until this close to the deadline, then spin: sub-100 µs jitter
+
+
+def sim_time(step: int, dt: float) -> float:
+    return step * dt
+
+
+class RealtimePacer:
+    """Calls :meth:`wait` once per period; keeps the phase (no drift) and counts late periods."""
+
+    def __init__(self, period_s: float, late_tolerance_s: float | None = None):
+        self.period = period_s
+        self.tolerance = period_s * 0.5 if late_tolerance_s is None else late_tolerance_s
+        self.late = 0
+        self.ticks = 0
+        self.timer = LoopTimer()
+        self._next = None
+        self._last = None
+
+    def start(self) -> None:
+        self._next = time.perf_counter() + self.period
+        self._last = time.perf_counter()
+
+    def wait(self) -> bool:
+        """Block until the next period starts; return False if this period was already late."""
+        if self._next is None:
+            self.start()
+        now = time.perf_counter()
+        self.timer.record(now - self._last)
+        on_time = now <= self._next + self.tolerance
+        if not on_time:
+            self.late += 1
+            # Skip the missed periods instead of bursting to catch up.
+            missed = int((now - self._next) // self.period)
+            self._next += missed * self.period
+        remaining = self._next - now
+        if remaining > SPIN_MARGIN_S:
+            time.sleep(remaining - SPIN_MARGIN_S)
+        while time.perf_counter() < self._next:
+            pass
+        self._last = time.perf_counter()
+        self._next += self.period
+        self.ticks += 1
+        return on_time
+
+    @property
+    def late_fraction(self) -> float:
+        return self.late / self.ticks if self.ticks else 0.0

@@ -1,0 +1,95 @@
+"""Parameters of the QP controller (paper section III; its Tables I-III are lost, so each value is
+chosen and justified here, in the ``doc`` of its field).
+
+Axis order everywhere: local (L) axes ``x y z rx ry rz``; weights per axis ``(w1 IK, w2 AC, w3 FC)``.
+"""
+
+from __future__ import annotations
+
+from services.common.config import param, section
+
+
+@section("controller")
+class ControllerConfig:
+    # --- IK task, eq. 10-11 -------------------------------------------------------------------
+    kp: float = param(100.0, 1.0, 2500.0,
+                      doc="IK translational stiffness k_p [1/s^2]: omega_n = 10 rad/s, 2 % settling "
+                          "~0.58 s; a 5 cm step peaks at 0.18 m/s, inside the Panda's limits")
+    ktheta: float = param(100.0, 1.0, 2500.0,
+                          doc="IK rotational stiffness k_theta [1/s^2]: same bandwidth as k_p")
+    # --- JC task, eq. 23, and the regularizers of design section 2 ----------------------------
+    kq: float = param(25.0, 0.0, 400.0,
+                      doc="JC posture gain k_q [1/s^2]: omega = 5 rad/s, half the IK bandwidth, so the "
+                          "nullspace settles in ~1.2 s without exciting the Cartesian task")
+    q_posture: list[float] = param([], -3.0, 3.8,
+                                   doc="q_d of eq. 23 [rad]; empty = robot.q_ready (far from limits and "
+                                       "singularities)")
+    epsilon: float = param(1e-3, 0.0, 0.1,
+                           doc="eps of eq. 1/24a: JC weight relative to IK in the range of J; << 1 so "
+                               "the IK bias it causes stays ~0.1 %")
+    posture_weight: float = param(1e-4, 0.0, 1e-1,
+                                  doc="identity-weighted posture term lambda_p ||qdd - qdd_d||^2, scaled by "
+                                      "mean(w1): the eps J^T w1 J of eq. 1 vanishes in the nullspace of "
+                                      "J; 1e-4 biases IK by < 1 % at sigma_min(J)^2 = 0.01")
+    tikhonov_qdd: float = param(1e-7, 1e-12, 1e-2,
+                                doc="Tikhonov term on qdd (QP 24a): keeps the Hessian PD when w1 = 0, "
+                                    "then qdd* = 0 (paper: 'the optimization variable ... set to null')")
+    tikhonov_f: float = param(1e-6, 1e-12, 1e-2,
+                              doc="Tikhonov term on f (QP 24b): f* = 0 on axes where w2 = w3 = 0")
+    # --- torque law, eq. 4-7 -----------------------------------------------------------------
+    cp: float = param(100.0, 0.0, 2500.0,
+                      doc="c_p of eq. 5 [1/s^2]: same bandwidth as the IK task, corrects the drift of "
+                          "the integrated q* from the measured q")
+    cv: float = param(20.0, 0.0, 100.0, doc="c_v of eq. 5 [1/s]: 2 sqrt(c_p), critically damped")
+    qstar_max_dev: float = param(0.05, 0.0, 1.0,
+                                 doc="|q* - q| is clamped to this [rad] (and |dq* - dq| to 10x it per "
+                                     "second) so a stale q* never builds a large feedback torque")
+    qstar_reset_w1: float = param(0.05, 0.0, 1.0,
+                                  doc="q*, dq* re-anchored to the measured state when max(w1^L) is below "
+                                      "this: eq. 5 is scaled by w1, the integrated q* is meaningless there")
+    # --- AC task, eq. 17-18 ------------------------------------------------------------------
+    lambda_d_lin: float = param(5.0, 0.1, 100.0,
+                                doc="Lambda_d translational [kg]: a light hand-guided feel, near the "
+                                    "Panda's own Cartesian mass (3-6 kg) so Lambda Lambda_d^-1 stays ~1")
+    lambda_d_rot: float = param(0.2, 0.001, 10.0,
+                                doc="Lambda_d rotational [kg m^2]: ~Panda's rotational Cartesian inertia")
+    cd_lin: float = param(40.0, 1.0, 500.0,
+                          doc="C_d translational [N s/m]: 20 N (the wrench limit) -> 0.5 m/s, tau = "
+                              "Lambda_d/C_d = 0.125 s")
+    cd_rot: float = param(2.0, 0.01, 50.0,
+                          doc="C_d rotational [N m s/rad]: 5 N m -> 2.5 rad/s max, tau = 0.1 s")
+    ac_form: str = param("consistent", choices=("consistent", "printed"),
+                         doc="'printed' = eq. 18 as printed (-(C_d J + Lambda Jdot) dq), whose closed loop "
+                             "is Lambda xdd = Lambda Lambda_d^-1 f_ext - C_d xd; 'consistent' = "
+                             "Lambda(Lambda_d^-1(f_ext - C_d xd) - Jdot dq) - f_ext, which gives eq. 17 "
+                             "exactly; both agree when Lambda = Lambda_d")
+    # --- FC task, eq. 20-21, and QP 24b bounds (eq. 9) ---------------------------------------
+    fd_max: list[float] = param([20.0, 20.0, 20.0, 5.0, 5.0, 5.0], 0.0, 100.0,
+                                doc="bar f_d^L of eq. 21 [N, N m]: the wrench limits")
+    f_max: list[float] = param([20.0, 20.0, 20.0, 5.0, 5.0, 5.0], 0.0, 100.0,
+                               doc="|f| bounds of QP 24b [N, N m] (paper: +-20 N / +-5 N m)")
+    mu: float = param(0.5, 0.0, 2.0, doc="friction coefficient of the linearized cone U(mu) f <= 0 (eq. 9)")
+    friction_cone: bool = param(True, doc="impose eq. 9 while in contact (|f_env^L_z| > contact_force)")
+    contact_force: float = param(2.0, 0.0, 50.0,
+                                 doc="[N] a sensed reaction above this on an axis is a contact: it sets the "
+                                     "pressing direction of f_ctc on that axis and activates the cone")
+    fd_default_sign: list[float] = param([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], -1.0, 1.0,
+                                         doc="pressing direction per L axis before any contact was sensed: "
+                                             "along the tool axis (+z of the tcp), nothing elsewhere")
+    # --- joint limits (Del Prete, RA-L 2018) ---------------------------------------------------
+    q_margin: float = param(0.02, 0.0, 0.2, doc="[rad] kept inside the URDF position limits")
+    # --- safety, stale agents, fallback --------------------------------------------------------
+    safe_blend_tau: float = param(0.5, 0.001, 10.0,
+                                  doc="[s] time to ramp linearly between agent and safe weights (IK only, "
+                                      "f_d = 0): within the 1-2 s task transitions of the paper")
+    fallback_damping: list[float] = param([10.0, 10.0, 10.0, 10.0, 3.0, 3.0, 3.0], 0.0, 100.0,
+                                          doc="[N m s/rad] fallback = g(q) - K_d dq: brakes 2 rad/s within the "
+                                              "torque limits")
+    power_tol: float = param(1e-3, 0.0, 10.0,
+                             doc="[W] f_ctc^T xdot above this counts as a Theorem-4 violation")
+    qp_max_iter: int = param(50, 5, 1000, doc="PIQP iterations; warm-started box QPs take 5-12")
+    qp_eps_abs: float = param(1e-7, 1e-12, 1e-3, doc="PIQP absolute tolerance")
+    qp_eps_rel: float = param(1e-7, 0.0, 1e-2, doc="PIQP relative tolerance")
+    lambda_damping: float = param(1e-6, 0.0, 1.0,
+                                  doc="added to J B^-1 J^T before inversion: Lambda stays finite at "
+                                      "singularities")

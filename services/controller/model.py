@@ -1,0 +1,108 @@
+"""Robot model of the controller: Pinocchio on the one generated URDF (7 arm joints, frame ``tcp``).
+
+Conventions:
+- ``J`` is the 6x7 Jacobian of the ``tcp`` frame in LOCAL_WORLD_ALIGNED: twist ``[v; w]`` of the tool tip,
+  expressed in W (paper: x, xdot "with respect to W").
+- ``Jdqd`` = Jdot qdot, the classical acceleration of the tcp (W axes) at qdd = 0.
+- ``B`` the joint inertia, ``nle`` = h + g of eq. 4, ``Lam`` the Cartesian inertia of eq. 12,
+  ``JTpinv`` = Lambda J B^-1 the dynamically consistent pseudo-inverse of J^T (eq. 12, ref. [29]).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from services.common.robot_description import TCP_LINK, TOOL_LINK, urdf_path
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def build_model(robot_cfg) -> pin.Model:
+    """Pinocchio model of the generated URDF (gripperless Panda + F/T sensor + tool + tcp)."""
+    model = pin.buildModelFromUrdf(urdf_path(robot_cfg))
+    if model.nq != robot_cfg.n_joints:
+        raise ValueError(f"expected {robot_cfg.n_joints} joints, the URDF has nq={model.nq}")
+    return model
+
+
+def pose_error(p_d: np.ndarray, R_d: np.ndarray, p: np.ndarray, R: np.ndarray,
+               out: np.ndarray | None = None) -> np.ndarray:
+    """e_x = x_d (-) x of eq. 10 in W: [p_d - p; log3(R_d R^T)] (rotation error as a world rotation vector)."""
+    out = np.empty(6) if out is None else out
+    np.subtract(p_d, p, out=out[:3])
+    out[3:] = pin.log3(R_d @ R.T)
+    return out
+
+
+def quat_xyzw_to_rot(quat: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (x, y, z, w) (Pinocchio's order)."""
+    return pin.Quaternion(np.asarray(quat, dtype=float)).normalized().toRotationMatrix()
+
+
+class RobotModel:
+    """Model update for one state (q, dq): everything the tasks, QPs and torque law read."""
+
+    def __init__(self, robot_cfg, lambda_damping: float = 1e-6):
+        self.model = build_model(robot_cfg)
+        self.data = self.model.createData()
+        self.nv = self.model.nv
+        self.tcp_id = self.model.getFrameId(TCP_LINK)
+        self.tool_id = self.model.getFrameId(TOOL_LINK)
+        self.q_min = self.model.lowerPositionLimit.copy()
+        self.q_max = self.model.upperPositionLimit.copy()
+        self.lambda_damping = lambda_damping
+        self._eye6 = np.eye(6) * lambda_damping
+        n = self.nv
+        self.q = np.zeros(n)
+        self.dq = np.zeros(n)
+        self.p = np.zeros(3)
+        self.R = np.eye(3)
+        self.J = np.zeros((6, n))
+        self.Jdqd = np.zeros(6)
+        self.xdot = np.zeros(6)
+        self.B = np.zeros((n, n))
+        self.Binv = np.zeros((n, n))
+        self.nle = np.zeros(n)
+        self.Lam = np.zeros((6, 6))
+        self.JTpinv = np.zeros((6, n))
+
+    def update(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """Recompute all terms at (q, dq) [rad, rad/s] in one Pinocchio pass (computeAllTerms)."""
+        model, data = self.model, self.data
+        self.q[:] = q
+        self.dq[:] = dq
+        pin.computeAllTerms(model, data, self.q, self.dq)  # FK, crba, nle, joint Jacobians, g
+        oMf = pin.updateFramePlacement(model, data, self.tcp_id)
+        self.p[:] = oMf.translation
+        self.R[:] = oMf.rotation
+        self.J[:] = pin.getFrameJacobian(model, data, self.tcp_id, LWA)
+        # computeAllTerms leaves data.a = bias accelerations (qdd = 0): their frame value is Jdot qdot.
+        self.Jdqd[:] = pin.getFrameClassicalAcceleration(model, data, self.tcp_id, LWA).vector
+        np.dot(self.J, self.dq, out=self.xdot)
+        self.B[:] = data.M  # Pinocchio 4 fills both triangles (checked in tests)
+        self.nle[:] = data.nle
+        self.Binv[:] = pin.computeMinverse(model, data, self.q)
+        JBinv = self.J @ self.Binv
+        self.Lam[:] = np.linalg.inv(JBinv @ self.J.T + self._eye6)
+        np.dot(self.Lam, JBinv, out=self.JTpinv)
+
+    def gravity(self) -> np.ndarray:
+        """g(q) of eq. 4 at the last update (computeAllTerms stores it)."""
+        return self.data.g.copy()
+
+    def tool_pose(self) -> pin.SE3:
+        """Pose in W of the ``tool`` link frame (= the F/T sensor frame at tool_joint), last update."""
+        return pin.updateFramePlacement(self.model, self.data, self.tool_id).copy()
+
+
+def sensor_wrench_to_world(wrench_S: np.ndarray, R_WS: np.ndarray, p_WS: np.ndarray,
+                           p_ref: np.ndarray) -> np.ndarray:
+    """Rotate an F/T wrench [f; m] measured in the sensor frame S (the URDF ``tool`` link frame, origin at
+    ``tool_joint``) to W axes, and move its moment from the sensor origin p_WS to the point p_ref (the tcp):
+    f_W = R f_S;  m_W(ref) = R m_S + (p_WS - p_ref) x f_W.  The sign is kept: what the sensor reports as the
+    wrench on the tool stays the wrench on the tool.
+    """
+    f = R_WS @ wrench_S[:3]
+    m = R_WS @ wrench_S[3:] + np.cross(p_WS - p_ref, f)
+    return np.concatenate((f, m))

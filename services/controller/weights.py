@@ -1,0 +1,127 @@
+"""Task weights (paper section III-A): per-axis local weights, their rotation to W (eq. 8), input
+sanitizing, and the smooth blend toward the safe weights when the agents are stale.
+
+Layout: ``weights_L`` is 6x3, row = local axis (x y z rx ry rz), column = task (w1 IK, w2 AC, w3 FC);
+each row sums to 1. ``f_d_L`` (6) are the agents' contact-force magnitudes, in [0, bar f_d] (eq. 21).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+IK, AC, FC = 0, 1, 2
+TASK_NAMES = ("IK", "AC", "FC")
+SAFE_WEIGHTS_L = np.tile(np.array([1.0, 0.0, 0.0]), (6, 1))
+
+
+def rotate_diag_weight(R: np.ndarray, w_diag_L: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Eq. 8: w = D diag(w^L) D^T with D = blockdiag(R, R) (eq. 3), R = W_R_L = W_R_E.
+
+    The result is block-diagonal (two 3x3 blocks R diag(.) R^T), symmetric and PSD, and has the same
+    trace per block as w^L (the per-axis sums of the three tasks are preserved: sum_i w_i = D I D^T = I).
+    """
+    out = np.zeros((6, 6)) if out is None else out
+    out[:3, :3] = (R * w_diag_L[:3]) @ R.T
+    out[3:, 3:] = (R * w_diag_L[3:]) @ R.T
+    return out
+
+
+def rotate_all(R: np.ndarray, weights_L: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The three world weights w1, w2, w3 (3x6x6) of eq. 8 from the 6x3 local table."""
+    out = np.zeros((3, 6, 6)) if out is None else out
+    for i in range(3):
+        rotate_diag_weight(R, weights_L[:, i], out[i])
+    return out
+
+
+def to_local(R: np.ndarray, v_W: np.ndarray) -> np.ndarray:
+    """v^L = D^T v (eq. 2): a 6-vector (wrench or twist) from W axes to L axes."""
+    return np.concatenate((R.T @ v_W[:3], R.T @ v_W[3:]))
+
+
+def to_world(R: np.ndarray, v_L: np.ndarray) -> np.ndarray:
+    """v = D v^L (eq. 20): a 6-vector from L axes to W axes."""
+    return np.concatenate((R @ v_L[:3], R @ v_L[3:]))
+
+
+def sanitize_weights(weights_L, fallback: np.ndarray) -> tuple[np.ndarray, int]:
+    """Project an agent weight table onto the simplex rows; return (table, number of rows repaired).
+
+    A row with NaN/inf, or with no positive entry, is replaced by the row of ``fallback``; negative
+    entries are clipped to 0 and the row renormalized to sum 1.
+    """
+    w = np.array(weights_L, dtype=float, copy=True).reshape(6, 3)
+    fixed = 0
+    for i in range(6):
+        row = w[i]
+        if not np.all(np.isfinite(row)):
+            w[i] = fallback[i]
+            fixed += 1
+            continue
+        if np.any(row < 0.0):
+            np.maximum(row, 0.0, out=row)
+            fixed += 1
+        s = row.sum()
+        if s <= 1e-12:
+            w[i] = fallback[i]
+            fixed += 1
+        elif abs(s - 1.0) > 1e-9:
+            row /= s
+            fixed += 1
+    return w, fixed
+
+
+def sanitize_fd(f_d_L, fd_max: np.ndarray) -> tuple[np.ndarray, int]:
+    """Clamp f_d^L to [0, bar f_d] (eq. 21); NaN/inf -> 0. Return (f_d, number of entries repaired)."""
+    f = np.array(f_d_L, dtype=float, copy=True).reshape(6)
+    bad = ~np.isfinite(f)
+    f[bad] = 0.0
+    clipped = np.clip(f, 0.0, fd_max)
+    fixed = int(bad.sum() + np.count_nonzero(clipped != f))
+    return clipped, fixed
+
+
+class WeightBlender:
+    """Blend between the agents' output and the safe weights (IK on every axis, f_d = 0).
+
+    ``beta`` in [0, 1] is the share of the safe weights; it ramps linearly toward 1 while the agent output is
+    missing or stale and back toward 0 when it is fresh, going 0 -> 1 in ``tau`` seconds. The result is a
+    convex combination, so each row stays on the simplex and the weights stay C0 (paper III-A).
+    It starts fully safe (beta = 1): until the agents answer, only IK acts.
+    """
+
+    def __init__(self, dt: float, tau: float):
+        self.dt, self.tau = dt, tau
+        self.rate = dt / tau
+        self.beta = 1.0
+        self.last_w = SAFE_WEIGHTS_L.copy()
+        self.last_fd = np.zeros(6)
+        self.weights_L = SAFE_WEIGHTS_L.copy()
+        self.f_d_L = np.zeros(6)
+
+    def reset(self) -> None:
+        self.__init__(self.dt, self.tau)
+
+    def step(self, weights_L: np.ndarray | None, f_d_L: np.ndarray | None,
+             fresh: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one control period; return the weights (6x3) and f_d^L (6) to use."""
+        if weights_L is not None and fresh:
+            self.last_w = weights_L
+            self.last_fd = f_d_L if f_d_L is not None else np.zeros(6)
+            self.beta = max(0.0, self.beta - self.rate)
+        else:
+            self.beta = min(1.0, self.beta + self.rate)
+        b = self.beta
+        if b == 0.0:
+            self.weights_L[:] = self.last_w
+            self.f_d_L[:] = self.last_fd
+        else:
+            np.multiply(self.last_w, 1.0 - b, out=self.weights_L)
+            self.weights_L[:, IK] += b
+            np.multiply(self.last_fd, 1.0 - b, out=self.f_d_L)
+        return self.weights_L, self.f_d_L
+
+    @property
+    def safe(self) -> bool:
+        """True while the safe weights have any share."""
+        return self.beta > 0.0

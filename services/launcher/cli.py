@@ -1,0 +1,169 @@
+"""``a3cqp up`` / ``down`` / ``ps`` / ``logs``: the stack of ``deploy/compose.yaml`` without Docker."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_RUN_DIR = Path("runs") / "stack"
+
+
+def _run_dir_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run-dir", type=Path, default=DEFAULT_RUN_DIR,
+                        help=f"where logs and state live (default: {DEFAULT_RUN_DIR})")
+
+
+def add_up_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("services", nargs="*", help="start only these (and what they depend on)")
+    parser.add_argument("-f", "--file", type=Path, help="compose file (default: deploy/compose.yaml)")
+    parser.add_argument("--profile", action="append", default=[], help="enable a compose profile")
+    parser.add_argument("--router", help="router endpoint (default: bus.router_endpoint), "
+                                         "e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--set", action="append", default=[], metavar="VAR=VALUE",
+                        help="a variable for ${VAR} in the compose file and the services' environment")
+    parser.add_argument("--quiet", action="store_true", help="log to files only, not to the console")
+    _run_dir_argument(parser)
+
+
+def main_up(args) -> int:
+    from services.common.bus import ENV_CONNECT, ENV_LISTEN, Bus
+    from services.common.config import CONFIG_ENV_VAR, load_config
+    from services.launcher.compose import ComposeError, load_compose
+    from services.launcher.supervisor import LaunchError, Supervisor
+
+    cfg = load_config(args.config)
+    router = args.router or cfg.bus.router_endpoint
+    variables = dict(item.split("=", 1) for item in args.set)
+    try:
+        specs = load_compose(args.file, tuple(args.profile), tuple(args.services), variables)
+    except ComposeError as exc:
+        print(f"a3cqp up: {exc}", file=sys.stderr)
+        return 2
+    env = {ENV_CONNECT: router, **variables}
+    if args.config:
+        env[CONFIG_ENV_VAR] = str(Path(args.config).resolve())
+    args.run_dir.mkdir(parents=True, exist_ok=True)
+    supervisor = Supervisor(specs, args.run_dir, env, console=not args.quiet)
+    # The router listens where the others connect.
+    for spec in specs:
+        if spec.command[:2] == ["a3cqp", "router"]:
+            spec.environment.setdefault(ENV_LISTEN, router)
+
+    def stop(*_):
+        supervisor.stopping.set()
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    bus = None
+    code = 0
+    try:
+        first, rest = (specs[0], specs[1:]) if specs else (None, [])
+        if first is not None:
+            # Start the first service (the router) before the launcher's own session connects to it.
+            supervisor.start(supervisor.services[first.name])
+        bus = Bus("launcher", cfg, health=False, connect=[router])
+        bus.watch_alive(supervisor.on_alive)
+        if first is not None:
+            supervisor.wait_healthy(supervisor.services[first.name])
+        for spec in rest:
+            if supervisor.stopping.is_set():
+                break
+            running = supervisor.services[spec.name]
+            supervisor.start(running)
+            supervisor.wait_healthy(running)
+        if not supervisor.stopping.is_set():
+            print(f"a3cqp up: {len(specs)} services healthy; logs in {supervisor.log_dir}; "
+                  "Ctrl-C to stop", flush=True)
+            supervisor.supervise()
+    except LaunchError as exc:
+        if not supervisor.stopping.is_set():
+            print(f"a3cqp up: {exc}", file=sys.stderr, flush=True)
+            code = 1
+    finally:
+        supervisor.down()
+        if bus is not None:
+            bus.close()
+    return code
+
+
+def _state(run_dir: Path) -> dict:
+    path = run_dir / "state.json"
+    if not path.exists():
+        raise SystemExit(f"no stack state in {run_dir} (is `a3cqp up` running there?)")
+    return json.loads(path.read_text())
+
+
+def _pid_alive(pid: int | None) -> bool:
+    if not pid:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def add_down_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the stop")
+    _run_dir_argument(parser)
+
+
+def main_down(args) -> int:
+    state = _state(args.run_dir)
+    launcher = state.get("launcher_pid")
+    if _pid_alive(launcher):
+        os.kill(launcher, signal.SIGTERM)
+        deadline = time.monotonic() + args.timeout
+        while _pid_alive(launcher) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    # Whatever is left (a launcher killed hard): stop the services' process groups directly.
+    for name, service in reversed(list(state["services"].items())):
+        pid = service.get("pid")
+        if _pid_alive(pid):
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                try:
+                    os.killpg(pid, sig)
+                except ProcessLookupError:
+                    break
+                time.sleep(0.5)
+            print(f"{name}: stopped")
+    print("a3cqp down: stack stopped")
+    return 0
+
+
+def add_ps_arguments(parser: argparse.ArgumentParser) -> None:
+    _run_dir_argument(parser)
+
+
+def main_ps(args) -> int:
+    state = _state(args.run_dir)
+    print(f"{'SERVICE':<16} {'PID':>8} {'RUNNING':<8} {'STATUS':<14} RESTARTS")
+    for name, service in state["services"].items():
+        running = "yes" if _pid_alive(service.get("pid")) else "no"
+        print(f"{name:<16} {service.get('pid') or '-':>8} {running:<8} {service['status']:<14} "
+              f"{service['restarts']}")
+    return 0
+
+
+def add_logs_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("name", help="service name, as `a3cqp ps` shows it")
+    parser.add_argument("-n", "--lines", type=int, default=100, help="last N lines (0: all)")
+    _run_dir_argument(parser)
+
+
+def main_logs(args) -> int:
+    state = _state(args.run_dir)
+    service = state["services"].get(args.name)
+    if service is None:
+        print(f"a3cqp logs: no service {args.name!r}; known: {sorted(state['services'])}", file=sys.stderr)
+        return 2
+    lines = Path(service["log"]).read_text(errors="replace").splitlines()
+    print("\n".join(lines[-args.lines:] if args.lines else lines))
+    return 0

@@ -1,0 +1,205 @@
+"""Reading ``deploy/compose.yaml``: a docker-compose-style description of the stack.
+
+The file keeps to the Compose specification so that Docker Compose reads it too; what only
+``a3cqp up`` needs sits in ``x-a3cqp`` extension fields:
+
+- ``x-a3cqp.replicas``: ``{VAR: [values]}`` starts one process per value (``agents`` → ``agents-x``,
+  …) with ``${VAR}`` substituted in the command and set in the environment;
+- ``x-a3cqp.liveliness``: the liveliness token that proves the service healthy (default: the
+  service's own name), checked natively instead of running the healthcheck command;
+- ``x-a3cqp.local_command``: the command to run without Docker, when it differs.
+
+``restart`` (``no`` / ``on-failure`` / ``always``) and ``deploy.restart_policy`` (``delay``,
+``max_attempts``) give the restart policy; ``depends_on`` (list or long form) the order.
+"""
+
+from __future__ import annotations
+
+import re
+import shlex
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+DEFAULT_COMPOSE = Path(__file__).resolve().parents[2] / "deploy" / "compose.yaml"
+_VAR = re.compile(r"\$\{(\w+)(?::?-([^}]*))?\}")
+
+
+class ComposeError(ValueError):
+    """The compose file is invalid; the message names the service and the field."""
+
+
+@dataclass
+class ServiceSpec:
+    name: str
+    command: list[str]
+    depends_on: list[str] = field(default_factory=list)
+    environment: dict[str, str] = field(default_factory=dict)
+    restart: str = "no"
+    restart_delay_s: float = 1.0
+    max_attempts: int = 5
+    liveliness: str | None = None
+    health_timeout_s: float = 60.0
+    profiles: list[str] = field(default_factory=list)
+    group: str = ""  # the compose entry it came from (replicas share one)
+
+
+def _duration(value, where: str) -> float:
+    if isinstance(value, (int, float)):
+        return float(value)
+    match = re.fullmatch(r"\s*([\d.]+)\s*(ms|s|m)?\s*", str(value))
+    if not match:
+        raise ComposeError(f"{where}: {value!r} is not a duration like 500ms, 2s or 1m")
+    number, unit = float(match.group(1)), match.group(2) or "s"
+    return number * {"ms": 1e-3, "s": 1.0, "m": 60.0}[unit]
+
+
+def _substitute(text: str, env: dict[str, str]) -> str:
+    return _VAR.sub(lambda m: env.get(m.group(1), m.group(2) or ""), text)
+
+
+def _command(value, where: str) -> list[str]:
+    if isinstance(value, str):
+        return shlex.split(value)
+    if isinstance(value, list) and value and all(isinstance(v, (str, int, float)) for v in value):
+        return [str(v) for v in value]
+    raise ComposeError(f"{where}: command must be a string or a non-empty list of strings")
+
+
+def _depends(value, where: str) -> list[str]:
+    if value is None:
+        return []
+    if isinstance(value, list):
+        return [str(v) for v in value]
+    if isinstance(value, dict):
+        return list(value)
+    raise ComposeError(f"{where}: depends_on must be a list or a mapping")
+
+
+def _environment(value, where: str) -> dict[str, str]:
+    if value is None:
+        return {}
+    if isinstance(value, dict):
+        return {str(k): "" if v is None else str(v) for k, v in value.items()}
+    if isinstance(value, list):
+        env = {}
+        for item in value:
+            key, _, val = str(item).partition("=")
+            env[key] = val
+        return env
+    raise ComposeError(f"{where}: environment must be a mapping or a list of KEY=VALUE")
+
+
+def _expand(name: str, body: dict, base_env: dict[str, str]) -> list[ServiceSpec]:
+    where = f"services.{name}"
+    if not isinstance(body, dict):
+        raise ComposeError(f"{where}: must be a mapping")
+    ext = body.get("x-a3cqp") or {}
+    raw_command = ext.get("local_command", body.get("command"))
+    if raw_command is None:
+        raise ComposeError(f"{where}.command: missing")
+    command = _command(raw_command, f"{where}.command")
+    restart = str(body.get("restart", "no"))
+    if restart not in ("no", "on-failure", "always", "unless-stopped"):
+        raise ComposeError(f"{where}.restart: {restart!r} is not no, on-failure, always or unless-stopped")
+    policy = (body.get("deploy") or {}).get("restart_policy") or {}
+    health = body.get("healthcheck") or {}
+    replicas = ext.get("replicas") or {}
+    if len(replicas) > 1:
+        raise ComposeError(f"{where}.x-a3cqp.replicas: one variable at most")
+    values = [(None, None)]
+    if replicas:
+        ((var, items),) = replicas.items()
+        if not isinstance(items, list) or not items:
+            raise ComposeError(f"{where}.x-a3cqp.replicas.{var}: must be a non-empty list")
+        values = [(var, str(v)) for v in items]
+    specs = []
+    for var, value in values:
+        env = dict(_environment(body.get("environment"), f"{where}.environment"))
+        if var:
+            env[var] = value
+        lookup = {**base_env, **env}
+        instance = f"{name}-{value}" if var else name
+        liveliness = ext.get("liveliness", instance)
+        specs.append(ServiceSpec(
+            name=instance,
+            command=[_substitute(part, lookup) for part in command],
+            depends_on=_depends(body.get("depends_on"), f"{where}.depends_on"),
+            environment={k: _substitute(v, lookup) for k, v in env.items()},
+            restart=restart,
+            restart_delay_s=_duration(policy.get("delay", "1s"), f"{where}.deploy.restart_policy.delay"),
+            max_attempts=int(policy.get("max_attempts", 5)),
+            liveliness=_substitute(str(liveliness), lookup) if liveliness else None,
+            health_timeout_s=_duration(health.get("start_period", "60s"), f"{where}.healthcheck.start_period"),
+            profiles=[str(p) for p in body.get("profiles", [])],
+            group=name,
+        ))
+    return specs
+
+
+def load_compose(path: str | Path | None = None, profiles: tuple[str, ...] = (),
+                 only: tuple[str, ...] = (), base_env: dict[str, str] | None = None) -> list[ServiceSpec]:
+    """The services to start, in dependency order (a service after all it depends on).
+
+    ``profiles`` enables the services of those Compose profiles (services without a profile are
+    always on); ``only`` keeps the named services (entry or instance names) and their dependencies.
+    """
+    path = Path(path or DEFAULT_COMPOSE)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ComposeError(f"{path}: no such file") from None
+    except yaml.YAMLError as exc:
+        raise ComposeError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("services"), dict):
+        raise ComposeError(f"{path}: needs a top-level `services:` mapping")
+    specs: dict[str, ServiceSpec] = {}
+    for name, body in doc["services"].items():
+        for spec in _expand(str(name), body, base_env or {}):
+            if spec.profiles and not set(spec.profiles) & set(profiles):
+                continue
+            specs[spec.name] = spec
+    groups: dict[str, list[str]] = {}
+    for spec in specs.values():
+        groups.setdefault(spec.group, []).append(spec.name)
+    for spec in specs.values():
+        resolved = []
+        for dep in spec.depends_on:
+            if dep not in groups:
+                raise ComposeError(f"services.{spec.group}.depends_on: unknown service {dep!r}")
+            resolved += groups[dep]
+        spec.depends_on = resolved
+    if only:
+        wanted: set[str] = set()
+        todo = [n for o in only for n in groups.get(o, [o])]
+        for name in todo:
+            if name not in specs:
+                raise ComposeError(f"unknown service {name!r}; known: {sorted(specs)}")
+        while todo:
+            name = todo.pop()
+            if name not in wanted:
+                wanted.add(name)
+                todo += specs[name].depends_on
+        specs = {n: s for n, s in specs.items() if n in wanted}
+    return _topological(specs)
+
+
+def _topological(specs: dict[str, ServiceSpec]) -> list[ServiceSpec]:
+    order: list[ServiceSpec] = []
+    state: dict[str, int] = {}
+
+    def visit(name: str, chain: tuple[str, ...]) -> None:
+        if state.get(name) == 2:
+            return
+        if state.get(name) == 1:
+            raise ComposeError(f"depends_on cycle: {' -> '.join(chain + (name,))}")
+        state[name] = 1
+        for dep in specs[name].depends_on:
+            visit(dep, chain + (name,))
+        state[name] = 2
+        order.append(specs[name])
+
+    for name in specs:
+        visit(name, ())
+    return order

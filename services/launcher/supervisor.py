@@ -1,0 +1,223 @@
+"""``a3cqp up``'s process supervisor: start in dependency order, wait healthy, restart, stop.
+
+Every service runs in its own process group (so a stop reaches its children too), its output is
+prefixed and coloured on the console and written to ``<run_dir>/logs/<service>.log``, and the
+state of the stack (pids, restarts) is kept in ``<run_dir>/state.json`` for ``ps``/``down``/``logs``.
+Health is the service's liveliness token on the bus, watched through the launcher's own session.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from services.launcher.compose import ServiceSpec
+
+COLOURS = ("\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[91m", "\033[92m", "\033[93m")
+RESET = "\033[0m"
+STOP_TIMEOUT_S = 8.0
+MAX_BACKOFF_S = 30.0
+POLL_S = 0.05
+
+
+class LaunchError(RuntimeError):
+    """A service did not start or did not become healthy in time."""
+
+
+@dataclass
+class Running:
+    spec: ServiceSpec
+    colour: str
+    process: subprocess.Popen | None = None
+    restarts: int = 0
+    failures: int = 0
+    next_restart: float | None = None
+    started_at: float = 0.0
+    status: str = "created"
+    reader: threading.Thread | None = field(default=None, repr=False)
+
+
+def resolve_command(command: list[str]) -> list[str]:
+    """``a3cqp …`` runs with this interpreter, so the stack uses the environment it was started from."""
+    if command and command[0] == "a3cqp":
+        return [sys.executable, "-m", "services.cli", *command[1:]]
+    return list(command)
+
+
+class Supervisor:
+    def __init__(self, specs: list[ServiceSpec], run_dir: Path, env: dict[str, str], *,
+                 console: bool = True, alive: set[str] | None = None):
+        self.specs = specs
+        self.run_dir = Path(run_dir)
+        self.log_dir = self.run_dir / "logs"
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = env
+        self.console = console
+        self.services = {s.name: Running(s, COLOURS[i % len(COLOURS)]) for i, s in enumerate(specs)}
+        self.alive = alive if alive is not None else set()
+        self.alive_changed = threading.Condition()
+        self.stopping = threading.Event()
+        self._print_lock = threading.Lock()
+        self._width = max((len(s.name) for s in specs), default=8)
+
+    # -- liveliness, fed by the launcher's bus session ------------------------------------
+    def on_alive(self, name: str, up: bool) -> None:
+        with self.alive_changed:
+            (self.alive.add if up else self.alive.discard)(name)
+            self.alive_changed.notify_all()
+
+    def wait_healthy(self, running: Running) -> None:
+        spec = running.spec
+        if spec.liveliness is None:
+            return
+        deadline = time.monotonic() + spec.health_timeout_s
+        with self.alive_changed:
+            while spec.liveliness not in self.alive:
+                if self.stopping.is_set():
+                    raise LaunchError("stopping")
+                if running.process.poll() is not None:
+                    raise LaunchError(f"{spec.name} exited with code {running.process.returncode} "
+                                      f"before becoming healthy; see {self.log_dir / spec.name}.log")
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise LaunchError(f"{spec.name} not healthy after {spec.health_timeout_s:.0f} s "
+                                      f"(no liveliness token {spec.liveliness!r})")
+                self.alive_changed.wait(min(remaining, 0.2))
+        running.status = "healthy"
+        self._say(spec.name, "healthy", running.colour)
+        self.save_state()
+
+    # -- processes ------------------------------------------------------------------------
+    def start(self, running: Running) -> None:
+        spec = running.spec
+        env = {**os.environ, **self.env, **spec.environment, "PYTHONUNBUFFERED": "1"}
+        log_file = open(self.log_dir / f"{spec.name}.log", "ab")  # noqa: SIM115 - closed by reader
+        running.process = subprocess.Popen(
+            resolve_command(spec.command), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, start_new_session=True)
+        running.started_at = time.monotonic()
+        running.status = "starting"
+        running.reader = threading.Thread(target=self._pump, args=(running, log_file), daemon=True)
+        running.reader.start()
+        self._say(spec.name, f"started (pid {running.process.pid}): {' '.join(spec.command)}",
+                  running.colour)
+        self.save_state()
+
+    def _pump(self, running: Running, log_file) -> None:
+        with log_file:
+            for line in running.process.stdout:
+                log_file.write(line)
+                log_file.flush()
+                if self.console:
+                    self._say(running.spec.name, line.decode(errors="replace").rstrip(), running.colour)
+
+    def _say(self, name: str, text: str, colour: str) -> None:
+        if not self.console:
+            return
+        with self._print_lock:
+            sys.stdout.write(f"{colour}{name:<{self._width}} |{RESET} {text}\n")
+            sys.stdout.flush()
+
+    def supervise(self) -> None:
+        """Restart failed services by their policy until :meth:`down`."""
+        while not self.stopping.wait(POLL_S):
+            for running in self.services.values():
+                self._check(running)
+
+    def _check(self, running: Running) -> None:
+        proc, spec = running.process, running.spec
+        now = time.monotonic()
+        if running.next_restart is not None:
+            if now >= running.next_restart:
+                running.next_restart = None
+                running.restarts += 1
+                self.start(running)
+                threading.Thread(target=self._wait_quietly, args=(running,), daemon=True).start()
+            return
+        if proc is None or proc.poll() is None:
+            return
+        code = proc.returncode
+        failed = code != 0
+        running.status = f"exited ({code})"
+        wants = spec.restart == "always" or (spec.restart in ("on-failure", "unless-stopped") and failed)
+        if not wants:
+            self._say(spec.name, f"exited with code {code}; not restarted (restart: {spec.restart})",
+                      running.colour)
+            running.process = None
+            self.save_state()
+            return
+        running.failures += 1
+        if running.failures > spec.max_attempts:
+            self._say(spec.name, f"exited with code {code}; gave up after {spec.max_attempts} restarts",
+                      running.colour)
+            running.process = None
+            running.status = "failed"
+            self.save_state()
+            return
+        delay = min(spec.restart_delay_s * 2 ** (running.failures - 1), MAX_BACKOFF_S)
+        self._say(spec.name, f"exited with code {code}; restarting in {delay:.1f} s", running.colour)
+        running.next_restart = now + delay
+        running.status = "restarting"
+        self.save_state()
+
+    def _wait_quietly(self, running: Running) -> None:
+        try:
+            self.wait_healthy(running)
+            running.failures = 0 if time.monotonic() - running.started_at < 60 else running.failures
+        except LaunchError as exc:
+            self._say(running.spec.name, str(exc), running.colour)
+
+    def down(self) -> None:
+        """Stop every service in reverse order: SIGTERM to its group, then SIGKILL."""
+        self.stopping.set()
+        for running in reversed(list(self.services.values())):
+            proc = running.process
+            if proc is None:
+                continue
+            if proc.poll() is None:
+                _signal_group(proc.pid, signal.SIGTERM)
+                try:
+                    proc.wait(timeout=STOP_TIMEOUT_S)
+                except subprocess.TimeoutExpired:
+                    self._say(running.spec.name, "did not stop in time: SIGKILL", running.colour)
+                    _signal_group(proc.pid, signal.SIGKILL)
+                    proc.wait()
+            _signal_group(proc.pid, signal.SIGKILL)  # leftovers of its group, if any
+            running.status = "stopped"
+            if running.reader is not None:
+                running.reader.join(timeout=2.0)
+            self._say(running.spec.name, f"stopped ({proc.returncode})", running.colour)
+        self.save_state()
+
+    # -- state for ps / down / logs -------------------------------------------------------
+    def save_state(self) -> None:
+        state = {
+            "launcher_pid": os.getpid(),
+            "services": {
+                name: {
+                    "pid": r.process.pid if r.process else None,
+                    "status": r.status,
+                    "restarts": r.restarts,
+                    "log": str(self.log_dir / f"{name}.log"),
+                    "command": r.spec.command,
+                }
+                for name, r in self.services.items()
+            },
+        }
+        tmp = self.run_dir / "state.json.tmp"
+        tmp.write_text(json.dumps(state, indent=2))
+        os.replace(tmp, self.run_dir / "state.json")
+
+
+def _signal_group(pid: int, sig: int) -> None:
+    try:
+        os.killpg(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass

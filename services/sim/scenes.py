@@ -1,0 +1,152 @@
+"""Static scene objects and the tool's collision body, built in one PyBullet client.
+
+Constructions follow the design's peg-in-hole probe (DESIGN.md section 7): the bore is a ring of
+N separate static box bodies on a static base plate (a concave mesh jitters and is slow, a compound
+keeps only 16 children); the tool is a convex-hull prism with a 1e-4 m margin (a cylinder primitive
+gives unreliable flat-end contact), held as a separate body to the robot's ``tool`` link by a fixed
+constraint (a URDF link's hull keeps a ~1 mm margin).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pybullet as p
+
+SCENES = ("peg_in_hole", "polishing", "empty")
+
+
+@dataclasses.dataclass
+class HolePose:
+    """Bore axis: ``mouth`` is the centre of the bore's top face, ``axis`` the unit vector out of it."""
+
+    mouth: np.ndarray
+    quat: tuple          # xyzw, the block's orientation (identity = axis along +z of W)
+    axis: np.ndarray
+    depth: float
+    diameter: float
+
+
+@dataclasses.dataclass
+class SceneBodies:
+    names: dict = dataclasses.field(default_factory=dict)     # body id -> name
+    hole: HolePose | None = None
+    hole_bodies: tuple = ()
+    plate: int | None = None
+    plate_top: float | None = None
+    plate_center: tuple | None = None
+    table: int | None = None
+
+
+def _static_box(cid: int, half: tuple, pos, quat=(0, 0, 0, 1), rgba=(0.6, 0.6, 0.6, 1)) -> int:
+    col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
+    vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=cid)
+    return p.createMultiBody(0.0, col, vis, basePosition=list(pos), baseOrientation=list(quat),
+                             physicsClientId=cid)
+
+
+def build_table(cid: int, cfg, scene: SceneBodies) -> None:
+    sx, sy = cfg.table_size
+    thickness = 0.05
+    pos = (0.15 + sx / 2, 0.0, cfg.table_height - thickness / 2)
+    scene.table = _static_box(cid, (sx / 2, sy / 2, thickness / 2), pos, rgba=(0.45, 0.35, 0.25, 1))
+    scene.names[scene.table] = "table"
+
+
+def _rotate(quat, v) -> np.ndarray:
+    m = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+    return m @ np.asarray(v, dtype=float)
+
+
+def hole_perturbation(cfg_peg, rng: np.random.Generator, hole_offset) -> tuple[np.ndarray, tuple]:
+    """(translation offset (3), orientation quat) of the hole block from the nominal.
+
+    ``hole_offset`` overrides the seeded draw: (dx, dy), (dx, dy, dz) or (dx, dy, dz, tilt_x, tilt_y)
+    with the tilts in radians about the W axes (through the bore mouth).
+    """
+    if hole_offset is not None:
+        off = [float(v) for v in hole_offset]
+        if len(off) not in (2, 3, 5) or not all(math.isfinite(v) for v in off):
+            raise ValueError(f"hole_offset must be 2, 3 or 5 finite numbers, got {hole_offset!r}")
+        off += [0.0] * (5 - len(off))
+        quat = p.getQuaternionFromEuler([off[3], off[4], 0.0])
+        return np.array(off[:3]), tuple(quat)
+    r = cfg_peg.offset_xy_range
+    dxy = rng.uniform(-r, r, size=2) if r > 0 else np.zeros(2)
+    tilt = math.radians(cfg_peg.tilt_range_deg) * rng.uniform(0.0, 1.0)
+    phi = rng.uniform(0.0, 2 * math.pi)
+    axis = (math.cos(phi), math.sin(phi), 0.0)
+    quat = p.getQuaternionFromAxisAngle(axis, tilt) if tilt > 0 else (0.0, 0.0, 0.0, 1.0)
+    return np.array([dxy[0], dxy[1], 0.0]), tuple(quat)
+
+
+def build_hole(cid: int, cfg, scene: SceneBodies, offset: np.ndarray, quat) -> None:
+    """The block: base plate on the table and N static boxes whose inner faces are the bore's flats."""
+    pc = cfg.peg
+    mouth = np.array([pc.hole_xy[0], pc.hole_xy[1],
+                      cfg.table_height + pc.plate_thickness + pc.hole_depth]) + offset
+    radius = pc.hole_diameter / 2
+    t = pc.ring_thickness
+    n = pc.ring_boxes
+    half_w = (radius + t) * math.tan(math.pi / n)
+    bodies = []
+    # base plate: its top is the bottom of the bore
+    plate_c = _rotate(quat, (0, 0, -pc.hole_depth - pc.plate_thickness / 2)) + mouth
+    half = (pc.plate_size / 2, pc.plate_size / 2, pc.plate_thickness / 2)
+    bodies.append(_static_box(cid, half, plate_c, quat, rgba=(0.35, 0.35, 0.4, 1)))
+    scene.names[bodies[-1]] = "hole_plate"
+    for k in range(n):
+        theta = 2 * math.pi * k / n
+        local = (math.cos(theta) * (radius + t / 2), math.sin(theta) * (radius + t / 2), -pc.hole_depth / 2)
+        q_local = p.getQuaternionFromEuler([0, 0, theta])
+        _, q_box = p.multiplyTransforms((0, 0, 0), quat, (0, 0, 0), q_local)
+        centre = _rotate(quat, local) + mouth
+        body = _static_box(cid, (t / 2, half_w, pc.hole_depth / 2), centre, q_box, rgba=(0.5, 0.5, 0.55, 1))
+        bodies.append(body)
+        scene.names[body] = f"hole_wall_{k:02d}"
+    for body in bodies:
+        p.changeDynamics(body, -1, lateralFriction=cfg.physics.friction, physicsClientId=cid)
+    scene.hole = HolePose(mouth=mouth, quat=tuple(quat), axis=_rotate(quat, (0, 0, 1)),
+                          depth=pc.hole_depth, diameter=pc.hole_diameter)
+    scene.hole_bodies = tuple(bodies)
+
+
+def build_plate(cid: int, cfg, scene: SceneBodies) -> None:
+    pc = cfg.polish
+    sx, sy, sz = pc.plate_size
+    pos = (pc.plate_xy[0], pc.plate_xy[1], cfg.table_height + sz / 2)
+    scene.plate = _static_box(cid, (sx / 2, sy / 2, sz / 2), pos, rgba=(0.8, 0.65, 0.4, 1))
+    p.changeDynamics(scene.plate, -1, lateralFriction=pc.friction, physicsClientId=cid)
+    scene.names[scene.plate] = "plate"
+    scene.plate_top = cfg.table_height + sz
+    scene.plate_center = pos
+
+
+def prism_vertices(radius: float, length: float, sides: int) -> list[list[float]]:
+    """A ``sides``-gon prism, circumradius ``radius``, centred on its axis z, z in [-L/2, L/2]."""
+    verts = []
+    for z in (-length / 2, length / 2):
+        for k in range(sides):
+            a = 2 * math.pi * (k + 0.5) / sides
+            verts.append([radius * math.cos(a), radius * math.sin(a), z])
+    return verts
+
+
+def build_tool_body(cid: int, cfg, diameter: float, length: float, mass: float, inertia) -> int:
+    """The tool's collision body: a convex-hull prism, shrunk by its margin so its true size is exact.
+
+    It carries the tool's mass and inertia (the robot's ``tool`` link is made nearly massless), so the
+    robot plus this body has the dynamics of the URDF.  Its origin is its centre of mass, at the middle
+    of the tool's length, like the URDF's tool inertial frame.
+    """
+    ph = cfg.physics
+    margin = ph.tool_margin
+    verts = prism_vertices(diameter / 2 - margin, length - 2 * margin, ph.tool_sides)
+    col = p.createCollisionShape(p.GEOM_MESH, vertices=verts, physicsClientId=cid)
+    body = p.createMultiBody(mass, col, -1, basePosition=[0, 0, 5.0], physicsClientId=cid)
+    p.changeDynamics(body, -1, collisionMargin=margin, lateralFriction=ph.friction,
+                     localInertiaDiagonal=list(inertia), linearDamping=0.0, angularDamping=0.0,
+                     physicsClientId=cid)
+    return body
