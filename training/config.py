@@ -27,7 +27,7 @@ class TrainingConfig:
     contact_wall: list[float] = param([0.03, 0.10], 0.0, 10.0, doc="contact: wall ahead [m]")
     contact_depth: list[float] = param([0.003, 0.010], 0.0, 1.0, doc="contact: x_d behind the wall [m]")
     wall_k: list[float] = param([2000.0, 8000.0], 1.0, 1e6, doc="wall stiffness [N/m]")
-    wall_c: float = param(20.0, 0.0, 1e4, doc="wall damping while penetrated [N s/m]")
+    wall_c: float = param(150.0, 0.0, 1e4, doc="wall damping while penetrated [N s/m]: ζ ≈ 0.3 at 5000 N/m")
     hand_d: list[float] = param([0.03, 0.08], 0.0, 1.0, doc="operator pulls this far [m]")
     hand_hold: list[float] = param([1.0, 1.8], 0.0, 100.0, doc="operator holds for [s], then releases")
     hand_k: list[float] = param([1500.0, 3000.0], 1.0, 1e6, doc="hand grip stiffness [N/m]: a firm grip")

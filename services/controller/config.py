@@ -90,6 +90,6 @@ class ControllerConfig:
     qp_max_iter: int = param(50, 5, 1000, doc="PIQP iterations; warm-started box QPs take 5-12")
     qp_eps_abs: float = param(1e-7, 1e-12, 1e-3, doc="PIQP absolute tolerance")
     qp_eps_rel: float = param(1e-7, 0.0, 1e-2, doc="PIQP relative tolerance")
-    lambda_damping: float = param(1e-6, 0.0, 1.0,
-                                  doc="added to J B^-1 J^T before inversion: Lambda stays finite at "
+    lambda_damping: float = param(1e-8, 0.0, 1.0,
+                                  doc="added to J B^-1 J^T (eigenvalues 1e-2..1e2) before inversion: Lambda stays finite at "
                                       "singularities")

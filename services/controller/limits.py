@@ -11,15 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def _restrict(lb: np.ndarray, ub: np.ndarray, lb2: np.ndarray, ub2: np.ndarray) -> None:
-    """Intersect [lb, ub] with [lb2, ub2] in place, keeping [lb, ub] (higher priority) when they conflict:
-    the result is the point of [lb, ub] nearest to [lb2, ub2]."""
-    np.clip(lb2, lb, ub, out=lb2)
-    np.clip(ub2, lb, ub, out=ub2)
-    lb[:] = lb2
-    ub[:] = ub2
-
-
 class JointAccelerationLimit:
     """Acceleration bounds that keep every sampled state within the joint limits (Del Prete, RA-L 2018).
 
@@ -42,53 +33,76 @@ class JointAccelerationLimit:
         self.q_max = np.asarray(q_max, dtype=float)
         self.dq_max = np.asarray(dq_max, dtype=float)
         self.ddq_max = np.asarray(ddq_max, dtype=float)
-        self.dt = float(dt)
+        self.dt = dt = float(dt)
         n = self.q_min.size
+        # Mirrored form: row 0 is the joint, row 1 the joint seen with q -> -q, so that every family is an
+        # upper bound U (2 x n): ub = U[0], lb = -U[1]. One vectorized pass computes both sides.
+        self._sign = np.array([[1.0], [-1.0]])
+        self._lim = np.stack((self.q_max, -self.q_min))
+        self._a = np.stack((self.ddq_max, self.ddq_max))
+        self._v_dt = np.stack((self.dq_max, self.dq_max)) / dt
+        self._a_dt2 = self._a * dt * dt
+        self._two_a = 2.0 * self._a
+        self._k_pos = 2.0 / (dt * dt)
+        self._inv_2dt2 = 1.0 / (2.0 * dt * dt)
+        self._4dt2 = 4.0 * dt * dt
+        self.U = np.zeros((2, n))
         self.lb = np.zeros(n)
         self.ub = np.zeros(n)
-        self._l2 = np.zeros(n)
-        self._u2 = np.zeros(n)
+        # Fast path: farther than D from both limits and |dq| <= dq_max - dt qdd_max, every family is looser
+        # than +-qdd_max (the state after any |qdd| <= qdd_max still stops in time), so the bounds are the
+        # acceleration limits. D = (dq_max + dt a)^2 / (2 a) + dt dq_max + dt^2 a.
+        a, v = self.ddq_max, self.dq_max
+        d_safe = (v + dt * a) ** 2 / (2.0 * a) + dt * v + dt * dt * a + 1e-9
+        self._fast_lo = self.q_min + d_safe
+        self._fast_hi = self.q_max - d_safe
+        self._fast_v = v - dt * a
+        self.fast_path = False
+
+    def _viability_upper(self, Q, DQ, Qn) -> np.ndarray:
+        """Upper bound of the viability family on the mirrored state (Del Prete's closed form):
+        the largest qdd with (dq + dt qdd)^2 <= 2 a (q_lim - q - dt dq - dt^2/2 qdd), and at least -dq/dt."""
+        dt = self.dt
+        stop = DQ / -dt
+        b = 2.0 * dt * DQ + self._a_dt2
+        c = DQ * DQ - self._two_a * (self._lim - Qn)
+        delta = b * b - self._4dt2 * c
+        root = (np.sqrt(np.maximum(delta, 0.0)) - b) * self._inv_2dt2
+        root[delta < 0.0] = -np.inf  # no real root: only the 'stop' value, as in Del Prete's code
+        return np.maximum(root, stop)
 
     def viability_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lb, ub) of the viability family (Del Prete's closed form, vectorized over joints)."""
-        dt, a_max = self.dt, self.ddq_max
-        two_a = 2.0 * dt * dt
-        q_next0 = q + dt * dq
-        stop = -dq / dt
-        b = 2.0 * dt * dq + a_max * dt * dt
-        c = dq * dq - 2.0 * a_max * (self.q_max - q_next0)
-        delta = b * b - 2.0 * two_a * c
-        ub = np.where(delta >= 0.0, (-b + np.sqrt(np.maximum(delta, 0.0))) / two_a, stop)
-        b = 2.0 * dt * dq - a_max * dt * dt
-        c = dq * dq - 2.0 * a_max * (q_next0 - self.q_min)
-        delta = b * b - 2.0 * two_a * c
-        lb = np.where(delta >= 0.0, (-b - np.sqrt(np.maximum(delta, 0.0))) / two_a, stop)
-        return np.minimum(lb, stop), np.maximum(ub, stop)
+        """(lb, ub) of the viability family alone."""
+        Q, DQ = self._sign * q, self._sign * dq
+        U = self._viability_upper(Q, DQ, Q + self.dt * DQ)
+        return -U[1], U[0]
 
     def bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lb, ub) of qdd for the state (q, dq); the arrays are reused between calls."""
-        dt = self.dt
-        lb, ub, l2, u2 = self.lb, self.ub, self._l2, self._u2
-        np.negative(self.ddq_max, out=lb)
-        ub[:] = self.ddq_max
-        # velocity
-        np.subtract(-self.dq_max, dq, out=l2)
-        l2 /= dt
-        np.subtract(self.dq_max, dq, out=u2)
-        u2 /= dt
-        _restrict(lb, ub, l2, u2)
-        # viability
-        vl, vu = self.viability_bounds(q, dq)
-        _restrict(lb, ub, vl, vu)
-        # position of the next sample
-        k = 2.0 / (dt * dt)
-        q_next0 = q + dt * dq
-        np.subtract(self.q_min, q_next0, out=l2)
-        l2 *= k
-        np.subtract(self.q_max, q_next0, out=u2)
-        u2 *= k
-        _restrict(lb, ub, l2, u2)
-        return lb, ub
+        """(lb, ub) of qdd for the state (q, dq); the arrays are reused between calls.
+
+        Priority merge, mirrored: the current interval is U (ub = U[0], lb = -U[1]); a lower-priority family
+        V is restricted to it by V <- min(max(V, -U[::-1]), U) (nearest admissible point) and becomes U."""
+        if ((q > self._fast_lo).all() and (q < self._fast_hi).all()
+                and (np.abs(dq) < self._fast_v).all()):
+            self.fast_path = True
+            self.ub[:] = self.ddq_max
+            np.negative(self.ddq_max, out=self.lb)
+            return self.lb, self.ub
+        self.fast_path = False
+        Q = self._sign * q
+        DQ = self._sign * dq
+        Qn = Q + self.dt * DQ
+        U = self._a  # acceleration limits first
+        for V in (self._v_dt - DQ / self.dt,  # velocity
+                  self._viability_upper(Q, DQ, Qn),  # viability
+                  (self._lim - Qn) * self._k_pos):  # position of the next sample
+            np.maximum(V, -U[::-1], out=V)
+            np.minimum(V, U, out=V)
+            U = V
+        self.U[:] = U
+        self.ub[:] = U[0]
+        np.negative(U[1], out=self.lb)
+        return self.lb, self.ub
 
     def is_viable(self, q: np.ndarray, dq: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """Per joint: inside the limits and able to stop before them."""
@@ -125,10 +139,11 @@ class FrictionCone:
         self._U = np.zeros((4, 3))
 
     def update(self, R: np.ndarray, active: bool, normal_sign: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-        """(G, h_u) for this step; inactive -> G = 0, h_u = +inf (the rows stay, the QP shape is fixed)."""
+        """(G, h_u) for this step; inactive -> G = 0, h_u = 1 (0 <= 1: the rows stay, the QP shape is fixed,
+        and PIQP keeps a well-scaled slack, which it would not with an infinite bound)."""
         if not active:
             self.G[:] = 0.0
-            self.h_u[:] = np.inf
+            self.h_u[:] = 1.0
             return self.G, self.h_u
         U = self._U
         m = -self.mu * normal_sign

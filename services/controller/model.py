@@ -43,7 +43,7 @@ def quat_xyzw_to_rot(quat: np.ndarray) -> np.ndarray:
 class RobotModel:
     """Model update for one state (q, dq): everything the tasks, QPs and torque law read."""
 
-    def __init__(self, robot_cfg, lambda_damping: float = 1e-6):
+    def __init__(self, robot_cfg, lambda_damping: float = 1e-8):
         self.model = build_model(robot_cfg)
         self.data = self.model.createData()
         self.nv = self.model.nv

@@ -27,10 +27,13 @@ def rotate_diag_weight(R: np.ndarray, w_diag_L: np.ndarray, out: np.ndarray | No
 
 
 def rotate_all(R: np.ndarray, weights_L: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """The three world weights w1, w2, w3 (3x6x6) of eq. 8 from the 6x3 local table."""
+    """The three world weights w1, w2, w3 (3x6x6) of eq. 8 from the 6x3 local table (one batched product:
+    same result as :func:`rotate_diag_weight` per task; the off-diagonal 3x3 blocks stay 0)."""
     out = np.zeros((3, 6, 6)) if out is None else out
-    for i in range(3):
-        rotate_diag_weight(R, weights_L[:, i], out[i])
+    diags = weights_L.T.reshape(6, 3)  # rows: w1 lin, w1 ang, w2 lin, w2 ang, w3 lin, w3 ang
+    blocks = (R * diags[:, None, :]) @ R.T
+    out[:, :3, :3] = blocks[0::2]
+    out[:, 3:, 3:] = blocks[1::2]
     return out
 
 
@@ -51,6 +54,9 @@ def sanitize_weights(weights_L, fallback: np.ndarray) -> tuple[np.ndarray, int]:
     entries are clipped to 0 and the row renormalized to sum 1.
     """
     w = np.array(weights_L, dtype=float, copy=True).reshape(6, 3)
+    # fast path (every step with a healthy agent): all finite, non-negative, rows summing to 1
+    if w.min() >= 0.0 and abs(w.sum(axis=1) - 1.0).max() <= 1e-9:
+        return w, 0
     fixed = 0
     for i in range(6):
         row = w[i]
@@ -74,6 +80,8 @@ def sanitize_weights(weights_L, fallback: np.ndarray) -> tuple[np.ndarray, int]:
 def sanitize_fd(f_d_L, fd_max: np.ndarray) -> tuple[np.ndarray, int]:
     """Clamp f_d^L to [0, bar f_d] (eq. 21); NaN/inf -> 0. Return (f_d, number of entries repaired)."""
     f = np.array(f_d_L, dtype=float, copy=True).reshape(6)
+    if f.min() >= 0.0 and (f <= fd_max).all():
+        return f, 0
     bad = ~np.isfinite(f)
     f[bad] = 0.0
     clipped = np.clip(f, 0.0, fd_max)

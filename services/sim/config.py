@@ -16,19 +16,14 @@ class PhysicsConfig:
     joint_damping: float = param(0.05, 0.0, 5.0,
                                  doc="viscous joint friction [N m s/rad], a small physical loss "
                                      "(not in the torque limit); the controller does not model it")
-    brake_damping: float = param(4.0, 0.0, 100.0,
-                                 doc="damping [N m s/rad] of brake_torque(): stops 1 rad/s in ~0.1 s "
-                                     "on the ~0.5 kg m^2 shoulder without chattering at 1 kHz")
+    brake_damping: float = param(10.0, 0.0, 100.0,
+                                 doc="damping [N m s/rad] of brake_torque(): time constant I/d ~0.2 s on "
+                                     "the shoulder (~2 kg m^2 here: the URDF's link inertias are 0.1), "
+                                     "explicit-Euler stable (d dt / I = 0.1 on the 0.1 kg m^2 wrist)")
     friction: float = param(0.5, 0.0, 2.0,
-                            doc="Coulomb friction of the tool against parts (steel on steel/wood ~0.5; "
+                            doc="Coulomb friction of the tool against the hole block (steel on steel/wood ~0.5; "
                                 "the design's stall rule K e_xy < mu F uses 0.5)")
-    tool_margin: float = param(1e-4, 1e-5, 1e-2,
-                               doc="collision margin of the tool hull [m] (design probe: 1e-4 works "
-                                   "with the box ring; the hull is shrunk by it, so the true size is exact)")
     tool_sides: int = param(32, 8, 128, doc="sides of the convex-hull prism of the tool (design probe: 32)")
-    constraint_force: float = param(1e4, 100.0, 1e6,
-                                    doc="max force [N] of the fixed constraint holding the tool body to "
-                                        "the tool link: far above any contact, so it stays rigid")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +35,9 @@ class PegHoleConfig:
     ring_thickness: float = param(0.030, 0.005, 0.1, doc="radial thickness of the ring boxes [m]")
     plate_thickness: float = param(0.010, 0.002, 0.05, doc="base plate under the ring [m]")
     plate_size: float = param(0.10, 0.05, 0.3, doc="side of the square base plate [m]")
+    mouth_height: float = param(0.34, 0.05, 0.8,
+                                doc="nominal bore mouth height in W [m]: the block sits on a vise "
+                                    "(a riser box) on the table, 117 mm below the peg tip at q_ready")
     hole_xy: list[float] = param([0.307, 0.0], -1.0, 1.0,
                                  doc="nominal bore axis in W [m]: right below the tool tip at q_ready")
     offset_xy_range: float = param(0.0, 0.0, 0.05,
@@ -54,15 +52,18 @@ class PegHoleConfig:
 class PolishConfig:
     plate_size: list[float] = param([0.30, 0.30, 0.020], 0.005, 1.0, doc="wooden plate x, y, thickness [m]")
     plate_xy: list[float] = param([0.35, 0.0], -1.0, 1.0, doc="plate centre in W [m], in front of the robot")
+    top_height: float = param(0.30, 0.05, 0.8,
+                              doc="plate top in W [m] (on a support block on the table): 197 mm below "
+                                  "the disc at q_ready")
     friction: float = param(0.4, 0.0, 2.0, doc="abrasive disc on wood")
 
 
 @section("sim")
 class SimConfig:
-    table_height: float = param(0.30, 0.0, 0.6,
-                                doc="worktable top in W [m]; hole mouth at 0.34, ~12 cm below the "
-                                    "peg tip at q_ready (tool clear of everything at reset)")
-    table_size: list[float] = param([0.8, 1.0], 0.1, 3.0, doc="table x, y [m]; starts 0.15 m in front of the base")
+    table_height: float = param(0.0, -0.5, 0.5,
+                                doc="worktable top in W [m]: the robot base stands on it (base links "
+                                    "do not collide with it)")
+    table_size: list[float] = param([0.8, 1.0], 0.1, 3.0, doc="table x, y [m], centred 0.25 m in front of the base")
     settle_steps: int = param(0, 0, 5000, doc="steps with brake torque run by reset() (0: start at rest)")
     physics: PhysicsConfig = param(None, doc="contact and joint physics")
     peg: PegHoleConfig = param(None, doc="peg-in-hole scene")

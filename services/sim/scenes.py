@@ -3,14 +3,19 @@
 Constructions follow the design's peg-in-hole probe (DESIGN.md section 7): the bore is a ring of
 N separate static box bodies on a static base plate (a concave mesh jitters and is slow, a compound
 keeps only 16 children); the tool is a convex-hull prism with a 1e-4 m margin (a cylinder primitive
-gives unreliable flat-end contact), held as a separate body to the robot's ``tool`` link by a fixed
-constraint (a URDF link's hull keeps a ~1 mm margin).
+gives unreliable flat-end contact), as the collision of the URDF's ``tool`` link, shrunk by the 1 mm
+margin Bullet keeps on a link's hull (measured: tip on a plate, gap 0.009 mm).  A separate body held
+by a fixed constraint works too but costs ~12 us per step.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
+import os
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -50,7 +55,7 @@ def _static_box(cid: int, half: tuple, pos, quat=(0, 0, 0, 1), rgba=(0.6, 0.6, 0
 def build_table(cid: int, cfg, scene: SceneBodies) -> None:
     sx, sy = cfg.table_size
     thickness = 0.05
-    pos = (0.15 + sx / 2, 0.0, cfg.table_height - thickness / 2)
+    pos = (0.25, 0.0, cfg.table_height - thickness / 2)
     scene.table = _static_box(cid, (sx / 2, sy / 2, thickness / 2), pos, rgba=(0.45, 0.35, 0.25, 1))
     scene.names[scene.table] = "table"
 
@@ -85,8 +90,7 @@ def hole_perturbation(cfg_peg, rng: np.random.Generator, hole_offset) -> tuple[n
 def build_hole(cid: int, cfg, scene: SceneBodies, offset: np.ndarray, quat) -> None:
     """The block: base plate on the table and N static boxes whose inner faces are the bore's flats."""
     pc = cfg.peg
-    mouth = np.array([pc.hole_xy[0], pc.hole_xy[1],
-                      cfg.table_height + pc.plate_thickness + pc.hole_depth]) + offset
+    mouth = np.array([pc.hole_xy[0], pc.hole_xy[1], pc.mouth_height]) + offset
     radius = pc.hole_diameter / 2
     t = pc.ring_thickness
     n = pc.ring_boxes
@@ -97,6 +101,12 @@ def build_hole(cid: int, cfg, scene: SceneBodies, offset: np.ndarray, quat) -> N
     half = (pc.plate_size / 2, pc.plate_size / 2, pc.plate_thickness / 2)
     bodies.append(_static_box(cid, half, plate_c, quat, rgba=(0.35, 0.35, 0.4, 1)))
     scene.names[bodies[-1]] = "hole_plate"
+    riser_top = pc.mouth_height - pc.hole_depth - pc.plate_thickness - 0.01   # under the tilted plate
+    if riser_top - cfg.table_height > 0.005:
+        half = (pc.plate_size / 2, pc.plate_size / 2, (riser_top - cfg.table_height) / 2)
+        pos = (pc.hole_xy[0], pc.hole_xy[1], (riser_top + cfg.table_height) / 2)
+        riser = _static_box(cid, half, pos, rgba=(0.2, 0.25, 0.3, 1))
+        scene.names[riser] = "vise"
     for k in range(n):
         theta = 2 * math.pi * k / n
         local = (math.cos(theta) * (radius + t / 2), math.sin(theta) * (radius + t / 2), -pc.hole_depth / 2)
@@ -116,11 +126,16 @@ def build_hole(cid: int, cfg, scene: SceneBodies, offset: np.ndarray, quat) -> N
 def build_plate(cid: int, cfg, scene: SceneBodies) -> None:
     pc = cfg.polish
     sx, sy, sz = pc.plate_size
-    pos = (pc.plate_xy[0], pc.plate_xy[1], cfg.table_height + sz / 2)
+    pos = (pc.plate_xy[0], pc.plate_xy[1], pc.top_height - sz / 2)
     scene.plate = _static_box(cid, (sx / 2, sy / 2, sz / 2), pos, rgba=(0.8, 0.65, 0.4, 1))
+    support = pc.top_height - sz - cfg.table_height
+    if support > 0.005:
+        centre = (pos[0], pos[1], cfg.table_height + support / 2)
+        body = _static_box(cid, (sx / 2 - 0.02, sy / 2 - 0.02, support / 2), centre, rgba=(0.3, 0.3, 0.3, 1))
+        scene.names[body] = "plate_support"
     p.changeDynamics(scene.plate, -1, lateralFriction=pc.friction, physicsClientId=cid)
     scene.names[scene.plate] = "plate"
-    scene.plate_top = cfg.table_height + sz
+    scene.plate_top = pc.top_height
     scene.plate_center = pos
 
 
@@ -134,19 +149,50 @@ def prism_vertices(radius: float, length: float, sides: int) -> list[list[float]
     return verts
 
 
-def build_tool_body(cid: int, cfg, diameter: float, length: float, mass: float, inertia) -> int:
-    """The tool's collision body: a convex-hull prism, shrunk by its margin so its true size is exact.
+URDF_HULL_MARGIN = 1e-3   # Bullet keeps this margin on a URDF link's convex hull (measured: changeDynamics
+                          # does not reach it), so the hull is shrunk by it and the true size is exact
 
-    It carries the tool's mass and inertia (the robot's ``tool`` link is made nearly massless), so the
-    robot plus this body has the dynamics of the URDF.  Its origin is its centre of mass, at the middle
-    of the tool's length, like the URDF's tool inertial frame.
+
+def write_prism_obj(path: str, radius: float, length: float, sides: int) -> None:
+    """An OBJ prism centred on its origin (the tool link's centre of mass)."""
+    verts = prism_vertices(radius, length, sides)
+    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in verts]
+    n = sides
+    lines.append("f " + " ".join(str(n - i) for i in range(n)))
+    lines.append("f " + " ".join(str(n + i + 1) for i in range(n)))
+    for i in range(n):
+        j = (i + 1) % n
+        lines.append(f"f {i + 1} {j + 1} {n + j + 1} {n + i + 1}")
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def sim_urdf_path(robot_cfg, sides: int) -> str:
+    """The shared robot URDF plus, on the ``tool`` link only, the tool's collision prism.
+
+    Everything else (links, joints, inertias) is the text of ``robot_description.build_urdf_text``,
+    so the simulated robot is the controller's model.
     """
-    ph = cfg.physics
-    margin = ph.tool_margin
-    verts = prism_vertices(diameter / 2 - margin, length - 2 * margin, ph.tool_sides)
-    col = p.createCollisionShape(p.GEOM_MESH, vertices=verts, physicsClientId=cid)
-    body = p.createMultiBody(mass, col, -1, basePosition=[0, 0, 5.0], physicsClientId=cid)
-    p.changeDynamics(body, -1, collisionMargin=margin, lateralFriction=ph.friction,
-                     localInertiaDiagonal=list(inertia), linearDamping=0.0, angularDamping=0.0,
-                     physicsClientId=cid)
-    return body
+    from services.common.robot_description import TOOL_LINK, build_urdf_text, tool_geometry
+
+    diameter, length, _ = tool_geometry(robot_cfg)
+    text = build_urdf_text(robot_cfg)
+    digest = hashlib.sha256(f"{text}{sides}{URDF_HULL_MARGIN}".encode()).hexdigest()[:12]
+    directory = Path(tempfile.gettempdir()) / "a3cqp-urdf"
+    directory.mkdir(parents=True, exist_ok=True)
+    urdf = directory / f"sim_panda_{robot_cfg.tool}_{digest}.urdf"
+    if urdf.exists():
+        return str(urdf)
+    obj = directory / f"sim_tool_{digest}.obj"
+    tmp = obj.with_suffix(f".{os.getpid()}.tmp")
+    write_prism_obj(str(tmp), diameter / 2 - URDF_HULL_MARGIN, length - 2 * URDF_HULL_MARGIN, sides)
+    os.replace(tmp, obj)
+    tag = f'<link name="{TOOL_LINK}">'
+    assert tag in text, "robot description changed: no tool link"
+    collision = (f'{tag}<collision><origin xyz="0 0 {length / 2}" rpy="0 0 0"/><geometry>'
+                 f'<mesh filename="{obj}"/></geometry></collision>')
+    text = text.replace(tag, collision, 1)
+    tmp = urdf.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, urdf)
+    return str(urdf)

@@ -4,7 +4,7 @@
   of the last step divided by dt), as forces acting ON the robot/tool body, at the contact point.
 * ``tau_ext`` (joint torque sensing): for every robot link that is touched (the tool body counts as
   the ``tool`` link it is welded to) and for the operator's wrench on ``panda_link7``, the net force
-  F and moment M about the link's centre of mass are mapped with that point's Jacobian:
+  F and moment M about the link's frame origin are mapped with that point's Jacobian:
   ``tau_ext = sum_links Jv^T F + Jw^T M``.  Sign: the torque the environment exerts on the joints,
   so ``f_ext = J^{T+} tau_ext`` is the wrench exerted on the robot.
 * ``F/T``: the net contact wrench on the tool body, about the sensor's tool-side face (origin of the
@@ -18,44 +18,64 @@ import numpy as np
 import pybullet as p
 
 
-def contact_forces(cid: int, body: int) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
-    """Contacts of ``body`` with anything: (link of body, other body, point on body, force on body)."""
-    out = []
-    for c in p.getContactPoints(bodyA=body, physicsClientId=cid):
-        # c: flag, bodyA, bodyB, linkA, linkB, posA, posB, normalOnB, dist, fN, f1, dir1, f2, dir2
-        if c[1] == body:
-            link, other, pos, sign = c[3], c[2], c[5], 1.0
-        else:  # reported the other way round: body is B, the force on B is the opposite
-            link, other, pos, sign = c[4], c[1], c[6], -1.0
-        force = (c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13]))
-        out.append((link, other, np.asarray(pos), sign * force))
-    return out
+def contact_forces(cid: int, body: int):
+    """Contacts of ``body``: (links of body (n,), other bodies (n,), points on body (n,3), forces on body (n,3)).
+
+    PyBullet's ``contactNormalOnB`` points from B to A, so the normal force on A is ``fN * n``;
+    the friction forces ``f1 * dir1 + f2 * dir2`` are likewise on A (checked by a sliding test).
+    """
+    cps = p.getContactPoints(bodyA=body, physicsClientId=cid)
+    if not cps:
+        return _EMPTY
+    # c: flag, bodyA, bodyB, linkA, linkB, posA, posB, normalOnB, dist, fN, f1, dir1, f2, dir2
+    is_a = np.array([c[1] == body for c in cps])
+    links = np.array([c[3] if a else c[4] for c, a in zip(cps, is_a)], dtype=int)
+    others = np.array([c[2] if a else c[1] for c, a in zip(cps, is_a)], dtype=int)
+    pos = np.array([c[5] if a else c[6] for c, a in zip(cps, is_a)], dtype=float)
+    mags = np.array([(c[9], c[10], c[12]) for c in cps], dtype=float)
+    dirs = np.array([(c[7], c[11], c[13]) for c in cps], dtype=float)      # (n, 3 directions, 3)
+    forces = np.einsum("nk,nkj->nj", mags, dirs)
+    forces[~is_a] *= -1.0   # reported the other way round: the force on our body is the opposite
+    return links, others, pos, forces
 
 
-def wrench_about(points_forces, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Net force and moment about ``origin`` of (point, force) pairs (world frame)."""
-    force = np.zeros(3)
-    moment = np.zeros(3)
-    for pos, f in points_forces:
-        force += f
-        moment += np.cross(pos - origin, f)
-    return force, moment
+_EMPTY = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros((0, 3)))
 
 
-def link_com(cid: int, robot: int, link: int) -> np.ndarray:
-    return np.asarray(p.getLinkState(robot, link, physicsClientId=cid)[0])
+def wrench_about(pos: np.ndarray, forces: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Net force and moment about ``origin`` of forces (n,3) at points (n,3) (world frame)."""
+    if len(forces) == 0:
+        return np.zeros(3), np.zeros(3)
+    return forces.sum(axis=0), np.cross(pos - origin, forces).sum(axis=0)
+
+
+def link_frame(cid: int, robot: int, link: int) -> tuple[np.ndarray, np.ndarray]:
+    """World position and 3x3 rotation of ``link``'s URDF frame (not its centre of mass)."""
+    s = p.getLinkState(robot, link, computeForwardKinematics=True, physicsClientId=cid)
+    return np.asarray(s[4]), np.asarray(p.getMatrixFromQuaternion(s[5])).reshape(3, 3)
 
 
 def jacobian(cid: int, robot: int, link: int, q: list[float], local=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """6x7 Jacobian [Jv; Jw] (world frame) of a point given in ``link``'s centre-of-mass frame."""
+    """6x7 Jacobian [Jv; Jw] (world frame) of a point given in ``link``'s URDF frame.
+
+    Measured with pybullet 3.2.7: ``calculateJacobian``'s ``localPosition`` is taken in the link's URDF
+    frame, not (as its documentation says) about the centre of mass: cancelling a force applied at the
+    COM of panda_link7 holds the arm still only with local = the COM offset (0, 0, 0.08).
+    """
     zeros = [0.0] * len(q)
     jv, jw = p.calculateJacobian(robot, link, list(local), q, zeros, zeros, physicsClientId=cid)
     return np.vstack((np.asarray(jv), np.asarray(jw)))
 
 
+def point_jacobian(cid: int, robot: int, link: int, q: list[float], point_world) -> np.ndarray:
+    """Jacobian of the point of ``link`` now at ``point_world``."""
+    origin, rot = link_frame(cid, robot, link)
+    return jacobian(cid, robot, link, q, rot.T @ (np.asarray(point_world) - origin))
+
+
 def joint_torques_from_wrenches(cid: int, robot: int, q: list[float],
                                 per_link: dict[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-    """sum over links of J(link com)^T [F; M], M taken about that link's centre of mass."""
+    """sum over links of J(link frame origin)^T [F; M], M taken about that link's frame origin."""
     tau = np.zeros(len(q))
     for link, (force, moment) in per_link.items():
         if link < 0:

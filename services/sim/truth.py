@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pybullet as p
 
+INSERTED_DEPTH = 1e-3   # [m] beyond any contact tolerance: the tip is below the mouth
+
 
 def _axis_z(quat) -> np.ndarray:
     return np.asarray(p.getMatrixFromQuaternion(quat)).reshape(3, 3)[:, 2]
@@ -20,7 +22,7 @@ def peg_truth(tip: np.ndarray, quat, hole, tool_contacts, scene) -> dict:
       inward axis.
     * ``insertion_depth_m``: depth of the tip below the bore mouth along the axis (< 0 above it).
     * ``in_contact``: the tool touches the hole block; ``contact_force_n``: norm of that force.
-    * ``inserted``: the tip is inside the bore (depth > 0 and within the bore radius).
+    * ``inserted``: the tip is inside the bore (deeper than 1 mm and within the bore radius).
     """
     rel = tip - hole.mouth
     along = float(rel @ hole.axis)
@@ -37,7 +39,7 @@ def peg_truth(tip: np.ndarray, quat, hole, tool_contacts, scene) -> dict:
         "insertion_depth_m": -along,
         "in_contact": bool(forces),
         "contact_force_n": float(np.linalg.norm(total)),
-        "inserted": bool(-along > 0 and radial_mm < 500.0 * hole.diameter),
+        "inserted": bool(-along > INSERTED_DEPTH and radial_mm < 500.0 * hole.diameter),
         "hole_mouth": hole.mouth.copy(),
         "hole_axis": hole.axis.copy(),
             }

@@ -23,10 +23,11 @@ import math
 import numpy as np
 import pybullet as p
 
-from services.common.robot_description import TCP_LINK, TOOL_LINK, tool_geometry, urdf_path
+from services.common.robot_description import TCP_LINK, TOOL_LINK
 from services.sim import scenes, sensors, truth
 
 OPERATOR_LINK = 6      # panda_link7, above the F/T sensor
+OPERATOR_POINT = np.array([0.0, 0.0, 0.08])   # in panda_link7's frame: its centre of mass
 N_ARM = 7
 
 
@@ -53,7 +54,7 @@ class SimWorld:
         self.tau_max = np.asarray(cfg.robot.tau_max, dtype=float)
         self.q_ready = list(cfg.robot.q_ready)
         self.cid = p.connect(p.DIRECT)
-        self._urdf = urdf_path(cfg.robot)
+        self._urdf = scenes.sim_urdf_path(cfg.robot, self.scfg.physics.tool_sides)
         self.scene_name = None
         self.seed = None
         self.step_count = 0
@@ -105,6 +106,7 @@ class SimWorld:
         for _ in range(self.scfg.settle_steps):
             self.step(self.brake_torque())
         self.step_count = 0
+        self._cache_step = -1
 
     def _load_robot(self) -> None:
         cid = self.cid
@@ -120,24 +122,9 @@ class SimWorld:
             p.changeDynamics(self.robot, j, jointDamping=0.0, physicsClientId=cid)
         p.setJointMotorControlArray(self.robot, list(range(N_ARM)), p.VELOCITY_CONTROL,
                                     forces=[0.0] * N_ARM, physicsClientId=cid)
-        # the tool's collision body carries the tool's mass; the URDF tool link keeps a token one
-        info = p.getDynamicsInfo(self.robot, self.tool_link, physicsClientId=cid)
-        self.tool_mass, tool_inertia = info[0], info[2]
-        p.changeDynamics(self.robot, self.tool_link, mass=1e-6, localInertiaDiagonal=[1e-9] * 3,
-                         physicsClientId=cid)
-        diameter, length, _ = tool_geometry(self.cfg.robot)
-        self.tool_length = length
-        self.tool_body = scenes.build_tool_body(cid, self.scfg, diameter, length, self.tool_mass,
-                                                tool_inertia)
-        com = p.getLinkState(self.robot, self.tool_link, computeForwardKinematics=True, physicsClientId=cid)
-        p.resetBasePositionAndOrientation(self.tool_body, com[0], com[1], physicsClientId=cid)
-        self.tool_constraint = p.createConstraint(
-            self.robot, self.tool_link, self.tool_body, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0],
-            physicsClientId=cid)
-        p.changeConstraint(self.tool_constraint, maxForce=self.scfg.physics.constraint_force,
-                           physicsClientId=cid)
-        for link in range(-1, self.n_links):
-            p.setCollisionFilterPair(self.robot, self.tool_body, link, -1, 0, physicsClientId=cid)
+        # Bullet multiplies the two bodies' friction coefficients: the tool has 1, so each scene
+        # part's own coefficient is the tool-part friction
+        p.changeDynamics(self.robot, self.tool_link, lateralFriction=1.0, physicsClientId=cid)
 
     # ------------------------------------------------------------------ commands
     def step(self, tau) -> None:
@@ -150,7 +137,7 @@ class SimWorld:
                                     forces=applied.tolist(), physicsClientId=cid)
         if self._op_steps is None or self._op_steps > 0:
             if np.any(self._op_wrench):
-                point = sensors.link_com(cid, self.robot, OPERATOR_LINK)
+                point = self.operator_point()
                 p.applyExternalForce(self.robot, OPERATOR_LINK, self._op_wrench[:3].tolist(), point.tolist(),
                                      p.WORLD_FRAME, physicsClientId=cid)
                 p.applyExternalTorque(self.robot, OPERATOR_LINK, self._op_wrench[3:].tolist(), p.WORLD_FRAME,
@@ -162,6 +149,11 @@ class SimWorld:
             self._applied_op = np.zeros(6)
         p.stepSimulation(physicsClientId=cid)
         self.step_count += 1
+
+    def operator_point(self) -> np.ndarray:
+        """Where the operator's force acts now (W): panda_link7's centre of mass, 27 mm above the flange."""
+        origin, rot = sensors.link_frame(self.cid, self.robot, OPERATOR_LINK)
+        return origin + rot @ OPERATOR_POINT
 
     def apply_operator_wrench(self, wrench_world6, duration_steps: int | None = None) -> None:
         """Operator's hand on ``panda_link7``: held for ``duration_steps`` steps, or until replaced."""
@@ -180,14 +172,12 @@ class SimWorld:
         return np.clip(tau, -self.tau_max, self.tau_max)
 
     def gravity_torque(self, q=None) -> np.ndarray:
-        """g(q) of the robot with its tool (the tool body's weight through the tool link's Jacobian)."""
+        """g(q) of the robot with its sensor and tool (PyBullet's inverse dynamics at rest)."""
         if q is None:
             q, _ = self._joints()
         ql = [float(v) for v in q]
         zeros = [0.0] * N_ARM
-        tau = np.asarray(p.calculateInverseDynamics(self.robot, ql, zeros, zeros, physicsClientId=self.cid))
-        jac = sensors.jacobian(self.cid, self.robot, self.tool_link, ql)
-        return tau + jac[:3].T @ np.array([0.0, 0.0, 9.81 * self.tool_mass])
+        return np.asarray(p.calculateInverseDynamics(self.robot, ql, zeros, zeros, physicsClientId=self.cid))
 
     # ------------------------------------------------------------------ sensing
     def _joints(self) -> tuple[np.ndarray, np.ndarray]:
@@ -202,27 +192,29 @@ class SimWorld:
             return
         cid, robot = self.cid, self.robot
         q, dq = self._joints()
-        per_link: dict[int, list] = {}
-        tool_contacts = []
-        for _link, other, pos, force in sensors.contact_forces(cid, self.tool_body):
-            tool_contacts.append((pos, force, other))
-            per_link.setdefault(self.tool_link, []).append((pos, force))
-        for link, _other, pos, force in sensors.contact_forces(cid, robot):
-            per_link.setdefault(link, []).append((pos, force))
-        op = getattr(self, "_applied_op", np.zeros(6))
+        links, others, pos, forces = sensors.contact_forces(cid, robot)
         wrenches = {}
-        for link, pf in per_link.items():
-            wrenches[link] = sensors.wrench_about(pf, sensors.link_com(cid, robot, link))
+        for link in np.unique(links).tolist():
+            sel = links == link
+            wrenches[link] = sensors.wrench_about(pos[sel], forces[sel], sensors.link_frame(cid, robot, link)[0])
+        tool = links == self.tool_link
+        op = getattr(self, "_applied_op", np.zeros(6))
         if np.any(op):
             f, m = wrenches.get(OPERATOR_LINK, (np.zeros(3), np.zeros(3)))
-            wrenches[OPERATOR_LINK] = (f + op[:3], m + op[3:])   # applied at that link's COM
-        tau_ext = sensors.joint_torques_from_wrenches(cid, robot, q.tolist(), wrenches)
-        pos, orn = p.getLinkState(robot, self.tool_link, computeForwardKinematics=True, physicsClientId=cid)[4:6]
-        rot = np.asarray(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        f, m = sensors.wrench_about([(c[0], c[1]) for c in tool_contacts], np.asarray(pos))
+            origin, _ = sensors.link_frame(cid, robot, OPERATOR_LINK)
+            arm = self.operator_point() - origin
+            wrenches[OPERATOR_LINK] = (f + op[:3], m + op[3:] + np.cross(arm, op[:3]))
+        tau_ext = sensors.joint_torques_from_wrenches(cid, robot, q.tolist(), wrenches) if wrenches \
+            else np.zeros(N_ARM)
+        self._ft = np.zeros(6)
+        if tool.any():
+            frame, orn = p.getLinkState(robot, self.tool_link, computeForwardKinematics=True,
+                                        physicsClientId=cid)[4:6]
+            rot = np.asarray(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+            f, m = sensors.wrench_about(pos[tool], forces[tool], np.asarray(frame))
+            self._ft = np.concatenate((rot.T @ f, rot.T @ m))
         self._q, self._dq, self._tau_ext = q, dq, tau_ext
-        self._ft = np.concatenate((rot.T @ f, rot.T @ m))
-        self._tool_contacts = tool_contacts
+        self._tool_contacts = [(pos[i], forces[i], int(others[i])) for i in np.flatnonzero(tool)]
         self._cache_step = self.step_count
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -262,9 +254,9 @@ class SimWorld:
         return np.array([pos[0], pos[1], self.scene.plate_top]), np.asarray(quat)
 
     def scene_poses(self) -> list[tuple[str, tuple, tuple]]:
-        """(name, position, quaternion xyzw) of every scene body and of the tool's collision body."""
+        """(name, position, quaternion xyzw) of every static scene body (box centres)."""
         out = []
-        for body, name in list(self.scene.names.items()) + [(self.tool_body, "tool")]:
+        for body, name in self.scene.names.items():
             pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
             out.append((name, tuple(pos), tuple(quat)))
         return out

@@ -1,0 +1,48 @@
+"""Shared by the benchmarks: a router subprocess on a free loopback port, and the JSON last line."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from services.common.net import loopback_endpoint  # noqa: E402
+
+
+@contextlib.contextmanager
+def router_process():
+    """Yield the endpoint of a fresh `a3cqp router` on loopback; stop it afterwards."""
+    endpoint = loopback_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "--log-level", "WARNING", "router",
+                             "--listen", endpoint], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    ready = threading.Event()
+
+    def watch():
+        for line in proc.stdout:
+            if b"listening" in line:
+                ready.set()
+
+    threading.Thread(target=watch, daemon=True).start()
+    if not ready.wait(30):
+        proc.kill()
+        raise RuntimeError("router did not start")
+    try:
+        yield endpoint
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def report(figures: dict) -> None:
+    """Print the figures, then one JSON object as the last line (design section 6)."""
+    for key, value in figures.items():
+        print(f"{key:>28}: {value}")
+    print(json.dumps(figures))

@@ -1,0 +1,121 @@
+"""Round trip between two processes: the project's typed publisher/subscriber vs raw Zenoh.
+
+Both paths carry the same payload (a 7-joint JointState, as at 1 kHz), peer to peer on loopback
+(discovered through a router), interleaved in rounds so that the machine's noise hits both alike.
+The typed path encodes, decodes and validates on both ends, as every service does.
+
+    .venv/bin/python benchmarks/bus_rtt.py [--pings 5000] [--rounds 5]
+Target: p50 of the project layer <= 1.3 x raw Zenoh's p50.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+from _common import REPO, report, router_process
+
+from a3cqp.v1 import state_pb2
+from services.common.bus import Bus
+from services.common.config import load_config
+
+
+def joint_state(step: int) -> state_pb2.JointState:
+    msg = state_pb2.JointState(q=np.linspace(-1, 1, 7), dq=np.zeros(7), tau_ext=np.full(7, 0.1),
+                               tau=np.full(7, 1.5))
+    msg.stamp.step = step
+    msg.stamp.sim_time = step * 1e-3
+    return msg
+
+
+def echo(endpoint: str) -> None:
+    """The far end: sends every ping back, on both paths."""
+    cfg = load_config()
+    bus = Bus("bench-echo", cfg, health=False, connect=[endpoint])
+    k = bus.keys.prefix
+    raw_pong = bus.session.declare_publisher(f"{k}/bench/raw/pong", express=True)
+    keep = [bus.session.declare_subscriber(f"{k}/bench/raw/ping", lambda s: raw_pong.put(s.payload))]
+    typed_pong = bus.publisher(f"{k}/bench/typed/pong")
+    bus.subscribe(f"{k}/bench/typed/ping", state_pb2.JointState, lambda m, _k: typed_pong.put(m))
+    keep.append(bus.session.liveliness().declare_token(f"{k}/bench/echo-ready"))
+    sys.stdin.read()  # until the client closes our stdin
+    del keep
+    bus.close()
+
+
+def measure(endpoint: str, pings: int, rounds: int) -> dict:
+    cfg = load_config()
+    bus = Bus("bench-client", cfg, health=False, connect=[endpoint])
+    k = bus.keys.prefix
+    ready = threading.Event()
+    keep = [bus.session.liveliness().declare_subscriber(f"{k}/bench/echo-ready", lambda s: ready.set(),
+                                                        history=True)]
+    proc = subprocess.Popen([sys.executable, __file__, "--echo", endpoint], cwd=REPO,
+                            stdin=subprocess.PIPE)
+    if not ready.wait(30):
+        raise RuntimeError("echo process did not come up")
+    got = threading.Event()
+    raw_ping = bus.session.declare_publisher(f"{k}/bench/raw/ping", express=True)
+    keep.append(bus.session.declare_subscriber(f"{k}/bench/raw/pong", lambda s: got.set()))
+    typed_ping = bus.publisher(f"{k}/bench/typed/ping")
+    bus.subscribe(f"{k}/bench/typed/pong", state_pb2.JointState, lambda m, _k: got.set())
+    message = joint_state(0)
+    payload = message.SerializeToString()
+    raw, typed = [], []
+
+    def typed_put(step: int) -> None:
+        message.stamp.step = step
+        typed_ping.put(message)
+
+
+    def ping(send) -> float:
+        got.clear()
+        t0 = time.perf_counter()
+        send()
+        if not got.wait(2.0):
+            raise RuntimeError("pong lost")
+        return time.perf_counter() - t0
+
+    for _ in range(200):  # warm-up: connections, caches
+        ping(lambda: raw_ping.put(payload))
+        ping(lambda: typed_put(1))
+    for _ in range(rounds):
+        raw += [ping(lambda: raw_ping.put(payload)) for _ in range(pings // rounds)]
+        typed += [ping(lambda i=i: typed_put(i)) for i in range(pings // rounds)]
+    proc.stdin.close()
+    proc.wait(10)
+    del keep
+    bus.close()
+    raw_us, typed_us = np.array(raw) * 1e6, np.array(typed) * 1e6
+    return {
+        "p50_us": round(float(np.percentile(typed_us, 50)), 1),
+        "p99_us": round(float(np.percentile(typed_us, 99)), 1),
+        "max_us": round(float(typed_us.max()), 1),
+        "raw_p50_us": round(float(np.percentile(raw_us, 50)), 1),
+        "raw_p99_us": round(float(np.percentile(raw_us, 99)), 1),
+        "raw_max_us": round(float(raw_us.max()), 1),
+        "ratio_p50": round(float(np.percentile(typed_us, 50) / np.percentile(raw_us, 50)), 3),
+        "pings": len(typed),
+        "target_ratio_p50": 1.3,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pings", type=int, default=5000)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.echo:
+        echo(args.echo)
+        return
+    with router_process() as endpoint:
+        report(measure(endpoint, args.pings, args.rounds))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""One control step of the QP controller in process: model update + QP 24a + QP 24b + torque law.
+
+The robot state follows a closed loop on a Pinocchio plant (pin.aba) toward targets that change every
+0.5 s, with the agents' weights drifting through mixed blends, so the QPs see realistic warm starts.
+Only ``QPController.step`` is timed (the plant is not). Prints the figures; the LAST line is one JSON
+object with ``p50_us`` and ``p99_us`` (design section 6; target p99 <= 150 us, p50 <= 80 us).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from services.common.config import load_config  # noqa: E402
+from services.controller.controller import QPController  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--steps", type=int, default=12000)
+    ap.add_argument("--warmup", type=int, default=500)
+    args = ap.parse_args()
+    cfg = load_config()
+    ctl = QPController(cfg)
+    model = ctl.model.model
+    data = model.createData()
+    q = np.array(cfg.robot.q_ready, dtype=float)
+    dq = np.zeros(7)
+    ctl.model.update(q, dq)
+    p0, R0 = ctl.model.p.copy(), ctl.model.R.copy()
+    rng = np.random.default_rng(0)
+    dt = cfg.clock.dt
+    times = np.empty(args.steps)
+    parts = np.empty((args.steps, 2))
+    total = args.steps + args.warmup
+    x_d = None
+    w = np.tile([1.0, 0.0, 0.0], (6, 1))
+    fd = np.zeros(6)
+    zeros6, zeros7 = np.zeros(6), np.zeros(7)
+    for k in range(total):
+        if k % 500 == 0:
+            p = p0 + rng.uniform(-0.15, 0.15, 3)
+            R = pin.exp3(rng.uniform(-0.3, 0.3, 3)) @ R0
+            x_d = (p, pin.Quaternion(R).coeffs().copy())
+            w = rng.dirichlet([6.0, 1.0, 1.0], size=6)
+            fd = rng.uniform(0.0, 3.0, 6)
+        t0 = time.perf_counter_ns()
+        r = ctl.step(q, dq, zeros7, zeros6, x_d, w, fd)
+        t1 = time.perf_counter_ns()
+        if k >= args.warmup:
+            times[k - args.warmup] = (t1 - t0) * 1e-3
+            parts[k - args.warmup] = (r.solve_us_a, r.solve_us_b)
+        ddq = pin.aba(model, data, q, dq, r.tau)
+        q = q + dt * dq + 0.5 * dt * dt * ddq
+        dq = dq + dt * ddq
+    p50, p99 = np.percentile(times, [50, 99])
+    qa50, qb50 = np.median(parts, axis=0)
+    print(f"steps {args.steps}: step p50 {p50:.1f} us, p90 {np.percentile(times, 90):.1f} us, "
+          f"p99 {p99:.1f} us, max {times.max():.1f} us")
+    print(f"QP 24a p50 {qa50:.1f} us, QP 24b p50 {qb50:.1f} us, fallbacks {ctl.fallbacks}, "
+          f"torque projections {ctl.torque_projections}")
+    print(json.dumps({"p50_us": round(float(p50), 2), "p99_us": round(float(p99), 2),
+                      "qp_a_p50_us": round(float(qa50), 2), "qp_b_p50_us": round(float(qb50), 2),
+                      "steps": args.steps}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,271 @@
+"""The QP controller of paper section III, one call per control period, no bus.
+
+``QPController(cfg).step(q, dq, tau_ext, f_env, x_d, weights_L, f_d_L)`` does, in order:
+model update (model.py) -> input sanitizing -> weights, safe blend, eq. 8 (weights.py) -> tasks (tasks.py)
+-> QP 24a and 24b (qp.py) with the limits (limits.py) -> torque law eq. 4-7 (+ torque limits).
+
+Units: SI (rad, rad/s, m, N, N m). Frames: W = robot base/world; L = origin of W, axes of the tcp frame.
+Wrenches [f; m] and twists [v; w] in W are taken at the tcp point with W axes (LOCAL_WORLD_ALIGNED).
+``tau_ext`` is the joint torque exerted on the robot by external forces (positive = same sign as the
+motor torque), ``f_env`` the wrench the environment exerts on the tool (W axes, at the tcp).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from services.controller.limits import FrictionCone, JointAccelerationLimit, WrenchLimit
+from services.controller.model import RobotModel, quat_xyzw_to_rot
+from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
+from services.controller.tasks import (AdmittanceTask, ContactForceTask, IKTask, JointPostureTask,
+                                       PostureTask, TaskContext, Tikhonov)
+from services.controller.weights import (SAFE_WEIGHTS_L, WeightBlender, rotate_all, sanitize_fd,
+                                         sanitize_weights)
+
+
+@dataclasses.dataclass
+class StepResult:
+    """Everything one step produced (all arrays are fresh copies)."""
+
+    tau: np.ndarray  # (7) commanded joint torque [N m], within +-tau_max
+    qdd_star: np.ndarray  # (7) solution of QP 24a [rad/s^2]
+    f_star: np.ndarray  # (6) solution of QP 24b, W axes at the tcp [N, N m]
+    e_x_L: np.ndarray  # (6) pose error x_d (-) x in L (eq. 25)
+    f_env_L: np.ndarray  # (6) environment wrench on the tool, in L
+    f_ope_L: np.ndarray  # (6) operator wrench f_ext - f_env, in L
+    xdot_L: np.ndarray  # (6) tcp twist in L
+    weights_L: np.ndarray  # (6x3) weights used (after sanitizing and safe blend)
+    f_d_L: np.ndarray  # (6) contact-force magnitudes used
+    weights_W_diag: np.ndarray  # (3x6) diagonals of w1, w2, w3 in W (eq. 8)
+    f_ctc: np.ndarray  # (6) FC reference of eq. 20, W
+    power: float  # f_ctc^T xdot [W] (Theorem 4 needs <= 0)
+    power_violations: int  # steps so far with power > power_tol
+    solve_us_a: float  # QP 24a wall time [us]
+    solve_us_b: float  # QP 24b wall time [us]
+    step_us: float  # whole step [us]
+    status_a: str
+    status_b: str
+    fallback: bool  # this step's torque is the fallback (gravity compensation + damping)
+    fallbacks: int  # fallback steps so far
+    safe_share: float  # share of the safe weights in [0, 1] (> 0: agents missing or stale)
+    dominant: np.ndarray  # (6) int, per L axis: 0 IK, 1 AC, 2 FC (argmax of the weights)
+    rejected: int  # inputs repaired or rejected so far (weights, f_d, x_d)
+    torque_saturated: bool  # the torque limit clipped this step
+    accel_clipped: bool  # the joint limit layer clipped the total commanded qdd this step
+
+
+class QPController:
+    """The A3CQP controller core: Pinocchio model, four tasks, two PIQP QPs, eq. 4-7 torque law."""
+
+    def __init__(self, cfg):
+        c = self.cfg = cfg.controller
+        rc = cfg.robot
+        self.dt = float(cfg.clock.dt)
+        self.model = m = RobotModel(rc, c.lambda_damping)
+        n = m.nv
+        self.tau_max = np.asarray(rc.tau_max, dtype=float)
+        self.kd_fallback = np.asarray(c.fallback_damping, dtype=float)
+        q_d = c.q_posture if len(c.q_posture) else rc.q_ready
+        self.joint_limit = JointAccelerationLimit(m.q_min + c.q_margin, m.q_max - c.q_margin,
+                                                  rc.dq_max, rc.ddq_max, self.dt)
+        self.wrench_limit = WrenchLimit(c.f_max)
+        self.cone = FrictionCone(c.mu)
+        self.ctx = TaskContext(m, n)
+        self.ik = IKTask(c.kp, c.ktheta)
+        self.jc = JointPostureTask(c.kq, q_d, c.epsilon)
+        self.posture = PostureTask(self.jc, c.posture_weight)
+        self.ac = AdmittanceTask(c.lambda_d_lin, c.lambda_d_rot, c.cd_lin, c.cd_rot, c.ac_form)
+        self.fc = ContactForceTask(c.contact_force, c.fd_default_sign)
+        self.tasks_a = [self.ik, self.jc, self.posture, Tikhonov(c.tikhonov_qdd, n)]
+        self.tasks_b = [self.ac, self.fc, Tikhonov(c.tikhonov_f, 6)]
+        kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel)
+        self.qp_a = AccelerationQP(n, **kw)
+        self.qp_b = WrenchQP(**kw)
+        self.qp_tau = TorqueLimitQP(n, **kw)
+        self.torque_projections = 0
+        self.qp_b.x_l[:], self.qp_b.x_u[:] = self.wrench_limit.bounds()
+        self.blender = WeightBlender(self.dt, c.safe_blend_tau)
+        self.fd_max = np.asarray(c.fd_max, dtype=float)
+        self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
+        # state of eq. 6-7 (reference for the current instant), counters
+        self.q_star = np.zeros(n)
+        self.dq_star = np.zeros(n)
+        self._have_ref = False
+        self._have_xd = False
+        self.fallbacks = 0
+        self.power_violations = 0
+        self.rejected = 0
+        self._tau = np.zeros(n)
+        self._vecs = np.zeros((4, 6))  # e_x, f_ope, xdot, f_env (W) -> one product to L
+        self._last_xd = self._last_w = self._last_fd = None  # identity caches of the inputs
+        self._w_clean = SAFE_WEIGHTS_L.copy()
+        self._fd_clean = np.zeros(6)
+        self._status_names: dict = {}
+
+    def reset(self) -> None:
+        """Forget the integrated references, the target and the blend (counters are kept)."""
+        self._have_ref = False
+        self._have_xd = False
+        self.blender.reset()
+        self.fc.reset()
+        self.qp_a.reset()
+        self.qp_b.reset()
+
+    # ----------------------------------------------------------------------------------------------
+    def _set_target(self, x_d) -> None:
+        """x_d = (pos3, quat_xyzw4); a non-finite or far-from-unit quaternion is rejected (last kept)."""
+        ctx = self.ctx
+        if x_d is not None and x_d is self._last_xd:
+            return  # same object as last step (inputs are treated as immutable): already validated
+        self._last_xd = x_d
+        if x_d is not None:
+            pos = np.asarray(x_d[0], dtype=float)
+            quat = np.asarray(x_d[1], dtype=float)
+            norm = float(np.sqrt(quat @ quat)) if np.isfinite(quat).all() else float("nan")
+            if np.isfinite(pos).all() and pos.shape == (3,) and 0.5 < norm < 2.0:
+                if abs(norm - 1.0) > 1e-6:
+                    self.rejected += 1
+                ctx.p_d[:] = pos
+                ctx.R_d[:] = quat_xyzw_to_rot(quat)
+                self._have_xd = True
+                return
+            self.rejected += 1
+        if not self._have_xd:  # no valid target yet: hold the current pose
+            ctx.p_d[:] = self.model.p
+            ctx.R_d[:] = self.model.R
+            self._have_xd = True
+
+    def _fallback_torque(self) -> np.ndarray:
+        """Gravity compensation + joint damping, within the torque limits."""
+        tau = self.model.gravity() - self.kd_fallback * self.model.dq
+        return np.clip(tau, -self.tau_max, self.tau_max)
+
+    def step(self, q, dq, tau_ext, f_env, x_d, weights_L=None, f_d_L=None, fresh: bool = True) -> StepResult:
+        """One control period. ``weights_L`` None (or ``fresh`` False) = no usable agent output: the safe
+        weights are blended in. See the module docstring for units, frames and signs."""
+        t0 = time.perf_counter_ns()
+        m, ctx, c = self.model, self.ctx, self.cfg
+        m.update(q, dq)
+        R = m.R
+        # --- inputs --------------------------------------------------------------------------------
+        self._set_target(x_d)
+        if weights_L is not None:
+            if weights_L is not self._last_w or f_d_L is not self._last_fd:  # a new agent output
+                self._last_w, self._last_fd = weights_L, f_d_L
+                self._w_clean, nw = sanitize_weights(weights_L, SAFE_WEIGHTS_L)
+                self._fd_clean, nf = sanitize_fd(f_d_L if f_d_L is not None else np.zeros(6), self.fd_max)
+                self.rejected += nw + nf
+            weights_L, f_d_L = self._w_clean, self._fd_clean
+        w_L, fd_L = self.blender.step(weights_L, f_d_L, fresh)
+        rotate_all(R, w_L, out=ctx.w)
+        ctx.refresh()
+        ctx.f_d_L[:] = fd_L
+        tau_ext = np.asarray(tau_ext, dtype=float)
+        np.dot(m.JTpinv, tau_ext, out=ctx.f_ext)  # f_ext = J^{T+} tau_ext (eq. 12)
+        ctx.f_env[:] = f_env
+        np.dot(ctx.f_env.reshape(2, 3), R, out=ctx.f_env_L.reshape(2, 3))  # f_env^L = D^T f_env
+        # --- QP 24a --------------------------------------------------------------------------------
+        qa = self.qp_a
+        qa.H[:] = 0.0
+        qa.c[:] = 0.0
+        for task in self.tasks_a:
+            task.add_to(qa.H, qa.c, ctx)
+        lb, ub = self.joint_limit.bounds(m.q, m.dq)
+        qa.x_l[:] = lb
+        qa.x_u[:] = ub
+        ok_a = qa.solve()
+        # --- QP 24b --------------------------------------------------------------------------------
+        qb = self.qp_b
+        qb.H[:] = 0.0
+        qb.c[:] = 0.0
+        for task in self.tasks_b:
+            task.add_to(qb.H, qb.c, ctx)
+        sz = self.fc.sign[2]
+        active = c.friction_cone and bool(self.fc.in_contact[2]) and sz != 0.0
+        G, h_u = self.cone.update(R, active, sz)
+        qb.G[:] = G
+        qb.h_u[:] = h_u
+        ok_b = qb.solve()
+        # --- torque, eq. 4-7 -------------------------------------------------------------------------
+        fallback = not (ok_a and ok_b)
+        sat = clipped = False
+        if fallback:
+            self.fallbacks += 1
+            tau = self._fallback_torque()
+            self._have_ref = False
+            qdd_star = np.zeros(m.nv)
+            f_star = np.zeros(6)
+        else:
+            qdd_star, f_star = qa.x, qb.x
+            tau, sat, clipped = self._torque(qdd_star, f_star, lb, ub, w_L)
+        # --- monitoring ----------------------------------------------------------------------------
+        f_ctc = self.fc.f_ctc
+        power = float(f_ctc @ m.xdot)
+        if power > c.power_tol:
+            self.power_violations += 1
+        vecs = self._vecs
+        vecs[0] = self.ik.e_x
+        np.subtract(ctx.f_ext, ctx.f_env, out=vecs[1])  # f_ope = f_ext - f_env
+        vecs[2] = m.xdot
+        vecs[3] = ctx.f_env
+        local = (vecs.reshape(8, 3) @ R).reshape(4, 6)  # rows v^T R = (R^T v)^T: eq. 2 for all four
+        names = self._status_names
+        sa = names.get(qa.status) or names.setdefault(qa.status, str(qa.status).split(".")[-1])
+        sb = names.get(qb.status) or names.setdefault(qb.status, str(qb.status).split(".")[-1])
+        return StepResult(
+            tau=tau.copy(), qdd_star=qdd_star.copy(), f_star=f_star.copy(),
+            e_x_L=local[0], f_env_L=local[3], f_ope_L=local[1], xdot_L=local[2],
+            weights_L=w_L.copy(), f_d_L=fd_L.copy(),
+            weights_W_diag=np.diagonal(ctx.w, axis1=1, axis2=2).copy(), f_ctc=f_ctc.copy(),
+            power=power, power_violations=self.power_violations,
+            solve_us_a=qa.solve_us, solve_us_b=qb.solve_us,
+            step_us=(time.perf_counter_ns() - t0) * 1e-3,
+            status_a=sa, status_b=sb,
+            fallback=fallback, fallbacks=self.fallbacks, safe_share=self.blender.beta,
+            dominant=np.argmax(w_L, axis=1), rejected=self.rejected,
+            torque_saturated=sat, accel_clipped=clipped)
+
+    def _torque(self, qdd_star, f_star, lb, ub, w_L) -> tuple[np.ndarray, bool, bool]:
+        """Eq. 4: tau = B (qdd* + qdd_pd) + J^T f* + h + g, eq. 5 qdd_pd = J^T w1 J (c_v (dq*-dq) + c_p (q*-q)).
+
+        Eq. 6-7 integrate qdd*: here (q*, dq*) is the reference for the current instant, and after use it is
+        advanced by qdd* to the next instant (eq. 6-7 with the index of the sample they describe).
+        Joint-limit layer: the total commanded acceleration qdd* + qdd_pd + B^-1 J^T f* is clipped to the
+        Del Prete bounds (without a clip this is exactly eq. 4). If the torque then exceeds +-tau_max, the
+        nearest acceleration within both the Del Prete bounds and the torque limits is found by a small QP
+        (:class:`TorqueLimitQP`); only if that fails is tau clipped (the motors' limits always win).
+        """
+        m, c, dt = self.model, self.cfg, self.dt
+        qs, dqs = self.q_star, self.dq_star
+        if not self._have_ref or w_L[:, 0].max() < c.qstar_reset_w1:
+            qs[:] = m.q
+            dqs[:] = m.dq
+            self._have_ref = True
+        dev = c.qstar_max_dev
+        e = np.minimum(np.maximum(qs - m.q, -dev), dev)
+        de = np.minimum(np.maximum(dqs - m.dq, -10.0 * dev), 10.0 * dev)
+        qs[:] = m.q + e
+        dqs[:] = m.dq + de
+        qdd = qdd_star + self.ctx.JtW1J @ (c.cv * de + c.cp * e)
+        qdd += m.Binv @ (m.J.T @ f_star)
+        clipped = bool((qdd < lb).any() or (qdd > ub).any())
+        if clipped:
+            np.maximum(qdd, lb, out=qdd)
+            np.minimum(qdd, ub, out=qdd)
+        tau = self._tau
+        np.dot(m.B, qdd, out=tau)
+        tau += m.nle
+        sat = bool((np.abs(tau) > self.tau_max).any())
+        if sat:
+            self.torque_projections += 1
+            if self.qp_tau.project(qdd, lb, ub, m.B, m.nle, self.tau_max):
+                np.dot(m.B, self.qp_tau.x, out=tau)
+                tau += m.nle
+            np.maximum(tau, -self.tau_max, out=tau)
+            np.minimum(tau, self.tau_max, out=tau)
+        qs += dt * dqs + (0.5 * dt * dt) * qdd_star
+        dqs += dt * qdd_star
+        return tau, sat, clipped

@@ -1,0 +1,113 @@
+"""The two QPs of eq. 24 on PIQP's dense solver, set up once and updated every step.
+
+- :class:`AccelerationQP` (24a): min 1/2 qdd^T H qdd + c^T qdd,  lb <= qdd <= ub.
+- :class:`WrenchQP` (24b):       min 1/2 f^T H f + c^T f,  -f_max <= f <= f_max,  G f <= h_u (eq. 9).
+A solve that is not PIQP_SOLVED, or returns a non-finite x, reports ``ok = False`` (the controller then
+falls back for that step) and the next step sets the solver up afresh.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import piqp
+
+_SOLVED = piqp.PIQP_SOLVED
+
+
+class BoxQP:
+    """A dense QP with box bounds and optional inequality rows, on one piqp.DenseSolver."""
+
+    def __init__(self, n: int, n_ineq: int = 0, max_iter: int = 50, eps_abs: float = 1e-7,
+                 eps_rel: float = 1e-7):
+        self.n, self.n_ineq = n, n_ineq
+        self.H = np.zeros((n, n))  # C order, symmetric: H.T is the F-ordered view PIQP wants
+        self.c = np.zeros(n)
+        self.x_l = np.full(n, -np.inf)
+        self.x_u = np.full(n, np.inf)
+        self.G = np.zeros((n_ineq, n), order="F") if n_ineq else None
+        self.h_u = np.full(n_ineq, np.inf) if n_ineq else None
+        self.h_l = np.full(n_ineq, -np.inf) if n_ineq else None
+        self._two_sided = False
+        self.x = np.zeros(n)
+        self.status = piqp.PIQP_UNSOLVED
+        self.iterations = 0
+        self.solve_us = 0.0
+        self.failures = 0
+        self._settings = (max_iter, eps_abs, eps_rel)
+        self._solver = None
+
+    def _new_solver(self) -> None:
+        solver = piqp.DenseSolver()
+        s = solver.settings
+        s.max_iter, s.eps_abs, s.eps_rel = self._settings
+        s.verbose = False
+        s.compute_timings = False
+        solver.setup(self.H.T, self.c, None, None, self.G, self.h_l, self.h_u, self.x_l, self.x_u)
+        self._solver = solver
+
+    def solve(self) -> bool:
+        """Solve with the current H, c, bounds (and G, h_u); True when PIQP reports solved."""
+        t0 = time.perf_counter_ns()
+        if self._solver is None:
+            self._new_solver()
+        elif self._two_sided:
+            self._solver.update(P=self.H.T, c=self.c, G=self.G, h_l=self.h_l, h_u=self.h_u,
+                                x_l=self.x_l, x_u=self.x_u)
+        elif self.n_ineq:
+            self._solver.update(P=self.H.T, c=self.c, G=self.G, h_u=self.h_u,
+                                x_l=self.x_l, x_u=self.x_u)
+        else:
+            self._solver.update(P=self.H.T, c=self.c, x_l=self.x_l, x_u=self.x_u)
+        status = self._solver.solve()
+        result = self._solver.result
+        self.status = status
+        self.iterations = result.info.iter
+        ok = status == _SOLVED
+        if ok:
+            self.x[:] = result.x
+            ok = bool(np.isfinite(self.x).all())
+        if not ok:
+            self.failures += 1
+            self._solver = None  # no warm start from a failed solve
+        self.solve_us = (time.perf_counter_ns() - t0) * 1e-3
+        return ok
+
+    def reset(self) -> None:
+        self._solver = None
+
+
+class AccelerationQP(BoxQP):
+    """QP 24a in qdd in R^7: H = sum of the IK, JC, posture and Tikhonov terms; lb/ub from Del Prete."""
+
+    def __init__(self, n: int = 7, **kw):
+        super().__init__(n, 0, **kw)
+
+
+class WrenchQP(BoxQP):
+    """QP 24b in f in R^6: H = w2 + w3 + Tikhonov; box +-f_max; 4 friction-cone rows (eq. 9)."""
+
+    def __init__(self, **kw):
+        super().__init__(6, 4, **kw)
+
+
+class TorqueLimitQP(BoxQP):
+    """Joint-limit layer with torque limits, solved only when the clipped command saturates a motor:
+        min 1/2 ||a - a_cmd||^2   s.t.  lb <= a <= ub (Del Prete),  -tau_max <= B a + h + g <= tau_max.
+    Clipping the torque alone would change every joint's acceleration through B^-1 and could break the
+    Del Prete bounds; this finds the nearest acceleration that respects both."""
+
+    def __init__(self, n: int = 7, **kw):
+        super().__init__(n, n, **kw)
+        self._two_sided = True
+        self.H[:] = np.eye(n)
+
+    def project(self, a_cmd, lb, ub, B, nle, tau_max) -> bool:
+        np.negative(a_cmd, out=self.c)
+        self.x_l[:] = lb
+        self.x_u[:] = ub
+        self.G[:] = B
+        np.subtract(-tau_max, nle, out=self.h_l)
+        np.subtract(tau_max, nle, out=self.h_u)
+        return self.solve()

@@ -1,0 +1,218 @@
+"""Cost terms of QP 24 (paper section III-C), in the style of Pink: a task says its Jacobian A, its
+target b and its weight W; the base class turns that into the QP terms of 1/2 ||A x - b||^2_W:
+    H += A^T W A,   c -= A^T W b.
+QP 24a (x = qdd): :class:`IKTask` (eq. 10-11), :class:`JointPostureTask` (JC, eq. 23), :class:`PostureTask`
+and :class:`Tikhonov` (design section 2). QP 24b (x = f): :class:`AdmittanceTask` (AC, eq. 18),
+:class:`ContactForceTask` (FC, eq. 20-21), :class:`Tikhonov`.
+
+All tasks read a :class:`TaskContext` filled once per step (model terms, world weights of eq. 8,
+measured wrenches), so quantities shared by several tasks (J^T w1 J) are computed once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.controller.model import pose_error
+
+
+class TaskContext:
+    """What the tasks of one control step read (W axes unless named _L)."""
+
+    def __init__(self, model, n: int = 7):
+        self.model = model  # RobotModel, already updated
+        self.w = np.zeros((3, 6, 6))  # w1, w2, w3 of eq. 8
+        self.w1_mean = 1.0  # tr(w1)/6: rotation invariant share of IK
+        self.JtW1J = np.zeros((n, n))  # J^T w1 J (eq. 5, 24a)
+        self.p_d = np.zeros(3)
+        self.R_d = np.eye(3)
+        self.f_ext = np.zeros(6)
+        self.f_env = np.zeros(6)
+        self.f_env_L = np.zeros(6)
+        self.f_d_L = np.zeros(6)
+
+    def refresh(self) -> None:
+        """Shared products, after the model and the weights of this step are set."""
+        J = self.model.J
+        np.dot(J.T, self.w[0] @ J, out=self.JtW1J)
+        self.w1_mean = float(np.trace(self.w[0])) / 6.0
+
+
+class Task:
+    """A quadratic cost 1/2 ||A x - b||^2_W; subclasses give A, b, W (``None`` A = identity)."""
+
+    def jacobian(self, ctx: TaskContext) -> np.ndarray | None:
+        return None
+
+    def target(self, ctx: TaskContext) -> np.ndarray:
+        raise NotImplementedError
+
+    def weight(self, ctx: TaskContext) -> np.ndarray | float:
+        raise NotImplementedError
+
+    def add_to(self, H: np.ndarray, c: np.ndarray, ctx: TaskContext) -> None:
+        """H += A^T W A, c -= A^T W b."""
+        A, b, W = self.jacobian(ctx), self.target(ctx), self.weight(ctx)
+        if A is None:
+            if np.isscalar(W):
+                H.flat[:: H.shape[0] + 1] += W
+                c -= W * b
+            else:
+                H += W
+                c -= W @ b
+            return
+        WA = W @ A if not np.isscalar(W) else W * A
+        H += A.T @ WA
+        c -= WA.T @ b
+
+
+class IKTask(Task):
+    """IK task of eq. 1/24a: ||J qdd + Jdot qdot - xdd_d||^2_{w1}, with eq. 10-11
+    xdd_d = K_p e_x - K_v xdot,  K_p = diag(k_p I3, k_theta I3),  K_v = 2 sqrt(K_p)  (critically damped),
+    e_x = x_d (-) x (translation difference, rotation log3(R_d R^T), W axes)."""
+
+    def __init__(self, kp: float, ktheta: float):
+        self.kp = np.array([kp] * 3 + [ktheta] * 3)
+        self.kv = 2.0 * np.sqrt(self.kp)
+        self.e_x = np.zeros(6)
+        self.xdd_d = np.zeros(6)
+        self._b = np.zeros(6)
+
+    def target(self, ctx: TaskContext) -> np.ndarray:
+        m = ctx.model
+        pose_error(ctx.p_d, ctx.R_d, m.p, m.R, out=self.e_x)
+        np.multiply(self.kp, self.e_x, out=self.xdd_d)
+        self.xdd_d -= self.kv * m.xdot
+        np.subtract(self.xdd_d, m.Jdqd, out=self._b)
+        return self._b
+
+    def add_to(self, H, c, ctx):
+        b = self.target(ctx)
+        H += ctx.JtW1J
+        c -= ctx.model.J.T @ (ctx.w[0] @ b)
+
+
+class JointPostureTask(Task):
+    """JC task of eq. 1/24a: ||qdd - qdd_d||^2_{eps J^T w1 J}, eq. 23 qdd_d = k_q (q_d - q) - 2 sqrt(k_q) dq."""
+
+    def __init__(self, kq: float, q_d, epsilon: float):
+        self.kq = float(kq)
+        self.kdq = 2.0 * math.sqrt(kq)
+        self.q_d = np.asarray(q_d, dtype=float)
+        self.epsilon = float(epsilon)
+        self.qdd_d = np.zeros(self.q_d.size)
+
+    def target(self, ctx):
+        m = ctx.model
+        np.subtract(self.q_d, m.q, out=self.qdd_d)
+        self.qdd_d *= self.kq
+        self.qdd_d -= self.kdq * m.dq
+        return self.qdd_d
+
+    def weight(self, ctx):
+        return self.epsilon * ctx.JtW1J
+
+    def add_to(self, H, c, ctx):
+        b = self.target(ctx)  # computed once per step; PostureTask reuses it
+        H += self.epsilon * ctx.JtW1J
+        c -= self.epsilon * (ctx.JtW1J @ b)
+
+
+class PostureTask(Task):
+    """Identity-weighted posture term lambda_p mean(w1) ||qdd - qdd_d||^2 (design section 2): eps J^T w1 J of
+    eq. 1 vanishes in the nullspace of J, where the 7-DoF arm moves freely; this small term makes the JC
+    reference act there. Scaled by mean(w1) since the JC task is "activated alongside the IK task"."""
+
+    def __init__(self, joint_task: JointPostureTask, weight: float):
+        self.joint_task = joint_task
+        self.base_weight = float(weight)
+
+    def target(self, ctx):
+        return self.joint_task.qdd_d  # filled by JointPostureTask.add_to earlier in the same step
+
+    def weight(self, ctx):
+        return self.base_weight * ctx.w1_mean
+
+
+class Tikhonov(Task):
+    """lambda ||x||^2: keeps the Hessians of both QPs positive definite when all tasks of an axis are off
+    (paper III-A: 'the resulting QP Hessians are regularized'), so that variable goes to 0."""
+
+    def __init__(self, weight: float, n: int):
+        self._w = float(weight)
+        self._zero = np.zeros(n)
+
+    def target(self, ctx):
+        return self._zero
+
+    def weight(self, ctx):
+        return self._w
+
+    def add_to(self, H, c, ctx):
+        H.flat[:: H.shape[0] + 1] += self._w
+
+
+class AdmittanceTask(Task):
+    """AC task of eq. 1/24b: ||f - f_adm||^2_{w2}. Target so that the closed loop is eq. 17,
+    Lambda_d xdd + C_d xdot = f_ext:
+      'consistent': f_adm = Lambda (Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq) - f_ext
+      'printed'   : f_adm = (Lambda Lambda_d^-1 - I) f_ext - (C_d J + Lambda Jdot) dq        (eq. 18)
+    (equal when Lambda = Lambda_d; with the printed form the steady velocity is Lambda Lambda_d^-1 F / C_d)."""
+
+    def __init__(self, lambda_d_lin, lambda_d_rot, cd_lin, cd_rot, form: str = "consistent"):
+        self.lambda_d_inv = 1.0 / np.array([lambda_d_lin] * 3 + [lambda_d_rot] * 3)
+        self.cd = np.array([cd_lin] * 3 + [cd_rot] * 3)
+        self.form = form
+        self.f_adm = np.zeros(6)
+
+    def target(self, ctx):
+        m = ctx.model
+        if self.form == "consistent":
+            u = self.lambda_d_inv * (ctx.f_ext - self.cd * m.xdot) - m.Jdqd
+            np.dot(m.Lam, u, out=self.f_adm)
+            self.f_adm -= ctx.f_ext
+        else:
+            np.dot(m.Lam, self.lambda_d_inv * ctx.f_ext - m.Jdqd, out=self.f_adm)
+            self.f_adm -= ctx.f_ext + self.cd * m.xdot
+        return self.f_adm
+
+    def weight(self, ctx):
+        return ctx.w[1]
+
+
+class ContactForceTask(Task):
+    """FC task of eq. 1/24b: ||f - f_ctc||^2_{w3}, eq. 20: f_ctc = D (s * f_d^L), f_d^L in [0, bar f_d] (eq. 21).
+
+    SIGN CONVENTION (the one place): f_d^L >= 0 is a magnitude per local axis; the direction s_i = +-1 is
+    chosen so that f_ctc presses AGAINST the sensed contact, i.e. opposite to the measured environment
+    reaction: s_i = -sign(f_env^L_i) whenever |f_env^L_i| > contact_force; otherwise s_i keeps its last value
+    (initially ``default_sign``, +1 along the tool axis z: the tool presses forward). f_env is the wrench the
+    environment exerts on the tool, so a tool pressing along +z feels f_env^L_z < 0 and keeps s_z = +1.
+    """
+
+    def __init__(self, contact_force: float, default_sign):
+        self.contact_force = float(contact_force)
+        self.default_sign = np.asarray(default_sign, dtype=float).copy()
+        self.sign = self.default_sign.copy()
+        self.f_ctc_L = np.zeros(6)
+        self.f_ctc = np.zeros(6)
+        self.in_contact = np.zeros(6, dtype=bool)
+
+    def reset(self) -> None:
+        self.sign[:] = self.default_sign
+
+    def target(self, ctx):
+        f_env_L = ctx.f_env_L
+        np.greater(np.abs(f_env_L), self.contact_force, out=self.in_contact)
+        if self.in_contact.any():
+            self.sign[self.in_contact] = -np.sign(f_env_L[self.in_contact])
+        np.multiply(self.sign, ctx.f_d_L, out=self.f_ctc_L)
+        R = ctx.model.R
+        self.f_ctc[:3] = R @ self.f_ctc_L[:3]
+        self.f_ctc[3:] = R @ self.f_ctc_L[3:]
+        return self.f_ctc
+
+    def weight(self, ctx):
+        return ctx.w[2]

@@ -1,0 +1,49 @@
+import time
+
+from services.common.clock import RealtimePacer
+from services.common.stats import Counters, LoopTimer
+
+
+def test_pacer_counts_a_late_period_and_keeps_phase():
+    pacer = RealtimePacer(0.002)
+    pacer.start()
+    t0 = time.perf_counter()
+    for i in range(50):
+        if i == 20:
+            busy_until = time.perf_counter() + 0.01  # a 10 ms hiccup: 5 periods
+            while time.perf_counter() < busy_until:
+                pass
+        pacer.wait()
+    elapsed = time.perf_counter() - t0
+    assert pacer.late >= 1
+    assert pacer.ticks == 50
+    assert 0 < pacer.late_fraction <= 0.1
+    # Missed periods are skipped, not replayed in a burst: no catch-up below the period.
+    assert elapsed >= 50 * 0.002 - 0.002
+
+
+def test_pacer_on_time_when_idle():
+    pacer = RealtimePacer(0.005, late_tolerance_s=0.004)
+    for _ in range(20):
+        pacer.wait()
+    assert pacer.late <= 1
+
+
+def test_loop_timer_percentiles():
+    timer = LoopTimer(capacity=100)
+    assert timer.percentiles_us() == (0.0, 0.0)
+    for i in range(1, 201):
+        timer.record(i * 1e-6)  # the ring keeps the last 100: 101..200 us
+    p50, p99 = timer.percentiles_us()
+    assert 149 <= p50 <= 152 and 198 <= p99 <= 200
+    assert timer.count == 200
+
+
+def test_counters():
+    counters = Counters()
+    counters.add("rejected/a")
+    counters.add("rejected/b", 2)
+    counters.add("received/a")
+    assert counters.total("rejected") == 3
+    assert counters.get("received/a") == 1
+    assert counters.snapshot() == {"rejected/a": 1, "rejected/b": 2, "received/a": 1}

@@ -1,0 +1,106 @@
+"""Fixtures shared by every test folder: a real Zenoh router on a free loopback port, and a way
+to start the project's services as real processes that are always cleaned up."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from services.common.bus import ENV_CONNECT, ENV_LISTEN  # noqa: E402
+from services.common.net import loopback_endpoint  # noqa: E402
+
+
+class ServiceProcess:
+    """A project service (``a3cqp <args>``) in its own process group, with its output captured."""
+
+    def __init__(self, args: list[str], endpoint: str, env: dict | None = None, log: Path | None = None):
+        self.args = args
+        self.lines: list[str] = []
+        self._line_event = threading.Condition()
+        full_env = {**os.environ, ENV_CONNECT: endpoint, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self.proc = subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=REPO,
+                                     env=full_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+        self._log = log
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for raw in self.proc.stdout:
+            line = raw.decode(errors="replace").rstrip()
+            with self._line_event:
+                self.lines.append(line)
+                self._line_event.notify_all()
+
+    def wait_for_line(self, text: str, timeout: float = 30.0) -> str:
+        """Block until a line containing ``text`` is printed (or the process exits)."""
+        with self._line_event:
+            ok = self._line_event.wait_for(
+                lambda: any(text in ln for ln in self.lines) or self.proc.poll() is not None, timeout)
+            found = [ln for ln in self.lines if text in ln]
+        if not found:
+            raise AssertionError(f"{self.args}: no line with {text!r} (ok={ok}); output:\n" + self.output)
+        return found[0]
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(timeout)
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self._reader.join(timeout=2)
+        return self.proc.returncode
+
+
+@pytest.fixture
+def services():
+    """Start services with ``services.start(args, endpoint)``; all are stopped at the end."""
+
+    class Starter:
+        def __init__(self):
+            self.started: list[ServiceProcess] = []
+
+        def start(self, args, endpoint, env=None) -> ServiceProcess:
+            proc = ServiceProcess(list(args), endpoint, env)
+            self.started.append(proc)
+            return proc
+
+    starter = Starter()
+    yield starter
+    for proc in reversed(starter.started):
+        proc.stop()
+
+
+@pytest.fixture
+def router(services):
+    """A real `a3cqp router` on a free loopback port; yields its endpoint."""
+    endpoint = loopback_endpoint()
+    proc = services.start(["router"], endpoint, env={ENV_LISTEN: endpoint})
+    proc.wait_for_line("listening on", timeout=30)
+    return endpoint
+
+
+@pytest.fixture
+def cfg(router):
+    from services.common.config import load_config
+
+    return load_config(overrides={"bus": {"router_endpoint": router}})

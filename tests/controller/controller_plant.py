@@ -1,0 +1,59 @@
+"""A Pinocchio forward-dynamics plant for the controller's closed-loop tests (no simulator, no bus)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from services.controller.model import build_model
+
+
+class PinPlant:
+    """q'' = aba(q, dq, tau + tau_ext); the step integrates exactly for a constant q'' over dt (the
+    discretization the Del Prete bounds assume)."""
+
+    def __init__(self, robot_cfg, q0, dt=0.001):
+        self.model = build_model(robot_cfg)
+        self.data = self.model.createData()
+        self.q = np.array(q0, dtype=float)
+        self.dq = np.zeros(self.model.nv)
+        self.ddq = np.zeros(self.model.nv)
+        self.dt = dt
+
+    def step(self, tau, tau_ext=None):
+        tau_total = tau if tau_ext is None else tau + tau_ext
+        self.ddq = pin.aba(self.model, self.data, self.q, self.dq, tau_total)
+        dt = self.dt
+        self.q = self.q + dt * self.dq + 0.5 * dt * dt * self.ddq
+        self.dq = self.dq + dt * self.ddq
+        return self.q, self.dq
+
+
+def tcp_pose(ctl, q):
+    """(p, R) of the tcp at q, with the controller's model (updated to q, zero velocity)."""
+    ctl.model.update(q, np.zeros(len(q)))
+    return ctl.model.p.copy(), ctl.model.R.copy()
+
+
+def target_of(p, R):
+    """x_d in the controller's input format (pos3, quat_xyzw4)."""
+    return p, pin.Quaternion(R).coeffs().copy()
+
+
+def run(ctl, plant, steps, x_d, weights_L, f_d_L=None, force_W=None, record=None):
+    """Closed loop: controller -> plant for ``steps`` periods. ``force_W`` (6, at the tcp, W axes) is
+    applied to the plant as tau_ext = J^T F and measured by the controller's joint-torque pipeline."""
+    f_d_L = np.zeros(6) if f_d_L is None else f_d_L
+    zeros6 = np.zeros(6)
+    out = []
+    for _ in range(steps):
+        tau_ext = np.zeros(plant.model.nv)
+        if force_W is not None:
+            J = pin.computeFrameJacobian(plant.model, plant.data, plant.q, ctl.model.tcp_id,
+                                         pin.LOCAL_WORLD_ALIGNED)
+            tau_ext = J.T @ force_W
+        r = ctl.step(plant.q, plant.dq, tau_ext, zeros6, x_d, weights_L, f_d_L)
+        plant.step(r.tau, tau_ext)
+        if record is not None:
+            out.append(record(r, plant))
+    return out

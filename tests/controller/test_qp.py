@@ -1,0 +1,71 @@
+"""The two PIQP QPs and the fallback path."""
+
+import numpy as np
+import piqp
+
+from services.controller.controller import QPController
+from services.controller.qp import AccelerationQP, WrenchQP
+
+
+def test_box_qp_matches_the_closed_form(rng):
+    qp = AccelerationQP(7)
+    A = rng.normal(size=(7, 7))
+    qp.H[:] = A @ A.T + np.eye(7)
+    qp.c[:] = rng.normal(size=7)
+    assert qp.solve()
+    np.testing.assert_allclose(qp.x, np.linalg.solve(qp.H, -qp.c), atol=1e-6)
+    # update (warm solver) with an active bound
+    qp.x_u[:] = 0.0
+    qp.x_l[:] = -np.inf
+    qp.c[:] = -10.0 * np.ones(7) - 100 * qp.H.sum(axis=1)
+    assert qp.solve()
+    assert (qp.x <= 1e-7).all()
+    assert qp.iterations > 0
+
+
+def test_wrench_qp_friction_cone():
+    qp = WrenchQP()
+    qp.H[:] = np.eye(6)
+    qp.c[:] = -np.array([5.0, 0.0, 2.0, 0.0, 0.0, 0.0])  # wants f = (5, 0, 2): outside the cone mu = 0.5
+    qp.x_l[:], qp.x_u[:] = -20.0, 20.0
+    qp.G[:] = 0.0
+    qp.G[:, :3] = [[1, 0, -0.5], [-1, 0, -0.5], [0, 1, -0.5], [0, -1, -0.5]]
+    qp.h_u[:] = 0.0
+    assert qp.solve()
+    fx, fz = qp.x[0], qp.x[2]
+    assert abs(fx) <= 0.5 * fz + 1e-6
+
+
+def test_infeasible_qp_reports_failure_and_recovers():
+    qp = AccelerationQP(7)
+    qp.H[:] = np.eye(7)
+    qp.x_l[:] = 1.0
+    qp.x_u[:] = -1.0  # empty box
+    assert not qp.solve()
+    assert qp.status != piqp.PIQP_SOLVED and qp.failures == 1
+    qp.x_l[:], qp.x_u[:] = -1.0, 1.0
+    assert qp.solve()
+
+
+def test_controller_falls_back_to_gravity_compensation_and_damping(cfg):
+    ctl = QPController(cfg)
+    q = np.array(cfg.robot.q_ready)
+    dq = np.full(7, 0.2)
+    ctl.step(q, dq, np.zeros(7), np.zeros(6), None)
+    ctl.qp_a.solve = lambda: False  # force a failed solve of 24a
+    r = ctl.step(q, dq, np.zeros(7), np.zeros(6), None)
+    assert r.fallback and r.fallbacks == 1
+    expected = ctl.model.gravity() - np.asarray(cfg.controller.fallback_damping) * dq
+    np.testing.assert_allclose(r.tau, expected)
+    assert np.isfinite(r.tau).all()
+
+
+def test_bad_inputs_are_counted_not_fatal(cfg):
+    ctl = QPController(cfg)
+    q = np.array(cfg.robot.q_ready)
+    w = np.full((6, 3), np.nan)
+    r = ctl.step(q, np.zeros(7), np.zeros(7), np.zeros(6), (np.zeros(3), np.zeros(4)), w,
+                 np.full(6, np.inf))
+    assert not r.fallback and r.rejected >= 6 + 6 + 1
+    assert np.isfinite(r.tau).all()
+    np.testing.assert_allclose(r.weights_L.sum(axis=1), 1.0)

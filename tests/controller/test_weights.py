@@ -1,0 +1,85 @@
+"""Eq. 8 weight rotation, input sanitizing and the safe blend."""
+
+import numpy as np
+import pinocchio as pin
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from services.controller.weights import (SAFE_WEIGHTS_L, WeightBlender, rotate_all, rotate_diag_weight,
+                                         sanitize_fd, sanitize_weights, to_local, to_world)
+
+angles = st.lists(st.floats(-np.pi, np.pi), min_size=3, max_size=3)
+raw = st.lists(st.floats(0.0, 1.0), min_size=18, max_size=18)
+
+
+@settings(max_examples=200, deadline=None)
+@given(angles, raw)
+def test_rotated_weights_symmetric_psd_and_sums_preserved(rpy, values):
+    R = pin.utils.rpyToMatrix(*rpy)
+    w_L = np.array(values).reshape(6, 3) + 1e-3
+    w_L /= w_L.sum(axis=1, keepdims=True)
+    w = rotate_all(R, w_L)
+    for i in range(3):
+        np.testing.assert_allclose(w[i], w[i].T, atol=1e-12)
+        assert np.linalg.eigvalsh(w[i]).min() >= -1e-12
+        # same as the per-task formula, D diag(w^L) D^T with D = blockdiag(R, R)
+        D = np.kron(np.eye(2), R)
+        np.testing.assert_allclose(w[i], D @ np.diag(w_L[:, i]) @ D.T, atol=1e-12)
+        np.testing.assert_allclose(rotate_diag_weight(R, w_L[:, i]), w[i], atol=1e-12)
+        # per-block trace (the sum of the local diagonal) preserved
+        np.testing.assert_allclose(np.trace(w[i][:3, :3]), w_L[:3, i].sum(), atol=1e-12)
+    # per-axis sums w1 + w2 + w3 = 1 on every local axis  <=>  sum of world weights = I
+    np.testing.assert_allclose(w.sum(axis=0), np.eye(6), atol=1e-12)
+    # local view back: D^T w D is diagonal with the local weights
+    np.testing.assert_allclose(np.diag(D.T @ w[1] @ D), w_L[:, 1], atol=1e-12)
+
+
+def test_local_world_round_trip(rng):
+    R = pin.utils.rpyToMatrix(*rng.uniform(-3, 3, 3))
+    v = rng.normal(size=6)
+    np.testing.assert_allclose(to_local(R, to_world(R, v)), v, atol=1e-12)
+
+
+def test_sanitize_weights():
+    good = np.tile([0.2, 0.3, 0.5], (6, 1))
+    w, n = sanitize_weights(good, SAFE_WEIGHTS_L)
+    assert n == 0 and np.allclose(w, good)
+    bad = good.copy()
+    bad[0] = [np.nan, 0.5, 0.5]
+    bad[1] = [-1.0, 1.0, 1.0]
+    bad[2] = [2.0, 2.0, 0.0]
+    bad[3] = [0.0, 0.0, 0.0]
+    w, n = sanitize_weights(bad, SAFE_WEIGHTS_L)
+    assert n >= 4
+    np.testing.assert_allclose(w.sum(axis=1), 1.0)
+    assert (w >= 0).all()
+    np.testing.assert_allclose(w[0], [1, 0, 0])
+    np.testing.assert_allclose(w[1], [0, 0.5, 0.5])
+    np.testing.assert_allclose(w[3], [1, 0, 0])
+    f, n = sanitize_fd([1.0, -1.0, np.inf, 50.0, 2.0, np.nan], np.array([20.0] * 3 + [5.0] * 3))
+    np.testing.assert_allclose(f, [1, 0, 0, 5, 2, 0])
+    assert n == 4
+
+
+def test_blender_ramps_to_safe_and_back():
+    dt, tau = 0.001, 0.1
+    b = WeightBlender(dt, tau)
+    agent = np.tile([0.0, 0.0, 1.0], (6, 1))
+    fd = np.full(6, 10.0)
+    w, f = b.step(None, None, fresh=False)  # no agent yet: safe
+    np.testing.assert_allclose(w, SAFE_WEIGHTS_L)
+    for _ in range(100):
+        w, f = b.step(agent, fd, fresh=True)
+    np.testing.assert_allclose(w, agent, atol=1e-9)
+    np.testing.assert_allclose(f, fd)
+    prev = w.copy()
+    for k in range(100):  # stale: linear, continuous ramp to IK-only
+        w, f = b.step(agent, fd, fresh=False)
+        assert np.abs(w - prev).max() <= dt / tau + 1e-12
+        np.testing.assert_allclose(w.sum(axis=1), 1.0)
+        prev = w.copy()
+        if k == 49:
+            np.testing.assert_allclose(w[:, 0], 0.5, atol=1e-9)
+    np.testing.assert_allclose(w, SAFE_WEIGHTS_L, atol=1e-9)
+    np.testing.assert_allclose(f, 0.0, atol=1e-9)
+    assert b.safe

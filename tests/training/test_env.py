@@ -1,0 +1,115 @@
+"""The point mass of eq. 35: batched = scalar, and the physics against hand-integrated cases."""
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from services.agents import law
+from services.agents.law import DTYPE
+from services.common.config import load_config
+from training.env import PointMassEnv, PointMassGym
+from training.evaluate import baseline, evaluate, heldout_seeds
+from training.pointmass import PointMassBatch
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config()
+
+
+def test_batched_equals_scalar(cfg):
+    seeds = [101, 202, 303]
+    env = PointMassEnv(cfg, 3, seeds_fn=lambda ep: seeds)
+    gyms = [PointMassGym(cfg) for _ in seeds]
+    td = env.reset()
+    obs = [g.reset(seed=s)[0] for g, s in zip(gyms, seeds, strict=True)]
+    assert np.array_equal(td["observation"].numpy(), np.stack(obs))
+    g = torch.Generator().manual_seed(0)
+    for k in range(env.core.horizon):
+        a = torch.rand(3, 4, generator=g, dtype=DTYPE) * 2 - 1
+        out = env.step(TensorDict({**td.to_dict(), "action": a}, batch_size=[3]))["next"]
+        for i, gy in enumerate(gyms):
+            o, r, term, trunc, _ = gy.step(a[i].numpy())
+            assert np.array_equal(o, out["observation"][i].numpy()), (k, i)
+            assert r == float(out["reward"][i, 0])
+            assert trunc == bool(out["truncated"][i, 0]) and not term
+        td = out
+    assert bool(td["done"].all())
+
+
+def _still(cfg, x0=0.0, xd=0.0, xw=1.0, kw=5000.0, wb=(0.0, 0.0, 0.0), fd=0.0):
+    """One point mass in a hand-made situation that never changes segment."""
+    c = PointMassBatch(cfg, 1)
+    c.reset([0])
+    c.seg_len = c.horizon = 10**9
+    c.x, c.v = torch.tensor([x0], dtype=DTYPE), torch.zeros(1, dtype=DTYPE)
+    c.xd, c.xw, c.kw = (torch.tensor([v], dtype=DTYPE) for v in (xd, xw, kw))
+    c.hand_on = torch.zeros(1, dtype=torch.bool)
+    c.w_breve, c.fd = torch.tensor([wb], dtype=DTYPE), torch.tensor([fd], dtype=DTYPE)
+    return c
+
+
+def _hand_integrate(cfg, w, fd, xd, x, f_const, steps):
+    """eq. 35 in plain Python floats, free space, constant external force."""
+    tc, dt, m = cfg.training, cfg.clock.dt, cfg.training.mass
+    v = 0.0
+    for _ in range(steps):
+        f = f_const
+        u = (w[0] * m * (tc.kp * (xd - x) - tc.kv * v) + w[1] * (m / tc.lambda_d - 1) * f
+             - w[1] * tc.c_d * v + w[2] * fd)
+        v += dt * (f + u) / m
+        x += dt * v
+    return x, v
+
+
+HOLD = torch.zeros(1, 4, dtype=DTYPE)
+
+
+def test_ik_only_converges(cfg):
+    c = _still(cfg, x0=0.0, xd=0.05, wb=(3.0, -3.0, -3.0))
+    for _ in range(200):
+        c.step(HOLD)
+    w = law.weights(c.w_breve)[0].tolist()
+    x_ref, _ = _hand_integrate(cfg, w, 0.0, 0.05, 0.0, 0.0, 2000)
+    assert abs(float(c.x[0]) - x_ref) < 1e-12
+    assert abs(float(c.x[0]) - 0.05) < 1e-3 and abs(float(c.v[0])) < 1e-2
+
+
+def test_ac_only_complies_with_constant_force(cfg):
+    f = 5.0
+    c = _still(cfg, wb=(-3.0, 3.0, -3.0))
+    c._forces = lambda x, v, tau: (torch.zeros_like(x), torch.full_like(x, f))
+    for _ in range(100):
+        c.step(HOLD)
+    w = law.weights(c.w_breve)[0].tolist()
+    x_ref, v_ref = _hand_integrate(cfg, w, 0.0, 0.0, 0.0, f, 1000)
+    assert abs(float(c.x[0]) - x_ref) < 1e-12
+    tc = cfg.training
+    v_term = f * (1 + w[1] * (tc.mass / tc.lambda_d - 1)) / (w[1] * tc.c_d)   # w1 spring ≈ 0
+    assert v_ref == pytest.approx(v_term, rel=0.1) and float(c.x[0]) > 0.3
+    ik = _still(cfg, wb=(3.0, -3.0, -3.0))
+    ik._forces = c._forces
+    for _ in range(100):
+        ik.step(HOLD)
+    assert float(ik.x[0]) < 0.01            # the stiff robot fights the same force
+
+
+def test_fc_only_presses_with_fd(cfg):
+    fd, kw, xw = 10.0, 5000.0, 0.01
+    c = _still(cfg, xw=xw, kw=kw, wb=(-3.0, -3.0, 3.0), fd=fd)
+    for _ in range(300):
+        c.step(HOLD)
+    w = law.weights(c.w_breve)[0].tolist()
+    x = float(c.x[0])
+    expected = w[2] * fd - w[0] * cfg.training.mass * cfg.training.kp * x   # static balance
+    assert float(-c.f_env[0]) == pytest.approx(expected, rel=1e-3)
+    assert float(-c.f_env[0]) == pytest.approx(fd, rel=0.05) and x > xw
+
+
+def test_rule_beats_baselines(cfg):
+    seeds = heldout_seeds(cfg, 16)
+    res = {n: evaluate(cfg, baseline(n), seeds)["mean"] for n in ("rule", "ik", "zero")}
+    assert res["rule"] > res["ik"] + 100 and res["rule"] > res["zero"] + 100, res

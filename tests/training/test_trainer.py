@@ -1,0 +1,71 @@
+"""The TorchRL A2C trainer: a short run lowers the value loss, is repeatable with a seed, resumes;
+the CLI writes a valid policy and figures."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from services.agents import law
+from services.agents.policy import load_checkpoint
+from services.common.config import load_config
+from training.trainer import PRESETS, Trainer
+
+torch.set_num_threads(1)
+SMALL = dataclasses.replace(PRESETS["a2c-only"], num_envs=16, n_steps=10, hidden=(32, 32))
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config()
+
+
+def _run(cfg, seed, steps=16 * 10 * 80):
+    tr = Trainer(cfg, SMALL, seed=seed)
+    tr.run(total_steps=steps)
+    return tr
+
+
+def test_value_loss_decreases_and_is_repeatable(cfg):
+    a = _run(cfg, 3)
+    vl = [r["loss_critic"] for r in a.history]
+    assert sum(vl[-10:]) / 10 < 0.5 * sum(vl[:10]) / 10
+    b = _run(cfg, 3)
+    assert [r["loss_critic"] for r in b.history] == vl
+    assert [r["loss_objective"] for r in b.history] == [r["loss_objective"] for r in a.history]
+    c = _run(cfg, 4, steps=16 * 10 * 5)
+    assert [r["loss_critic"] for r in c.history] != vl[:5]
+
+
+def test_imitation_and_resume(tmp_path, cfg):
+    pre = dataclasses.replace(SMALL, bc_iters=30, critic_warmup_iters=5)
+    tr = Trainer(cfg, pre, seed=0)
+    tr.imitate()
+    bc = [r["loss_bc"] for r in tr.history]
+    assert bc[-1] < bc[0]
+    tr.run(total_steps=tr.steps + 160 * 10)
+    tr.save_state(tmp_path / "s.pt")
+    tr2 = Trainer(cfg, pre, seed=0)
+    tr2.load_state(tmp_path / "s.pt")
+    assert tr2.steps == tr.steps and tr2.iters == tr.iters
+    x = torch.rand(3, 7)
+    assert torch.equal(tr2.actor.act(x), tr.actor.act(x))
+    tr2.run(total_steps=tr2.steps + 160 * 3)
+    assert tr2.iters > tr.iters
+
+
+def test_paper_preset_builds_shared(cfg):
+    tr = Trainer(cfg, PRESETS["paper"], seed=0)
+    assert tr.critic.trunk is tr.actor.trunk and isinstance(tr.opt, torch.optim.RMSprop)
+    tr.run(total_steps=4 * 4 * 20)
+    assert len(tr.history) == 20
+
+
+def test_cli_train_writes_policy(tmp_path, cfg):
+    from training.cli import train_main
+    out = tmp_path / "run"
+    rc = train_main(["--preset", "a2c-only", "--steps", "3000", "--out", str(out), "--no-progress",
+                     "--eval-every", "0", "--val-n", "4"])
+    assert rc == 0 and (out / "fig5.png").exists() and (out / "table.md").exists()
+    actor, _, _, ck = load_checkpoint(out / "policy.pt", expected_law=law.law_params(cfg, "x"))
+    assert ck["meta"]["seed"] == 0 and "a3cqp train" in ck["meta"]["command"]

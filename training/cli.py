@@ -1,0 +1,174 @@
+"""Command-line entries: ``train_main(argv)`` and ``evaluate_main(argv)`` (wired into ``a3cqp train``).
+
+Train (default preset, 3 seeds, best on validation scenarios exported)::
+
+    a3cqp train --seed 0 --seeds 3 --time-budget 150 --out runs/default --export training/policies/default.pt
+
+Fig. 4 (5 quick runs)::  a3cqp train --fig4 5 --steps 300000 --out runs/fig4
+Evaluate::               a3cqp train evaluate --policy training/policies/default.pt   (or evaluate_main)
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from services.agents import law
+from services.agents.policy import load_checkpoint
+from services.common.config import load_config
+from training.evaluate import (
+    actor_policy,
+    baseline,
+    compare,
+    corner_actions,
+    corner_signs_ok,
+    heldout_seeds,
+    markdown_table,
+)
+from training.figures import fig4, fig5
+from training.trainer import PRESETS, Trainer
+
+VALIDATION_OFFSET = -500_000_000   # validation scenarios: never the held-out ones, never training's
+
+
+def _common(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--config", default=None, help="configuration file (default: the shipped one)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+
+
+def validation_seeds(cfg, n: int = 64) -> list[int]:
+    return heldout_seeds(cfg, n, offset=VALIDATION_OFFSET)
+
+
+def train_one(cfg, preset, seed: int, args, out: Path | None) -> tuple[Trainer, float]:
+    """One seed: train, keep the best snapshot on validation scenarios; returns (trainer, score)."""
+    tr = Trainer(cfg, preset, seed=seed, out_dir=out, progress=not args.no_progress)
+    state_path = out / f"state_seed{seed}.pt" if out else None
+    if args.resume and state_path and state_path.exists():
+        tr.load_state(state_path)
+    val = validation_seeds(cfg, args.val_n)
+    best = {"score": -float("inf"), "actor": None, "iter": 0}
+
+    def consider(t: Trainer) -> None:
+        score = t.evaluate(val)["mean"]
+        t.history[-1]["val_return"] = score
+        if score > best["score"]:
+            best.update(score=score, actor=copy.deepcopy(t.actor.state_dict()), iter=t.iters)
+
+    def callback(t: Trainer) -> None:
+        if args.eval_every and t.iters % args.eval_every == 0:
+            consider(t)
+            if state_path:
+                t.save_state(state_path)
+
+    tr.run(total_steps=args.steps, time_budget_s=args.time_budget, callback=callback)
+    consider(tr)
+    if args.select and best["actor"] is not None:
+        tr.actor.load_state_dict(best["actor"])
+    if out:
+        tr.write_csv(out / f"log_seed{seed}.csv")
+        tr.save_state(state_path)
+    return tr, best["score"] if args.select else tr.history[-1]["val_return"]
+
+
+def train_main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="a3cqp train", description="A2C training of the adaptation policy")
+    _common(ap)
+    ap.add_argument("--preset", choices=sorted(PRESETS), default="default")
+    ap.add_argument("--seed", type=int, default=0, help="first seed")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds to train, the best is kept")
+    ap.add_argument("--steps", type=int, default=None, help="env steps per seed (preset default)")
+    ap.add_argument("--time-budget", type=float, default=None, help="seconds per seed")
+    ap.add_argument("--eval-every", type=int, default=150, help="validation every N iterations")
+    ap.add_argument("--val-n", type=int, default=64, help="validation scenarios")
+    ap.add_argument("--no-select", dest="select", action="store_false",
+                    help="keep the last parameters, not the best on validation")
+    ap.add_argument("--out", default="runs/train", help="logs, states, figures")
+    ap.add_argument("--export", default=None, help="write the selected policy here (.pt)")
+    ap.add_argument("--resume", action="store_true", help="continue from the states in --out")
+    ap.add_argument("--fig4", type=int, default=0, help="N repeated runs for Fig. 4 (quick: 5)")
+    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--lr", type=float, default=None, help="override the preset's actor lr")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    cfg = load_config(args.config)
+    preset = PRESETS[args.preset]
+    if args.lr is not None:
+        preset = dataclasses.replace(preset, lr=args.lr)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    command = "a3cqp train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    if args.fig4:
+        hist = []
+        for k in range(args.fig4):
+            tr, _ = train_one(cfg, preset, args.seed + k, args, out)
+            hist.append(tr.history)
+        fig4(hist, out / "fig4.png")
+        print(f"wrote {out / 'fig4.png'}")
+        return 0
+    results = []
+    t0 = time.perf_counter()
+    for k in range(args.seeds):
+        tr, score = train_one(cfg, preset, args.seed + k, args, out)
+        results.append((score, args.seed + k, tr))
+        print(f"seed {args.seed + k}: validation return {score:.1f}")
+    score, seed, best = max(results, key=lambda r: r[0])
+    wall = time.perf_counter() - t0
+    meta = {"command": command, "seed": seed, "preset": args.preset, "validation_return": score,
+            "seeds_tried": [r[1] for r in results], "wall_s": round(wall, 1), "env_steps": best.steps,
+            "torch": torch.__version__}
+    path = Path(args.export) if args.export else out / "policy.pt"
+    best.save_policy(path, meta)
+    fig5(best.actor, cfg, out / "fig5.png")
+    print(f"selected seed {seed} (validation {score:.1f}); wrote {path}")
+    table = heldout_table(cfg, best.actor)
+    (out / "table.md").write_text(table + "\n")
+    print(table)
+    return 0
+
+
+def heldout_table(cfg, actor, n: int | None = None) -> str:
+    seeds = heldout_seeds(cfg, n)
+    pols = {"policy": (actor_policy(actor), actor.obs_mode), "rule": (baseline("rule"), "law"),
+            "always-IK": (baseline("ik"), "law"), "zero": (baseline("zero"), "law")}
+    return markdown_table(compare(cfg, pols, seeds))
+
+
+def evaluate_main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="a3cqp train evaluate",
+                                 description="held-out comparison of a policy with the baselines")
+    _common(ap)
+    ap.add_argument("--policy", default=None, help="checkpoint (default: the config's agents.policy)")
+    ap.add_argument("--n", type=int, default=None, help="held-out scenarios (default: config)")
+    ap.add_argument("--out", default=None, help="write fig5.png and table.md here")
+    ap.add_argument("--json", action="store_true", help="print one JSON line with the figures")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    cfg = load_config(args.config)
+    path = args.policy or str(Path(__file__).resolve().parents[1] / cfg.agents.policy)
+    actor, _, _, ckpt = load_checkpoint(path, expected_law=law.law_params(cfg, "x"))
+    table = heldout_table(cfg, actor, args.n)
+    print(table)
+    corners = {name: corner_signs_ok(corner_actions(actor, cfg, w_breve=wb))
+               for name, wb in (("uniform w", (0.0, 0.0, 0.0)), ("initial w", cfg.agents.w_breve0))}
+    print("Fig. 5 corner signs:", corners)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        fig5(actor, cfg, out / "fig5.png")
+        (out / "table.md").write_text(table + "\n")
+    if args.json:
+        print(json.dumps({"policy": path, "meta": ckpt.get("meta", {}), "corners": corners}))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(train_main())

@@ -1,0 +1,263 @@
+"""A2C training of the adaptation policy with TorchRL (``A2CLoss`` + ``GAE``), synchronous workers.
+
+Presets:
+- ``paper`` — Table IV as printed: 4 envs, n = 4, RMSProp (λ_α = 0.99, λ_ε, λ_η = 4.25e-6),
+  gradient clip λ_ζ, entropy λ_β, value λ_v = 0.5, γ = 0.99, n-step returns (GAE λ = 1), one shared
+  network on the 3 inputs of eq. 26.  Kept for reference: it learns nothing measurable here.
+- ``default`` — what learns (DESIGN section 7): actor on eq. 26 + the agent's own law state, a
+  privileged critic, a warm start by imitating the Fig. 5 rule (DAgger-style labels), a critic
+  warm-up on the frozen actor, then A2C fine-tuning (Adam, GAE 0.95, normalized advantages, reward
+  scale 0.1) with selection of the best of ``--seeds`` on validation scenarios (never the held-out ones).
+
+Each environment step is a 100 Hz agent step of all ``num_envs`` environments (one "step" each).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
+from torchrl.objectives import A2CLoss
+from torchrl.objectives.value import GAE
+
+from services.agents import law
+from services.agents.policy import build, make_checkpoint, save_checkpoint
+from training.env import PointMassEnv
+from training.evaluate import actor_policy, evaluate
+
+
+@dataclasses.dataclass
+class Preset:
+    obs_mode: str = "law"
+    shared: bool = False
+    privileged: bool = True
+    hidden: tuple = (64, 64)
+    num_envs: int = 64
+    n_steps: int = 20
+    total_steps: int = 1_500_000
+    optimizer: str = "adam"
+    lr: float = 2e-4            # actor (or all, for rmsprop)
+    lr_critic: float = 1e-3
+    rms_alpha: float = 0.99
+    rms_eps: float = 1e-5
+    max_grad: float = 1.0
+    entropy: float = 0.0
+    critic_coeff: float = 0.5
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    norm_adv: bool = True
+    reward_scale: float = 0.1
+    log_std0: float = -1.0
+    bc_iters: int = 300         # imitation warm start (iterations of num_envs x n_steps states)
+    bc_lr: float = 3e-3
+    bc_epochs: int = 8          # gradient steps per imitation batch
+    critic_warmup_iters: int = 300
+
+
+PRESETS = {
+    "paper": Preset(obs_mode="paper", shared=True, privileged=False, num_envs=4, n_steps=4,
+                    total_steps=1_000_000, optimizer="rmsprop", lr=4.25339846e-6, lr_critic=4.25339846e-6,
+                    rms_eps=3.938214948e-5, max_grad=4.24498881, entropy=3.371768978e-4,
+                    critic_coeff=0.5, gamma=0.99, lmbda=1.0, norm_adv=False, reward_scale=1.0,
+                    log_std0=0.0, bc_iters=0, critic_warmup_iters=0),
+    "default": Preset(),
+    "a2c-only": Preset(bc_iters=0, critic_warmup_iters=0, lr=3e-4, log_std0=-0.5),
+}
+
+
+class Trainer:
+    """One training run (one seed): build, ``run()``, then ``checkpoint()``."""
+
+    def __init__(self, cfg, preset: Preset, seed: int = 0, out_dir=None, progress: bool = False,
+                 log_every: int = 10):
+        torch.manual_seed(seed)
+        self.cfg, self.pre, self.seed = cfg, preset, int(seed)
+        self.out = Path(out_dir) if out_dir else None
+        self.progress, self.log_every = progress, log_every
+        self.law = law.law_params(cfg, "x")
+        n = preset.num_envs
+        self.env = PointMassEnv(cfg, n, preset.obs_mode, seed_base=(seed + 1) * 10_000_019)
+        self.actor, self.critic = build(preset.obs_mode, preset.hidden,
+                                        self.env.critic_dim if preset.privileged else None,
+                                        preset.shared)
+        with torch.no_grad():
+            self.actor.log_std.fill_(preset.log_std0)
+        critic_key = "critic_obs" if preset.privileged and not preset.shared else "observation"
+        self.actor_td = ProbabilisticActor(
+            TensorDictModule(self.actor, in_keys=["observation"], out_keys=["loc", "scale"]),
+            in_keys=["loc", "scale"], distribution_class=IndependentNormal, return_log_prob=True)
+        self.critic_td = ValueOperator(self.critic, in_keys=[critic_key])
+        self.loss = A2CLoss(self.actor_td, self.critic_td, entropy_coeff=preset.entropy,
+                            entropy_bonus=preset.entropy > 0, critic_coeff=preset.critic_coeff,
+                            loss_critic_type="l2", functional=False)
+        self.gae = GAE(gamma=preset.gamma, lmbda=preset.lmbda, value_network=self.critic_td,
+                       average_gae=False)
+        self.opt = self._optimizer()
+        self.steps, self.iters, self.history = 0, 0, []
+        self.td = self.env.reset()
+
+    def _optimizer(self):
+        p = self.pre
+        if p.optimizer == "rmsprop":
+            params = list({id(q): q for q in [*self.actor.parameters(), *self.critic.parameters()]}.values())
+            return torch.optim.RMSprop(params, lr=p.lr, alpha=p.rms_alpha, eps=p.rms_eps)
+        actor_ids = {id(q) for q in self.actor.parameters()}
+        critic_only = [q for q in self.critic.parameters() if id(q) not in actor_ids]
+        return torch.optim.Adam([{"params": list(self.actor.parameters()), "lr": p.lr},
+                                 {"params": critic_only, "lr": p.lr_critic}])
+
+    # ------------------------------------------------------------------ rollouts
+    def _rollout(self, policy):
+        with torch.no_grad():
+            ro = self.env.rollout(self.pre.n_steps, policy=policy, tensordict=self.td, auto_reset=False,
+                                  break_when_any_done=False)
+        last = step_mdp(ro[..., -1])
+        self.td = self.env.reset() if bool(last["done"].any()) else last
+        self.steps += ro.numel()
+        return ro
+
+    def _rule_labelled_rollout(self, beta: float):
+        """DAgger: act with the rule (prob. beta per step) or the noisy actor; label with the rule."""
+        def policy(td):
+            with torch.no_grad():
+                mine = self.actor_td(td.clone())["action"].double().clamp(-1, 1)
+            rule = law.fig5_rule(td["s"])
+            use_rule = (torch.rand(td.batch_size[0], 1) < beta)
+            td["action"] = torch.where(use_rule, rule, mine)
+            return td
+        return self._rollout(policy)
+
+    # ------------------------------------------------------------------ phases
+    def imitate(self) -> None:
+        """Warm start: regress the actor's mean onto the Fig. 5 rule on visited states."""
+        p = self.pre
+        if p.bc_iters <= 0:
+            return
+        opt = torch.optim.Adam(self.actor.parameters(), lr=p.bc_lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, p.bc_iters, eta_min=p.bc_lr / 20)
+        for i in range(p.bc_iters):
+            beta = max(0.0, 1.0 - i / max(1, p.bc_iters // 2))
+            ro = self._rule_labelled_rollout(beta).reshape(-1)
+            target = law.fig5_rule(ro["s"]).float()
+            for _ in range(p.bc_epochs):
+                loc, _ = self.actor(ro["observation"])
+                loss = torch.nn.functional.mse_loss(loc, target)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            sched.step()
+            self._log({"phase": "imitate", "loss_bc": float(loss.detach())})
+
+    def _a2c_iter(self, train_actor: bool = True) -> dict:
+        p = self.pre
+        with set_exploration_type(ExplorationType.RANDOM):
+            ro = self._rollout(self.actor_td)
+        ro["action"] = ro["action"].float()
+        ro["next", "reward"] = ro["next", "reward"].float() * p.reward_scale
+        ro.set("observation", ro["observation"].float())
+        ro.set(("next", "observation"), ro["next", "observation"].float())
+        ro.set("critic_obs", ro["critic_obs"].float())
+        ro.set(("next", "critic_obs"), ro["next", "critic_obs"].float())
+        with torch.no_grad():
+            self.gae(ro)
+        if p.norm_adv:
+            adv = ro["advantage"]
+            ro["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
+        flat = ro.reshape(-1)
+        losses = self.loss(flat)
+        total = losses["loss_critic"] + (losses["loss_objective"] if train_actor else 0.0)
+        if "loss_entropy" in losses.keys() and train_actor:
+            total = total + losses["loss_entropy"]
+        self.opt.zero_grad()
+        total.backward()
+        params = [q for g in self.opt.param_groups for q in g["params"]]
+        torch.nn.utils.clip_grad_norm_(params, p.max_grad)
+        if not train_actor:
+            for q in self.actor.parameters():
+                q.grad = None
+        self.opt.step()
+        out = {k: float(v.detach()) for k, v in losses.items() if k.startswith("loss_")}
+        out["mean_reward"] = float(ro["next", "reward"].mean()) / p.reward_scale
+        out["phase"] = "a2c" if train_actor else "critic"
+        return out
+
+    def warmup_critic(self) -> None:
+        for _ in range(self.pre.critic_warmup_iters):
+            self._log(self._a2c_iter(train_actor=False))
+
+    def run(self, total_steps: int | None = None, time_budget_s: float | None = None,
+            callback=None) -> list[dict]:
+        """All phases; A2C until ``total_steps`` env steps (all phases counted) or the time budget."""
+        total = int(total_steps or self.pre.total_steps)
+        t0 = time.perf_counter()
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+            bar = tqdm(total=total, unit="step", unit_scale=True, desc=f"seed {self.seed}")
+        self._bar, self._t0 = bar, t0
+        if self.iters == 0:
+            self.imitate()
+            self.warmup_critic()
+        while self.steps < total:
+            if time_budget_s is not None and time.perf_counter() - t0 > time_budget_s:
+                break
+            self._log(self._a2c_iter())
+            if callback is not None:
+                callback(self)
+        if bar is not None:
+            bar.close()
+        return self.history
+
+    def _log(self, row: dict) -> None:
+        self.iters += 1
+        row = {"iter": self.iters, "steps": self.steps,
+               "wall_s": round(time.perf_counter() - getattr(self, "_t0", time.perf_counter()), 3), **row}
+        self.history.append(row)
+        bar = getattr(self, "_bar", None)
+        if bar is not None:
+            bar.n = min(self.steps, bar.total)
+            if self.iters % self.log_every == 0:
+                bar.set_postfix({k: f"{v:.3g}" for k, v in row.items() if k.startswith(("loss", "mean"))})
+            bar.refresh()
+
+    # ------------------------------------------------------------------ outputs
+    def evaluate(self, seeds) -> dict:
+        return evaluate(self.cfg, actor_policy(self.actor), seeds, self.pre.obs_mode)
+
+    def checkpoint(self, meta: dict | None = None) -> dict:
+        return make_checkpoint(self.actor, self.critic, self.law, version=self.iters, meta=meta)
+
+    def save_policy(self, path, meta=None) -> dict:
+        return save_checkpoint(path, self.actor, self.critic, self.law, self.iters, meta)
+
+    def write_csv(self, path) -> None:
+        keys = sorted({k for r in self.history for k in r}, key=lambda k: (k not in ("iter", "steps",
+                                                                                       "wall_s", "phase"), k))
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(self.history)
+
+    def save_state(self, path) -> None:
+        """Everything to resume: modules, optimizer, counters, RNG, env episode counter."""
+        torch.save({"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                    "opt": self.opt.state_dict(), "steps": self.steps, "iters": self.iters,
+                    "episode": self.env.episode, "rng": torch.get_rng_state(),
+                    "history": self.history, "seed": self.seed,
+                    "preset": dataclasses.asdict(self.pre)}, path)
+
+    def load_state(self, path) -> None:
+        st = torch.load(path, map_location="cpu", weights_only=False)
+        self.actor.load_state_dict(st["actor"])
+        self.critic.load_state_dict(st["critic"])
+        self.opt.load_state_dict(st["opt"])
+        self.steps, self.iters, self.history = st["steps"], st["iters"], st["history"]
+        self.env.episode = st["episode"]
+        torch.set_rng_state(st["rng"])
+        self.td = self.env.reset()
