@@ -32,3 +32,17 @@ training:
   kv: 28.28
   lambda_d: 2.0
   c_d: 40.0
+
+sim:
+  table_height: 0.0
+  physics:
+    solver_iterations: 20
+    contact_threshold: 0.0002
+    joint_damping: 0.05
+    brake_damping: 10.0
+  peg:
+    hole_diameter: 0.0205
+    hole_depth: 0.030
+    mouth_height: 0.34
+    offset_xy_range: 0.0
+    tilt_range_deg: 0.0

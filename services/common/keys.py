@@ -92,6 +92,8 @@ class Keys:
         rest = key[len(self.prefix) + 1:].split("/")
         for spec in KEY_TABLE.values():
             parts = spec.suffix.split("/")
-            if len(parts) == len(rest) and all(p.startswith("{") or p == r for p, r in zip(parts, rest)):
+            if len(parts) != len(rest):
+                continue
+            if all(p.startswith("{") or p == r for p, r in zip(parts, rest, strict=True)):
                 return spec.message
         return None

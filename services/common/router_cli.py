@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import sys
 import threading
-
 from pathlib import Path
 
 

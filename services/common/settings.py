@@ -23,6 +23,13 @@ class ClockConfig:
     dt: float = param(0.001, 1e-4, 0.01, doc="simulation and QP period [s] (paper: 1 kHz)")
     agent_decimation: int = param(10, 1, 100, doc="sim steps per agent tick (paper: 100 Hz)")
     health_period_s: float = param(1.0, 0.1, 60.0, doc="health/<service> publication period")
+    lockstep_timeout_s: float = param(1.0, 0.01, 60.0,
+                                      doc="lockstep: a command missing this long is an error; the "
+                                          "sim brakes (gravity compensation + damping) and steps on")
+    hold_steps: int = param(5, 0, 100, doc="realtime: a late command's predecessor is held this many "
+                                           "steps (5 ms), then the sim brakes")
+    scene_decimation: int = param(33, 1, 1000, doc="state/scene every N steps (~30 Hz)")
+    truth_decimation: int = param(10, 1, 1000, doc="truth/<scene> every N steps (100 Hz)")
 
 
 @section("robot")

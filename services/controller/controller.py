@@ -83,16 +83,27 @@ class QPController:
         self.tasks_b = [self.ac, self.fc, Tikhonov(c.tikhonov_f, 6)]
         kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel)
         self.qp_a = AccelerationQP(n, **kw)
-        self.qp_b = WrenchQP(**kw)
+        self.qp_b_free = WrenchQP(cone=False, **kw)
+        self.qp_b_cone = WrenchQP(cone=True, **kw)
+        self.qp_b = self.qp_b_free  # the one used last step
         self.qp_tau = TorqueLimitQP(n, **kw)
         self.torque_projections = 0
-        self.qp_b.x_l[:], self.qp_b.x_u[:] = self.wrench_limit.bounds()
+        for qp in (self.qp_b_free, self.qp_b_cone):
+            qp.x_l[:], qp.x_u[:] = self.wrench_limit.bounds()
         self.blender = WeightBlender(self.dt, c.safe_blend_tau)
         self.fd_max = np.asarray(c.fd_max, dtype=float)
         self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
         # state of eq. 6-7 (reference for the current instant), counters
-        self.q_star = np.zeros(n)
-        self.dq_star = np.zeros(n)
+        self.ref = np.zeros((2, n))  # [q*; dq*] of eq. 6-7
+        self.q_star, self.dq_star = self.ref[0], self.ref[1]  # views
+        self._meas = np.zeros((2, n))  # [q; dq]
+        dev = c.qstar_max_dev
+        self._dev = np.array([[dev], [10.0 * dev]]) * np.ones((1, n))
+        self._gains = np.array([c.cp, c.cv])
+        dt = self.dt
+        self._phi = np.array([[1.0, dt], [0.0, 1.0]])  # eq. 6-7: ref <- phi ref + gam qdd*
+        self._gam = np.array([[0.5 * dt * dt], [dt]])
+        self._abs_tau = np.zeros(n)
         self._have_ref = False
         self._have_xd = False
         self.fallbacks = 0
@@ -112,7 +123,8 @@ class QPController:
         self.blender.reset()
         self.fc.reset()
         self.qp_a.reset()
-        self.qp_b.reset()
+        self.qp_b_free.reset()
+        self.qp_b_cone.reset()
 
     # ----------------------------------------------------------------------------------------------
     def _set_target(self, x_d) -> None:
@@ -178,16 +190,19 @@ class QPController:
         qa.x_u[:] = ub
         ok_a = qa.solve()
         # --- QP 24b --------------------------------------------------------------------------------
-        qb = self.qp_b
+        # FC's target (run first among tasks_b) updates the contact state that decides the cone
+        f_ctc = self.fc.target(ctx)
+        sz = self.fc.sign[2]
+        active = c.friction_cone and bool(self.fc.in_contact[2]) and sz != 0.0
+        qb = self.qp_b = self.qp_b_cone if active else self.qp_b_free
         qb.H[:] = 0.0
         qb.c[:] = 0.0
         for task in self.tasks_b:
             task.add_to(qb.H, qb.c, ctx)
-        sz = self.fc.sign[2]
-        active = c.friction_cone and bool(self.fc.in_contact[2]) and sz != 0.0
-        G, h_u = self.cone.update(R, active, sz)
-        qb.G[:] = G
-        qb.h_u[:] = h_u
+        if active:
+            G, h_u = self.cone.update(R, True, sz)
+            qb.G[:] = G
+            qb.h_u[:] = h_u
         ok_b = qb.solve()
         # --- torque, eq. 4-7 -------------------------------------------------------------------------
         fallback = not (ok_a and ok_b)
@@ -202,7 +217,6 @@ class QPController:
             qdd_star, f_star = qa.x, qb.x
             tau, sat, clipped = self._torque(qdd_star, f_star, lb, ub, w_L)
         # --- monitoring ----------------------------------------------------------------------------
-        f_ctc = self.fc.f_ctc
         power = float(f_ctc @ m.xdot)
         if power > c.power_tol:
             self.power_violations += 1
@@ -238,34 +252,34 @@ class QPController:
         nearest acceleration within both the Del Prete bounds and the torque limits is found by a small QP
         (:class:`TorqueLimitQP`); only if that fails is tau clipped (the motors' limits always win).
         """
-        m, c, dt = self.model, self.cfg, self.dt
-        qs, dqs = self.q_star, self.dq_star
+        m, c = self.model, self.cfg
+        meas = self._meas
+        meas[0] = m.q
+        meas[1] = m.dq
         if not self._have_ref or w_L[:, 0].max() < c.qstar_reset_w1:
-            qs[:] = m.q
-            dqs[:] = m.dq
+            self.ref[:] = meas
             self._have_ref = True
-        dev = c.qstar_max_dev
-        e = np.minimum(np.maximum(qs - m.q, -dev), dev)
-        de = np.minimum(np.maximum(dqs - m.dq, -10.0 * dev), 10.0 * dev)
-        qs[:] = m.q + e
-        dqs[:] = m.dq + de
-        qdd = qdd_star + self.ctx.JtW1J @ (c.cv * de + c.cp * e)
+        err = self.ref - meas  # [q* - q; dq* - dq], clamped to +-qstar_max_dev (x10 for velocity)
+        np.maximum(err, -self._dev, out=err)
+        np.minimum(err, self._dev, out=err)
+        np.add(meas, err, out=self.ref)
+        qdd = self.ctx.JtW1J @ (self._gains @ err)  # eq. 5: J^T w1 J (c_p (q*-q) + c_v (dq*-dq))
+        qdd += qdd_star
         qdd += m.Binv @ (m.J.T @ f_star)
-        clipped = bool((qdd < lb).any() or (qdd > ub).any())
-        if clipped:
-            np.maximum(qdd, lb, out=qdd)
-            np.minimum(qdd, ub, out=qdd)
+        a = np.minimum(np.maximum(qdd, lb), ub)
+        clipped = bool((a != qdd).any())
         tau = self._tau
-        np.dot(m.B, qdd, out=tau)
+        np.dot(m.B, a, out=tau)
         tau += m.nle
-        sat = bool((np.abs(tau) > self.tau_max).any())
+        np.abs(tau, out=self._abs_tau)
+        sat = bool((self._abs_tau > self.tau_max).any())
         if sat:
             self.torque_projections += 1
-            if self.qp_tau.project(qdd, lb, ub, m.B, m.nle, self.tau_max):
+            if self.qp_tau.project(a, lb, ub, m.B, m.nle, self.tau_max):
                 np.dot(m.B, self.qp_tau.x, out=tau)
                 tau += m.nle
             np.maximum(tau, -self.tau_max, out=tau)
             np.minimum(tau, self.tau_max, out=tau)
-        qs += dt * dqs + (0.5 * dt * dt) * qdd_star
-        dqs += dt * qdd_star
+        # advance the reference to the next instant, eq. 6-7
+        self.ref[:] = self._phi @ self.ref + self._gam * qdd_star
         return tau, sat, clipped

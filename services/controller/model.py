@@ -13,6 +13,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+try:  # LAPACK's Cholesky solve directly: ~4x less overhead than numpy.linalg.inv for a 6x6
+    from scipy.linalg.lapack import dposv as _dposv
+except ImportError:  # pragma: no cover - scipy is optional
+    _dposv = None
+
 from services.common.robot_description import TCP_LINK, TOOL_LINK, urdf_path
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -53,6 +58,8 @@ class RobotModel:
         self.q_max = self.model.upperPositionLimit.copy()
         self.lambda_damping = lambda_damping
         self._eye6 = np.eye(6) * lambda_damping
+        self._rhs = np.zeros((6, 6 + 7))  # [I | J B^-1]: one solve gives Lambda and J^{T+}
+        self._rhs[:, :6] = np.eye(6)
         n = self.nv
         self.q = np.zeros(n)
         self.dq = np.zeros(n)
@@ -84,8 +91,18 @@ class RobotModel:
         self.nle[:] = data.nle
         self.Binv[:] = pin.computeMinverse(model, data, self.q)
         JBinv = self.J @ self.Binv
-        self.Lam[:] = np.linalg.inv(JBinv @ self.J.T + self._eye6)
-        np.dot(self.Lam, JBinv, out=self.JTpinv)
+        self._rhs[:, 6:] = JBinv
+        Lam_inv = JBinv @ self.J.T
+        Lam_inv += self._eye6
+        info = 1
+        if _dposv is not None:
+            _, x, info = _dposv(Lam_inv, self._rhs)
+        if info == 0:
+            self.Lam[:] = x[:, :6]
+            self.JTpinv[:] = x[:, 6:]
+        else:  # no scipy, or not positive definite (numerically): plain inverse
+            self.Lam[:] = np.linalg.pinv(Lam_inv)
+            np.dot(self.Lam, JBinv, out=self.JTpinv)
 
     def gravity(self) -> np.ndarray:
         """g(q) of eq. 4 at the last update (computeAllTerms stores it)."""

@@ -55,15 +55,16 @@ class Task:
     def add_to(self, H: np.ndarray, c: np.ndarray, ctx: TaskContext) -> None:
         """H += A^T W A, c -= A^T W b."""
         A, b, W = self.jacobian(ctx), self.target(ctx), self.weight(ctx)
+        scalar = isinstance(W, float)
         if A is None:
-            if np.isscalar(W):
+            if scalar:
                 H.flat[:: H.shape[0] + 1] += W
                 c -= W * b
             else:
                 H += W
                 c -= W @ b
             return
-        WA = W @ A if not np.isscalar(W) else W * A
+        WA = W * A if scalar else W @ A
         H += A.T @ WA
         c -= WA.T @ b
 
@@ -133,7 +134,7 @@ class PostureTask(Task):
         return self.joint_task.qdd_d  # filled by JointPostureTask.add_to earlier in the same step
 
     def weight(self, ctx):
-        return self.base_weight * ctx.w1_mean
+        return float(self.base_weight * ctx.w1_mean)
 
 
 class Tikhonov(Task):

@@ -131,7 +131,8 @@ def _expand(name: str, body: dict, base_env: dict[str, str]) -> list[ServiceSpec
             restart_delay_s=_duration(policy.get("delay", "1s"), f"{where}.deploy.restart_policy.delay"),
             max_attempts=int(policy.get("max_attempts", 5)),
             liveliness=_substitute(str(liveliness), lookup) if liveliness else None,
-            health_timeout_s=_duration(health.get("start_period", "60s"), f"{where}.healthcheck.start_period"),
+            health_timeout_s=_duration(health.get("start_period", "60s"),
+                                       f"{where}.healthcheck.start_period"),
             profiles=[str(p) for p in body.get("profiles", [])],
             group=name,
         ))

@@ -12,7 +12,12 @@ from services.common.config import param, section
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsConfig:
-    solver_iterations: int = param(50, 5, 500, doc="Bullet's default; fewer lets the peg jitter in the bore")
+    solver_iterations: int = param(20, 5, 500,
+                                   doc="Bullet solver iterations; 20 (not the default 50) halves the cost "
+                                       "with the peg in the bore (~50 contact points) and the tests pass")
+    contact_threshold: float = param(2e-4, 1e-5, 0.02,
+                                     doc="tool contacts farther than this [m] are not solved (Bullet's "
+                                         "0.02 solves every wall of the 0.25 mm-clearance bore every step)")
     joint_damping: float = param(0.05, 0.0, 5.0,
                                  doc="viscous joint friction [N m s/rad], a small physical loss "
                                      "(not in the torque limit); the controller does not model it")
@@ -21,7 +26,7 @@ class PhysicsConfig:
                                      "the shoulder (~2 kg m^2 here: the URDF's link inertias are 0.1), "
                                      "explicit-Euler stable (d dt / I = 0.1 on the 0.1 kg m^2 wrist)")
     friction: float = param(0.5, 0.0, 2.0,
-                            doc="Coulomb friction of the tool against the hole block (steel on steel/wood ~0.5; "
+                            doc="Coulomb friction of the tool against the hole block (steel ~0.5; "
                                 "the design's stall rule K e_xy < mu F uses 0.5)")
     tool_sides: int = param(32, 8, 128, doc="sides of the convex-hull prism of the tool (design probe: 32)")
 
@@ -63,7 +68,8 @@ class SimConfig:
     table_height: float = param(0.0, -0.5, 0.5,
                                 doc="worktable top in W [m]: the robot base stands on it (base links "
                                     "do not collide with it)")
-    table_size: list[float] = param([0.8, 1.0], 0.1, 3.0, doc="table x, y [m], centred 0.25 m in front of the base")
+    table_size: list[float] = param([0.8, 1.0], 0.1, 3.0,
+                                    doc="table x, y [m], centred 0.25 m in front of the base")
     settle_steps: int = param(0, 0, 5000, doc="steps with brake torque run by reset() (0: start at rest)")
     physics: PhysicsConfig = param(None, doc="contact and joint physics")
     peg: PegHoleConfig = param(None, doc="peg-in-hole scene")

@@ -19,7 +19,7 @@ import pybullet as p
 
 
 def contact_forces(cid: int, body: int):
-    """Contacts of ``body``: (links of body (n,), other bodies (n,), points on body (n,3), forces on body (n,3)).
+    """Contacts of ``body``: its links (n,), the other bodies (n,), points on it (n,3), forces on it (n,3).
 
     PyBullet's ``contactNormalOnB`` points from B to A, so the normal force on A is ``fN * n``;
     the friction forces ``f1 * dir1 + f2 * dir2`` are likewise on A (checked by a sliding test).
@@ -29,9 +29,9 @@ def contact_forces(cid: int, body: int):
         return _EMPTY
     # c: flag, bodyA, bodyB, linkA, linkB, posA, posB, normalOnB, dist, fN, f1, dir1, f2, dir2
     is_a = np.array([c[1] == body for c in cps])
-    links = np.array([c[3] if a else c[4] for c, a in zip(cps, is_a)], dtype=int)
-    others = np.array([c[2] if a else c[1] for c, a in zip(cps, is_a)], dtype=int)
-    pos = np.array([c[5] if a else c[6] for c, a in zip(cps, is_a)], dtype=float)
+    links = np.array([c[3] if a else c[4] for c, a in zip(cps, is_a, strict=True)], dtype=int)
+    others = np.array([c[2] if a else c[1] for c, a in zip(cps, is_a, strict=True)], dtype=int)
+    pos = np.array([c[5] if a else c[6] for c, a in zip(cps, is_a, strict=True)], dtype=float)
     mags = np.array([(c[9], c[10], c[12]) for c in cps], dtype=float)
     dirs = np.array([(c[7], c[11], c[13]) for c in cps], dtype=float)      # (n, 3 directions, 3)
     forces = np.einsum("nk,nkj->nj", mags, dirs)

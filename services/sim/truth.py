@@ -1,4 +1,4 @@
-"""Ground truth of the jobs, for evaluation only (published on ``truth/...``, never read by the controller)."""
+"""Ground truth of the jobs, for evaluation only (``truth/...``; the controller never reads it)."""
 
 from __future__ import annotations
 

@@ -101,6 +101,7 @@ class SimWorld:
             for link in (-1, 0):
                 p.setCollisionFilterPair(self.robot, self.scene.table, link, -1, 0, physicsClientId=cid)
         self._op_wrench = np.zeros(6)
+        self._applied_op = np.zeros(6)
         self._op_steps = None
         self._cache_step = -1
         for _ in range(self.scfg.settle_steps):
@@ -124,7 +125,8 @@ class SimWorld:
                                     forces=[0.0] * N_ARM, physicsClientId=cid)
         # Bullet multiplies the two bodies' friction coefficients: the tool has 1, so each scene
         # part's own coefficient is the tool-part friction
-        p.changeDynamics(self.robot, self.tool_link, lateralFriction=1.0, physicsClientId=cid)
+        p.changeDynamics(self.robot, self.tool_link, lateralFriction=1.0,
+                         contactProcessingThreshold=self.scfg.physics.contact_threshold, physicsClientId=cid)
 
     # ------------------------------------------------------------------ commands
     def step(self, tau) -> None:
@@ -196,9 +198,10 @@ class SimWorld:
         wrenches = {}
         for link in np.unique(links).tolist():
             sel = links == link
-            wrenches[link] = sensors.wrench_about(pos[sel], forces[sel], sensors.link_frame(cid, robot, link)[0])
+            origin = sensors.link_frame(cid, robot, link)[0]
+            wrenches[link] = sensors.wrench_about(pos[sel], forces[sel], origin)
         tool = links == self.tool_link
-        op = getattr(self, "_applied_op", np.zeros(6))
+        op = self._applied_op
         if np.any(op):
             f, m = wrenches.get(OPERATOR_LINK, (np.zeros(3), np.zeros(3)))
             origin, _ = sensors.link_frame(cid, robot, OPERATOR_LINK)

@@ -25,21 +25,21 @@ _sym_db = _symbol_database.Default()
 from a3cqp.v1 import common_pb2 as a3cqp_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x14\x61\x33\x63qp/v1/state.proto\x12\x08\x61\x33\x63qp.v1\x1a\x15\x61\x33\x63qp/v1/common.proto\"r\n\nJointState\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\t\n\x01q\x18\x02 \x03(\x01\x12\n\n\x02\x64q\x18\x03 \x03(\x01\x12\x0f\n\x07tau_ext\x18\x04 \x03(\x01\x12\x0b\n\x03tau\x18\x05 \x03(\x01\x12\x0f\n\x07\x62raking\x18\x06 \x01(\x08\"I\n\x08\x46tWrench\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\x0e\n\x06wrench\x18\x02 \x03(\x01\x12\r\n\x05\x66rame\x18\x03 \x01(\t\"8\n\nObjectPose\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x1c\n\x04pose\x18\x02 \x01(\x0b\x32\x0e.a3cqp.v1.Pose\"b\n\nScenePoses\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\r\n\x05scene\x18\x02 \x01(\t\x12%\n\x07objects\x18\x03 \x03(\x0b\x32\x14.a3cqp.v1.ObjectPose\"\xe8\x01\n\x05Truth\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\r\n\x05scene\x18\x02 \x01(\t\x12#\n\x1btranslation_misalignment_mm\x18\x03 \x01(\x01\x12!\n\x19rotation_misalignment_deg\x18\x04 \x01(\x01\x12\x19\n\x11insertion_depth_m\x18\x05 \x01(\x01\x12\x12\n\nin_contact\x18\x06 \x01(\x08\x12\x17\n\x0f\x63ontact_force_n\x18\x07 \x01(\x01\x12 \n\x08tool_tip\x18\x08 \x01(\x0b\x32\x0e.a3cqp.v1.Poseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x14\x61\x33\x63qp/v1/state.proto\x12\x08\x61\x33\x63qp.v1\x1a\x15\x61\x33\x63qp/v1/common.proto\"\x92\x01\n\nJointState\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\t\n\x01q\x18\x02 \x03(\x01\x12\n\n\x02\x64q\x18\x03 \x03(\x01\x12\x0f\n\x07tau_ext\x18\x04 \x03(\x01\x12\x0b\n\x03tau\x18\x05 \x03(\x01\x12\x0f\n\x07\x62raking\x18\x06 \x01(\x08\x12\x0f\n\x07\x65pisode\x18\x07 \x01(\r\x12\r\n\x05scene\x18\x08 \x01(\t\"I\n\x08\x46tWrench\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\x0e\n\x06wrench\x18\x02 \x03(\x01\x12\r\n\x05\x66rame\x18\x03 \x01(\t\"8\n\nObjectPose\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x1c\n\x04pose\x18\x02 \x01(\x0b\x32\x0e.a3cqp.v1.Pose\"b\n\nScenePoses\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\r\n\x05scene\x18\x02 \x01(\t\x12%\n\x07objects\x18\x03 \x03(\x0b\x32\x14.a3cqp.v1.ObjectPose\"\xba\x02\n\x05Truth\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\r\n\x05scene\x18\x02 \x01(\t\x12#\n\x1btranslation_misalignment_mm\x18\x03 \x01(\x01\x12!\n\x19rotation_misalignment_deg\x18\x04 \x01(\x01\x12\x19\n\x11insertion_depth_m\x18\x05 \x01(\x01\x12\x12\n\nin_contact\x18\x06 \x01(\x08\x12\x17\n\x0f\x63ontact_force_n\x18\x07 \x01(\x01\x12 \n\x08tool_tip\x18\x08 \x01(\x0b\x32\x0e.a3cqp.v1.Pose\x12\x10\n\x08inserted\x18\t \x01(\x08\x12\x14\n\x0ctip_height_m\x18\n \x01(\x01\x12\x17\n\x0ftip_on_plate_xy\x18\x0b \x03(\x01\x12\x0f\n\x07\x65pisode\x18\x0c \x01(\rb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'a3cqp.v1.state_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_JOINTSTATE']._serialized_start=57
-  _globals['_JOINTSTATE']._serialized_end=171
-  _globals['_FTWRENCH']._serialized_start=173
-  _globals['_FTWRENCH']._serialized_end=246
-  _globals['_OBJECTPOSE']._serialized_start=248
-  _globals['_OBJECTPOSE']._serialized_end=304
-  _globals['_SCENEPOSES']._serialized_start=306
-  _globals['_SCENEPOSES']._serialized_end=404
-  _globals['_TRUTH']._serialized_start=407
-  _globals['_TRUTH']._serialized_end=639
+  _globals['_JOINTSTATE']._serialized_start=58
+  _globals['_JOINTSTATE']._serialized_end=204
+  _globals['_FTWRENCH']._serialized_start=206
+  _globals['_FTWRENCH']._serialized_end=279
+  _globals['_OBJECTPOSE']._serialized_start=281
+  _globals['_OBJECTPOSE']._serialized_end=337
+  _globals['_SCENEPOSES']._serialized_start=339
+  _globals['_SCENEPOSES']._serialized_end=437
+  _globals['_TRUTH']._serialized_start=440
+  _globals['_TRUTH']._serialized_end=754
 # @@protoc_insertion_point(module_scope)

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Install a3cqp and everything it needs into .venv/ at the repository root.
+#   deploy/install.sh          the runtime (and the test tools, which are small)
+#   deploy/install.sh --test   also the system packages the tests use (headless Chromium)
+# Idempotent: a second run only checks. The Dockerfile runs this same script.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+with_test=0
+[ "${1:-}" = "--test" ] && with_test=1
+
+python=${PYTHON:-}
+if [ -z "$python" ]; then
+  for candidate in python3.11 python3; do
+    if command -v "$candidate" >/dev/null 2>&1 && "$candidate" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+      python=$candidate; break
+    fi
+  done
+fi
+[ -n "$python" ] || { echo "install: Python 3.11 is required" >&2; exit 1; }
+
+if [ ! -x .venv/bin/python ]; then
+  echo "install: creating .venv with $python"
+  "$python" -m venv .venv
+fi
+stamp=.venv/.a3cqp-installed
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  .venv/bin/python -m pip install --quiet --upgrade pip setuptools wheel
+  # torch==2.13.0 is pinned in pyproject.toml: the CPU build (never an unpinned torch).
+  .venv/bin/python -m pip install --quiet -e ".[test]"
+  touch "$stamp"
+fi
+.venv/bin/python -c "import zenoh, pinocchio, piqp, pybullet, torch, torchrl, viser, mcap" 2>/dev/null \
+  || { echo "install: the environment does not import; remove .venv and retry" >&2; exit 1; }
+
+if [ "$with_test" = 1 ] && ! command -v chromium >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "install: installing Debian's chromium for the dashboard browser test"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+  else
+    echo "install: chromium not found and cannot apt-get it; the browser test will be skipped" >&2
+  fi
+fi
+echo "install: ready (.venv)"
