@@ -9,13 +9,17 @@ object with ``p50_us`` and ``p99_us`` (design section 6; target p99 <= 150 us, p
 from __future__ import annotations
 
 import argparse
+import gc
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import pinocchio as pin
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # 6x7 products: threads only add wake-up latency
+
+import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -45,6 +49,15 @@ def main() -> None:
     w = np.tile([1.0, 0.0, 0.0], (6, 1))
     fd = np.zeros(6)
     zeros6, zeros7 = np.zeros(6), np.zeros(7)
+    # a 1 kHz process freezes the heap and keeps the cyclic GC out of the loop (no cycles are made per step)
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    calib = np.zeros(7)
+    t_cal = time.perf_counter_ns()
+    for _ in range(20000):
+        np.add(calib, calib, out=calib)
+    numpy_op_ns = (time.perf_counter_ns() - t_cal) / 20000
     for k in range(total):
         if k % 500 == 0:
             p = p0 + rng.uniform(-0.15, 0.15, 3)
@@ -61,14 +74,17 @@ def main() -> None:
         ddq = pin.aba(model, data, q, dq, r.tau)
         q = q + dt * dq + 0.5 * dt * dt * ddq
         dq = dq + dt * ddq
+    gc.enable()
     p50, p99 = np.percentile(times, [50, 99])
     qa50, qb50 = np.median(parts, axis=0)
     print(f"steps {args.steps}: step p50 {p50:.1f} us, p90 {np.percentile(times, 90):.1f} us, "
           f"p99 {p99:.1f} us, max {times.max():.1f} us")
     print(f"QP 24a p50 {qa50:.1f} us, QP 24b p50 {qb50:.1f} us, fallbacks {ctl.fallbacks}, "
-          f"torque projections {ctl.torque_projections}")
+          f"torque projections {ctl.torque_projections}; machine: one small numpy op = {numpy_op_ns:.0f} ns, "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print(json.dumps({"p50_us": round(float(p50), 2), "p99_us": round(float(p99), 2),
                       "qp_a_p50_us": round(float(qa50), 2), "qp_b_p50_us": round(float(qb50), 2),
+                      "numpy_op_ns": round(numpy_op_ns, 1),
                       "steps": args.steps}))
 
 

@@ -16,6 +16,27 @@ clock:
   dt: 0.001
   agent_decimation: 10
 
+controller:
+  kp: 100.0          # IK, eq. 10-11 (K_v = 2 sqrt(K_p))
+  ktheta: 100.0
+  kq: 25.0           # JC, eq. 23
+  epsilon: 0.001     # JC weight relative to IK (eq. 1)
+  posture_weight: 0.0001
+  tikhonov_qdd: 1.0e-7
+  tikhonov_f: 1.0e-6
+  cp: 100.0          # eq. 5
+  cv: 20.0
+  lambda_d_lin: 5.0  # AC, eq. 17-18
+  lambda_d_rot: 0.2
+  cd_lin: 40.0
+  cd_rot: 2.0
+  ac_form: consistent
+  fd_max: [20.0, 20.0, 20.0, 5.0, 5.0, 5.0]
+  f_max: [20.0, 20.0, 20.0, 5.0, 5.0, 5.0]
+  mu: 0.5
+  contact_force: 2.0
+  safe_blend_tau: 0.5
+
 agents:
   e_max: 0.10
   f_env_max: 20.0

@@ -28,6 +28,9 @@ class ClockConfig:
                                           "sim brakes (gravity compensation + damping) and steps on")
     hold_steps: int = param(5, 0, 100, doc="realtime: a late command's predecessor is held this many "
                                            "steps (5 ms), then the sim brakes")
+    agent_stale_steps: int = param(50, 10, 10_000,
+                                   doc="agent outputs older than this many steps (5 agent periods) are "
+                                       "stale: the controller blends in the safe weights")
     scene_decimation: int = param(33, 1, 1000, doc="state/scene every N steps (~30 Hz)")
     truth_decimation: int = param(10, 1, 1000, doc="truth/<scene> every N steps (100 Hz)")
 

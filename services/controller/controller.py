@@ -191,7 +191,7 @@ class QPController:
         ok_a = qa.solve()
         # --- QP 24b --------------------------------------------------------------------------------
         # FC's target (run first among tasks_b) updates the contact state that decides the cone
-        f_ctc = self.fc.target(ctx)
+        f_ctc = self.fc.update(ctx)
         sz = self.fc.sign[2]
         active = c.friction_cone and bool(self.fc.in_contact[2]) and sz != 0.0
         qb = self.qp_b = self.qp_b_cone if active else self.qp_b_free

@@ -77,19 +77,20 @@ class RobotModel:
     def update(self, q: np.ndarray, dq: np.ndarray) -> None:
         """Recompute all terms at (q, dq) [rad, rad/s] in one Pinocchio pass (computeAllTerms)."""
         model, data = self.model, self.data
-        self.q[:] = q
-        self.dq[:] = dq
-        pin.computeAllTerms(model, data, self.q, self.dq)  # FK, crba, nle, joint Jacobians, g
+        # The arrays below are rebound (not copied into) every update: read them from the model each step.
+        self.q = q = np.asarray(q, dtype=float)
+        self.dq = dq = np.asarray(dq, dtype=float)
+        pin.computeAllTerms(model, data, q, dq)  # FK, crba, nle, joint Jacobians, g
         oMf = pin.updateFramePlacement(model, data, self.tcp_id)
-        self.p[:] = oMf.translation
-        self.R[:] = oMf.rotation
-        self.J[:] = pin.getFrameJacobian(model, data, self.tcp_id, LWA)
+        self.p = oMf.translation
+        self.R = oMf.rotation
+        self.J = J = pin.getFrameJacobian(model, data, self.tcp_id, LWA)
         # computeAllTerms leaves data.a = bias accelerations (qdd = 0): their frame value is Jdot qdot.
-        self.Jdqd[:] = pin.getFrameClassicalAcceleration(model, data, self.tcp_id, LWA).vector
-        np.dot(self.J, self.dq, out=self.xdot)
-        self.B[:] = data.M  # Pinocchio 4 fills both triangles (checked in tests)
-        self.nle[:] = data.nle
-        self.Binv[:] = pin.computeMinverse(model, data, self.q)
+        self.Jdqd = pin.getFrameClassicalAcceleration(model, data, self.tcp_id, LWA).vector
+        self.xdot = J @ dq
+        self.B = data.M  # Pinocchio 4 fills both triangles (checked in tests)
+        self.nle = data.nle
+        self.Binv = pin.computeMinverse(model, data, q)
         JBinv = self.J @ self.Binv
         self._rhs[:, 6:] = JBinv
         Lam_inv = JBinv @ self.J.T
@@ -98,11 +99,11 @@ class RobotModel:
         if _dposv is not None:
             _, x, info = _dposv(Lam_inv, self._rhs)
         if info == 0:
-            self.Lam[:] = x[:, :6]
-            self.JTpinv[:] = x[:, 6:]
+            self.Lam = x[:, :6]
+            self.JTpinv = x[:, 6:]
         else:  # no scipy, or not positive definite (numerically): plain inverse
-            self.Lam[:] = np.linalg.pinv(Lam_inv)
-            np.dot(self.Lam, JBinv, out=self.JTpinv)
+            self.Lam = np.linalg.pinv(Lam_inv)
+            self.JTpinv = self.Lam @ JBinv
 
     def gravity(self) -> np.ndarray:
         """g(q) of eq. 4 at the last update (computeAllTerms stores it)."""

@@ -205,6 +205,12 @@ class ContactForceTask(Task):
         self.sign[:] = self.default_sign
 
     def target(self, ctx):
+        """f_ctc as computed by :meth:`update` this step (the controller calls update first: the contact
+        state it finds also decides whether the friction cone is imposed)."""
+        return self.f_ctc
+
+    def update(self, ctx) -> np.ndarray:
+        """Contact state, pressing directions and f_ctc of eq. 20 for this step."""
         f_env_L = ctx.f_env_L
         np.greater(np.abs(f_env_L), self.contact_force, out=self.in_contact)
         if self.in_contact.any():

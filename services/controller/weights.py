@@ -31,7 +31,9 @@ def rotate_all(R: np.ndarray, weights_L: np.ndarray, out: np.ndarray | None = No
     same result as :func:`rotate_diag_weight` per task; the off-diagonal 3x3 blocks stay 0)."""
     out = np.zeros((3, 6, 6)) if out is None else out
     diags = weights_L.T.reshape(6, 3)  # rows: w1 lin, w1 ang, w2 lin, w2 ang, w3 lin, w3 ang
-    blocks = (R * diags[:, None, :]) @ R.T
+    cols = R.T  # rows of R.T = columns r_k of R
+    outer = (cols[:, :, None] * cols[:, None, :]).reshape(3, 9)  # r_k r_k^T, k = 0..2
+    blocks = (diags @ outer).reshape(6, 3, 3)  # R diag(d) R^T = sum_k d_k r_k r_k^T
     out[:, :3, :3] = blocks[0::2]
     out[:, 3:, 3:] = blocks[1::2]
     return out

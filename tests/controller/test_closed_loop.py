@@ -121,3 +121,36 @@ def test_random_targets_never_exceed_limits(cfg):
                                        (np.abs(ddq) - ddq_max).max(), (np.abs(tau) - tau_max).max()])
     assert fallbacks == 0
     assert (worst <= 0.0).all(), worst
+
+
+def test_fc_presses_a_table_with_f_d(cfg):
+    """FC on the local tool axis (IK elsewhere) against a spring-damper table under the tool (the plant's
+    contact, k = 5000 N/m, c = 100 N s/m): the sensed reaction converges to f_d, pressing against it."""
+    cfg, ctl = _controller(cfg)
+    plant = PinPlant(cfg.robot, cfg.robot.q_ready)
+    p0, R0 = tcp_pose(ctl, plant.q)
+    assert R0[:, 2] @ [0, 0, -1] > 0.99  # the tool points down in the ready pose
+    z_table, k, c, f_d = p0[2], 5000.0, 100.0, 10.0
+    w = IK_ONLY.copy()
+    w[2] = [0.0, 0.0, 1.0]
+    fd = np.zeros(6)
+    fd[2] = f_d
+    x_d = target_of(p0, R0)
+    model, data = plant.model, plant.data
+    forces = []
+    for _ in range(2000):
+        J = pin.computeFrameJacobian(model, data, plant.q, ctl.model.tcp_id, pin.LOCAL_WORLD_ALIGNED)
+        z = pin.updateFramePlacement(model, data, ctl.model.tcp_id).translation[2]
+        vz = (J @ plant.dq)[2]
+        f_env = np.zeros(6)
+        if z < z_table:
+            f_env[2] = max(0.0, k * (z_table - z) - c * vz)  # the table pushes up (W +z)
+        tau_ext = J.T @ f_env
+        r = ctl.step(plant.q, plant.dq, tau_ext, f_env, x_d, w, fd)
+        plant.step(r.tau, tau_ext)
+        forces.append(f_env[2])
+    assert not r.fallback
+    assert ctl.fc.sign[2] == 1.0  # presses along the tool axis, against the reaction (f_env^L_z < 0)
+    late = np.array(forces[-500:])
+    assert np.abs(late / f_d - 1.0).max() < 0.05, (late.min(), late.max())
+    assert r.power <= cfg.controller.power_tol  # Theorem 4: the contact force does no positive work at rest

@@ -1,0 +1,237 @@
+"""``a3cqp controller``: the QP controller as a process on the bus (design section 3).
+
+For each step ``k`` it needs ``state/joints`` and ``state/ft`` of ``k``; every 10th step it publishes
+``agent/obs`` and, in ``lockstep``, applies the agents' answers to observation ``k`` from step
+``k + 10`` on, waiting for them (up to ``clock.lockstep_timeout_s``) when an agent that is alive has
+not answered yet.  In ``realtime`` it uses whatever answers have arrived.  Answers older than
+``clock.agent_stale_steps`` are stale: the controller blends in the safe weights.  It then publishes
+``cmd/torque`` for ``k`` and ``controller/status``.
+
+The step is computed in the bus callback that completes its inputs (no thread hop on the 1 kHz
+path); a watchdog thread only resolves a lockstep wait on agents that time out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+import time
+
+import numpy as np
+
+from a3cqp.v1 import agent_pb2, control_pb2, job_pb2, state_pb2
+from services.common.bus import Bus
+from services.common.config import load_config
+from services.common.keys import AXES
+
+log = logging.getLogger("a3cqp.controller")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), help="default: clock.mode")
+
+
+class AgentAnswers:
+    """The latest output of each axis agent and the observation step it answers."""
+
+    def __init__(self):
+        self.weights = np.tile([1.0, 0.0, 0.0], (6, 1))
+        self.f_d = np.zeros(6)
+        self.answered = np.full(6, -1, dtype=np.int64)
+        self.versions = np.zeros(6, dtype=np.int64)
+
+    def store(self, msg: agent_pb2.AgentOutput) -> None:
+        i = AXES.index(msg.axis)
+        if msg.stamp.step < self.answered[i]:
+            return
+        weights = self.weights.copy()  # new arrays: the controller sees a new agent output
+        weights[i] = (msg.w1, msg.w2, msg.w3)
+        f_d = self.f_d.copy()
+        f_d[i] = msg.f_d
+        self.weights, self.f_d = weights, f_d
+        self.answered[i] = msg.stamp.step
+        self.versions[i] = msg.policy_version
+
+    def reset(self) -> None:
+        self.__init__()
+
+
+class ControllerNode:
+    def __init__(self, cfg, bus: Bus, mode: str):
+        from services.controller.controller import QPController
+        from services.controller.model import sensor_wrench_to_world
+
+        self.cfg, self.bus, self.mode = cfg, bus, mode
+        self.ctrl = QPController(cfg)
+        self._to_world = sensor_wrench_to_world
+        self.decimation = cfg.clock.agent_decimation
+        self.lock = threading.RLock()
+        self.joints: state_pb2.JointState | None = None
+        self.ft: dict[int, np.ndarray] = {}
+        self.last_step = -1
+        self.episode = None
+        self.obs_steps: dict[int, set[str]] = {}  # obs step -> agents alive when it was sent
+        self.waiting_since: float | None = None
+        self.answers = AgentAnswers()
+        self.alive_agents: set[str] = set()
+        self.x_d = None
+        self.phase = ""
+        self.agent_timeouts = 0
+        keys = bus.keys
+        self.pub_torque = bus.publisher(keys.cmd_torque)
+        self.pub_status = bus.publisher(keys.controller_status)
+        self.pub_obs = bus.publisher(keys.agent_obs)
+        bus.subscribe(keys.ft, state_pb2.FtWrench, self._on_ft)
+        bus.subscribe(keys.joints, state_pb2.JointState, self._on_joints)
+        bus.subscribe(keys.job_target, job_pb2.JobTarget, self._on_target)
+        for axis in AXES:
+            bus.subscribe(keys.agent_out(axis), agent_pb2.AgentOutput, self._on_agent)
+        bus.watch_alive(self._on_alive, service="agent-$*")
+
+    # -- inputs ------------------------------------------------------------------------------
+    def _on_alive(self, name: str, up: bool) -> None:
+        with self.lock:
+            (self.alive_agents.add if up else self.alive_agents.discard)(name)
+        if not up:
+            self._try_step()
+
+    def _on_target(self, msg, _key) -> None:
+        pose = msg.pose
+        self.x_d = (np.array(pose.position), np.array(pose.quaternion))  # a new tuple: a new target
+        self.phase = msg.phase
+
+    def _on_agent(self, msg, _key) -> None:
+        with self.lock:
+            self.answers.store(msg)
+        self._try_step()
+
+    def _on_ft(self, msg, _key) -> None:
+        with self.lock:
+            self.ft[msg.stamp.step] = np.array(msg.wrench)
+            if len(self.ft) > 64:
+                for step in sorted(self.ft)[:-32]:
+                    del self.ft[step]
+        self._try_step()
+
+    def _on_joints(self, msg, _key) -> None:
+        with self.lock:
+            if msg.stamp.step <= self.last_step and msg.episode == self.episode:
+                return  # a republished state we already answered
+            self.joints = msg
+        self._try_step()
+
+    # -- the step ----------------------------------------------------------------------------
+    def _agents_ready(self, step: int) -> bool:
+        """Lockstep: have the agents alive at observation ``step - 10`` answered it?"""
+        obs = step - self.decimation
+        expected = self.obs_steps.get(obs)
+        if self.mode != "lockstep" or not expected:
+            return True
+        pending = [name for name in expected if name in self.alive_agents
+                   and self.answers.answered[AXES.index(name.removeprefix("agent-"))] < obs]
+        if not pending:
+            return True
+        if self.waiting_since is None:
+            self.waiting_since = time.monotonic()
+        if time.monotonic() - self.waiting_since > self.cfg.clock.lockstep_timeout_s:
+            self.agent_timeouts += 1
+            self.bus.reject(self.bus.keys.agent_obs, f"agents {pending} did not answer observation "
+                            f"{obs} in time: safe weights")
+            return True
+        return False
+
+    def _try_step(self) -> None:
+        with self.lock:
+            js = self.joints
+            if js is None:
+                return
+            step = js.stamp.step
+            if (step <= self.last_step and js.episode == self.episode) or step not in self.ft:
+                return
+            if not self._agents_ready(step):
+                return
+            self.waiting_since = None
+            self._compute(js, self.ft[step])
+
+    def _compute(self, js: state_pb2.JointState, wrench_sensor: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        step = js.stamp.step
+        if js.episode != self.episode:
+            self.ctrl.reset()
+            self.answers.reset()
+            self.obs_steps.clear()
+            self.episode = js.episode
+        self.last_step = step
+        q, dq, tau_ext = np.array(js.q), np.array(js.dq), np.array(js.tau_ext)
+        model = self.ctrl.model
+        model.update(q, dq)
+        pose = model.tool_pose()
+        f_env = self._to_world(wrench_sensor, pose.rotation, pose.translation, model.p)
+        answered = self.answers.answered
+        fresh = bool(answered.min() >= 0 and step - answered.min() <= self.cfg.clock.agent_stale_steps
+                     + self.decimation)
+        result = self.ctrl.step(q, dq, tau_ext, f_env, self.x_d, self.answers.weights,
+                                self.answers.f_d, fresh=fresh)
+        cmd = control_pb2.TorqueCommand(tau=result.tau.tolist())
+        cmd.stamp.step, cmd.stamp.sim_time = step, js.stamp.sim_time
+        self.pub_torque.put(cmd)
+        if step % self.decimation == 0:
+            self._publish_obs(step, js.stamp.sim_time, result)
+        self._publish_status(step, js.stamp.sim_time, result, model)
+        self.bus.set_step(step, js.stamp.sim_time)
+        self.bus.loop.record(time.perf_counter() - t0)
+        self.ft.pop(step, None)
+
+    def _publish_obs(self, step: int, sim_time: float, r) -> None:
+        obs = agent_pb2.AgentObservation(e_x=r.e_x_L.tolist(), f_env=r.f_env_L.tolist(),
+                                         f_ope=r.f_ope_L.tolist(), xdot=r.xdot_L.tolist())
+        obs.stamp.step, obs.stamp.sim_time = step, sim_time
+        self.obs_steps[step] = set(self.alive_agents)
+        for old in [s for s in self.obs_steps if s < step - 4 * self.decimation]:
+            del self.obs_steps[old]
+        self.pub_obs.put(obs)
+
+    def _publish_status(self, step: int, sim_time: float, r, model) -> None:
+        msg = control_pb2.ControllerStatus(
+            weights_local=r.weights_L.ravel().tolist(), weights_world=r.weights_W_diag.ravel().tolist(),
+            f_d=r.f_d_L.tolist(), f_star=r.f_star.tolist(), qdd_star=r.qdd_star.tolist(),
+            tau=r.tau.tolist(), e_x_local=r.e_x_L.tolist(), f_env_local=r.f_env_L.tolist(),
+            f_ope_local=r.f_ope_L.tolist(), power=r.power, power_violations=r.power_violations,
+            solve_us_a=r.solve_us_a, solve_us_b=r.solve_us_b, fallbacks=r.fallbacks,
+            safe_weights=r.safe_share > 0.0, dominant_task=(r.dominant + 1).tolist(), phase=self.phase)
+        msg.stamp.step, msg.stamp.sim_time = step, sim_time
+        msg.pose.position.extend(model.p.tolist())
+        msg.pose.quaternion.extend(_rot_to_quat_xyzw(model.R))
+        if self.x_d is not None:
+            msg.target.position.extend(self.x_d[0].tolist())
+            msg.target.quaternion.extend(self.x_d[1].tolist())
+        self.pub_status.put(msg)
+
+    def watchdog(self, stop: threading.Event) -> None:
+        """Resolve a lockstep wait on agents that never answer (they died mid-observation)."""
+        period = min(0.05, self.cfg.clock.lockstep_timeout_s / 4)
+        while not stop.wait(period):
+            if self.waiting_since is not None:
+                self._try_step()
+
+
+def _rot_to_quat_xyzw(R: np.ndarray) -> list[float]:
+    import pinocchio as pin
+
+    q = pin.Quaternion(R)
+    return [q.x, q.y, q.z, q.w]
+
+
+def main(args) -> int:
+    cfg = load_config(args.config)
+    mode = args.clock or cfg.clock.mode
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with Bus("controller", cfg) as bus:
+        node = ControllerNode(cfg, bus, mode)
+        log.info("controller: %s clock, waiting for state/joints", mode)
+        node.watchdog(stop)
+    return 0
