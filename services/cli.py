@@ -7,11 +7,17 @@ sub-command runs, so ``a3cqp --help`` stays fast.
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import importlib.util
-import logging
-import sys
+import os
+
+# One BLAS thread per process: the services' matrices are tiny and the machine has few cores.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import importlib.util  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

@@ -124,7 +124,7 @@ def train_main(argv=None) -> int:
     wall = time.perf_counter() - t0
     meta = {"command": command, "seed": seed, "preset": args.preset, "validation_return": score,
             "seeds_tried": [r[1] for r in results], "wall_s": round(wall, 1), "env_steps": best.steps,
-            "torch": torch.__version__}
+            "torch": str(torch.__version__)}
     path = Path(args.export) if args.export else out / "policy.pt"
     best.save_policy(path, meta)
     fig5(best.actor, cfg, out / "fig5.png")

@@ -83,7 +83,8 @@ class ControllerConfig:
                                   doc="[s] time to ramp linearly between agent and safe weights (IK only, "
                                       "f_d = 0): within the 1-2 s task transitions of the paper")
     fallback_damping: list[float] = param([10.0, 10.0, 10.0, 10.0, 3.0, 3.0, 3.0], 0.0, 100.0,
-                                          doc="[N m s/rad] fallback = g(q) - K_d dq: brakes 2 rad/s within the "
+                                          doc="[N m s/rad] fallback = g(q) - K_d dq: brakes 2 rad/s "
+                                              "within the "
                                               "torque limits")
     power_tol: float = param(1e-3, 0.0, 10.0,
                              doc="[W] f_ctc^T xdot above this counts as a Theorem-4 violation")
@@ -91,5 +92,6 @@ class ControllerConfig:
     qp_eps_abs: float = param(1e-7, 1e-12, 1e-3, doc="PIQP absolute tolerance")
     qp_eps_rel: float = param(1e-7, 0.0, 1e-2, doc="PIQP relative tolerance")
     lambda_damping: float = param(1e-8, 0.0, 1.0,
-                                  doc="added to J B^-1 J^T (eigenvalues 1e-2..1e2) before inversion: Lambda stays finite at "
+                                  doc="added to J B^-1 J^T (eigenvalues 1e-2..1e2) before inversion: "
+                                      "Lambda stays finite at "
                                       "singularities")

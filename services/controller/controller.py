@@ -13,17 +13,30 @@ motor torque), ``f_env`` the wrench the environment exerts on the tool (W axes, 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
 
 from services.controller.limits import FrictionCone, JointAccelerationLimit, WrenchLimit
-from services.controller.model import RobotModel, quat_xyzw_to_rot
+from services.controller.model import RobotModel, quat_xyzw_to_rot, sensor_wrench_to_world
 from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
-from services.controller.tasks import (AdmittanceTask, ContactForceTask, IKTask, JointPostureTask,
-                                       PostureTask, TaskContext, Tikhonov)
-from services.controller.weights import (SAFE_WEIGHTS_L, WeightBlender, rotate_all, sanitize_fd,
-                                         sanitize_weights)
+from services.controller.tasks import (
+    AdmittanceTask,
+    ContactForceTask,
+    IKTask,
+    JointPostureTask,
+    PostureTask,
+    TaskContext,
+    Tikhonov,
+)
+from services.controller.weights import (
+    SAFE_WEIGHTS_L,
+    WeightBlender,
+    rotate_all,
+    sanitize_fd,
+    sanitize_weights,
+)
 
 
 @dataclasses.dataclass
@@ -110,6 +123,7 @@ class QPController:
         self.power_violations = 0
         self.rejected = 0
         self._tau = np.zeros(n)
+        self._last_q = np.asarray(rc.q_ready, dtype=float)
         self._vecs = np.zeros((4, 6))  # e_x, f_ope, xdot, f_env (W) -> one product to L
         self._last_xd = self._last_w = self._last_fd = None  # identity caches of the inputs
         self._w_clean = SAFE_WEIGHTS_L.copy()
@@ -155,13 +169,38 @@ class QPController:
         tau = self.model.gravity() - self.kd_fallback * self.model.dq
         return np.clip(tau, -self.tau_max, self.tau_max)
 
-    def step(self, q, dq, tau_ext, f_env, x_d, weights_L=None, f_d_L=None, fresh: bool = True) -> StepResult:
-        """One control period. ``weights_L`` None (or ``fresh`` False) = no usable agent output: the safe
-        weights are blended in. See the module docstring for units, frames and signs."""
+    def step(self, q, dq, tau_ext, f_env, x_d, weights_L=None, f_d_L=None, fresh: bool = True,
+             f_env_in_sensor: bool = False) -> StepResult:
+        """One control period.
+
+        q, dq, tau_ext: (7) [rad, rad/s, N m]; f_env: (6) environment wrench on the tool, W axes at the tcp;
+        x_d: (pos3 [m], quat_xyzw4) in W, or None (hold the current pose until a valid target comes);
+        weights_L: (6x3) rows = local axes, columns = (w1, w2, w3); f_d_L: (6) magnitudes >= 0.
+        ``weights_L`` None, or ``fresh`` False (agents stale), blends in the safe weights (IK, f_d = 0).
+        Inputs are treated as immutable: the same object as in the last step is not validated again, so
+        pass a new array/tuple for a new value. See the module docstring for frames and signs.
+        ``f_env_in_sensor``: ``f_env`` is the raw F/T reading in the sensor frame (``state/ft``); it is
+        moved to W at the tcp with the pose of this very step."""
         t0 = time.perf_counter_ns()
         m, ctx, c = self.model, self.ctx, self.cfg
+        q = np.asarray(q, dtype=float)
+        dq = np.asarray(dq, dtype=float)
+        if not (math.isfinite(q.sum()) and math.isfinite(dq.sum())):
+            # a corrupt state: never fed to the QPs; gravity compensation at the last valid state
+            self.rejected += 1
+            q, dq = self._last_q, np.zeros(m.nv)
+        else:
+            self._last_q = q
+        tau_ext = np.asarray(tau_ext, dtype=float)
+        if not (math.isfinite(tau_ext.sum()) and math.isfinite(float(np.sum(f_env)))):
+            self.rejected += 1
+            tau_ext, f_env = np.zeros(m.nv), np.zeros(6)
         m.update(q, dq)
         R = m.R
+        if f_env_in_sensor:
+            sensor = m.tool_pose()
+            f_env = sensor_wrench_to_world(np.asarray(f_env, dtype=float), sensor.rotation,
+                                           sensor.translation, m.p)
         # --- inputs --------------------------------------------------------------------------------
         self._set_target(x_d)
         if weights_L is not None:
@@ -175,7 +214,6 @@ class QPController:
         rotate_all(R, w_L, out=ctx.w)
         ctx.refresh()
         ctx.f_d_L[:] = fd_L
-        tau_ext = np.asarray(tau_ext, dtype=float)
         np.dot(m.JTpinv, tau_ext, out=ctx.f_ext)  # f_ext = J^{T+} tau_ext (eq. 12)
         ctx.f_env[:] = f_env
         np.dot(ctx.f_env.reshape(2, 3), R, out=ctx.f_env_L.reshape(2, 3))  # f_env^L = D^T f_env
@@ -190,7 +228,7 @@ class QPController:
         qa.x_u[:] = ub
         ok_a = qa.solve()
         # --- QP 24b --------------------------------------------------------------------------------
-        # FC's target (run first among tasks_b) updates the contact state that decides the cone
+        # FC first: the contact state it finds decides whether the friction cone (eq. 9) is imposed
         f_ctc = self.fc.update(ctx)
         sz = self.fc.sign[2]
         active = c.friction_cone and bool(self.fc.in_contact[2]) and sz != 0.0
@@ -243,7 +281,8 @@ class QPController:
             torque_saturated=sat, accel_clipped=clipped)
 
     def _torque(self, qdd_star, f_star, lb, ub, w_L) -> tuple[np.ndarray, bool, bool]:
-        """Eq. 4: tau = B (qdd* + qdd_pd) + J^T f* + h + g, eq. 5 qdd_pd = J^T w1 J (c_v (dq*-dq) + c_p (q*-q)).
+        """Eq. 4: tau = B (qdd* + qdd_pd) + J^T f* + h + g;
+        eq. 5: qdd_pd = J^T w1 J (c_v (dq* - dq) + c_p (q* - q)).
 
         Eq. 6-7 integrate qdd*: here (q*, dq*) is the reference for the current instant, and after use it is
         advanced by qdd* to the next instant (eq. 6-7 with the index of the sample they describe).
@@ -265,7 +304,7 @@ class QPController:
         np.add(meas, err, out=self.ref)
         qdd = self.ctx.JtW1J @ (self._gains @ err)  # eq. 5: J^T w1 J (c_p (q*-q) + c_v (dq*-dq))
         qdd += qdd_star
-        qdd += m.Binv @ (m.J.T @ f_star)
+        qdd += m.BinvJT @ f_star
         a = np.minimum(np.maximum(qdd, lb), ub)
         clipped = bool((a != qdd).any())
         tau = self._tau

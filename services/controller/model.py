@@ -5,7 +5,8 @@ Conventions:
   expressed in W (paper: x, xdot "with respect to W").
 - ``Jdqd`` = Jdot qdot, the classical acceleration of the tcp (W axes) at qdd = 0.
 - ``B`` the joint inertia, ``nle`` = h + g of eq. 4, ``Lam`` the Cartesian inertia of eq. 12,
-  ``JTpinv`` = Lambda J B^-1 the dynamically consistent pseudo-inverse of J^T (eq. 12, ref. [29]).
+  ``JTpinv`` = Lambda J B^-1 the dynamically consistent pseudo-inverse of J^T (eq. 12, ref. [29]),
+  ``BinvJT`` = B^-1 J^T.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def build_model(robot_cfg) -> pin.Model:
 
 def pose_error(p_d: np.ndarray, R_d: np.ndarray, p: np.ndarray, R: np.ndarray,
                out: np.ndarray | None = None) -> np.ndarray:
-    """e_x = x_d (-) x of eq. 10 in W: [p_d - p; log3(R_d R^T)] (rotation error as a world rotation vector)."""
+    """e_x = x_d (-) x of eq. 10 in W: [p_d - p; log3(R_d R^T)] (rotation error: a world rotation vector)."""
     out = np.empty(6) if out is None else out
     np.subtract(p_d, p, out=out[:3])
     out[3:] = pin.log3(R_d @ R.T)
@@ -69,7 +70,7 @@ class RobotModel:
         self.Jdqd = np.zeros(6)
         self.xdot = np.zeros(6)
         self.B = np.zeros((n, n))
-        self.Binv = np.zeros((n, n))
+        self.BinvJT = np.zeros((n, 6))
         self.nle = np.zeros(n)
         self.Lam = np.zeros((6, 6))
         self.JTpinv = np.zeros((6, n))
@@ -90,10 +91,16 @@ class RobotModel:
         self.xdot = J @ dq
         self.B = data.M  # Pinocchio 4 fills both triangles (checked in tests)
         self.nle = data.nle
-        self.Binv = pin.computeMinverse(model, data, q)
-        JBinv = self.J @ self.Binv
+        # B^-1 J^T by one Cholesky solve (no explicit B^-1), then Lambda^-1 = J B^-1 J^T (eq. 12)
+        info = 1
+        if _dposv is not None:
+            _, BinvJT, info = _dposv(data.M, J.T)
+        if info != 0:
+            BinvJT = np.linalg.solve(data.M, J.T)
+        self.BinvJT = BinvJT
+        JBinv = BinvJT.T
         self._rhs[:, 6:] = JBinv
-        Lam_inv = JBinv @ self.J.T
+        Lam_inv = J @ BinvJT
         Lam_inv += self._eye6
         info = 1
         if _dposv is not None:
@@ -104,6 +111,11 @@ class RobotModel:
         else:  # no scipy, or not positive definite (numerically): plain inverse
             self.Lam = np.linalg.pinv(Lam_inv)
             self.JTpinv = self.Lam @ JBinv
+
+    @property
+    def Binv(self) -> np.ndarray:
+        """B^-1 at the last update (not on the hot path: the controller uses B^-1 J^T)."""
+        return pin.computeMinverse(self.model, self.data, self.q).copy()
 
     def gravity(self) -> np.ndarray:
         """g(q) of eq. 4 at the last update (computeAllTerms stores it)."""

@@ -25,60 +25,36 @@ from a3cqp.v1 import agent_pb2, control_pb2, job_pb2, state_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.keys import AXES
+from services.controller.answers import DelayedAnswers
 
 log = logging.getLogger("a3cqp.controller")
+AGENTS = tuple(f"agent-{axis}" for axis in AXES)
+JOB = "job"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clock", choices=("lockstep", "realtime"), help="default: clock.mode")
 
 
-class AgentAnswers:
-    """The latest output of each axis agent and the observation step it answers."""
-
-    def __init__(self):
-        self.weights = np.tile([1.0, 0.0, 0.0], (6, 1))
-        self.f_d = np.zeros(6)
-        self.answered = np.full(6, -1, dtype=np.int64)
-        self.versions = np.zeros(6, dtype=np.int64)
-
-    def store(self, msg: agent_pb2.AgentOutput) -> None:
-        i = AXES.index(msg.axis)
-        if msg.stamp.step < self.answered[i]:
-            return
-        weights = self.weights.copy()  # new arrays: the controller sees a new agent output
-        weights[i] = (msg.w1, msg.w2, msg.w3)
-        f_d = self.f_d.copy()
-        f_d[i] = msg.f_d
-        self.weights, self.f_d = weights, f_d
-        self.answered[i] = msg.stamp.step
-        self.versions[i] = msg.policy_version
-
-    def reset(self) -> None:
-        self.__init__()
-
-
 class ControllerNode:
     def __init__(self, cfg, bus: Bus, mode: str):
         from services.controller.controller import QPController
-        from services.controller.model import sensor_wrench_to_world
-
         self.cfg, self.bus, self.mode = cfg, bus, mode
         self.ctrl = QPController(cfg)
-        self._to_world = sensor_wrench_to_world
         self.decimation = cfg.clock.agent_decimation
         self.lock = threading.RLock()
         self.joints: state_pb2.JointState | None = None
         self.ft: dict[int, np.ndarray] = {}
         self.last_step = -1
         self.episode = None
-        self.obs_steps: dict[int, set[str]] = {}  # obs step -> agents alive when it was sent
         self.waiting_since: float | None = None
-        self.answers = AgentAnswers()
-        self.alive_agents: set[str] = set()
+        self.answers = DelayedAnswers(AGENTS + (JOB,), self.decimation)
+        self.alive: set[str] = set()
+        self._weights_key = None
+        self.weights = np.tile([1.0, 0.0, 0.0], (6, 1))
+        self.f_d = np.zeros(6)
         self.x_d = None
         self.phase = ""
-        self.agent_timeouts = 0
         keys = bus.keys
         self.pub_torque = bus.publisher(keys.cmd_torque)
         self.pub_status = bus.publisher(keys.controller_status)
@@ -88,23 +64,24 @@ class ControllerNode:
         bus.subscribe(keys.job_target, job_pb2.JobTarget, self._on_target)
         for axis in AXES:
             bus.subscribe(keys.agent_out(axis), agent_pb2.AgentOutput, self._on_agent)
-        bus.watch_alive(self._on_alive, service="agent-$*")
+        bus.watch_alive(self._on_alive)
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_alive(self, name: str, up: bool) -> None:
         with self.lock:
-            (self.alive_agents.add if up else self.alive_agents.discard)(name)
+            (self.alive.add if up else self.alive.discard)(name)
         if not up:
             self._try_step()
 
     def _on_target(self, msg, _key) -> None:
-        pose = msg.pose
-        self.x_d = (np.array(pose.position), np.array(pose.quaternion))  # a new tuple: a new target
-        self.phase = msg.phase
+        target = ((np.array(msg.pose.position), np.array(msg.pose.quaternion)), msg.phase)
+        with self.lock:
+            self.answers.put(JOB, msg.stamp.step, target)
+        self._try_step()
 
     def _on_agent(self, msg, _key) -> None:
         with self.lock:
-            self.answers.store(msg)
+            self.answers.put(f"agent-{msg.axis}", msg.stamp.step, (msg.w1, msg.w2, msg.w3, msg.f_d))
         self._try_step()
 
     def _on_ft(self, msg, _key) -> None:
@@ -123,24 +100,39 @@ class ControllerNode:
         self._try_step()
 
     # -- the step ----------------------------------------------------------------------------
-    def _agents_ready(self, step: int) -> bool:
-        """Lockstep: have the agents alive at observation ``step - 10`` answered it?"""
-        obs = step - self.decimation
-        expected = self.obs_steps.get(obs)
-        if self.mode != "lockstep" or not expected:
+    def _answers_ready(self, step: int) -> bool:
+        """Lockstep: have the agents and the job alive at observation ``step - 10`` answered it?"""
+        if self.mode != "lockstep":
             return True
-        pending = [name for name in expected if name in self.alive_agents
-                   and self.answers.answered[AXES.index(name.removeprefix("agent-"))] < obs]
+        pending = self.answers.missing(step, self.alive)
         if not pending:
             return True
         if self.waiting_since is None:
             self.waiting_since = time.monotonic()
         if time.monotonic() - self.waiting_since > self.cfg.clock.lockstep_timeout_s:
-            self.agent_timeouts += 1
-            self.bus.reject(self.bus.keys.agent_obs, f"agents {pending} did not answer observation "
-                            f"{obs} in time: safe weights")
+            self.bus.counters.add("answer_timeouts")
+            self.bus.reject(self.bus.keys.agent_obs, f"{pending} did not answer observation "
+                            f"{step - self.decimation} in time: going on without them")
             return True
         return False
+
+    def _inputs_at(self, step: int) -> bool:
+        """Set weights, f_d and x_d answering observations up to ``step - 10``; True if fresh."""
+        answered = []
+        for axis in AXES:
+            at, _ = self.answers.at(f"agent-{axis}", step)
+            answered.append(at)
+        key = tuple(answered)
+        if key != self._weights_key and None not in key:
+            self._weights_key = key
+            values = np.array([self.answers.at(f"agent-{a}", step)[1] for a in AXES])
+            self.weights, self.f_d = values[:, :3].copy(), values[:, 3].copy()
+        _, target = self.answers.at(JOB, step)
+        if target is not None:
+            self.x_d, self.phase = target
+        if None in key:
+            return False
+        return step - min(key) <= self.cfg.clock.agent_stale_steps + self.decimation
 
     def _try_step(self) -> None:
         with self.lock:
@@ -150,7 +142,7 @@ class ControllerNode:
             step = js.stamp.step
             if (step <= self.last_step and js.episode == self.episode) or step not in self.ft:
                 return
-            if not self._agents_ready(step):
+            if not self._answers_ready(step):
                 return
             self.waiting_since = None
             self._compute(js, self.ft[step])
@@ -161,19 +153,14 @@ class ControllerNode:
         if js.episode != self.episode:
             self.ctrl.reset()
             self.answers.reset()
-            self.obs_steps.clear()
+            self._weights_key, self.x_d = None, None
             self.episode = js.episode
         self.last_step = step
         q, dq, tau_ext = np.array(js.q), np.array(js.dq), np.array(js.tau_ext)
+        fresh = self._inputs_at(step)
+        result = self.ctrl.step(q, dq, tau_ext, wrench_sensor, self.x_d, self.weights, self.f_d,
+                                fresh=fresh, f_env_in_sensor=True)
         model = self.ctrl.model
-        model.update(q, dq)
-        pose = model.tool_pose()
-        f_env = self._to_world(wrench_sensor, pose.rotation, pose.translation, model.p)
-        answered = self.answers.answered
-        fresh = bool(answered.min() >= 0 and step - answered.min() <= self.cfg.clock.agent_stale_steps
-                     + self.decimation)
-        result = self.ctrl.step(q, dq, tau_ext, f_env, self.x_d, self.answers.weights,
-                                self.answers.f_d, fresh=fresh)
         cmd = control_pb2.TorqueCommand(tau=result.tau.tolist())
         cmd.stamp.step, cmd.stamp.sim_time = step, js.stamp.sim_time
         self.pub_torque.put(cmd)
@@ -186,11 +173,10 @@ class ControllerNode:
 
     def _publish_obs(self, step: int, sim_time: float, r) -> None:
         obs = agent_pb2.AgentObservation(e_x=r.e_x_L.tolist(), f_env=r.f_env_L.tolist(),
-                                         f_ope=r.f_ope_L.tolist(), xdot=r.xdot_L.tolist())
+                                         f_ope=r.f_ope_L.tolist(), xdot=r.xdot_L.tolist(),
+                                         episode=self.episode)
         obs.stamp.step, obs.stamp.sim_time = step, sim_time
-        self.obs_steps[step] = set(self.alive_agents)
-        for old in [s for s in self.obs_steps if s < step - 4 * self.decimation]:
-            del self.obs_steps[old]
+        self.answers.observation_sent(step, self.alive)
         self.pub_obs.put(obs)
 
     def _publish_status(self, step: int, sim_time: float, r, model) -> None:

@@ -96,7 +96,8 @@ class IKTask(Task):
 
 
 class JointPostureTask(Task):
-    """JC task of eq. 1/24a: ||qdd - qdd_d||^2_{eps J^T w1 J}, eq. 23 qdd_d = k_q (q_d - q) - 2 sqrt(k_q) dq."""
+    """JC task of eq. 1/24a: ||qdd - qdd_d||^2_{eps J^T w1 J},
+    eq. 23: qdd_d = k_q (q_d - q) - 2 sqrt(k_q) dq."""
 
     def __init__(self, kq: float, q_d, epsilon: float):
         self.kq = float(kq)
@@ -160,7 +161,8 @@ class AdmittanceTask(Task):
     Lambda_d xdd + C_d xdot = f_ext:
       'consistent': f_adm = Lambda (Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq) - f_ext
       'printed'   : f_adm = (Lambda Lambda_d^-1 - I) f_ext - (C_d J + Lambda Jdot) dq        (eq. 18)
-    (equal when Lambda = Lambda_d; with the printed form the steady velocity is Lambda Lambda_d^-1 F / C_d)."""
+    (equal when Lambda = Lambda_d; with the printed form the steady velocity is
+    Lambda Lambda_d^-1 F / C_d)."""
 
     def __init__(self, lambda_d_lin, lambda_d_rot, cd_lin, cd_rot, form: str = "consistent"):
         self.lambda_d_inv = 1.0 / np.array([lambda_d_lin] * 3 + [lambda_d_rot] * 3)
@@ -184,7 +186,8 @@ class AdmittanceTask(Task):
 
 
 class ContactForceTask(Task):
-    """FC task of eq. 1/24b: ||f - f_ctc||^2_{w3}, eq. 20: f_ctc = D (s * f_d^L), f_d^L in [0, bar f_d] (eq. 21).
+    """FC task of eq. 1/24b: ||f - f_ctc||^2_{w3};
+    eq. 20: f_ctc = D (s * f_d^L), f_d^L in [0, bar f_d] (eq. 21).
 
     SIGN CONVENTION (the one place): f_d^L >= 0 is a magnitude per local axis; the direction s_i = +-1 is
     chosen so that f_ctc presses AGAINST the sensed contact, i.e. opposite to the measured environment

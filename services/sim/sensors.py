@@ -21,6 +21,7 @@ import pybullet as p
 def contact_forces(cid: int, body: int):
     """Contacts of ``body``: its links (n,), the other bodies (n,), points on it (n,3), forces on it (n,3).
 
+    One ``getContactPoints`` query; each point becomes one row of an array (no per-point numpy work).
     PyBullet's ``contactNormalOnB`` points from B to A, so the normal force on A is ``fN * n``;
     the friction forces ``f1 * dir1 + f2 * dir2`` are likewise on A (checked by a sliding test).
     """
@@ -28,25 +29,28 @@ def contact_forces(cid: int, body: int):
     if not cps:
         return _EMPTY
     # c: flag, bodyA, bodyB, linkA, linkB, posA, posB, normalOnB, dist, fN, f1, dir1, f2, dir2
-    is_a = np.array([c[1] == body for c in cps])
-    links = np.array([c[3] if a else c[4] for c, a in zip(cps, is_a, strict=True)], dtype=int)
-    others = np.array([c[2] if a else c[1] for c, a in zip(cps, is_a, strict=True)], dtype=int)
-    pos = np.array([c[5] if a else c[6] for c, a in zip(cps, is_a, strict=True)], dtype=float)
-    mags = np.array([(c[9], c[10], c[12]) for c in cps], dtype=float)
-    dirs = np.array([(c[7], c[11], c[13]) for c in cps], dtype=float)      # (n, 3 directions, 3)
-    forces = np.einsum("nk,nkj->nj", mags, dirs)
-    forces[~is_a] *= -1.0   # reported the other way round: the force on our body is the opposite
-    return links, others, pos, forces
+    rows = np.array([(c[3], c[2], *c[5], *c[7], c[9], c[10], *c[11], c[12], *c[13]) if c[1] == body else
+                     (c[4], c[1], *c[6], *c[7], -c[9], -c[10], *c[11], -c[12], *c[13]) for c in cps])
+    # reported the other way round, the force on our body is the opposite: the magnitudes are negated
+    forces = rows[:, 5:8] * rows[:, 8:9] + rows[:, 10:13] * rows[:, 9:10] + rows[:, 14:17] * rows[:, 13:14]
+    return rows[:, 0].astype(int), rows[:, 1].astype(int), rows[:, 2:5], forces
 
 
 _EMPTY = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros((0, 3)))
+
+
+def cross_rows(r: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n,3) arrays (``np.cross`` costs ~10 us on small arrays)."""
+    r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
+    f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
+    return np.stack((r1 * f2 - r2 * f1, r2 * f0 - r0 * f2, r0 * f1 - r1 * f0), axis=1)
 
 
 def wrench_about(pos: np.ndarray, forces: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Net force and moment about ``origin`` of forces (n,3) at points (n,3) (world frame)."""
     if len(forces) == 0:
         return np.zeros(3), np.zeros(3)
-    return forces.sum(axis=0), np.cross(pos - origin, forces).sum(axis=0)
+    return forces.sum(axis=0), cross_rows(pos - origin, forces).sum(axis=0)
 
 
 def link_frame(cid: int, robot: int, link: int) -> tuple[np.ndarray, np.ndarray]:

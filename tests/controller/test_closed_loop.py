@@ -3,10 +3,10 @@
 import numpy as np
 import pinocchio as pin
 import pytest
+from controller_plant import PinPlant, run, target_of, tcp_pose
 
 from services.common.config import load_config
 from services.controller.controller import QPController
-from controller_plant import PinPlant, run, target_of, tcp_pose
 
 IK_ONLY = np.tile([1.0, 0.0, 0.0], (6, 1))
 AC_ONLY = np.tile([0.0, 1.0, 0.0], (6, 1))

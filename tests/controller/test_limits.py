@@ -8,7 +8,8 @@ from hypothesis import strategies as st
 
 from services.controller.limits import FrictionCone, JointAccelerationLimit
 
-Q_MIN, Q_MAX = np.array([-2.9, -1.8, -2.9, -3.0, -2.9, 0.0, -2.9]), np.array([2.9, 1.8, 2.9, -0.1, 2.9, 3.7, 2.9])
+Q_MIN = np.array([-2.9, -1.8, -2.9, -3.0, -2.9, 0.0, -2.9])
+Q_MAX = np.array([2.9, 1.8, 2.9, -0.1, 2.9, 3.7, 2.9])
 DQ_MAX = np.array([2.175] * 4 + [2.61] * 3)
 DDQ_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 DT = 0.001

@@ -69,3 +69,34 @@ def test_bad_inputs_are_counted_not_fatal(cfg):
     assert not r.fallback and r.rejected >= 6 + 6 + 1
     assert np.isfinite(r.tau).all()
     np.testing.assert_allclose(r.weights_L.sum(axis=1), 1.0)
+
+
+def test_contact_force_sign_convention(cfg):
+    """f_ctc presses against the sensed contact: opposite to the environment's reaction, per local axis;
+    below the contact threshold the last direction is kept (initially +z, the tool axis)."""
+    from services.controller.model import RobotModel
+    from services.controller.tasks import ContactForceTask, TaskContext
+
+    m = RobotModel(cfg.robot)
+    m.update(np.array(cfg.robot.q_ready), np.zeros(7))
+    ctx = TaskContext(m)
+    fc = ContactForceTask(2.0, cfg.controller.fd_default_sign)
+    ctx.f_d_L[:] = [5.0, 5.0, 5.0, 0.0, 0.0, 0.0]
+    fc.update(ctx)
+    np.testing.assert_allclose(fc.f_ctc_L, [0, 0, 5, 0, 0, 0])  # no contact yet: along the tool only
+    ctx.f_env_L[:] = [-3.0, 4.0, -1.0, 0.0, 0.0, 0.0]  # reactions on x (-) and y (+); z below threshold
+    fc.update(ctx)
+    np.testing.assert_allclose(fc.f_ctc_L, [5, -5, 5, 0, 0, 0])
+    np.testing.assert_allclose(fc.f_ctc[:3], m.R @ fc.f_ctc_L[:3])  # eq. 20: f_ctc = D f_d^L
+    ctx.f_env_L[:] = 0.0  # contact lost: directions kept
+    fc.update(ctx)
+    np.testing.assert_allclose(fc.f_ctc_L, [5, -5, 5, 0, 0, 0])
+
+
+def test_non_finite_state_never_reaches_the_qps(cfg):
+    ctl = QPController(cfg)
+    q = np.array(cfg.robot.q_ready)
+    ctl.step(q, np.zeros(7), np.zeros(7), np.zeros(6), None)
+    r = ctl.step(np.full(7, np.nan), np.zeros(7), np.full(7, np.inf), np.zeros(6), None)
+    assert np.isfinite(r.tau).all() and r.rejected >= 2
+    assert (np.abs(r.tau) <= np.asarray(cfg.robot.tau_max)).all()

@@ -5,8 +5,16 @@ import pinocchio as pin
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.controller.weights import (SAFE_WEIGHTS_L, WeightBlender, rotate_all, rotate_diag_weight,
-                                         sanitize_fd, sanitize_weights, to_local, to_world)
+from services.controller.weights import (
+    SAFE_WEIGHTS_L,
+    WeightBlender,
+    rotate_all,
+    rotate_diag_weight,
+    sanitize_fd,
+    sanitize_weights,
+    to_local,
+    to_world,
+)
 
 angles = st.lists(st.floats(-np.pi, np.pi), min_size=3, max_size=3)
 raw = st.lists(st.floats(0.0, 1.0), min_size=18, max_size=18)

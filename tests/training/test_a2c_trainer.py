@@ -27,9 +27,12 @@ def _run(cfg, seed, steps=16 * 10 * 80):
 
 
 def test_value_loss_decreases_and_is_repeatable(cfg):
+    crit = Trainer(cfg, dataclasses.replace(SMALL, critic_warmup_iters=300), seed=1)
+    crit.warmup_critic()                         # fixed policy: stationary value targets
+    vl = [r["loss_critic"] for r in crit.history]
+    assert sum(vl[-100:]) < 0.5 * sum(vl[:100])  # one episode = 100 iterations
     a = _run(cfg, 3)
     vl = [r["loss_critic"] for r in a.history]
-    assert sum(vl[-10:]) / 10 < 0.5 * sum(vl[:10]) / 10
     b = _run(cfg, 3)
     assert [r["loss_critic"] for r in b.history] == vl
     assert [r["loss_objective"] for r in b.history] == [r["loss_objective"] for r in a.history]
@@ -40,9 +43,16 @@ def test_value_loss_decreases_and_is_repeatable(cfg):
 def test_imitation_and_resume(tmp_path, cfg):
     pre = dataclasses.replace(SMALL, bc_iters=30, critic_warmup_iters=5)
     tr = Trainer(cfg, pre, seed=0)
+    g = torch.Generator().manual_seed(0)
+    s = torch.rand(512, 3, generator=g, dtype=torch.float64)
+    feats = law.actor_features(s, torch.zeros(512, 3, dtype=torch.float64),
+                               torch.zeros(512, dtype=torch.float64), tr.law, "law")
+
+    def bc_error():
+        return float(((tr.actor.act(feats) - law.fig5_rule(s)) ** 2).mean())
+    before = bc_error()
     tr.imitate()
-    bc = [r["loss_bc"] for r in tr.history]
-    assert bc[-1] < bc[0]
+    assert bc_error() < 0.5 * before
     tr.run(total_steps=tr.steps + 160 * 10)
     tr.save_state(tmp_path / "s.pt")
     tr2 = Trainer(cfg, pre, seed=0)

@@ -104,7 +104,9 @@ def test_fc_only_presses_with_fd(cfg):
         c.step(HOLD)
     w = law.weights(c.w_breve)[0].tolist()
     x = float(c.x[0])
-    expected = w[2] * fd - w[0] * cfg.training.mass * cfg.training.kp * x   # static balance
+    tc = cfg.training
+    gain = 1 + w[1] * (tc.mass / tc.lambda_d - 1)                      # static balance of eq. 35
+    expected = (w[2] * fd - w[0] * tc.mass * tc.kp * x) / gain
     assert float(-c.f_env[0]) == pytest.approx(expected, rel=1e-3)
     assert float(-c.f_env[0]) == pytest.approx(fd, rel=0.05) and x > xw
 

@@ -1,0 +1,52 @@
+"""Policy parameters on the bus (``train/policy``): the trainer publishes, agents and workers load.
+
+The message carries the actor's tensors, its version, the law parameters it was trained with and
+a SHA-256 over names, shapes and values, so that a receiver can refuse a corrupt, mismatched or
+older policy before it ever acts.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import struct
+
+from a3cqp.v1 import train_pb2
+from services.agents.law import LawParams
+from services.agents.policy import PolicyError, check_law, params_from_list, params_to_list
+
+
+def tensors_hash(tensors) -> str:
+    h = hashlib.sha256()
+    for t in tensors:
+        h.update(t.name.encode())
+        h.update(struct.pack(f"<{len(t.shape)}I", *t.shape))
+        h.update(struct.pack(f"<{len(t.data)}f", *t.data))
+    return h.hexdigest()
+
+
+def to_message(actor, version: int, law: LawParams) -> train_pb2.PolicyParameters:
+    msg = train_pb2.PolicyParameters(version=int(version))
+    for record in params_to_list(actor):
+        msg.tensors.add(name=record["name"], shape=record["shape"], data=record["values"])
+    msg.sha256 = tensors_hash(msg.tensors)
+    msg.law.update({k: float(v) for k, v in law.as_dict().items() if isinstance(v, (int, float))})
+    return msg
+
+
+def from_message(msg: train_pb2.PolicyParameters, current, expected_law: LawParams, strict: bool = True):
+    """A new actor built like ``current`` with the message's parameters; PolicyError if refused."""
+    if msg.version <= getattr(current, "version", 0):
+        raise PolicyError(f"policy version {msg.version} is not newer than {current.version}")
+    if tensors_hash(msg.tensors) != msg.sha256:
+        raise PolicyError("policy hash mismatch: corrupt parameters")
+    try:
+        law = LawParams.from_dict({**expected_law.as_dict(), **dict(msg.law)})
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PolicyError(f"policy law parameters malformed: {exc}") from exc
+    check_law(law, expected_law, strict)
+    actor = copy.deepcopy(current)
+    params_from_list(actor, [{"name": t.name, "shape": list(t.shape), "values": list(t.data)}
+                             for t in msg.tensors])
+    actor.version = int(msg.version)
+    return actor

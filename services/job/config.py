@@ -1,0 +1,51 @@
+"""Configuration of the jobs (section ``job``): the trajectory planner's poses, speeds and tolerances.
+
+The nominal fixture poses come from the work-cell description (the ``sim`` section: where the hole
+block and the plate are clamped); the job never reads the simulator's ground truth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from services.common.config import param, section
+
+
+@dataclasses.dataclass(frozen=True)
+class PegJobConfig:
+    approach_height: float = param(0.015, 0.002, 0.2, doc="peg tip above the nominal mouth at the approach "
+                                                          "pose [m]")
+    approach_tolerance: float = param(0.005, 0.0005, 0.05,
+                                      doc="switch to insertion when within this of the approach pose [m]: "
+                                          "lenient, so the peg usually touches down on the rim (paper)")
+    insert_target_depth: float = param(0.040, 0.0, 0.1,
+                                       doc="x_d below the nominal mouth during insertion [m] (deeper than "
+                                           "the 30 mm bore: IK keeps pressing down until FC takes over)")
+    success_depth: float = param(0.020, 0.002, 0.08, doc="tip this deep below the mouth = inserted [m]")
+    retract_height: float = param(0.05, 0.0, 0.3, doc="tip above the mouth after a success [m]")
+    insert_speed: float = param(0.02, 0.001, 0.5, doc="descent speed of x_d during insertion [m/s]")
+    insert_timeout_s: float = param(20.0, 1.0, 600.0, doc="insertion phase longer than this = failure")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolishJobConfig:
+    contact_depth: float = param(0.01, 0.0, 0.05, doc="x_d below the plate top while polishing [m]")
+    circle_radius: float = param(0.03, 0.0, 0.1, doc="radius of the polishing circles [m]")
+    circle_period_s: float = param(4.0, 0.5, 60.0, doc="one circle takes this long [s]")
+    circles: int = param(2, 1, 100, doc="circles per zone before the job ends the zone")
+    guide_force: float = param(5.0, 0.5, 50.0, doc="|f_ope| above this [N] = the operator guides the tool")
+    release_s: float = param(0.5, 0.05, 10.0, doc="|f_ope| below guide_force this long = released [s]")
+    hold_s: float = param(1.0, 0.0, 30.0, doc="after a release, hold the taught pose this long [s]")
+    approach_height: float = param(0.03, 0.005, 0.3, doc="tool tip above the plate before contact [m]")
+
+
+@section("job")
+class JobConfig:
+    speed: float = param(0.10, 0.005, 1.0, doc="Cartesian speed of free-motion segments [m/s] (gentle, "
+                                                "well inside the Panda's limits)")
+    arrive_tolerance: float = param(0.004, 0.0005, 0.05, doc="a free-motion target is reached within "
+                                                             "this [m]")
+    phase_timeout_s: float = param(30.0, 1.0, 3600.0, doc="any phase longer than this = failure")
+    cycles: int = param(1, 0, 100000, doc="job cycles before the job stops (0: forever)")
+    peg: PegJobConfig = param(None, doc="collaborative peg-in-hole")
+    polish: PolishJobConfig = param(None, doc="collaborative polishing")

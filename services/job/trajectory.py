@@ -1,0 +1,27 @@
+"""Minimum-jerk Cartesian segments: the references ``x_d`` that the jobs publish."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def min_jerk(s: float) -> float:
+    """The minimum-jerk profile 10 s^3 - 15 s^4 + 6 s^5 on [0, 1] (zero velocity and acceleration at both ends)."""
+    s = min(max(s, 0.0), 1.0)
+    return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+class Segment:
+    """A straight line from ``start`` to ``goal`` at an average ``speed``."""
+
+    def __init__(self, start, goal, speed: float, t0: float, min_duration: float = 0.2):
+        self.start = np.asarray(start, dtype=float)
+        self.goal = np.asarray(goal, dtype=float)
+        self.t0 = t0
+        self.duration = max(float(np.linalg.norm(self.goal - self.start)) / speed, min_duration)
+
+    def at(self, t: float) -> np.ndarray:
+        return self.start + (self.goal - self.start) * min_jerk((t - self.t0) / self.duration)
+
+    def done(self, t: float) -> bool:
+        return t - self.t0 >= self.duration
