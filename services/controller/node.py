@@ -186,7 +186,8 @@ class ControllerNode:
             tau=r.tau.tolist(), e_x_local=r.e_x_L.tolist(), f_env_local=r.f_env_L.tolist(),
             f_ope_local=r.f_ope_L.tolist(), power=r.power, power_violations=r.power_violations,
             solve_us_a=r.solve_us_a, solve_us_b=r.solve_us_b, fallbacks=r.fallbacks,
-            safe_weights=r.safe_share > 0.0, dominant_task=(r.dominant + 1).tolist(), phase=self.phase)
+            safe_weights=r.safe_share > 0.0, dominant_task=(r.dominant + 1).tolist(), phase=self.phase,
+            episode=self.episode)
         msg.stamp.step, msg.stamp.sim_time = step, sim_time
         msg.pose.position.extend(model.p.tolist())
         msg.pose.quaternion.extend(_rot_to_quat_xyzw(model.R))

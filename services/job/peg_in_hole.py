@@ -61,7 +61,8 @@ class PegInHoleJob:
         reached = self.segment is not None and self.segment.done(t)
         if self.phase == "home" and reached and np.linalg.norm(tcp - self.home) < c.arrive_tolerance:
             self._enter("approach", t, self.approach, c.speed, self.home, events)
-        elif self.phase == "approach" and reached and np.linalg.norm(tcp - self.approach) < pc.approach_tolerance:
+        elif (self.phase == "approach" and reached
+              and np.linalg.norm(tcp - self.approach) < pc.approach_tolerance):
             self._enter("insert", t, self.bottom, pc.insert_speed, self.approach, events)
         elif self.phase == "insert":
             if tcp[2] <= self.mouth[2] - pc.success_depth:

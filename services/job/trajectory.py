@@ -6,7 +6,8 @@ import numpy as np
 
 
 def min_jerk(s: float) -> float:
-    """The minimum-jerk profile 10 s^3 - 15 s^4 + 6 s^5 on [0, 1] (zero velocity and acceleration at both ends)."""
+    """The minimum-jerk profile 10 s^3 - 15 s^4 + 6 s^5 on [0, 1]: zero velocity and acceleration at
+    both ends."""
     s = min(max(s, 0.0), 1.0)
     return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
 

@@ -29,6 +29,12 @@ from services.sim import scenes, sensors, truth
 OPERATOR_LINK = 6      # panda_link7, above the F/T sensor
 OPERATOR_POINT = np.array([0.0, 0.0, 0.08])   # in panda_link7's frame: its centre of mass
 N_ARM = 7
+ARM_JOINTS = list(range(N_ARM))
+_ZEROS = [0.0] * N_ARM
+_NO_WRENCH = np.zeros(6)
+_NO_WRENCH.flags.writeable = False
+_NO_TAU = np.zeros(N_ARM)
+_NO_TAU.flags.writeable = False
 
 
 def validate_torque(tau, n: int = N_ARM) -> np.ndarray:
@@ -52,6 +58,7 @@ class SimWorld:
         self.scfg = cfg.sim
         self.dt = float(cfg.clock.dt)
         self.tau_max = np.asarray(cfg.robot.tau_max, dtype=float)
+        self._neg_tau_max = -self.tau_max
         self.q_ready = list(cfg.robot.q_ready)
         self.cid = p.connect(p.DIRECT)
         self._urdf = scenes.sim_urdf_path(cfg.robot, self.scfg.physics.tool_sides)
@@ -59,6 +66,7 @@ class SimWorld:
         self.seed = None
         self.step_count = 0
         self.robot = None
+        self._cache_step = self._joints_step = -1
 
     # ------------------------------------------------------------------ life cycle
     def close(self) -> None:
@@ -100,14 +108,15 @@ class SimWorld:
         if self.scene.table is not None:  # the base stands on the table's edge: no contact there
             for link in (-1, 0):
                 p.setCollisionFilterPair(self.robot, self.scene.table, link, -1, 0, physicsClientId=cid)
-        self._op_wrench = np.zeros(6)
-        self._applied_op = np.zeros(6)
+        self._op_wrench = _NO_WRENCH
+        self._op_active = False
+        self._applied_op = _NO_WRENCH
         self._op_steps = None
-        self._cache_step = -1
+        self._cache_step = self._joints_step = -1
         for _ in range(self.scfg.settle_steps):
             self.step(self.brake_torque())
         self.step_count = 0
-        self._cache_step = -1
+        self._cache_step = self._joints_step = -1
 
     def _load_robot(self) -> None:
         cid = self.cid
@@ -117,6 +126,7 @@ class SimWorld:
         names = {p.getJointInfo(self.robot, j, physicsClientId=cid)[12].decode(): j
                  for j in range(self.n_links)}
         self.tool_link, self.tcp_link = names[TOOL_LINK], names[TCP_LINK]
+        assert self.tool_link != OPERATOR_LINK, "the F/T reading must not see the operator's wrench"
         p.changeDynamics(self.robot, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
         for j in range(N_ARM):
             p.resetJointState(self.robot, j, self.q_ready[j], 0.0, physicsClientId=cid)
@@ -131,24 +141,24 @@ class SimWorld:
     # ------------------------------------------------------------------ commands
     def step(self, tau) -> None:
         """Apply ``tau`` (clamped to the torque limits) for one ``dt`` and step the physics."""
-        tau = np.clip(validate_torque(tau), -self.tau_max, self.tau_max)
+        tau = np.minimum(np.maximum(validate_torque(tau), self._neg_tau_max), self.tau_max)
         _, dq = self._joints()
         applied = tau - self.scfg.physics.joint_damping * dq
         cid = self.cid
-        p.setJointMotorControlArray(self.robot, list(range(N_ARM)), p.TORQUE_CONTROL,
-                                    forces=applied.tolist(), physicsClientId=cid)
+        p.setJointMotorControlArray(self.robot, ARM_JOINTS, p.TORQUE_CONTROL, forces=applied.tolist(),
+                                    physicsClientId=cid)
         if self._op_steps is None or self._op_steps > 0:
-            if np.any(self._op_wrench):
+            if self._op_active:
                 point = self.operator_point()
                 p.applyExternalForce(self.robot, OPERATOR_LINK, self._op_wrench[:3].tolist(), point.tolist(),
                                      p.WORLD_FRAME, physicsClientId=cid)
                 p.applyExternalTorque(self.robot, OPERATOR_LINK, self._op_wrench[3:].tolist(), p.WORLD_FRAME,
                                       physicsClientId=cid)
-            self._applied_op = self._op_wrench.copy()
+            self._applied_op = self._op_wrench
             if self._op_steps is not None:
                 self._op_steps -= 1
         else:
-            self._applied_op = np.zeros(6)
+            self._applied_op = _NO_WRENCH
         p.stepSimulation(physicsClientId=cid)
         self.step_count += 1
 
@@ -164,7 +174,8 @@ class SimWorld:
             raise ValueError(f"operator wrench must be 6 finite numbers, got {wrench_world6!r}")
         if duration_steps is not None and int(duration_steps) < 0:
             raise ValueError("duration_steps must be >= 0")
-        self._op_wrench = w
+        self._op_active = bool(w.any())
+        self._op_wrench = w.copy() if self._op_active else _NO_WRENCH
         self._op_steps = None if duration_steps is None else int(duration_steps)
 
     def brake_torque(self) -> np.ndarray:
@@ -178,46 +189,53 @@ class SimWorld:
         if q is None:
             q, _ = self._joints()
         ql = [float(v) for v in q]
-        zeros = [0.0] * N_ARM
-        return np.asarray(p.calculateInverseDynamics(self.robot, ql, zeros, zeros, physicsClientId=self.cid))
+        return np.asarray(p.calculateInverseDynamics(self.robot, ql, _ZEROS, _ZEROS, physicsClientId=self.cid))
 
     # ------------------------------------------------------------------ sensing
     def _joints(self) -> tuple[np.ndarray, np.ndarray]:
-        states = p.getJointStates(self.robot, range(N_ARM), physicsClientId=self.cid)
-        q = np.fromiter((s[0] for s in states), float, N_ARM)
-        dq = np.fromiter((s[1] for s in states), float, N_ARM)
-        return q, dq
+        """(q, dq) now, read once per step (only ``step`` and ``reset`` move the joints)."""
+        if self._joints_step != self.step_count:
+            states = p.getJointStates(self.robot, ARM_JOINTS, physicsClientId=self.cid)
+            self._q = np.array([s[0] for s in states])
+            self._dq = np.array([s[1] for s in states])
+            self._joints_step = self.step_count
+        return self._q, self._dq
 
     def _sense(self) -> None:
-        """Contact wrenches of the last step, computed once per step."""
+        """Contact wrenches of the last step: one contact query and one Jacobian per touched link."""
         if self._cache_step == self.step_count:
             return
         cid, robot = self.cid, self.robot
-        q, dq = self._joints()
+        q, _ = self._joints()
         links, others, pos, forces = sensors.contact_forces(cid, robot)
-        wrenches = {}
-        for link in np.unique(links).tolist():
-            sel = links == link
-            origin = sensors.link_frame(cid, robot, link)[0]
-            wrenches[link] = sensors.wrench_about(pos[sel], forces[sel], origin)
-        tool = links == self.tool_link
+        self._contacts = (links, others, pos, forces)
+        self._tool_contacts = None          # built by tool_contacts()/truth() when asked for
         op = self._applied_op
-        if np.any(op):
+        self._ft = _NO_WRENCH
+        if not len(links) and op is _NO_WRENCH:
+            self._tau_ext = _NO_TAU
+            self._cache_step = self.step_count
+            return
+        frames = {}
+        wrenches = {}
+        if len(links) and (links == links[0]).all():      # the usual case: the tool alone
+            groups = {int(links[0]): (pos, forces)}
+        else:
+            groups = {link: (pos[links == link], forces[links == link]) for link in np.unique(links).tolist()}
+        for link, (at, force) in groups.items():
+            frames[link] = sensors.link_frame(cid, robot, link)
+            wrenches[link] = sensors.wrench_about(at, force, frames[link][0])
+        if op is not _NO_WRENCH:
             f, m = wrenches.get(OPERATOR_LINK, (np.zeros(3), np.zeros(3)))
-            origin, _ = sensors.link_frame(cid, robot, OPERATOR_LINK)
-            arm = self.operator_point() - origin
+            origin, rot = frames.get(OPERATOR_LINK) or sensors.link_frame(cid, robot, OPERATOR_LINK)
+            arm = rot @ OPERATOR_POINT
             wrenches[OPERATOR_LINK] = (f + op[:3], m + op[3:] + np.cross(arm, op[:3]))
-        tau_ext = sensors.joint_torques_from_wrenches(cid, robot, q.tolist(), wrenches) if wrenches \
-            else np.zeros(N_ARM)
-        self._ft = np.zeros(6)
-        if tool.any():
-            frame, orn = p.getLinkState(robot, self.tool_link, computeForwardKinematics=True,
-                                        physicsClientId=cid)[4:6]
-            rot = np.asarray(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-            f, m = sensors.wrench_about(pos[tool], forces[tool], np.asarray(frame))
-            self._ft = np.concatenate((rot.T @ f, rot.T @ m))
-        self._q, self._dq, self._tau_ext = q, dq, tau_ext
-        self._tool_contacts = [(pos[i], forces[i], int(others[i])) for i in np.flatnonzero(tool)]
+        self._tau_ext = (sensors.joint_torques_from_wrenches(cid, robot, q.tolist(), wrenches)
+                         if wrenches else _NO_TAU)
+        if self.tool_link in frames:      # the contacts on the tool only (the operator's is on link 7)
+            rot = frames[self.tool_link][1]
+            f, m = wrenches[self.tool_link]
+            self._ft = np.concatenate((f @ rot, m @ rot))
         self._cache_step = self.step_count
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -232,8 +250,15 @@ class SimWorld:
 
     def tool_contacts(self) -> list[tuple[np.ndarray, np.ndarray, str]]:
         """(point W, force on the tool W, name of the other body) of the last step."""
+        return [(pos, f, self.scene.names.get(other, str(other))) for pos, f, other in self._tool_contact_list()]
+
+    def _tool_contact_list(self) -> list[tuple[np.ndarray, np.ndarray, int]]:
         self._sense()
-        return [(pos, f, self.scene.names.get(other, str(other))) for pos, f, other in self._tool_contacts]
+        if self._tool_contacts is None:
+            links, others, pos, forces = self._contacts
+            self._tool_contacts = [(pos[i].copy(), forces[i].copy(), int(others[i]))
+                                   for i in np.flatnonzero(links == self.tool_link)]
+        return self._tool_contacts
 
     # ------------------------------------------------------------------ poses and truth
     def link_pose(self, link: int) -> tuple[np.ndarray, np.ndarray]:
@@ -274,14 +299,14 @@ class SimWorld:
 
     def truth(self) -> dict:
         """Ground truth for evaluation only (the controller must not read it)."""
-        self._sense()
+        contacts = self._tool_contact_list()
         tip, quat = self.tcp_pose()
         out = {"step": self.step_count, "sim_time": self.sim_time, "scene": self.scene_name,
                "seed": self.seed, "tcp_pos": tip, "tcp_quat": quat}
         if self.scene.hole is not None:
-            out.update(truth.peg_truth(tip, quat, self.scene.hole, self._tool_contacts, self.scene))
+            out.update(truth.peg_truth(tip, quat, self.scene.hole, contacts, self.scene))
         if self.scene.plate is not None:
-            out.update(truth.plate_truth(tip, self.scene, self._tool_contacts))
+            out.update(truth.plate_truth(tip, self.scene, contacts))
         return out
 
     def tool_tilt_deg(self) -> float:

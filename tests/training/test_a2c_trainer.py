@@ -9,6 +9,7 @@ import torch
 from services.agents import law
 from services.agents.policy import load_checkpoint
 from services.common.config import load_config
+from training.env import PointMassEnv
 from training.trainer import PRESETS, Trainer
 
 torch.set_num_threads(1)
@@ -27,10 +28,24 @@ def _run(cfg, seed, steps=16 * 10 * 80):
 
 
 def test_value_loss_decreases_and_is_repeatable(cfg):
-    crit = Trainer(cfg, dataclasses.replace(SMALL, critic_warmup_iters=300), seed=1)
-    crit.warmup_critic()                         # fixed policy: stationary value targets
-    vl = [r["loss_critic"] for r in crit.history]
-    assert sum(vl[-100:]) < 0.5 * sum(vl[:100])  # one episode = 100 iterations
+    crit = Trainer(cfg, dataclasses.replace(SMALL, critic_warmup_iters=300, log_std0=-5.0), seed=1)
+    crit.env.seeds_fn = lambda episode: list(range(100, 116))   # the same 16 scenarios each episode
+    crit.td = crit.env.reset()
+
+    def value_error():      # critic vs Monte-Carlo discounted returns over one whole episode
+        env = PointMassEnv(cfg, 16, seeds_fn=crit.env.seeds_fn)
+        with torch.no_grad():
+            ro = env.rollout(env.core.horizon, crit.actor_td, break_when_any_done=False)
+            r = ro["next", "reward"][..., 0].float() * SMALL.reward_scale
+            g, ret = torch.zeros(16), torch.zeros_like(r)
+            for t in reversed(range(r.shape[1])):
+                g = r[:, t] + SMALL.gamma * g
+                ret[:, t] = g
+            v = crit.critic(ro["critic_obs"])[..., 0]
+        return float(((v - ret)[:, :500] ** 2).mean())     # far from the episode end
+    before = value_error()
+    crit.warmup_critic()                                    # fixed policy: only the critic learns
+    assert value_error() < 0.5 * before
     a = _run(cfg, 3)
     vl = [r["loss_critic"] for r in a.history]
     b = _run(cfg, 3)
@@ -43,13 +58,10 @@ def test_value_loss_decreases_and_is_repeatable(cfg):
 def test_imitation_and_resume(tmp_path, cfg):
     pre = dataclasses.replace(SMALL, bc_iters=30, critic_warmup_iters=5)
     tr = Trainer(cfg, pre, seed=0)
-    g = torch.Generator().manual_seed(0)
-    s = torch.rand(512, 3, generator=g, dtype=torch.float64)
-    feats = law.actor_features(s, torch.zeros(512, 3, dtype=torch.float64),
-                               torch.zeros(512, dtype=torch.float64), tr.law, "law")
+    ro = tr._rule_labelled_rollout(1.0)          # states visited by the rule
 
     def bc_error():
-        return float(((tr.actor.act(feats) - law.fig5_rule(s)) ** 2).mean())
+        return float(((tr.actor.act(ro["observation"]) - law.fig5_rule(ro["s"])) ** 2).mean())
     before = bc_error()
     tr.imitate()
     assert bc_error() < 0.5 * before

@@ -1,0 +1,119 @@
+"""``a3cqp job peg-in-hole|polishing``: the trajectory planner on the bus.
+
+It answers the controller's status every agent period (step ``k`` with ``k % 10 == 0``) with a
+``job/target`` stamped ``k`` (the controller applies it from ``k + 10``, like the agents' outputs,
+so lockstep runs are repeatable), and publishes ``job/event`` on every phase change, success and
+failure.  ``job/control`` starts, stops and resets it.  A new sim episode restarts the job.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+
+import numpy as np
+
+from a3cqp.v1 import control_pb2, job_pb2
+from services.common.bus import Bus
+from services.common.config import load_config
+from services.job.peg_in_hole import PegInHoleJob
+from services.job.polishing import PolishingJob
+
+log = logging.getLogger("a3cqp.job")
+JOBS = ("peg-in-hole", "polishing")
+EVENT_KINDS = {"phase": job_pb2.JobEvent.PHASE, "success": job_pb2.JobEvent.SUCCESS,
+               "failure": job_pb2.JobEvent.FAILURE}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("job", choices=JOBS)
+    parser.add_argument("--cycles", type=int, help="cycles before the job stops (default: job.cycles)")
+    parser.add_argument("--approach-error", type=float, nargs=2, default=(0.0, 0.0), metavar=("DX", "DY"),
+                        help="peg-in-hole: error of the approach pose vs the nominal hole [m]")
+
+
+def make_job(name: str, cfg, home, approach_error=(0.0, 0.0)):
+    """The job's state machine, from the work cell's nominal fixture poses."""
+    if name == "peg-in-hole":
+        peg = cfg.sim.peg
+        mouth = (peg.hole_xy[0], peg.hole_xy[1], peg.mouth_height)
+        return PegInHoleJob(cfg.job, mouth, home, approach_error)
+    plate = cfg.sim.polish
+    return PolishingJob(cfg.job, (plate.plate_xy[0], plate.plate_xy[1], plate.top_height), home)
+
+
+class JobNode:
+    def __init__(self, cfg, bus: Bus, name: str, approach_error=(0.0, 0.0)):
+        self.cfg, self.bus, self.name = cfg, bus, name
+        self.approach_error = approach_error
+        self.decimation = cfg.clock.agent_decimation
+        self.job = None
+        self.quat = None
+        self.running = True
+        self.trial = 0
+        self.lock = threading.Lock()
+        self.pub_target = bus.publisher(bus.keys.job_target)
+        self.pub_event = bus.publisher(bus.keys.job_event)
+        self._episode_seen = None
+        bus.subscribe(bus.keys.controller_status, control_pb2.ControllerStatus, self._on_status)
+        bus.subscribe(bus.keys.job_control, job_pb2.JobControl, self._on_control)
+
+    def _on_control(self, msg, _key) -> None:
+        with self.lock:
+            if msg.command == job_pb2.JobControl.STOP:
+                self.running = False
+                self._event(job_pb2.JobEvent.INFO, "stopped", "stopped by job/control", 0, 0.0)
+            elif msg.command in (job_pb2.JobControl.START, job_pb2.JobControl.RESET):
+                self.running, self.job = True, None
+                self._event(job_pb2.JobEvent.INFO, "started", "started by job/control", 0, 0.0)
+
+    def _on_status(self, msg, _key) -> None:
+        step = msg.stamp.step
+        if step % self.decimation or len(msg.pose.position) != 3:
+            return
+        with self.lock:
+            tcp = np.array(msg.pose.position)
+            if msg.episode != self._episode_seen:  # a new sim episode restarts the job
+                self._episode_seen, self.job = msg.episode, None
+            if self.job is None:
+                self.quat = np.array(msg.pose.quaternion)  # the tool's orientation at the start is kept
+                self.job = make_job(self.name, self.cfg, tcp, self.approach_error)
+                self.trial += 1
+            if not self.running:
+                target, phase = tcp, "stopped"
+            else:
+                f_ope = float(np.linalg.norm(msg.f_ope_local[:3]))
+                state = (self.job.update(msg.stamp.sim_time, tcp, f_ope) if self.name == "polishing"
+                         else self.job.update(msg.stamp.sim_time, tcp))
+                for ev in state.events:
+                    self._event(EVENT_KINDS[ev.kind], ev.phase, ev.reason, step, ev.duration_s,
+                                msg.stamp.sim_time)
+                target, phase = state.target, state.phase
+            out = job_pb2.JobTarget(phase=phase, job=self.name)
+            out.stamp.step, out.stamp.sim_time = step, msg.stamp.sim_time
+            out.pose.position.extend(np.asarray(target, dtype=float).tolist())
+            out.pose.quaternion.extend(self.quat.tolist())
+            self.pub_target.put(out)
+        self.bus.set_step(step, msg.stamp.sim_time)
+
+    def _event(self, kind, phase: str, reason: str, step: int, duration: float, sim_time: float = 0.0):
+        ev = job_pb2.JobEvent(job=self.name, kind=kind, phase=phase, reason=reason, duration_s=duration,
+                              trial=self.trial)
+        ev.stamp.step, ev.stamp.sim_time = step, sim_time
+        self.pub_event.put(ev)
+        log.info("%s: %s %s %s", self.name, job_pb2.JobEvent.Kind.Name(kind).lower(), phase, reason)
+
+
+def main(args) -> int:
+    overrides = {"job": {"cycles": args.cycles}} if args.cycles is not None else None
+    cfg = load_config(args.config, overrides)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with Bus("job", cfg) as bus:
+        JobNode(cfg, bus, args.job, tuple(args.approach_error))
+        log.info("job %s: waiting for controller/status", args.job)
+        stop.wait()
+    return 0
