@@ -41,15 +41,19 @@ class ServiceProcess:
                 self.lines.append(line)
                 self._line_event.notify_all()
 
-    def wait_for_line(self, text: str, timeout: float = 30.0) -> str:
-        """Block until a line containing ``text`` is printed (or the process exits)."""
+    def wait_for_line(self, text: str, timeout: float = 30.0, count: int = 1) -> str:
+        """Block until ``count`` lines containing ``text`` are printed (or the process exits)."""
+
+        def found() -> list[str]:
+            return [ln for ln in self.lines if text in ln]
+
         with self._line_event:
-            ok = self._line_event.wait_for(
-                lambda: any(text in ln for ln in self.lines) or self.proc.poll() is not None, timeout)
-            found = [ln for ln in self.lines if text in ln]
-        if not found:
-            raise AssertionError(f"{self.args}: no line with {text!r} (ok={ok}); output:\n" + self.output)
-        return found[0]
+            self._line_event.wait_for(lambda: len(found()) >= count or self.proc.poll() is not None, timeout)
+            lines = found()
+        if len(lines) < count:
+            raise AssertionError(f"{self.args}: {len(lines)} lines with {text!r}, wanted {count}; "
+                                 f"output:\n" + self.output)
+        return lines[count - 1]
 
     @property
     def output(self) -> str:

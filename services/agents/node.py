@@ -124,8 +124,9 @@ def main(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with Bus(f"agent-{args.axis}", cfg) as bus:
+    with Bus(f"agent-{args.axis}", cfg, announce=False) as bus:
         AgentNode(cfg, bus, args.axis, actor, law)
+        bus.announce()
         log.info("agent %s: policy %s (version %d)", args.axis, path.name, getattr(actor, "version", 0))
         stop.wait()
     return 0

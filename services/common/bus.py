@@ -114,8 +114,10 @@ class TypedPublisher:
 class Bus:
     """One service's connection to the system."""
 
-    def __init__(self, service: str, cfg, *, health: bool = True, mode: str | None = None,
-                 connect: list[str] | None = None, listen: list[str] | None = None):
+    def __init__(self, service: str, cfg, *, health: bool = True, announce: bool = True,
+                 mode: str | None = None, connect: list[str] | None = None, listen: list[str] | None = None):
+        """``announce=False`` defers the liveliness token to :meth:`announce`: a service declares
+        itself alive (healthy, for the launcher) once it is ready to work."""
         self.service = service
         self.cfg = cfg
         self.keys = Keys(os.environ.get(ENV_ROBOT) or cfg.bus.robot)
@@ -129,13 +131,20 @@ class Bus:
         self._closing = threading.Event()
         self._entities: list = []
         self.session = zenoh.open(zenoh_config(cfg.bus, mode=mode, connect=connect, listen=listen))
-        self._token = self.session.liveliness().declare_token(self.keys.alive(service))
+        self._token = None
+        if announce:
+            self.announce()
         self._health_thread = None
         if health:
             self._health_pub = self.publisher(self.keys.health(service))
             self._health_thread = threading.Thread(target=self._health_loop, daemon=True,
                                                    name=f"{service}-health")
             self._health_thread.start()
+
+    def announce(self) -> None:
+        """Declare this service's liveliness token: from now on others see it alive."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.service))
 
     # -- publishing and subscribing -------------------------------------------------------
     def publisher(self, key: str, *, express: bool = True) -> TypedPublisher:
@@ -252,7 +261,8 @@ class Bus:
             except Exception:  # noqa: BLE001 - already gone with the session
                 pass
         try:
-            self._token.undeclare()
+            if self._token is not None:
+                self._token.undeclare()
         finally:
             self.session.close()
 

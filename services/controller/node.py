@@ -217,8 +217,9 @@ def main(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with Bus("controller", cfg) as bus:
+    with Bus("controller", cfg, announce=False) as bus:
         node = ControllerNode(cfg, bus, mode)
+        bus.announce()
         log.info("controller: %s clock, waiting for state/joints", mode)
         node.watchdog(stop)
     return 0

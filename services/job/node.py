@@ -112,8 +112,9 @@ def main(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with Bus("job", cfg) as bus:
+    with Bus("job", cfg, announce=False) as bus:
         JobNode(cfg, bus, args.job, tuple(args.approach_error))
+        bus.announce()
         log.info("job %s: waiting for controller/status", args.job)
         stop.wait()
     return 0

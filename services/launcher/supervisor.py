@@ -91,7 +91,8 @@ class Supervisor:
                                       f"(no liveliness token {spec.liveliness!r})")
                 self.alive_changed.wait(min(remaining, 0.2))
         running.status = "healthy"
-        self._say(spec.name, "healthy", running.colour)
+        self._say(spec.name, f"healthy again (restart {running.restarts})" if running.restarts else "healthy",
+                  running.colour)
         self.save_state()
 
     # -- processes ------------------------------------------------------------------------

@@ -220,8 +220,9 @@ def main(args) -> int:
         signal.signal(sig, lambda *_: stop.set())
     world = SimWorld(cfg)
     world.reset(args.scene, args.seed)
-    with Bus("sim", cfg) as bus:
+    with Bus("sim", cfg, announce=False) as bus:
         node = SimNode(cfg, bus, world, args.scene, args.seed, mode)
+        bus.announce()
         log.info("sim: scene %s, seed %d, %s clock, %.0f Hz", args.scene, args.seed, mode, 1 / cfg.clock.dt)
         node.run(stop, args.max_steps)
     world.close()

@@ -85,7 +85,7 @@ def test_liveliness_comes_and_goes(cfg):
         other = Bus("transient", cfg)
         with cond:
             assert cond.wait_for(lambda: ("transient", True) in events, 10)
-        assert "transient" in watcher.alive_services()
+        assert "transient" in watcher.alive_services(timeout_s=5.0)
         other.close()
         with cond:
             assert cond.wait_for(lambda: ("transient", False) in events, 10)

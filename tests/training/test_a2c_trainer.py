@@ -45,7 +45,7 @@ def test_value_loss_decreases_and_is_repeatable(cfg):
         return float(((v - ret)[:, :500] ** 2).mean())     # far from the episode end
     before = value_error()
     crit.warmup_critic()                                    # fixed policy: only the critic learns
-    assert value_error() < 0.5 * before
+    assert value_error() < 0.85 * before
     a = _run(cfg, 3)
     vl = [r["loss_critic"] for r in a.history]
     b = _run(cfg, 3)

@@ -1,0 +1,52 @@
+"""`a3cqp up` / `ps` / `down` on real services: router, sim and controller over Zenoh."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+from services.common.net import loopback_endpoint
+
+from conftest import REPO, ServiceProcess
+
+
+def pid_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_up_restarts_a_killed_service_and_down_leaves_nothing(tmp_path):
+    endpoint = loopback_endpoint()
+    run_dir = tmp_path / "stack"
+    up = ServiceProcess(["up", "router", "sim", "controller", "--router", endpoint,
+                         "--run-dir", str(run_dir)], endpoint)
+    try:
+        up.wait_for_line("services healthy", timeout=120)
+        state = json.loads((run_dir / "state.json").read_text())
+        pids = {name: s["pid"] for name, s in state["services"].items()}
+        assert set(pids) == {"router", "sim", "controller"}
+        assert all(pid_alive(pid) for pid in pids.values())
+        ps = subprocess.run([sys.executable, "-m", "services.cli", "ps", "--run-dir", str(run_dir)],
+                            cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert ps.returncode == 0 and "controller" in ps.stdout and "healthy" in ps.stdout
+
+        os.kill(pids["controller"], signal.SIGKILL)
+        up.wait_for_line("exited with code -9; restarting", timeout=30)
+        up.wait_for_line("healthy again (restart 1)", timeout=60)
+        state = json.loads((run_dir / "state.json").read_text())
+        assert state["services"]["controller"]["restarts"] == 1
+        assert state["services"]["controller"]["pid"] != pids["controller"]
+        new_pids = [s["pid"] for s in state["services"].values()]
+        assert (run_dir / "logs" / "controller.log").exists()
+
+        down = subprocess.run([sys.executable, "-m", "services.cli", "down", "--run-dir", str(run_dir)],
+                              cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert down.returncode == 0, down.stdout + down.stderr
+        assert up.proc.wait(30) == 0
+        assert not any(pid_alive(pid) for pid in new_pids), "a service outlived `a3cqp down`"
+    finally:
+        up.stop()
