@@ -38,9 +38,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("services.recorder.replay", "replay an MCAP file onto the bus"),
     "report": ("services.recorder.report", "figures and tables from an MCAP file"),
     "train": ("training.cli", "train the adaptation policy (TorchRL A2C)"),
-    "rollout-worker": ("training.cli", "run training environments and publish rollouts"),
-    "tune": ("training.cli", "genetic-algorithm tuning of the A2C hyper-parameters"),
+    "policy-eval": ("training.cli", "score a policy against the baselines on held-out scenarios"),
+    "rollout-worker": ("training.rollouts", "run training environments and publish rollouts"),
+    "tune": ("training.tune", "genetic-algorithm tuning of the A2C hyper-parameters"),
 }
+
+
+# Commands whose module parses its own arguments: ``function(argv)`` gets what follows the name.
+PASSTHROUGH: dict[str, str] = {"train": "train_main", "policy-eval": "evaluate_main"}
 
 
 def _available() -> dict[str, tuple[str, str]]:
@@ -70,7 +75,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     selected = _selected(argv)
     for name, (module_name, help_text) in _available().items():
         cmd = sub.add_parser(name, help=help_text, description=help_text)
-        if name != selected:
+        if name != selected or name in PASSTHROUGH:
             continue
         module = importlib.import_module(module_name)
         suffix = name.replace("-", "_")
@@ -82,6 +87,10 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    selected = _selected(argv)
+    if selected in PASSTHROUGH and selected in _available():
+        module = importlib.import_module(COMMANDS[selected][0])
+        return int(getattr(module, PASSTHROUGH[selected])(argv[argv.index(selected) + 1:]) or 0)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
