@@ -20,6 +20,7 @@ from services.common.bus import Bus
 from services.common.config import load_config
 from services.job.peg_in_hole import PegInHoleJob
 from services.job.polishing import PolishingJob
+from services.job.trajectory import quat_multiply, quat_rotate
 
 log = logging.getLogger("a3cqp.job")
 JOBS = ("peg-in-hole", "polishing")
@@ -30,24 +31,30 @@ EVENT_KINDS = {"phase": job_pb2.JobEvent.PHASE, "success": job_pb2.JobEvent.SUCC
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("job", choices=JOBS)
     parser.add_argument("--cycles", type=int, help="cycles before the job stops (default: job.cycles)")
-    parser.add_argument("--approach-error", type=float, nargs=2, default=(0.0, 0.0), metavar=("DX", "DY"),
-                        help="peg-in-hole: error of the approach pose vs the nominal hole [m]")
 
 
-def make_job(name: str, cfg, home, approach_error=(0.0, 0.0)):
-    """The job's state machine, from the work cell's nominal fixture poses."""
+def nominal_fixture(name: str, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """The work cell's nominal fixture pose (hole mouth or plate top centre, orientation xyzw)."""
     if name == "peg-in-hole":
         peg = cfg.sim.peg
-        mouth = (peg.hole_xy[0], peg.hole_xy[1], peg.mouth_height)
-        return PegInHoleJob(cfg.job, mouth, home, approach_error)
+        return np.array([peg.hole_xy[0], peg.hole_xy[1], peg.mouth_height]), np.array([0.0, 0, 0, 1])
     plate = cfg.sim.polish
-    return PolishingJob(cfg.job, (plate.plate_xy[0], plate.plate_xy[1], plate.top_height), home)
+    return np.array([plate.plate_xy[0], plate.plate_xy[1], plate.top_height]), np.array([0.0, 0, 0, 1])
+
+
+def make_job(name: str, cfg, home, fixture, tolerance: float | None = None):
+    """The job's state machine for a fixture pose ``(position, quaternion xyzw)``."""
+    position, quat = fixture
+    if name == "peg-in-hole":
+        return PegInHoleJob(cfg.job, position, home, quat_rotate(quat, (0.0, 0.0, 1.0)), tolerance)
+    return PolishingJob(cfg.job, position, home)
 
 
 class JobNode:
-    def __init__(self, cfg, bus: Bus, name: str, approach_error=(0.0, 0.0)):
+    def __init__(self, cfg, bus: Bus, name: str):
         self.cfg, self.bus, self.name = cfg, bus, name
-        self.approach_error = approach_error
+        self.fixture = nominal_fixture(name, cfg)
+        self.tolerance = None
         self.decimation = cfg.clock.agent_decimation
         self.job = None
         self.quat = None
@@ -67,6 +74,9 @@ class JobNode:
                 self._event(job_pb2.JobEvent.INFO, "stopped", "stopped by job/control", 0, 0.0)
             elif msg.command in (job_pb2.JobControl.START, job_pb2.JobControl.RESET):
                 self.running, self.job = True, None
+                if msg.HasField("fixture"):
+                    self.fixture = (np.array(msg.fixture.position), np.array(msg.fixture.quaternion))
+                self.tolerance = msg.approach_tolerance or None
                 self._event(job_pb2.JobEvent.INFO, "started", "started by job/control", 0, 0.0)
 
     def _on_status(self, msg, _key) -> None:
@@ -78,8 +88,9 @@ class JobNode:
             if msg.episode != self._episode_seen:  # a new sim episode restarts the job
                 self._episode_seen, self.job = msg.episode, None
             if self.job is None:
-                self.quat = np.array(msg.pose.quaternion)  # the tool's orientation at the start is kept
-                self.job = make_job(self.name, self.cfg, tcp, self.approach_error)
+                # The tool keeps its start orientation, tilted like the fixture.
+                self.quat = quat_multiply(self.fixture[1], np.array(msg.pose.quaternion))
+                self.job = make_job(self.name, self.cfg, tcp, self.fixture, self.tolerance)
                 self.trial += 1
             if not self.running:
                 target, phase = tcp, "stopped"
@@ -113,7 +124,7 @@ def main(args) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with Bus("job", cfg, announce=False) as bus:
-        JobNode(cfg, bus, args.job, tuple(args.approach_error))
+        JobNode(cfg, bus, args.job)
         bus.announce()
         log.info("job %s: waiting for controller/status", args.job)
         stop.wait()

@@ -34,13 +34,15 @@ class JobState:
 class PegInHoleJob:
     name = "peg-in-hole"
 
-    def __init__(self, job_cfg, mouth, home, approach_error=(0.0, 0.0)):
+    def __init__(self, job_cfg, mouth, home, axis=(0.0, 0.0, 1.0), approach_tolerance: float | None = None):
+        """``mouth``: centre of the bore's top face; ``axis``: unit vector out of the bore."""
         self.cfg, self.pcfg = job_cfg, job_cfg.peg
         self.mouth = np.asarray(mouth, dtype=float)
+        self.axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
         self.home = np.asarray(home, dtype=float)
-        error = np.array([approach_error[0], approach_error[1], 0.0])
-        self.approach = self.mouth + error + [0.0, 0.0, self.pcfg.approach_height]
-        self.bottom = self.mouth + error - [0.0, 0.0, self.pcfg.insert_target_depth]
+        self.tolerance = approach_tolerance or self.pcfg.approach_tolerance
+        self.approach = self.mouth + self.pcfg.approach_height * self.axis
+        self.bottom = self.mouth - self.pcfg.insert_target_depth * self.axis
         self.cycle = 0
         self.phase = None
         self.segment = None
@@ -61,11 +63,11 @@ class PegInHoleJob:
         reached = self.segment is not None and self.segment.done(t)
         if self.phase == "home" and reached and np.linalg.norm(tcp - self.home) < c.arrive_tolerance:
             self._enter("approach", t, self.approach, c.speed, self.home, events)
-        elif (self.phase == "approach" and reached
-              and np.linalg.norm(tcp - self.approach) < pc.approach_tolerance):
-            self._enter("insert", t, self.bottom, pc.insert_speed, self.approach, events)
+        elif self.phase == "approach" and np.linalg.norm(tcp - self.approach) < self.tolerance:
+            # Lenient: the switch comes while still moving, so the peg usually lands on the rim.
+            self._enter("insert", t, self.bottom, pc.insert_speed, tcp, events)
         elif self.phase == "insert":
-            if tcp[2] <= self.mouth[2] - pc.success_depth:
+            if self.depth(tcp) >= pc.success_depth:
                 events.append(Event("success", "insert", duration_s=elapsed))
                 self._retract(t, tcp, events)
             elif elapsed > pc.insert_timeout_s:
@@ -86,8 +88,12 @@ class PegInHoleJob:
             target = self.home if self.phase == "done" else tcp
         return JobState(self.phase, target, events)
 
+    def depth(self, tcp) -> float:
+        """How deep the tip is below the mouth, along the bore axis [m]."""
+        return float((self.mouth - np.asarray(tcp)) @ self.axis)
+
     def _retract(self, t, tcp, events) -> None:
-        up = np.array([tcp[0], tcp[1], self.mouth[2] + self.pcfg.retract_height])
+        up = tcp + (self.depth(tcp) + self.pcfg.retract_height) * self.axis  # straight out of the bore
         self._enter("retract", t, up, self.cfg.speed, tcp, events)
 
     @property

@@ -26,3 +26,21 @@ class Segment:
 
     def done(self, t: float) -> bool:
         return t - self.t0 >= self.duration
+
+
+def quat_multiply(a, b) -> np.ndarray:
+    """Hamilton product of two xyzw quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz])
+
+
+def quat_rotate(q, v) -> np.ndarray:
+    """Rotate the vector ``v`` by the xyzw quaternion ``q``."""
+    q = np.asarray(q, dtype=float)
+    u, w = q[:3], q[3]
+    v = np.asarray(v, dtype=float)
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)

@@ -18,6 +18,13 @@ class PhysicsConfig:
     contact_threshold: float = param(2e-4, 1e-5, 0.02,
                                      doc="tool contacts farther than this [m] are not solved (Bullet's "
                                          "0.02 solves every wall of the 0.25 mm-clearance bore every step)")
+    contact_breaking_threshold: float = param(
+        1e-3, 1e-4, 0.1,
+        doc="Bullet's contactBreakingThreshold [m] (default 0.02), PROCESS-WIDE in Bullet: every SimWorld "
+            "sets it at reset.  Bullet scales it per pair by the smaller shape's bounding radius (~22 mm "
+            "for a wall box), so 1e-3 keeps points within ~20 um and 0.02 within ~0.4 mm: with the peg in "
+            "the 0.25 mm-clearance bore that was ~50 points on all 16 walls, ~40 of them solved, every "
+            "step (2-3x the step cost); it also widens every AABB by itself (broadphase pairs)")
     joint_damping: float = param(0.05, 0.0, 5.0,
                                  doc="viscous joint friction [N m s/rad], a small physical loss "
                                      "(not in the torque limit); the controller does not model it")

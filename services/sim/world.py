@@ -91,8 +91,10 @@ class SimWorld:
         cid = self.cid
         p.resetSimulation(physicsClientId=cid)
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        phys = self.scfg.physics
         p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=0, deterministicOverlappingPairs=1,
-                                    numSolverIterations=self.scfg.physics.solver_iterations,
+                                    numSolverIterations=phys.solver_iterations,
+                                    contactBreakingThreshold=phys.contact_breaking_threshold,
                                     physicsClientId=cid)
         self.scene_name, self.seed, self.step_count = scene, int(seed), 0
         rng = np.random.default_rng(int(seed))
