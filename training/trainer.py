@@ -155,9 +155,14 @@ class Trainer:
             self._log({"phase": "imitate", "loss_bc": float(loss.detach())})
 
     def _a2c_iter(self, train_actor: bool = True) -> dict:
-        p = self.pre
         with set_exploration_type(ExplorationType.RANDOM):
             ro = self._rollout(self.actor_td)
+        return self.a2c_update(ro, train_actor)
+
+    def a2c_update(self, ro, train_actor: bool = True) -> dict:
+        """One A2C update (GAE + ``A2CLoss``) on a rollout ``[envs, T]`` from the current actor
+        (gathered here or, over the bus, from the workers: :mod:`training.distributed`)."""
+        p = self.pre
         ro["action"] = ro["action"].float()
         ro["next", "reward"] = ro["next", "reward"].float() * p.reward_scale
         ro.set("observation", ro["observation"].float())

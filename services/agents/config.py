@@ -41,3 +41,10 @@ class AgentsConfig:
     policy: str = param("training/policies/default.pt",
                         doc="checkpoint the agents load (relative to the repository root)")
     stale_after_ticks: int = param(3, 1, 1000, doc="an observation older than this is stale: hold")
+    # The fixed hand-tuned blend baseline (`a3cqp agent --mode blend`), per local axis x..rz
+    blend_weights: list[float] = param([0.8, 0.2, 0.0, 0.8, 0.2, 0.0, 0.5, 0.2, 0.3,
+                                        0.8, 0.2, 0.0, 0.8, 0.2, 0.0, 0.8, 0.2, 0.0], 0.0, 1.0,
+                                       doc="(w1, w2, w3) per axis: stiff x-y guidance, a compliant z that "
+                                           "presses (w3 = 0.3), some admittance everywhere for the operator")
+    blend_fd: list[float] = param([0.0, 0.0, 8.0, 0.0, 0.0, 0.0], 0.0, 200.0,
+                                  doc="f_d per axis of the blend baseline [N, N m]: 8 N down along z")

@@ -25,11 +25,57 @@ from services.common.keys import AXES
 log = logging.getLogger("a3cqp.agent")
 REPO = Path(__file__).resolve().parents[2]
 TRANSLATIONAL = AXES[:3]
+MODES = ("learned", "ik", "blend", "rule")
+
+
+class FixedBlend:
+    """The fixed-weights baseline: the same outputs whatever the observation."""
+
+    def __init__(self, cfg, axis: str):
+        from services.agents.law import AdapterOutput
+
+        i = AXES.index(axis)
+        w = cfg.agents.blend_weights[3 * i: 3 * i + 3]
+        total = sum(w) or 1.0
+        self.out = AdapterOutput(w[0] / total, w[1] / total, w[2] / total, cfg.agents.blend_fd[i],
+                                 (0.0, 0.0, 0.0, 0.0))
+        self.w_breve, self.fd = None, None
+
+    def reset(self) -> None:
+        pass
+
+    def tick(self, _obs):
+        return self.out
+
+
+def baseline_policy(mode: str):
+    """The action function of a rule-based baseline, on the law's features."""
+    import torch
+
+    from services.agents.law import fig5_rule
+
+    if mode == "ik":
+        action = torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=torch.float64)
+        return lambda _features: action
+    return lambda features: fig5_rule(features[..., :3])
+
+
+def make_adapter(cfg, axis: str, mode: str, actor):
+    from services.agents.law import AxisAdapter
+
+    if mode == "blend":
+        return FixedBlend(cfg, axis)
+    if mode in ("ik", "rule"):
+        return AxisAdapter(cfg, axis, baseline_policy(mode), obs_mode="law")
+    return AxisAdapter(cfg, axis, actor)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--axis", required=True, choices=AXES, help="the local axis this agent adapts")
     parser.add_argument("--policy", type=Path, help="checkpoint (default: agents.policy)")
+    parser.add_argument("--mode", choices=MODES, default="learned",
+                        help="learned: the policy; baselines: ik (IK only), blend (fixed hand-tuned "
+                             "weights), rule (the Fig. 5 rule through the same law)")
 
 
 def policy_path(cfg, override: Path | None) -> Path:
@@ -38,14 +84,12 @@ def policy_path(cfg, override: Path | None) -> Path:
 
 
 class AgentNode:
-    def __init__(self, cfg, bus: Bus, axis: str, actor, law):
-        from services.agents.law import AxisAdapter
-
-        self.cfg, self.bus, self.axis = cfg, bus, axis
+    def __init__(self, cfg, bus: Bus, axis: str, actor, law, mode: str = "learned"):
+        self.cfg, self.bus, self.axis, self.mode = cfg, bus, axis, mode
         self.index = AXES.index(axis)
         self.law = law
         self.actor = actor
-        self.adapter = AxisAdapter(cfg, axis, actor)
+        self.adapter = make_adapter(cfg, axis, mode, actor)
         self.lock = threading.Lock()
         self.last_step = -1
         self.episode = None
@@ -89,6 +133,10 @@ class AgentNode:
     def _on_policy(self, msg, key) -> None:
         from services.agents.law import AxisAdapter
         from services.agents.policy import PolicyError
+
+        if self.mode != "learned":
+            self.bus.reject(key, f"policy ignored: this agent runs the {self.mode!r} baseline")
+            return
         from services.agents.policy_bus import from_message
 
         try:
@@ -125,8 +173,9 @@ def main(args) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with Bus(f"agent-{args.axis}", cfg, announce=False) as bus:
-        AgentNode(cfg, bus, args.axis, actor, law)
+        AgentNode(cfg, bus, args.axis, actor, law, args.mode)
         bus.announce()
-        log.info("agent %s: policy %s (version %d)", args.axis, path.name, getattr(actor, "version", 0))
+        log.info("agent %s: %s policy %s (version %d)", args.axis, args.mode, path.name,
+                 getattr(actor, "version", 0))
         stop.wait()
     return 0

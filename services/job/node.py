@@ -111,7 +111,7 @@ class JobNode:
 
     def _event(self, kind, phase: str, reason: str, step: int, duration: float, sim_time: float = 0.0):
         ev = job_pb2.JobEvent(job=self.name, kind=kind, phase=phase, reason=reason, duration_s=duration,
-                              trial=self.trial)
+                              trial=self.trial, episode=self._episode_seen or 0)
         ev.stamp.step, ev.stamp.sim_time = step, sim_time
         self.pub_event.put(ev)
         log.info("%s: %s %s %s", self.name, job_pb2.JobEvent.Kind.Name(kind).lower(), phase, reason)

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from a3cqp.v1 import common_pb2 as a3cqp_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x12\x61\x33\x63qp/v1/job.proto\x12\x08\x61\x33\x63qp.v1\x1a\x15\x61\x33\x63qp/v1/common.proto\"e\n\tJobTarget\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\x1c\n\x04pose\x18\x02 \x01(\x0b\x32\x0e.a3cqp.v1.Pose\x12\r\n\x05phase\x18\x03 \x01(\t\x12\x0b\n\x03job\x18\x04 \x01(\t\"\xd7\x01\n\x08JobEvent\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\x0b\n\x03job\x18\x02 \x01(\t\x12%\n\x04kind\x18\x03 \x01(\x0e\x32\x17.a3cqp.v1.JobEvent.Kind\x12\r\n\x05phase\x18\x04 \x01(\t\x12\x0e\n\x06reason\x18\x05 \x01(\t\x12\x12\n\nduration_s\x18\x06 \x01(\x01\x12\r\n\x05trial\x18\x07 \x01(\r\"5\n\x04Kind\x12\x08\n\x04INFO\x10\x00\x12\t\n\x05PHASE\x10\x01\x12\x0b\n\x07SUCCESS\x10\x02\x12\x0b\n\x07\x46\x41ILURE\x10\x03\"\xda\x01\n\nJobControl\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12-\n\x07\x63ommand\x18\x02 \x01(\x0e\x32\x1c.a3cqp.v1.JobControl.Command\x12\x0b\n\x03job\x18\x03 \x01(\t\x12\x1f\n\x07\x66ixture\x18\x04 \x01(\x0b\x32\x0e.a3cqp.v1.Pose\x12\x1a\n\x12\x61pproach_tolerance\x18\x05 \x01(\x01\"3\n\x07\x43ommand\x12\x08\n\x04NONE\x10\x00\x12\t\n\x05START\x10\x01\x12\x08\n\x04STOP\x10\x02\x12\t\n\x05RESET\x10\x03\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x12\x61\x33\x63qp/v1/job.proto\x12\x08\x61\x33\x63qp.v1\x1a\x15\x61\x33\x63qp/v1/common.proto\"e\n\tJobTarget\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\x1c\n\x04pose\x18\x02 \x01(\x0b\x32\x0e.a3cqp.v1.Pose\x12\r\n\x05phase\x18\x03 \x01(\t\x12\x0b\n\x03job\x18\x04 \x01(\t\"\xe8\x01\n\x08JobEvent\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\x0b\n\x03job\x18\x02 \x01(\t\x12%\n\x04kind\x18\x03 \x01(\x0e\x32\x17.a3cqp.v1.JobEvent.Kind\x12\r\n\x05phase\x18\x04 \x01(\t\x12\x0e\n\x06reason\x18\x05 \x01(\t\x12\x12\n\nduration_s\x18\x06 \x01(\x01\x12\r\n\x05trial\x18\x07 \x01(\r\x12\x0f\n\x07\x65pisode\x18\x08 \x01(\r\"5\n\x04Kind\x12\x08\n\x04INFO\x10\x00\x12\t\n\x05PHASE\x10\x01\x12\x0b\n\x07SUCCESS\x10\x02\x12\x0b\n\x07\x46\x41ILURE\x10\x03\"\xda\x01\n\nJobControl\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12-\n\x07\x63ommand\x18\x02 \x01(\x0e\x32\x1c.a3cqp.v1.JobControl.Command\x12\x0b\n\x03job\x18\x03 \x01(\t\x12\x1f\n\x07\x66ixture\x18\x04 \x01(\x0b\x32\x0e.a3cqp.v1.Pose\x12\x1a\n\x12\x61pproach_tolerance\x18\x05 \x01(\x01\"3\n\x07\x43ommand\x12\x08\n\x04NONE\x10\x00\x12\t\n\x05START\x10\x01\x12\x08\n\x04STOP\x10\x02\x12\t\n\x05RESET\x10\x03\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -35,11 +35,11 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_JOBTARGET']._serialized_start=55
   _globals['_JOBTARGET']._serialized_end=156
   _globals['_JOBEVENT']._serialized_start=159
-  _globals['_JOBEVENT']._serialized_end=374
-  _globals['_JOBEVENT_KIND']._serialized_start=321
-  _globals['_JOBEVENT_KIND']._serialized_end=374
-  _globals['_JOBCONTROL']._serialized_start=377
-  _globals['_JOBCONTROL']._serialized_end=595
-  _globals['_JOBCONTROL_COMMAND']._serialized_start=544
-  _globals['_JOBCONTROL_COMMAND']._serialized_end=595
+  _globals['_JOBEVENT']._serialized_end=391
+  _globals['_JOBEVENT_KIND']._serialized_start=338
+  _globals['_JOBEVENT_KIND']._serialized_end=391
+  _globals['_JOBCONTROL']._serialized_start=394
+  _globals['_JOBCONTROL']._serialized_end=612
+  _globals['_JOBCONTROL_COMMAND']._serialized_start=561
+  _globals['_JOBCONTROL_COMMAND']._serialized_end=612
 # @@protoc_insertion_point(module_scope)

@@ -1,0 +1,24 @@
+"""Configuration of the MCAP recorder and replayer (section ``recorder`` of ``a3cqp.yaml``)."""
+
+from __future__ import annotations
+
+from services.common.config import param, section
+
+
+@section("recorder")
+class RecorderConfig:
+    chunk_size: int = param(1 << 20, 4096, 1 << 28,
+                            doc="MCAP chunk size before compression [bytes]; a chunk also closes "
+                                "every flush_period_s, whichever comes first")
+    compression: str = param("zstd", choices=("zstd", "lz4", "none"), doc="chunk compression")
+    flush_period_s: float = param(1.0, 0.05, 1.0,
+                                  doc="at most this long between chunk flushes: a SIGKILL or a power "
+                                      "loss loses at most this much of the recording (issue: 1 s)")
+    queue_size: int = param(1_000_000, 1000, 100_000_000,
+                            doc="samples buffered between the Zenoh callback and the writer thread "
+                                "(~200 s of the full stack); a sample arriving on a full queue is "
+                                "a counted drop")
+    stats_period_s: float = param(10.0, 0.5, 3600.0, doc="per-channel stats printed this often")
+    replay_start_delay_s: float = param(0.5, 0.0, 10.0,
+                                        doc="replay: wait this long after declaring the publishers "
+                                            "so that the router propagates them before the first put")
