@@ -48,8 +48,11 @@ def validation_seeds(cfg, n: int = 64) -> list[int]:
     return heldout_seeds(cfg, n, offset=VALIDATION_OFFSET)
 
 
-def train_one(cfg, preset, seed: int, args, out: Path | None) -> tuple[Trainer, float]:
-    """One seed: train, keep the best snapshot on validation scenarios; returns (trainer, score)."""
+def train_one(cfg, preset, seed: int, args, out: Path | None, make_runner=None) -> tuple[Trainer, float]:
+    """One seed: train, keep the best snapshot on validation scenarios; returns (trainer, score).
+
+    ``make_runner(trainer)`` gives what runs the rounds (default: the trainer itself, in-process;
+    :class:`training.distributed.ZenohTrainer` for ``--rollouts zenoh``)."""
     tr = Trainer(cfg, preset, seed=seed, out_dir=out, progress=not args.no_progress)
     state_path = out / f"state_seed{seed}.pt" if out else None
     if args.resume and state_path and state_path.exists():
@@ -69,7 +72,8 @@ def train_one(cfg, preset, seed: int, args, out: Path | None) -> tuple[Trainer, 
             if state_path:
                 t.save_state(state_path)
 
-    tr.run(total_steps=args.steps, time_budget_s=args.time_budget, callback=callback)
+    runner = make_runner(tr) if make_runner else tr
+    runner.run(total_steps=args.steps, time_budget_s=args.time_budget, callback=callback)
     consider(tr)
     if args.select and best["actor"] is not None:
         tr.actor.load_state_dict(best["actor"])
@@ -97,6 +101,11 @@ def train_main(argv=None) -> int:
     ap.add_argument("--fig4", type=int, default=0, help="N repeated runs for Fig. 4 (quick: 5)")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--lr", type=float, default=None, help="override the preset's actor lr")
+    ap.add_argument("--rollouts", choices=("local", "zenoh"), default="local",
+                    help="local: in-process environments; zenoh: segments of `a3cqp rollout-worker`s")
+    ap.add_argument("--workers", type=int, default=4, help="zenoh: segments per round (one per worker)")
+    ap.add_argument("--round-timeout", type=float, default=120.0,
+                    help="zenoh: give up when a round's segments have not all come in this time [s]")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = load_config(args.config)
@@ -106,10 +115,44 @@ def train_main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     command = "a3cqp train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    if args.rollouts == "zenoh":
+        return _train_zenoh(cfg, preset, args, out, command)
+    return _train_local(cfg, preset, args, out, command)
+
+
+def _train_zenoh(cfg, preset, args, out: Path, command: str) -> int:
+    """``--rollouts zenoh``: the same training, with the rounds' segments from bus workers."""
+    import logging
+
+    from services.common.bus import Bus
+    from training.distributed import RoundTimeout, ZenohTrainer
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    runners: list[ZenohTrainer] = []
+    with Bus("trainer", cfg, announce=False) as bus:
+        def make_runner(tr):            # one runner for all seeds: versions keep increasing
+            if runners:
+                runners[0].tr = tr
+            else:
+                runners.append(ZenohTrainer(tr, bus, args.workers, args.round_timeout))
+            return runners[0]
+        bus.announce()
+        print(f"trainer: waiting for {args.workers} workers on {bus.keys.rollouts('*')}", flush=True)
+        try:
+            rc = _train_local(cfg, preset, args, out, command, make_runner)
+        except RoundTimeout as exc:
+            print(f"a3cqp train: {exc}", flush=True)
+            rc = 1
+        for r in runners:
+            print(r.summary(), flush=True)
+    return rc
+
+
+def _train_local(cfg, preset, args, out: Path, command: str, make_runner=None) -> int:
     if args.fig4:
         hist = []
         for k in range(args.fig4):
-            tr, _ = train_one(cfg, preset, args.seed + k, args, out)
+            tr, _ = train_one(cfg, preset, args.seed + k, args, out, make_runner)
             hist.append(tr.history)
         fig4(hist, out / "fig4.png")
         print(f"wrote {out / 'fig4.png'}")
@@ -117,14 +160,14 @@ def train_main(argv=None) -> int:
     results = []
     t0 = time.perf_counter()
     for k in range(args.seeds):
-        tr, score = train_one(cfg, preset, args.seed + k, args, out)
+        tr, score = train_one(cfg, preset, args.seed + k, args, out, make_runner)
         results.append((score, args.seed + k, tr))
         print(f"seed {args.seed + k}: validation return {score:.1f}")
     score, seed, best = max(results, key=lambda r: r[0])
     wall = time.perf_counter() - t0
     meta = {"command": command, "seed": seed, "preset": args.preset, "validation_return": score,
             "seeds_tried": [r[1] for r in results], "wall_s": round(wall, 1), "env_steps": best.steps,
-            "torch": str(torch.__version__)}
+            "torch": str(torch.__version__), "rollouts": args.rollouts}
     path = Path(args.export) if args.export else out / "policy.pt"
     best.save_policy(path, meta)
     fig5(best.actor, cfg, out / "fig5.png")

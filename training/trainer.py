@@ -71,6 +71,13 @@ PRESETS = {
 }
 
 
+def actor_module(actor):
+    """The TorchRL stochastic policy around an :class:`~services.agents.policy.Actor` (Gaussian)."""
+    return ProbabilisticActor(
+        TensorDictModule(actor, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"], distribution_class=IndependentNormal, return_log_prob=True)
+
+
 class Trainer:
     """One training run (one seed): build, ``run()``, then ``checkpoint()``."""
 
@@ -89,9 +96,7 @@ class Trainer:
         with torch.no_grad():
             self.actor.log_std.fill_(preset.log_std0)
         critic_key = "critic_obs" if preset.privileged and not preset.shared else "observation"
-        self.actor_td = ProbabilisticActor(
-            TensorDictModule(self.actor, in_keys=["observation"], out_keys=["loc", "scale"]),
-            in_keys=["loc", "scale"], distribution_class=IndependentNormal, return_log_prob=True)
+        self.actor_td = actor_module(self.actor)
         self.critic_td = ValueOperator(self.critic, in_keys=[critic_key])
         self.loss = A2CLoss(self.actor_td, self.critic_td, entropy_coeff=preset.entropy,
                             entropy_bonus=preset.entropy > 0, critic_coeff=preset.critic_coeff,

@@ -27,11 +27,13 @@ FIELD_LENGTHS: dict[type, dict[str, int]] = {
     control_pb2.OperatorWrench: {"wrench": 6},
     agent_pb2.AgentObservation: {"e_x": 6, "f_env": 6, "f_ope": 6, "xdot": 6},
     agent_pb2.AgentOutput: {"action": 4},
+    job_pb2.JobControl: {"approach_error": 4},
 }
 OPTIONAL: dict[type, set[str]] = {
     state_pb2.JointState: {"tau"},
     agent_pb2.AgentOutput: {"action"},
     control_pb2.SimControl: {"hole_offset"},
+    job_pb2.JobControl: {"approach_error"},
 }
 REQUIRED_SUBMESSAGES: dict[type, tuple[str, ...]] = {
     job_pb2.JobTarget: ("pose",),

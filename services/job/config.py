@@ -39,6 +39,24 @@ class PolishJobConfig:
     approach_height: float = param(0.03, 0.005, 0.3, doc="tool tip above the plate before contact [m]")
 
 
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    max_offset: float = param(0.008, 0.0, 0.05, doc="hole moved up to this far in x-y per trial [m] (the "
+                                                    "job is told where: the trial varies the work cell)")
+    max_tilt_deg: float = param(3.0, 0.0, 10.0, doc="hole tilted up to this per trial [deg] (target: "
+                                                    "rotation misalignment up to 5 deg)")
+    tolerance_min: float = param(0.004, 0.0005, 0.05, doc="lenient approach tolerance, lowest [m]")
+    tolerance_max: float = param(0.014, 0.0005, 0.05, doc="lenient approach tolerance, highest [m]: "
+                                                          "touch-down misalignments up to ~15 mm")
+    max_approach_error: float = param(0.015, 0.0, 0.05,
+                                      doc="error of the taught approach pose up to this in x-y [m]: the "
+                                          "peg touches down on the rim up to ~15 mm off (paper: 12.3 mm)")
+    max_approach_tilt_deg: float = param(5.0, 0.0, 15.0, doc="tilt error of the approach pose up to this "
+                                                             "[deg] (paper: 3.7 deg at touch-down)")
+    trial_sim_s: float = param(25.0, 1.0, 600.0, doc="a trial longer than this in sim time fails")
+    trial_wall_s: float = param(240.0, 5.0, 3600.0, doc="a trial longer than this in wall time fails")
+
+
 @section("job")
 class JobConfig:
     speed: float = param(0.10, 0.005, 1.0, doc="Cartesian speed of free-motion segments [m/s] (gentle, "
@@ -49,3 +67,4 @@ class JobConfig:
     cycles: int = param(1, 0, 100000, doc="job cycles before the job stops (0: forever)")
     peg: PegJobConfig = param(None, doc="collaborative peg-in-hole")
     polish: PolishJobConfig = param(None, doc="collaborative polishing")
+    eval: EvalConfig = param(None, doc="evaluation campaigns (`a3cqp eval`)")

@@ -20,7 +20,7 @@ from services.common.bus import Bus
 from services.common.config import load_config
 from services.job.peg_in_hole import PegInHoleJob
 from services.job.polishing import PolishingJob
-from services.job.trajectory import quat_multiply, quat_rotate
+from services.job.trajectory import quat_multiply, quat_rotate, tilt_quaternion
 
 log = logging.getLogger("a3cqp.job")
 JOBS = ("peg-in-hole", "polishing")
@@ -42,11 +42,12 @@ def nominal_fixture(name: str, cfg) -> tuple[np.ndarray, np.ndarray]:
     return np.array([plate.plate_xy[0], plate.plate_xy[1], plate.top_height]), np.array([0.0, 0, 0, 1])
 
 
-def make_job(name: str, cfg, home, fixture, tolerance: float | None = None):
+def make_job(name: str, cfg, home, fixture, tolerance: float | None = None, approach_error=(0.0, 0.0)):
     """The job's state machine for a fixture pose ``(position, quaternion xyzw)``."""
     position, quat = fixture
     if name == "peg-in-hole":
-        return PegInHoleJob(cfg.job, position, home, quat_rotate(quat, (0.0, 0.0, 1.0)), tolerance)
+        return PegInHoleJob(cfg.job, position, home, quat_rotate(quat, (0.0, 0.0, 1.0)), tolerance,
+                            approach_error)
     return PolishingJob(cfg.job, position, home)
 
 
@@ -55,6 +56,8 @@ class JobNode:
         self.cfg, self.bus, self.name = cfg, bus, name
         self.fixture = nominal_fixture(name, cfg)
         self.tolerance = None
+        self.approach_error = np.zeros(4)
+        self.quat_approach = None
         self.decimation = cfg.clock.agent_decimation
         self.job = None
         self.quat = None
@@ -77,6 +80,7 @@ class JobNode:
                 if msg.HasField("fixture"):
                     self.fixture = (np.array(msg.fixture.position), np.array(msg.fixture.quaternion))
                 self.tolerance = msg.approach_tolerance or None
+                self.approach_error = np.array(msg.approach_error) if msg.approach_error else np.zeros(4)
                 self._event(job_pb2.JobEvent.INFO, "started", "started by job/control", 0, 0.0)
 
     def _on_status(self, msg, _key) -> None:
@@ -90,7 +94,9 @@ class JobNode:
             if self.job is None:
                 # The tool keeps its start orientation, tilted like the fixture.
                 self.quat = quat_multiply(self.fixture[1], np.array(msg.pose.quaternion))
-                self.job = make_job(self.name, self.cfg, tcp, self.fixture, self.tolerance)
+                self.quat_approach = quat_multiply(tilt_quaternion(*self.approach_error[2:]), self.quat)
+                self.job = make_job(self.name, self.cfg, tcp, self.fixture, self.tolerance,
+                                    self.approach_error[:2])
                 self.trial += 1
             if not self.running:
                 target, phase = tcp, "stopped"
@@ -105,7 +111,8 @@ class JobNode:
             out = job_pb2.JobTarget(phase=phase, job=self.name)
             out.stamp.step, out.stamp.sim_time = step, msg.stamp.sim_time
             out.pose.position.extend(np.asarray(target, dtype=float).tolist())
-            out.pose.quaternion.extend(self.quat.tolist())
+            approaching = phase in ("home", "approach")
+            out.pose.quaternion.extend((self.quat_approach if approaching else self.quat).tolist())
             self.pub_target.put(out)
         self.bus.set_step(step, msg.stamp.sim_time)
 

@@ -34,14 +34,18 @@ class JobState:
 class PegInHoleJob:
     name = "peg-in-hole"
 
-    def __init__(self, job_cfg, mouth, home, axis=(0.0, 0.0, 1.0), approach_tolerance: float | None = None):
-        """``mouth``: centre of the bore's top face; ``axis``: unit vector out of the bore."""
+    def __init__(self, job_cfg, mouth, home, axis=(0.0, 0.0, 1.0), approach_tolerance: float | None = None,
+                 approach_error=(0.0, 0.0)):
+        """``mouth``: centre of the bore's top face; ``axis``: unit vector out of the bore;
+        ``approach_error``: (dx, dy) [m] of an imperfectly taught approach pose — the insertion
+        then moves diagonally to the true hole and usually touches down on the rim."""
         self.cfg, self.pcfg = job_cfg, job_cfg.peg
         self.mouth = np.asarray(mouth, dtype=float)
         self.axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
         self.home = np.asarray(home, dtype=float)
         self.tolerance = approach_tolerance or self.pcfg.approach_tolerance
-        self.approach = self.mouth + self.pcfg.approach_height * self.axis
+        error = np.array([approach_error[0], approach_error[1], 0.0])
+        self.approach = self.mouth + self.pcfg.approach_height * self.axis + error
         self.bottom = self.mouth - self.pcfg.insert_target_depth * self.axis
         self.cycle = 0
         self.phase = None

@@ -44,3 +44,12 @@ def quat_rotate(q, v) -> np.ndarray:
     u, w = q[:3], q[3]
     v = np.asarray(v, dtype=float)
     return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def tilt_quaternion(tilt_x: float, tilt_y: float) -> np.ndarray:
+    """xyzw quaternion of a rotation by the vector (tilt_x, tilt_y, 0) [rad] (axis-angle)."""
+    angle = float(np.hypot(tilt_x, tilt_y))
+    if angle < 1e-12:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    axis = np.array([tilt_x, tilt_y, 0.0]) / angle
+    return np.array([*(np.sin(angle / 2) * axis), np.cos(angle / 2)])

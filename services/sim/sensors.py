@@ -21,7 +21,7 @@ import pybullet as p
 def contact_forces(cid: int, body: int):
     """Contacts of ``body``: its links (n,), the other bodies (n,), points on it (n,3), forces on it (n,3).
 
-    One ``getContactPoints`` query; each point becomes one row of an array (no per-point numpy work).
+    One ``getContactPoints`` query, parsed into one array (one tuple per point, no per-point numpy work).
     PyBullet's ``contactNormalOnB`` points from B to A, so the normal force on A is ``fN * n``;
     the friction forces ``f1 * dir1 + f2 * dir2`` are likewise on A (checked by a sliding test).
     """
@@ -29,28 +29,25 @@ def contact_forces(cid: int, body: int):
     if not cps:
         return _EMPTY
     # c: flag, bodyA, bodyB, linkA, linkB, posA, posB, normalOnB, dist, fN, f1, dir1, f2, dir2
-    rows = np.array([(c[3], c[2], *c[5], *c[7], c[9], c[10], *c[11], c[12], *c[13]) if c[1] == body else
-                     (c[4], c[1], *c[6], *c[7], -c[9], -c[10], *c[11], -c[12], *c[13]) for c in cps])
-    # reported the other way round, the force on our body is the opposite: the magnitudes are negated
-    forces = rows[:, 5:8] * rows[:, 8:9] + rows[:, 10:13] * rows[:, 9:10] + rows[:, 14:17] * rows[:, 13:14]
+    # a point reported the other way round (body as B): its link, its point, and the opposite force
+    rows = np.array([(c[3], c[2], *c[5], c[9], c[10], c[12], *c[7], *c[11], *c[13]) if c[1] == body else
+                     (c[4], c[1], *c[6], -c[9], -c[10], -c[12], *c[7], *c[11], *c[13]) for c in cps])
+    forces = np.matmul(rows[:, None, 5:8], rows[:, 8:17].reshape(-1, 3, 3))[:, 0]
     return rows[:, 0].astype(int), rows[:, 1].astype(int), rows[:, 2:5], forces
 
 
 _EMPTY = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros((0, 3)))
 
 
-def cross_rows(r: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (n,3) arrays (``np.cross`` costs ~10 us on small arrays)."""
-    r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
-    f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
-    return np.stack((r1 * f2 - r2 * f1, r2 * f0 - r0 * f2, r0 * f1 - r1 * f0), axis=1)
-
-
 def wrench_about(pos: np.ndarray, forces: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Net force and moment about ``origin`` of forces (n,3) at points (n,3) (world frame)."""
+    """Net force and moment about ``origin`` of forces (n,3) at points (n,3) (world frame).
+
+    The moment sum(r x f) is the antisymmetric part of C = sum(r f^T): one matrix product for all points.
+    """
     if len(forces) == 0:
         return np.zeros(3), np.zeros(3)
-    return forces.sum(axis=0), cross_rows(pos - origin, forces).sum(axis=0)
+    c = ((pos - origin).T @ forces).tolist()
+    return forces.sum(axis=0), np.array((c[1][2] - c[2][1], c[2][0] - c[0][2], c[0][1] - c[1][0]))
 
 
 def link_frame(cid: int, robot: int, link: int) -> tuple[np.ndarray, np.ndarray]:
@@ -68,7 +65,7 @@ def jacobian(cid: int, robot: int, link: int, q: list[float], local=(0.0, 0.0, 0
     """
     zeros = [0.0] * len(q)
     jv, jw = p.calculateJacobian(robot, link, list(local), q, zeros, zeros, physicsClientId=cid)
-    return np.vstack((np.asarray(jv), np.asarray(jw)))
+    return np.array(jv + jw)
 
 
 def point_jacobian(cid: int, robot: int, link: int, q: list[float], point_world) -> np.ndarray:
@@ -84,5 +81,5 @@ def joint_torques_from_wrenches(cid: int, robot: int, q: list[float],
     for link, (force, moment) in per_link.items():
         if link < 0:
             continue  # the fixed base: no joint feels it
-        tau += jacobian(cid, robot, link, q).T @ np.concatenate((force, moment))
+        tau += np.concatenate((force, moment)) @ jacobian(cid, robot, link, q)
     return tau

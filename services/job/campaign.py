@@ -1,0 +1,208 @@
+"""Evaluation campaigns on the whole distributed stack: trials of peg-in-hole in lockstep.
+
+A *lane* is one complete stack (sim, controller, six agents, job) under its own robot name on a
+shared router, started with the launcher's :class:`Supervisor`.  Each trial: the job is told the
+trial's fixture pose and approach tolerance (``job/control``), the sim is reset with the trial's
+seed and hole perturbation (``sim/control``), and the lane watches ``job/event``, ``truth/…`` and
+``controller/status`` of that episode until the job reports success or failure (or the trial runs
+past its sim-time limit).  Lanes run side by side when the machine allows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from a3cqp.v1 import control_pb2, job_pb2, state_pb2
+from services.common.bus import ENV_CONNECT, ENV_ROBOT, Bus
+from services.common.keys import AXES
+from services.launcher.compose import ServiceSpec
+from services.launcher.supervisor import LaunchError, Supervisor
+
+CONTROLLERS = ("adaptive", "ik", "blend", "rule")
+AGENT_MODE = {"adaptive": "learned", "ik": "ik", "blend": "blend", "rule": "rule"}
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialSpec:
+    index: int
+    seed: int
+    offset: tuple[float, float, float, float, float]  # hole dx dy dz [m], tilt_x tilt_y [rad]
+    tolerance: float                                 # approach tolerance [m]
+    approach_error: tuple[float, float, float, float]  # taught approach error dx dy [m], tilts [rad]
+
+
+def draw_trials(n: int, seed: int, eval_cfg) -> list[TrialSpec]:
+    """Seeded perturbations: hole offset in a disc, tilt about a random horizontal axis, tolerance."""
+    rng = np.random.default_rng(seed)
+    trials = []
+    for i in range(n):
+        radius = eval_cfg.max_offset * np.sqrt(rng.uniform())
+        angle = rng.uniform(0, 2 * np.pi)
+        tilt = np.radians(eval_cfg.max_tilt_deg) * rng.uniform()
+        axis_angle = rng.uniform(0, 2 * np.pi)
+        offset = (radius * np.cos(angle), radius * np.sin(angle), 0.0,
+                  tilt * np.cos(axis_angle), tilt * np.sin(axis_angle))
+        tolerance = rng.uniform(eval_cfg.tolerance_min, eval_cfg.tolerance_max)
+        error_r = eval_cfg.max_approach_error * np.sqrt(rng.uniform())
+        error_a = rng.uniform(0, 2 * np.pi)
+        error_tilt = np.radians(eval_cfg.max_approach_tilt_deg) * rng.uniform()
+        error_ta = rng.uniform(0, 2 * np.pi)
+        error = (error_r * np.cos(error_a), error_r * np.sin(error_a),
+                 error_tilt * np.cos(error_ta), error_tilt * np.sin(error_ta))
+        trials.append(TrialSpec(i, seed * 1000 + i, tuple(float(v) for v in offset), float(tolerance),
+                                tuple(float(v) for v in error)))
+    return trials
+
+
+def fixture_pose(cfg, offset) -> tuple[np.ndarray, np.ndarray]:
+    """Mouth position and orientation (xyzw) of the hole block moved by ``offset`` (as the sim does:
+    tilts about the W x and y axes through the mouth)."""
+    from scipy.spatial.transform import Rotation
+
+    peg = cfg.sim.peg
+    mouth = np.array([peg.hole_xy[0], peg.hole_xy[1], peg.mouth_height]) + np.array(offset[:3])
+    quat = Rotation.from_euler("xy", offset[3:5]).as_quat()  # scipy: xyzw
+    return mouth, quat
+
+
+def lane_specs(robot: str, controller: str, log_level: str = "WARNING") -> list[ServiceSpec]:
+    env = {ENV_ROBOT: robot}
+    mode = AGENT_MODE[controller]
+    base = ["a3cqp", "--log-level", log_level]
+    specs = [ServiceSpec("controller", base + ["controller", "--clock", "lockstep"], environment=env,
+                         liveliness="controller")]
+    specs += [ServiceSpec(f"agent-{a}", base + ["agent", "--axis", a, "--mode", mode], environment=env,
+                          liveliness=f"agent-{a}") for a in AXES]
+    specs.append(ServiceSpec("job", base + ["job", "peg-in-hole", "--cycles", "1"], environment=env,
+                             liveliness="job"))
+    specs.append(ServiceSpec("sim", base + ["sim", "--scene", "peg_in_hole", "--clock", "lockstep"],
+                             environment=env, liveliness="sim"))
+    return specs
+
+
+class Lane:
+    """One stack and the bus session that steers and watches it."""
+
+    def __init__(self, index: int, cfg, router: str, controller: str, run_dir: Path):
+        self.index, self.cfg = index, cfg
+        self.robot = f"eval{index}"
+        lane_cfg = dataclasses.replace(cfg.bus, robot=self.robot)
+        self.lane_cfg = type(cfg)(sections={**cfg.sections, "bus": lane_cfg}, source=cfg.source)
+        self.supervisor = Supervisor(lane_specs(self.robot, controller), run_dir / self.robot,
+                                     {ENV_CONNECT: router}, console=False)
+        self.bus = Bus(f"eval-{index}", self.lane_cfg, health=False, connect=[router])
+        self.bus.watch_alive(self.supervisor.on_alive)
+        self.cond = threading.Condition()
+        self.episode = 0
+        self.events: list[job_pb2.JobEvent] = []
+        self.truth: list[state_pb2.Truth] = []
+        self.status: list[tuple] = []
+        keys = self.bus.keys
+        self.pub_job = self.bus.publisher(keys.job_control)
+        self.pub_sim = self.bus.publisher(keys.sim_control)
+        self.bus.subscribe(keys.job_event, job_pb2.JobEvent, self._on_event)
+        self.bus.subscribe(keys.truth("peg_in_hole"), state_pb2.Truth, self._on_truth)
+        self.bus.subscribe(keys.controller_status, control_pb2.ControllerStatus, self._on_status)
+
+    def start(self) -> None:
+        for running in self.supervisor.services.values():
+            self.supervisor.start(running)
+        for running in self.supervisor.services.values():
+            self.supervisor.wait_healthy(running)
+
+    def stop(self) -> None:
+        self.supervisor.down()
+        self.bus.close()
+
+    # -- collectors (Zenoh threads) --------------------------------------------------------
+    def _on_event(self, msg, _key) -> None:
+        with self.cond:
+            self.events.append(msg)
+            self.cond.notify_all()
+
+    def _on_truth(self, msg, _key) -> None:
+        with self.cond:
+            self.truth.append(msg)
+
+    def _on_status(self, msg, _key) -> None:
+        if msg.stamp.step % 10:
+            return
+        sample = (msg.episode, msg.stamp.sim_time, np.array(msg.weights_local), np.array(msg.f_d),
+                  np.array(msg.e_x_local), np.array(msg.f_env_local), np.array(msg.f_ope_local),
+                  msg.phase, msg.power_violations)
+        with self.cond:
+            self.status.append(sample)
+            self.episode = max(self.episode, msg.episode)
+            self.cond.notify_all()
+
+    # -- one trial -------------------------------------------------------------------------
+    def _control(self, msg) -> None:
+        msg.stamp.wall_time = time.time()
+        (self.pub_job if isinstance(msg, job_pb2.JobControl) else self.pub_sim).put(msg)
+
+    def run_trial(self, spec: TrialSpec, sim_limit_s: float, wall_limit_s: float) -> dict:
+        mouth, quat = fixture_pose(self.cfg, spec.offset)
+        start = job_pb2.JobControl(command=job_pb2.JobControl.START, job="peg-in-hole",
+                                   approach_tolerance=spec.tolerance,
+                                   approach_error=list(spec.approach_error))
+        start.fixture.position.extend(mouth.tolist())
+        start.fixture.quaternion.extend(quat.tolist())
+        with self.cond:
+            n_events = len(self.events)
+            episode = self.episode + 1
+        self._control(start)
+        with self.cond:  # the job acknowledges before the sim resets: the trial starts cleanly
+            if not self.cond.wait_for(lambda: any(e.phase == "started" for e in self.events[n_events:]), 30):
+                raise LaunchError(f"{self.robot}: the job did not acknowledge job/control")
+            self.status = [s for s in self.status if s[0] >= episode]
+            self.truth = [t for t in self.truth if t.episode >= episode]
+        self._control(control_pb2.SimControl(command=control_pb2.SimControl.RESET, scene="peg_in_hole",
+                                             seed=spec.seed, hole_offset=list(spec.offset)))
+        deadline = time.monotonic() + wall_limit_s
+        outcome = None
+        with self.cond:
+            while outcome is None:
+                done = [e for e in self.events if e.episode == episode
+                        and e.kind in (job_pb2.JobEvent.SUCCESS, job_pb2.JobEvent.FAILURE)]
+                latest = max((s[1] for s in self.status if s[0] == episode), default=None)
+                first = min((s[1] for s in self.status if s[0] == episode), default=None)
+                if done:
+                    outcome = done[0]
+                elif latest is not None and latest - first > sim_limit_s:
+                    outcome = job_pb2.JobEvent(kind=job_pb2.JobEvent.FAILURE, reason="sim-time limit")
+                elif time.monotonic() > deadline:
+                    outcome = job_pb2.JobEvent(kind=job_pb2.JobEvent.FAILURE, reason="wall-time limit")
+                else:
+                    self.cond.wait(0.5)
+            status = [s for s in self.status if s[0] == episode]
+            truth = [t for t in self.truth if t.episode == episode]
+        return trial_row(spec, outcome, status, truth)
+
+
+def trial_row(spec: TrialSpec, outcome, status: list, truth: list) -> dict:
+    success = outcome.kind == job_pb2.JobEvent.SUCCESS
+    touch = next((t for t in truth if t.in_contact or t.insertion_depth_m > 0), None)
+    f_env = np.array([np.linalg.norm(s[5][:3]) for s in status]) if status else np.zeros(1)
+    f_ope = np.array([np.linalg.norm(s[6][:3]) for s in status]) if status else np.zeros(1)
+    violations = (status[-1][8] - status[0][8]) if status else 0
+    return {
+        "trial": spec.index, "seed": spec.seed, "success": int(success),
+        "insertion_time_s": round(outcome.duration_s, 3) if success else float("nan"),
+        "translation_misalignment_mm": round(touch.translation_misalignment_mm, 3) if touch else float("nan"),
+        "rotation_misalignment_deg": round(touch.rotation_misalignment_deg, 3) if touch else float("nan"),
+        "hole_dx_mm": round(spec.offset[0] * 1e3, 3), "hole_dy_mm": round(spec.offset[1] * 1e3, 3),
+        "hole_tilt_deg": round(float(np.degrees(np.hypot(*spec.offset[3:5]))), 3),
+        "approach_tolerance_mm": round(spec.tolerance * 1e3, 3),
+        "approach_error_mm": round(float(np.hypot(*spec.approach_error[:2])) * 1e3, 3),
+        "approach_tilt_deg": round(float(np.degrees(np.hypot(*spec.approach_error[2:]))), 3),
+        "peak_contact_force_n": round(float(f_env.max()), 3),
+        "operator_effort_n": round(float(f_ope.mean()), 3),
+        "power_violations": int(violations),
+        "reason": outcome.reason,
+        "_series": status, "_truth": truth,
+    }

@@ -1,0 +1,124 @@
+"""``a3cqp eval peg-in-hole --trials N --seed S --out DIR``: the paper's Table VI on the full stack.
+
+Writes ``DIR/trials.csv`` (one row per trial), ``DIR/table6.md``, ``DIR/fig6_misalignment.png`` and
+``DIR/fig7_trial0.png``; with ``--compare adaptive,ik,blend,rule`` one such folder per controller
+on the same seeded trials plus ``DIR/comparison.md``.  Every process is real (router, sim,
+controller, six agents, job over Zenoh, in lockstep), so the results are reproducible from the seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from services.common.config import load_config
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("job", choices=("peg-in-hole",))
+    parser.add_argument("--trials", type=int, default=20, help="number of trials (target: >= 100)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the trials' perturbations")
+    parser.add_argument("--out", type=Path, default=Path("runs/eval"), help="output folder")
+    parser.add_argument("--controller", choices=("adaptive", "ik", "blend", "rule"), default="adaptive")
+    parser.add_argument("--compare", help="comma-separated controllers to run on the same trials, "
+                                          "e.g. adaptive,ik,blend,rule")
+    parser.add_argument("--parallel", type=int, default=1, help="stacks side by side (one per 2 cores)")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progress: bool) -> list[dict]:
+    from tqdm import tqdm
+
+    from services.common.bus import ENV_LISTEN
+    from services.common.net import loopback_endpoint
+    from services.job.campaign import Lane
+    from services.launcher.compose import ServiceSpec
+    from services.launcher.supervisor import Supervisor
+
+    out.mkdir(parents=True, exist_ok=True)
+    router = loopback_endpoint()
+    router_sup = Supervisor([ServiceSpec("router", ["a3cqp", "--log-level", "WARNING", "router"],
+                                         environment={ENV_LISTEN: router}, liveliness=None)],
+                            out / "logs", {}, console=False)
+    lanes: list = []
+    rows: list[dict] = []
+    todo: queue.Queue = queue.Queue()
+    for spec in trials:
+        todo.put(spec)
+    bar = tqdm(total=len(trials), desc=f"{controller} trials", disable=not progress, file=sys.stderr)
+    lock = threading.Lock()
+    errors: list[Exception] = []
+
+    def work(lane) -> None:
+        try:
+            lane.start()
+            while True:
+                try:
+                    spec = todo.get_nowait()
+                except queue.Empty:
+                    return
+                row = lane.run_trial(spec, cfg.job.eval.trial_sim_s, cfg.job.eval.trial_wall_s)
+                with lock:
+                    rows.append(row)
+                    bar.update(1)
+                    bar.set_postfix(success=f"{sum(r['success'] for r in rows)}/{len(rows)}")
+        except Exception as exc:  # noqa: BLE001 - reported after the lanes stop
+            errors.append(exc)
+
+    try:
+        router_sup.start(router_sup.services["router"])
+        lanes = [Lane(i, cfg, router, controller, out / "logs") for i in range(parallel)]
+        threads = [threading.Thread(target=work, args=(lane,), daemon=True) for lane in lanes]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        bar.close()
+        for lane in lanes:
+            lane.stop()
+        router_sup.down()
+    if errors:
+        raise errors[0]
+    rows.sort(key=lambda r: r["trial"])
+    write_outputs(cfg, controller, rows, out)
+    return rows
+
+
+def write_outputs(cfg, controller: str, rows: list[dict], out: Path) -> None:
+    from services.job import report
+
+    report.write_csv(rows, out / "trials.csv")
+    (out / "table6.md").write_text(report.table_vi(rows, cfg, controller))
+    report.fig6(rows, out / "fig6_misalignment.png")
+    if rows:
+        report.fig7(rows[0], out / "fig7_trial0.png")
+
+
+def main(args) -> int:
+    from services.job import report
+    from services.job.campaign import draw_trials
+
+    cfg = load_config(args.config)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    trials = draw_trials(args.trials, args.seed, cfg.job.eval)
+    controllers = args.compare.split(",") if args.compare else [args.controller]
+    results = {}
+    for controller in controllers:
+        out = args.out / controller if args.compare else args.out
+        results[controller] = run_controller(cfg, controller, trials, out, args.parallel,
+                                             not args.no_progress)
+        print(report.table_vi(results[controller], cfg, controller))
+    if args.compare:
+        text = report.comparison(results)
+        (args.out / "comparison.md").write_text(text)
+        print(text)
+    summary = {name: {k: v for k, v in report.summary(rows).items() if not isinstance(v, str)}
+               for name, rows in results.items()}
+    print(json.dumps(summary))
+    return 0

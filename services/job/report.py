@@ -1,0 +1,152 @@
+"""Tables and figures of an evaluation campaign: Table VI, the Fig. 6 box plot, a Fig. 7 trial."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+PHASE_COLOURS = {1: "tab:blue", 2: "tab:green", 3: "tab:red"}  # IK blue, AC green, FC red
+CSV_FIELDS = ("trial", "seed", "success", "insertion_time_s", "translation_misalignment_mm",
+              "rotation_misalignment_deg", "hole_dx_mm", "hole_dy_mm", "hole_tilt_deg",
+              "approach_tolerance_mm", "approach_error_mm", "approach_tilt_deg", "peak_contact_force_n",
+              "operator_effort_n", "power_violations",
+              "reason")
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _mean_sd(values) -> str:
+    values = [v for v in values if not math.isnan(v)]
+    if not values:
+        return "–"
+    return f"{np.mean(values):.2f} ± {np.std(values, ddof=1) if len(values) > 1 else 0.0:.2f}"
+
+
+def summary(rows: list[dict]) -> dict:
+    ok = [r for r in rows if r["success"]]
+    times = [r["insertion_time_s"] for r in ok]
+    return {
+        "attempts": len(rows), "successes": len(ok),
+        "success_rate": len(ok) / len(rows) if rows else 0.0,
+        "median_insertion_s": float(np.median(times)) if times else float("nan"),
+        "insertion": _mean_sd(times),
+        "translation": _mean_sd([r["translation_misalignment_mm"] for r in rows]),
+        "rotation": _mean_sd([r["rotation_misalignment_deg"] for r in rows]),
+        "max_translation_mm": float(np.nanmax([r["translation_misalignment_mm"] for r in rows] or [0])),
+        "operator_effort_n": float(np.mean([r["operator_effort_n"] for r in rows])) if rows else 0.0,
+        "peak_contact_force_n": float(np.max([r["peak_contact_force_n"] for r in rows])) if rows else 0.0,
+        "power_violations": int(sum(r["power_violations"] for r in rows)),
+    }
+
+
+def table_vi(rows: list[dict], cfg, controller: str) -> str:
+    s = summary(rows)
+    peg, hole = cfg.robot.peg_diameter * 1e3, cfg.sim.peg.hole_diameter * 1e3
+    return "\n".join([
+        f"# Peg-in-hole results ({controller}) — Table VI layout",
+        "",
+        "| Attempts | Successes | Success rate | Insertion time [s] | Rotation misalignment [°] "
+        "| Translation misalignment [mm] | Peg Ø [mm] | Hole Ø [mm] |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| {s['attempts']} | {s['successes']} | {100 * s['success_rate']:.1f} % | {s['insertion']} "
+        f"| {s['rotation']} | {s['translation']} | {peg:.1f} | {hole:.1f} |",
+        "",
+        f"Median insertion time {s['median_insertion_s']:.2f} s; largest touch-down translation "
+        f"misalignment {s['max_translation_mm']:.1f} mm. Paper: 26 attempts, 89 %, 8.21 ± 0.24 s, "
+        "3.66 ± 0.45°, 12.30 ± 4.24 mm.",
+        "",
+    ])
+
+
+def comparison(results: dict[str, list[dict]]) -> str:
+    lines = ["# Controllers compared on the same trials", "",
+             "| controller | success | median insertion [s] | operator effort mean |f_ope| [N] "
+             "| peak contact force [N] | stability-power violations |",
+             "|---|---|---|---|---|---|"]
+    for name, rows in results.items():
+        s = summary(rows)
+        lines.append(f"| {name} | {s['successes']}/{s['attempts']} ({100 * s['success_rate']:.0f} %) "
+                     f"| {s['median_insertion_s']:.2f} | {s['operator_effort_n']:.2f} "
+                     f"| {s['peak_contact_force_n']:.1f} | {s['power_violations']} |")
+    return "\n".join(lines) + "\n"
+
+
+def fig6(rows: list[dict], path: Path) -> None:
+    """Touch-down misalignment, successes vs failures (the paper's Fig. 6)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.5))
+    for ax, key, unit in ((axes[0], "translation_misalignment_mm", "mm"),
+                          (axes[1], "rotation_misalignment_deg", "°")):
+        groups = [[r[key] for r in rows if r["success"] == s and not math.isnan(r[key])] for s in (1, 0)]
+        ax.boxplot([g or [np.nan] for g in groups], tick_labels=["success", "failure"])
+        ax.set_title(key.replace("_", " ").replace(" mm", "").replace(" deg", ""))
+        ax.set_ylabel(unit)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig7(row: dict, path: Path, axis: int = 2) -> None:
+    """One trial along one local axis: weights, f_d, agent state, misalignment, phase patches."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = row["_series"]
+    if not series:
+        return
+    t = np.array([s[1] for s in series])
+    t = t - t[0]
+    w = np.array([s[2].reshape(6, 3)[axis] for s in series])
+    fd = np.array([s[3][axis] for s in series])
+    e = np.array([s[4][axis] for s in series])
+    fe = np.array([s[5][axis] for s in series])
+    fo = np.array([s[6][axis] for s in series])
+    fig, axes = plt.subplots(5, 1, figsize=(9, 10), sharex=True)
+    axes[0].stackplot(t, w.T, labels=["w1 IK", "w2 AC", "w3 FC"],
+                      colors=["tab:blue", "tab:green", "tab:red"], alpha=0.8)
+    axes[0].set_ylabel("weights")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[1].plot(t, fd, color="tab:red")
+    axes[1].set_ylabel("f_d [N]")
+    axes[2].plot(t, e * 1e3)
+    axes[2].set_ylabel("e_x [mm]")
+    axes[3].plot(t, fe, label="f_env")
+    axes[3].plot(t, fo, label="f_ope")
+    axes[3].set_ylabel("force [N]")
+    axes[3].legend(fontsize=8)
+    truth = row["_truth"]
+    if truth:
+        tt = np.array([m.stamp.sim_time for m in truth]) - series[0][1]
+        axes[4].plot(tt, [m.translation_misalignment_mm for m in truth], label="translation [mm]")
+        axes[4].plot(tt, [m.rotation_misalignment_deg for m in truth], label="rotation [°]")
+        axes[4].legend(fontsize=8)
+    axes[4].set_ylabel("misalignment")
+    axes[4].set_xlabel("time [s]")
+    dominant = np.argmax(w, axis=1) + 1
+    for ax in axes[1:]:
+        start = 0
+        for i in range(1, len(t) + 1):
+            if i == len(t) or dominant[i] != dominant[start]:
+                ax.axvspan(t[start], t[min(i, len(t) - 1)], color=PHASE_COLOURS[dominant[start]],
+                           alpha=0.08, lw=0)
+                start = i
+    names = ["x", "y", "z", "rx", "ry", "rz"]
+    axes[0].set_title(f"trial {row['trial']} (seed {row['seed']}), local axis {names[axis]}: "
+                      f"{'success' if row['success'] else 'failure'}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

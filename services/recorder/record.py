@@ -1,0 +1,282 @@
+"""``a3cqp record run.mcap``: every sample on the selected keys into an MCAP file.
+
+The Zenoh callback only appends ``(key, payload, wall clock)`` to a bounded queue; a writer thread
+decodes each payload (to read its stamp and check it), writes it and closes a zstd chunk at least
+every ``recorder.flush_period_s`` (so a SIGKILL loses at most that much).  A sample that finds the
+queue full is a *drop*: counted per key (``dropped/<key>``), printed in the summary and published
+in ``health/recorder``, like ``recorded/<key>`` and ``bytes/<key>``.
+
+Times: ``publish_time`` is the wall clock at reception; ``log_time`` is the simulation time of the
+message's stamp, in ns.  The simulation time restarts at 0 on each reset of the simulator, so the
+recording keeps one *epoch* per episode: a channel whose stamp goes back starts the next epoch, whose
+base is the end of the previous one, which keeps ``log_time`` non-decreasing per channel across
+resets.  A message without a stamp (or whose channel never had a non-zero one, e.g. the health of a
+service that does not follow the simulation) takes the latest ``log_time`` of the recording.
+Payloads of keys outside the key table, or that do not decode, are counted (``unknown/<key>``,
+``rejected/<key>``) and not written: every message of a recording decodes with its schema.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+from services.common.config import load_config
+from services.recorder.mcapio import MESSAGE_ENCODING, SCHEMA_ENCODING, message_class, schema_data
+
+log = logging.getLogger("a3cqp.recorder")
+
+_STOP = object()
+EPOCH_GAP_NS = 1_000_000  # between the end of an episode and the start of the next one
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("output", help="MCAP file to write (its folder is created)")
+    parser.add_argument("--keys", action="append", default=None, metavar="KEY_EXPR",
+                        help="key expression to record (repeatable; default: a3cqp/<robot>/**)")
+    parser.add_argument("--duration", type=float, default=0.0, metavar="S",
+                        help="stop after S seconds of wall clock (default: until SIGINT/SIGTERM)")
+    parser.add_argument("--service", default="recorder", help="service name (liveliness, health)")
+
+
+@dataclass
+class ChannelStats:
+    messages: int = 0
+    bytes: int = 0
+    dropped: int = 0
+
+
+@dataclass
+class _Channel:
+    channel_id: int
+    cls: type
+    sequence: int = 0
+    epoch: int = 0
+    last_sim_ns: int = -1
+
+
+@dataclass
+class LogClock:
+    """log_time from the simulation stamps, one epoch per episode (see the module docstring)."""
+
+    bases: list[int] = field(default_factory=lambda: [0])
+    highs: list[int] = field(default_factory=lambda: [0])
+
+    def latest(self) -> int:
+        return self.bases[-1] + self.highs[-1]
+
+    def log_time(self, ch: _Channel, stamped: bool, sim_ns: int, step: int) -> int:
+        if not stamped or (sim_ns <= 0 and step == 0 and ch.last_sim_ns <= 0):
+            return max(self.latest(), self.bases[ch.epoch] + max(ch.last_sim_ns, 0))
+        if sim_ns < ch.last_sim_ns:  # the simulation was reset: next epoch
+            if ch.epoch < len(self.bases) - 1:
+                ch.epoch = len(self.bases) - 1
+            else:
+                self.bases.append(self.latest() + EPOCH_GAP_NS)
+                self.highs.append(0)
+                ch.epoch += 1
+        ch.last_sim_ns = sim_ns
+        if sim_ns > self.highs[ch.epoch]:
+            self.highs[ch.epoch] = sim_ns
+        return self.bases[ch.epoch] + sim_ns
+
+
+class Recorder:
+    """Records raw samples of a :class:`~services.common.bus.Bus` into an MCAP file.
+
+    Usable in-process (the dashboard's "record" button): ``Recorder(bus, path, rcfg).start()``,
+    then :meth:`close`.
+    """
+
+    def __init__(self, bus, path: str, rcfg, key_exprs: list[str] | None = None):
+        self.bus, self.path, self.rcfg = bus, path, rcfg
+        self.key_exprs = key_exprs or [bus.keys.all]
+        self.stats: dict[str, ChannelStats] = {}
+        self.unknown: dict[str, int] = {}
+        self.rejected: dict[str, int] = {}
+        self._queue: queue.Queue = queue.Queue(maxsize=rcfg.queue_size)
+        self._channels: dict[str, _Channel] = {}
+        self._schemas: dict[str, int] = {}
+        self._clock = LogClock()
+        self._lock = threading.Lock()
+        self._subs: list = []
+        self._thread: threading.Thread | None = None
+        self._writer = None
+        self._file = None
+        self.error: BaseException | None = None
+        self.started_wall = 0.0
+
+    # -- lifetime ----------------------------------------------------------------------------
+    def start(self) -> Recorder:
+        from mcap.writer import CompressionType, Writer
+
+        directory = os.path.dirname(os.path.abspath(self.path))
+        os.makedirs(directory, exist_ok=True)
+        compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                       "none": CompressionType.NONE}[self.rcfg.compression]
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=self.rcfg.chunk_size, compression=compression)
+        self._writer.start(profile="", library="a3cqp recorder")
+        self._file.flush()
+        self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
+        self._thread.start()
+        self.started_wall = time.time()
+        for expr in self.key_exprs:
+            self._subs.append(self.bus.subscribe_raw(expr, self._on_sample))
+        return self
+
+    def close(self) -> None:
+        """Stop receiving, write what is queued, close the file with its summary."""
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # noqa: BLE001 - the session may be closing already
+                pass
+        self._subs.clear()
+        if self._thread is not None:
+            self._queue.put(_STOP)
+            self._thread.join()
+            self._thread = None
+        if self._writer is not None:
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            self._writer = None
+
+    # -- the Zenoh side: never blocks ----------------------------------------------------------
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        try:
+            self._queue.put_nowait((key, payload, time.time_ns()))
+        except queue.Full:
+            with self._lock:
+                self.stats.setdefault(key, ChannelStats()).dropped += 1
+            self.bus.counters.add(f"dropped/{key}")
+
+    # -- the writer thread ---------------------------------------------------------------------
+    def _run(self) -> None:
+        period = self.rcfg.flush_period_s
+        next_flush = time.monotonic() + period
+        dirty = False
+        try:
+            while True:
+                try:
+                    item = self._queue.get(timeout=max(next_flush - time.monotonic(), 0.001))
+                except queue.Empty:
+                    item = None
+                if item is _STOP:
+                    break
+                if item is not None:
+                    dirty |= self._write(*item)
+                if time.monotonic() >= next_flush:
+                    if dirty:
+                        self._writer.flush()
+                        dirty = False
+                    next_flush = time.monotonic() + period
+        except BaseException as exc:  # noqa: BLE001 - reported by main, the file is still closed
+            self.error = exc
+            log.exception("recorder: writer thread failed")
+
+    def _channel(self, key: str) -> _Channel | None:
+        ch = self._channels.get(key)
+        if ch is not None:
+            return ch
+        cls = message_class(key)
+        if cls is None:
+            return None
+        name = cls.DESCRIPTOR.full_name
+        schema_id = self._schemas.get(name)
+        if schema_id is None:
+            schema_id = self._writer.register_schema(name, SCHEMA_ENCODING, schema_data(cls))
+            self._schemas[name] = schema_id
+        channel_id = self._writer.register_channel(key, MESSAGE_ENCODING, schema_id)
+        ch = self._channels[key] = _Channel(channel_id, cls)
+        return ch
+
+    def _write(self, key: str, payload: bytes, wall_ns: int) -> bool:
+        ch = self._channel(key)
+        if ch is None:
+            self.unknown[key] = self.unknown.get(key, 0) + 1
+            self.bus.counters.add(f"unknown/{key}")
+            return False
+        try:
+            msg = ch.cls.FromString(payload)
+        except Exception:  # noqa: BLE001 - protobuf DecodeError and friends
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+            self.bus.counters.add(f"rejected/{key}")
+            return False
+        stamped = msg.HasField("stamp")
+        stamp = msg.stamp
+        log_time = self._clock.log_time(ch, stamped, round(stamp.sim_time * 1e9), stamp.step)
+        self._writer.add_message(ch.channel_id, log_time=log_time, data=payload,
+                                 publish_time=wall_ns, sequence=ch.sequence)
+        ch.sequence += 1
+        with self._lock:
+            st = self.stats.setdefault(key, ChannelStats())
+            st.messages += 1
+            st.bytes += len(payload)
+        self.bus.counters.add(f"recorded/{key}")
+        self.bus.counters.add(f"bytes/{key}", len(payload))
+        return True
+
+    # -- reporting -----------------------------------------------------------------------------
+    def totals(self) -> tuple[int, int, int]:
+        with self._lock:
+            values = list(self.stats.values())
+        return (sum(s.messages for s in values), sum(s.bytes for s in values),
+                sum(s.dropped for s in values))
+
+    def summary(self) -> str:
+        with self._lock:
+            items = sorted((k, ChannelStats(s.messages, s.bytes, s.dropped)) for k, s in self.stats.items())
+        width = max([len(k) for k, _ in items] + [5])
+        lines = [f"{'topic':<{width}}  {'messages':>9}  {'bytes':>11}  {'dropped':>7}"]
+        lines += [f"{k:<{width}}  {s.messages:>9}  {s.bytes:>11}  {s.dropped:>7}" for k, s in items]
+        n, b, d = self.totals()
+        lines.append(f"{'total':<{width}}  {n:>9}  {b:>11}  {d:>7}")
+        for label, table in (("not in the key table (not written)", self.unknown),
+                             ("undecodable (not written)", self.rejected)):
+            lines += [f"{label}: {k} x{v}" for k, v in sorted(table.items())]
+        return "\n".join(lines)
+
+
+def main(args) -> int:
+    from services.common.bus import Bus
+
+    cfg = load_config(args.config)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with Bus(args.service, cfg, announce=False) as bus:
+        recorder = Recorder(bus, args.output, cfg.recorder, args.keys).start()
+        bus.announce()
+        print(f"a3cqp record: recording {', '.join(recorder.key_exprs)} to {args.output}", flush=True)
+        deadline = time.monotonic() + args.duration if args.duration > 0 else None
+        period = cfg.recorder.stats_period_s
+        next_stats = time.monotonic() + period
+        while not stop.is_set() and recorder.error is None:
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                break
+            stop.wait(min(next_stats, deadline or next_stats) - now)
+            if time.monotonic() >= next_stats:
+                n, b, d = recorder.totals()
+                print(f"a3cqp record: {n} messages, {b} bytes, {d} dropped, "
+                      f"{len(recorder.stats)} channels", flush=True)
+                next_stats += period
+        recorder.close()
+        n, b, d = recorder.totals()
+        print(recorder.summary(), flush=True)
+        print(f"a3cqp record: closed {args.output}: {n} messages, {b} bytes, {d} dropped, "
+              f"{time.time() - recorder.started_wall:.1f} s", flush=True)
+    if recorder.error is not None:
+        print(f"a3cqp record: writer failed: {recorder.error!r}", file=sys.stderr)
+        return 1
+    return 1 if d else 0
