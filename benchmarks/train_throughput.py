@@ -4,7 +4,13 @@ Prints, as its last line, one JSON object: ``steps_per_s`` (env steps per second
 default preset, after the warm start), ``env_steps_per_s`` (the batched env alone, random actions),
 ``sb3_steps_per_s`` (Stable-Baselines3 A2C, 4 envs, Table IV, on the Gymnasium wrapper, when
 installed; else null), ``ratio_vs_sb3`` and ``seconds_to_quality`` (wall seconds of the default
-training until the validation return beats the Fig. 5 rule; null when not reached or not measured).
+training until the validation return beats the Fig. 5 rule and always-IK on 32 validation scenarios,
+the bar of ``training/policies/README.md``; null when not reached in ``--quality-budget`` s), and
+``zenoh_steps_per_s`` / ``zenoh_ratio``: the same A2C rounds with ``--workers`` `a3cqp rollout-worker`
+processes over a loopback router (``preset.num_envs / workers`` environments each, so an update
+sees the same batch as in-process), against the in-process ``steps_per_s``.
+
+    .venv/bin/python benchmarks/train_throughput.py            # ≈ 3-4 min on the 2-core machine
 """
 
 from __future__ import annotations
@@ -12,9 +18,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
+import subprocess
+import sys
 import time
 
 import torch
+
+from _common import REPO, router_process  # noqa: I001  (puts the repository on sys.path)
 
 from services.common.config import load_config
 from training.cli import validation_seeds
@@ -59,9 +70,40 @@ def sb3_throughput(cfg, steps: int):
     return steps / (time.perf_counter() - t0)
 
 
+def zenoh_throughput(cfg, workers: int, seconds: float):
+    """Env steps/s of A2C rounds whose segments come from ``workers`` worker processes."""
+    from services.common.bus import ENV_CONNECT, Bus
+    from services.common.config import load_config as load
+    from training.distributed import ZenohTrainer
+    pre = dataclasses.replace(PRESETS["default"], bc_iters=0, critic_warmup_iters=0)
+    envs = max(1, pre.num_envs // workers)
+    with router_process() as endpoint:
+        env = {**os.environ, ENV_CONNECT: endpoint, "PYTHONUNBUFFERED": "1"}
+        procs = [subprocess.Popen([sys.executable, "-m", "services.cli", "--log-level", "WARNING",
+                                   "rollout-worker", "--index", str(i), "--envs", str(envs),
+                                   "--idle-exit", "60"], cwd=REPO, env=env,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                 for i in range(workers)]
+        try:
+            with Bus("bench-trainer", load(overrides={"bus": {"router_endpoint": endpoint}})) as bus:
+                zt = ZenohTrainer(Trainer(cfg, pre, seed=0), bus, workers, round_timeout=120)
+                zt.step()                                 # waits for every worker to start
+                s0, t0 = zt.tr.steps, time.perf_counter()
+                while time.perf_counter() - t0 < seconds:
+                    zt.step()
+                sps = (zt.tr.steps - s0) / (time.perf_counter() - t0)
+                print(zt.summary())
+        finally:
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                p.wait(10)
+    return sps
+
+
 def seconds_to_quality(cfg, budget: float):
     val = validation_seeds(cfg, 32)
-    bar = evaluate(cfg, baseline("rule"), val)["mean"]
+    bar = max(evaluate(cfg, baseline(b), val)["mean"] for b in ("rule", "ik"))
     tr = Trainer(cfg, PRESETS["default"], seed=0)
     t0 = time.perf_counter()
     hit = {"t": None}
@@ -81,20 +123,29 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=10.0, help="trainer timing window")
     ap.add_argument("--sb3-steps", type=int, default=20000)
-    ap.add_argument("--quality-budget", type=float, default=0.0,
-                    help="seconds allowed to reach the rule on validation (0: not measured)")
+    ap.add_argument("--quality-budget", type=float, default=120.0,
+                    help="seconds allowed to beat the rule and always-IK on validation (0: not measured)")
+    ap.add_argument("--workers", type=int, default=4, help="zenoh rollout workers (0: not measured)")
+    ap.add_argument("--zenoh-seconds", type=float, default=15.0, help="zenoh timing window")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = load_config()
     env_sps = env_throughput(cfg)
     sps = trainer_throughput(cfg, args.seconds)
     sb3 = sb3_throughput(cfg, args.sb3_steps)
+    zsps = zenoh_throughput(cfg, args.workers, args.zenoh_seconds) if args.workers > 0 else None
+    sps2 = trainer_throughput(cfg, args.seconds)          # again, after: the machine is shared
+    sps = (sps + sps2) / 2
     stq = seconds_to_quality(cfg, args.quality_budget) if args.quality_budget > 0 else None
-    print(f"env only: {env_sps:.0f} steps/s; A2C training: {sps:.0f} steps/s; SB3: {sb3}")
+    print(f"env only: {env_sps:.0f} steps/s; A2C training: {sps:.0f} steps/s (runs {sps2:.0f} and "
+          f"{2 * sps - sps2:.0f}); SB3: {sb3}; zenoh x{args.workers}: {zsps}")
     print(json.dumps({"steps_per_s": round(sps, 1), "env_steps_per_s": round(env_sps, 1),
                       "sb3_steps_per_s": None if sb3 is None else round(sb3, 1),
                       "ratio_vs_sb3": None if not sb3 else round(sps / sb3, 2),
-                      "seconds_to_quality": None if stq is None else round(stq, 1)}))
+                      "seconds_to_quality": None if stq is None else round(stq, 1),
+                      "zenoh_steps_per_s": None if zsps is None else round(zsps, 1),
+                      "zenoh_ratio": None if zsps is None else round(zsps / sps, 3),
+                      "workers": args.workers}))
     return 0
 
 

@@ -93,6 +93,8 @@ def train_main(argv=None) -> int:
     ap.add_argument("--time-budget", type=float, default=None, help="seconds per seed")
     ap.add_argument("--eval-every", type=int, default=150, help="validation every N iterations")
     ap.add_argument("--val-n", type=int, default=64, help="validation scenarios")
+    ap.add_argument("--heldout-n", type=int, default=None, help="held-out scenarios of the final table "
+                    "(default: training.heldout_n)")
     ap.add_argument("--no-select", dest="select", action="store_false",
                     help="keep the last parameters, not the best on validation")
     ap.add_argument("--out", default="runs/train", help="logs, states, figures")
@@ -172,7 +174,7 @@ def _train_local(cfg, preset, args, out: Path, command: str, make_runner=None) -
     best.save_policy(path, meta)
     fig5(best.actor, cfg, out / "fig5.png")
     print(f"selected seed {seed} (validation {score:.1f}); wrote {path}")
-    table = heldout_table(cfg, best.actor)
+    table = heldout_table(cfg, best.actor, args.heldout_n)
     (out / "table.md").write_text(table + "\n")
     print(table)
     return 0

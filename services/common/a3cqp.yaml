@@ -57,8 +57,9 @@ training:
 sim:
   table_height: 0.0
   physics:
-    solver_iterations: 20
+    solver_iterations: 10
     contact_threshold: 0.0002
+    contact_breaking_threshold: 0.001
     joint_damping: 0.05
     brake_damping: 10.0
   peg:
@@ -67,3 +68,9 @@ sim:
     mouth_height: 0.34
     offset_xy_range: 0.0
     tilt_range_deg: 0.0
+
+recorder:
+  compression: zstd
+  chunk_size: 1048576   # bytes before compression; a chunk also closes every flush_period_s
+  flush_period_s: 1.0   # SIGKILL / power loss loses at most this much
+  queue_size: 1000000   # Zenoh callback -> writer thread; a full queue is a counted drop

@@ -8,7 +8,8 @@ from services.dashboard.state import AXIS_CHOICES, axis_series
 
 # the paper's phase colours: IK blue, AC green, FC red
 IK, AC, FC = "rgba(40, 90, 220, 1)", "rgba(30, 160, 60, 1)", "rgba(210, 40, 40, 1)"
-IK_F, AC_F, FC_F = "rgba(40, 90, 220, 0.55)", "rgba(30, 160, 60, 0.55)", "rgba(210, 40, 40, 0.55)"
+IK_F, AC_F, FC_F = "rgba(40, 90, 220, 0.6)", "rgba(30, 160, 60, 0.6)", "rgba(210, 40, 40, 0.6)"
+IK_S, AC_S, FC_S = "rgba(40, 90, 220, 0.3)", "rgba(30, 160, 60, 0.3)", "rgba(210, 40, 40, 0.3)"
 SCENES = ("peg_in_hole", "polishing", "empty")
 JOBS = ("peg-in-hole", "polishing")
 WATCHED = ("sim", "controller", "job", *(f"agent-{a}" for a in ("x", "y", "z", "rx", "ry", "rz")),
@@ -18,15 +19,16 @@ WATCHED = ("sim", "controller", "job", *(f"agent-{a}" for a in ("x", "y", "z", "
 def _phase_series() -> list[dict]:
     """Three filled strips along the bottom (scale "phase", 0..8): which task dominates."""
     return [{"label": name, "stroke": "rgba(0,0,0,0)", "fill": fill, "width": 0, "scale": "phase",
-             "points": {"show": False}} for name, fill in (("IK dom.", IK_F), ("AC dom.", AC_F),
-                                                           ("FC dom.", FC_F))]
+             "points": {"show": False}} for name, fill in (("IK dom.", IK_S), ("AC dom.", AC_S),
+                                                           ("FC dom.", FC_S))]
 
 
 def _empty(n: int) -> tuple[np.ndarray, ...]:
     return tuple(np.zeros(2) for _ in range(n))
 
 
-X_SCALE = {"x": {"time": False}, "phase": {"auto": False, "range": (0.0, 8.0)}}
+X_SCALE = {"x": {"time": False}, "phase": {"auto": False, "range": (0.0, 12.0)}}
+W_SCALE = {**X_SCALE, "y": {"auto": False, "range": (0.0, 1.05)}}
 PHASE_AXIS = {"scale": "phase", "show": False}
 
 
@@ -47,7 +49,7 @@ class Panels:
                     {"label": "w2 AC", "stroke": AC, "fill": AC_F, "width": 1},
                     {"label": "w1 IK", "stroke": IK, "fill": IK_F, "width": 1},
                     *_phase_series()),
-                title="weights (stacked) · z", axes=({}, {}, PHASE_AXIS), **common)
+                title="weights (stacked) · z", axes=({}, {}, PHASE_AXIS), aspect=2.0, scales=W_SCALE)
             self.plot_fd = gui.add_uplot(
                 _empty(5), ({"label": "t [s]"}, {"label": "f_d [N]", "stroke": "black", "width": 2},
                             *_phase_series()),

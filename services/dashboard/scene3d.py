@@ -91,6 +91,8 @@ class Scene3D:
         self.boxes: dict[str, object] = {}
         self._shape_cache: dict[str, dict] = {}
         server.scene.set_up_direction("+z")
+        server.initial_camera.position = (1.25, -1.05, 0.85)
+        server.initial_camera.look_at = (0.3, 0.0, 0.3)
         server.scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, -0.001))
         self.urdf = self._load_robot()
         self.target = server.scene.add_frame("/x_d", axes_length=0.12, axes_radius=0.004,
@@ -113,8 +115,13 @@ class Scene3D:
             self.robot_error = f"no 3D robot: {exc}"
             return None
         path = Path(urdf_path(self.cfg.robot))
-        urdf = yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=True,
-                                  filename_handler=lambda f: strip_package(f, path.parent))
+        try:
+            urdf = yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=True,
+                                      filename_handler=lambda fname: strip_package(fname, path.parent))
+        except Exception as exc:  # noqa: BLE001 - the rest of the dashboard still works
+            log.exception("dashboard: the URDF %s did not load", path)
+            self.robot_error = f"no 3D robot: {exc!r}"
+            return None
         self.robot_error = None
         robot = ViserUrdf(self.server, urdf, root_node_name="/panda")
         robot.update_cfg(np.asarray(self.cfg.robot.q_ready, dtype=float))

@@ -19,6 +19,9 @@ class RecorderConfig:
                                 "(~200 s of the full stack); a sample arriving on a full queue is "
                                 "a counted drop")
     stats_period_s: float = param(10.0, 0.5, 3600.0, doc="per-channel stats printed this often")
-    replay_start_delay_s: float = param(0.5, 0.0, 10.0,
-                                        doc="replay: wait this long after declaring the publishers "
-                                            "so that the router propagates them before the first put")
+    replay_start_delay_s: float = param(2.0, 0.0, 30.0,
+                                        doc="replay: wait at most this long for every publisher to "
+                                            "match a subscriber (a put before the route exists is lost)")
+    replay_linger_s: float = param(0.5, 0.0, 10.0,
+                                   doc="replay: keep the session open this long after the last put: "
+                                       "closing it at once drops what is still in Zenoh's queues")

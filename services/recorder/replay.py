@@ -87,6 +87,23 @@ class Replayer:
         return self.sent
 
 
+def wait_for_routes(pubs, timeout_s: float, stop: threading.Event) -> int:
+    """Wait (at most ``timeout_s``) until every publisher has a matching subscriber; how many do."""
+    deadline = time.monotonic() + timeout_s
+    for pub in pubs:
+        matched = threading.Event()
+        listener = pub._pub.declare_matching_listener(lambda st, ev=matched: st.matching and ev.set())
+        try:
+            if pub._pub.matching_status.matching:
+                matched.set()
+            remaining = deadline - time.monotonic()
+            if remaining > 0 and not stop.is_set():
+                matched.wait(remaining)
+        finally:
+            listener.undeclare()
+    return sum(1 for pub in pubs if pub._pub.matching_status.matching)
+
+
 def topics_of(messages: Iterable[RawMessage]) -> list[str]:
     return sorted({m.topic for m in messages})
 
@@ -113,10 +130,11 @@ def main(args) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: replayer.stop.set())
         bus.announce()
-        replayer.stop.wait(cfg.recorder.replay_start_delay_s)  # let the router route the publishers
+        matched = wait_for_routes(list(pubs.values()), cfg.recorder.replay_start_delay_s, replayer.stop)
         span = (messages[-1].publish_time - messages[0].publish_time) / 1e9
         print(f"a3cqp replay: {len(messages)} messages on {len(pubs)} topics, {span:.1f} s recorded, "
-              f"speed {args.speed}, prefix {args.prefix!r}", flush=True)
+              f"speed {args.speed}, prefix {args.prefix!r}, {matched}/{len(pubs)} topics with a "
+              "subscriber", flush=True)
         t0, rounds = time.monotonic(), 0
         while not replayer.stop.is_set():
             replayer.run_once()
@@ -124,6 +142,7 @@ def main(args) -> int:
             if not args.loop:
                 break
         elapsed = time.monotonic() - t0
+        threading.Event().wait(cfg.recorder.replay_linger_s)  # let Zenoh send what it still holds
         print(f"a3cqp replay: done: {replayer.sent} messages in {elapsed:.2f} s, {rounds} round(s), "
               f"worst lag {replayer.late_s * 1e3:.1f} ms", flush=True)
     return 0

@@ -14,6 +14,12 @@ Conventions (the node and the controller rely on them):
 * ``apply_operator_wrench(w)``: force (3) and moment (3) in W, exerted on ``panda_link7`` at its centre
   of mass (0.08 m along the link-7 z axis from the joint-7 frame, 27 mm above the flange); it enters
   ``tau_ext`` and never the F/T reading.
+
+Cost (benchmarks/sim_step.py): the joint state is read once per step; the sensing (one contact query,
+one frame and one Jacobian per touched link) is computed once per step, on the first getter; the tool
+contact list (truth, tool_contacts) and the static scene poses/shapes only when asked for.  Bullet's
+``contactBreakingThreshold`` (``sim.physics.contact_breaking_threshold``) is global to the process: every
+SimWorld sets it at reset, so worlds in one process must share that value.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ def validate_torque(tau, n: int = N_ARM) -> np.ndarray:
         raise ValueError(f"torque command is not numeric: {exc}") from None
     if arr.shape != (n,):
         raise ValueError(f"torque command must have shape ({n},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"torque command has non-finite values: {arr.tolist()}")
     return arr
 
@@ -59,6 +65,7 @@ class SimWorld:
         self.dt = float(cfg.clock.dt)
         self.tau_max = np.asarray(cfg.robot.tau_max, dtype=float)
         self._neg_tau_max = -self.tau_max
+        self._joint_damping = float(cfg.sim.physics.joint_damping)
         self.q_ready = list(cfg.robot.q_ready)
         self.cid = p.connect(p.DIRECT)
         self._urdf = scenes.sim_urdf_path(cfg.robot, self.scfg.physics.tool_sides)
@@ -100,6 +107,7 @@ class SimWorld:
         rng = np.random.default_rng(int(seed))
         self._load_robot()
         self.scene = scenes.SceneBodies()
+        self._scene_poses = self._scene_shapes = None
         if scene != "empty":
             scenes.build_table(cid, self.scfg, self.scene)
         if scene == "peg_in_hole":
@@ -144,8 +152,7 @@ class SimWorld:
     def step(self, tau) -> None:
         """Apply ``tau`` (clamped to the torque limits) for one ``dt`` and step the physics."""
         tau = np.minimum(np.maximum(validate_torque(tau), self._neg_tau_max), self.tau_max)
-        _, dq = self._joints()
-        applied = tau - self.scfg.physics.joint_damping * dq
+        applied = tau - self._joint_damping * self._joints()[1]
         cid = self.cid
         p.setJointMotorControlArray(self.robot, ARM_JOINTS, p.TORQUE_CONTROL, forces=applied.tolist(),
                                     physicsClientId=cid)
@@ -191,7 +198,8 @@ class SimWorld:
         if q is None:
             q, _ = self._joints()
         ql = [float(v) for v in q]
-        return np.asarray(p.calculateInverseDynamics(self.robot, ql, _ZEROS, _ZEROS, physicsClientId=self.cid))
+        tau = p.calculateInverseDynamics(self.robot, ql, _ZEROS, _ZEROS, physicsClientId=self.cid)
+        return np.asarray(tau)
 
     # ------------------------------------------------------------------ sensing
     def _joints(self) -> tuple[np.ndarray, np.ndarray]:
@@ -204,46 +212,44 @@ class SimWorld:
         return self._q, self._dq
 
     def _sense(self) -> None:
-        """Contact wrenches of the last step: one contact query and one Jacobian per touched link."""
+        """Contact wrenches of the last step: one contact query, one frame and one Jacobian per touched
+        link (usually the tool alone), computed once per step."""
         if self._cache_step == self.step_count:
             return
         cid, robot = self.cid, self.robot
-        q, _ = self._joints()
-        links, others, pos, forces = sensors.contact_forces(cid, robot)
-        self._contacts = (links, others, pos, forces)
+        links, others, pos, forces = self._contacts = sensors.contact_forces(cid, robot)
         self._tool_contacts = None          # built by tool_contacts()/truth() when asked for
+        self._cache_step = self.step_count
         op = self._applied_op
-        self._ft = _NO_WRENCH
+        self._ft, self._tau_ext = _NO_WRENCH, _NO_TAU
         if not len(links) and op is _NO_WRENCH:
-            self._tau_ext = _NO_TAU
-            self._cache_step = self.step_count
-            return
-        frames = {}
-        wrenches = {}
-        if len(links) and (links == links[0]).all():      # the usual case: the tool alone
+            return                          # free space: nothing to compute
+        if len(links) and (links == links[0]).all():      # the usual case: one link (the tool) touches
             groups = {int(links[0]): (pos, forces)}
         else:
             groups = {link: (pos[links == link], forces[links == link]) for link in np.unique(links).tolist()}
-        for link, (at, force) in groups.items():
-            frames[link] = sensors.link_frame(cid, robot, link)
-            wrenches[link] = sensors.wrench_about(at, force, frames[link][0])
         if op is not _NO_WRENCH:
-            f, m = wrenches.get(OPERATOR_LINK, (np.zeros(3), np.zeros(3)))
-            origin, rot = frames.get(OPERATOR_LINK) or sensors.link_frame(cid, robot, OPERATOR_LINK)
-            arm = rot @ OPERATOR_POINT
-            wrenches[OPERATOR_LINK] = (f + op[:3], m + op[3:] + np.cross(arm, op[:3]))
-        self._tau_ext = (sensors.joint_torques_from_wrenches(cid, robot, q.tolist(), wrenches)
-                         if wrenches else _NO_TAU)
-        if self.tool_link in frames:      # the contacts on the tool only (the operator's is on link 7)
-            rot = frames[self.tool_link][1]
-            f, m = wrenches[self.tool_link]
-            self._ft = np.concatenate((f @ rot, m @ rot))
-        self._cache_step = self.step_count
+            groups.setdefault(OPERATOR_LINK, (pos[:0], forces[:0]))
+        ql = self._joints()[0].tolist()
+        tau = np.zeros(N_ARM)
+        for link, (at, force) in groups.items():
+            if link < 0:
+                continue                    # the fixed base: no joint feels it
+            origin, rot = sensors.link_frame(cid, robot, link)
+            f, m = sensors.wrench_about(at, force, origin)
+            if link == self.tool_link:      # the F/T sees the tool's contacts only
+                self._ft = np.concatenate((f @ rot, m @ rot))
+            if link == OPERATOR_LINK and op is not _NO_WRENCH:   # operator's hand: at link 7's COM
+                f = f + op[:3]
+                m = m + op[3:] + np.cross(rot @ OPERATOR_POINT, op[:3])
+            tau += np.concatenate((f, m)) @ sensors.jacobian(cid, robot, link, ql)
+        self._tau_ext = tau
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, dq, tau_ext), each (7,), copies."""
         self._sense()
-        return self._q.copy(), self._dq.copy(), self._tau_ext.copy()
+        q, dq = self._joints()
+        return q.copy(), dq.copy(), self._tau_ext.copy()
 
     def ft_wrench(self) -> np.ndarray:
         """F/T sensor reading (6): force and moment on the tool, sensor frame (see module doc)."""
@@ -252,7 +258,8 @@ class SimWorld:
 
     def tool_contacts(self) -> list[tuple[np.ndarray, np.ndarray, str]]:
         """(point W, force on the tool W, name of the other body) of the last step."""
-        return [(pos, f, self.scene.names.get(other, str(other))) for pos, f, other in self._tool_contact_list()]
+        names = self.scene.names
+        return [(pos, f, names.get(other, str(other))) for pos, f, other in self._tool_contact_list()]
 
     def _tool_contact_list(self) -> list[tuple[np.ndarray, np.ndarray, int]]:
         self._sense()
@@ -285,19 +292,22 @@ class SimWorld:
 
     def scene_poses(self) -> list[tuple[str, tuple, tuple]]:
         """(name, position, quaternion xyzw) of every static scene body (box centres)."""
-        out = []
-        for body, name in self.scene.names.items():
-            pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
-            out.append((name, tuple(pos), tuple(quat)))
-        return out
+        if self._scene_poses is None:       # static bodies: read once per reset
+            cid, poses = self.cid, []
+            for body, name in self.scene.names.items():
+                pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+                poses.append((name, tuple(pos), tuple(quat)))
+            self._scene_poses = poses
+        return list(self._scene_poses)
 
     def scene_shapes(self) -> dict[str, tuple]:
         """name -> ("box", half extents) of the static scene bodies (for a viewer)."""
-        out = {}
-        for body, name in self.scene.names.items():
-            data = p.getCollisionShapeData(body, -1, physicsClientId=self.cid)[0]
-            out[name] = ("box", tuple(0.5 * v for v in data[3]))
-        return out
+        if self._scene_shapes is None:
+            self._scene_shapes = {}
+            for body, name in self.scene.names.items():
+                data = p.getCollisionShapeData(body, -1, physicsClientId=self.cid)[0]
+                self._scene_shapes[name] = ("box", tuple(0.5 * v for v in data[3]))
+        return dict(self._scene_shapes)
 
     def truth(self) -> dict:
         """Ground truth for evaluation only (the controller must not read it)."""

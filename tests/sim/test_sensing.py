@@ -130,3 +130,30 @@ def test_operator_wrench_duration_and_clear(make_world):
     with pytest.raises(ValueError):
         world.apply_operator_wrench([0.0, np.nan, 0, 0, 0, 0])
     assert p.isConnected(world.cid)
+
+
+def test_ft_and_tau_ext_are_the_sum_over_the_contact_points(make_world):
+    """The vectorised sensing equals the per-point sum (reference formula) with the peg in the bore."""
+    from conftest import drive_down
+
+    world = make_world()
+    world.reset("peg_in_hole", seed=0)
+    mouth, _ = world.hole_pose()
+    drive_down(world, mouth[:2], depth_below_mouth=0.035, steps=1500, ramp=1000, ff=(5.0, 0.0, 0.0))
+    cid, robot, tool = world.cid, world.robot, world.tool_link
+    cps = p.getContactPoints(bodyA=robot, physicsClientId=cid)
+    assert len({c[2] for c in cps}) >= 2                      # the bottom and at least one wall
+    origin, orn = p.getLinkState(robot, tool, computeForwardKinematics=True, physicsClientId=cid)[4:6]
+    force, moment = np.zeros(3), np.zeros(3)
+    for c in cps:
+        assert c[1] == robot and c[3] == tool
+        f = c[9] * np.array(c[7]) + c[10] * np.array(c[11]) + c[12] * np.array(c[13])
+        force += f
+        moment += np.cross(np.array(c[5]) - origin, f)
+    rot = np.asarray(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+    np.testing.assert_allclose(world.ft_wrench(), np.concatenate((rot.T @ force, rot.T @ moment)),
+                               rtol=1e-9, atol=1e-9)
+    q = world.joint_state()[0]
+    tau_ref = sensors.jacobian(cid, robot, tool, q.tolist()).T @ np.concatenate((force, moment))
+    np.testing.assert_allclose(world.joint_state()[2], tau_ref, rtol=1e-9, atol=1e-9)
+    assert len(world.tool_contacts()) == len(cps)

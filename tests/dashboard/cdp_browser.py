@@ -16,6 +16,7 @@ import signal
 import subprocess
 import tempfile
 import threading
+import time
 import urllib.request
 
 from websockets.sync.client import connect
@@ -79,7 +80,7 @@ class Browser:
                 return msg.get("result", {})
 
     def eval(self, expression: str, timeout: float = 60.0):
-        res = self.call("Runtime.evaluate", timeout=timeout + 5, expression=expression,
+        res = self.call("Runtime.evaluate", timeout=max(timeout + 5, 30.0), expression=expression,
                         awaitPromise=True, returnByValue=True)
         if "exceptionDetails" in res:
             raise RuntimeError(f"JS error: {res['exceptionDetails']}")
@@ -87,15 +88,23 @@ class Browser:
 
     def wait_js(self, condition: str, timeout: float = 30.0, what: str = "") -> None:
         """Wait until ``condition`` (a JS expression) is truthy, checked by the page every 100 ms."""
-        ms = int(timeout * 1000)
-        ok = self.eval(
-            "new Promise(resolve => { const t0 = Date.now(); const f = () => {"
-            f" let v = false; try {{ v = !!({condition}); }} catch (e) {{}}"
-            f" if (v) resolve(true); else if (Date.now() - t0 > {ms}) resolve(false);"
-            " else setTimeout(f, 100); }; f(); })", timeout=timeout)
+        deadline = time.monotonic() + timeout
+        ok = False
+        while not ok and time.monotonic() < deadline:
+            ms = int((deadline - time.monotonic()) * 1000)
+            try:
+                ok = self.eval(
+                    "new Promise(resolve => { const t0 = Date.now(); const f = () => {"
+                    f" let v = false; try {{ v = !!({condition}); }} catch (e) {{}}"
+                    f" if (v) resolve(true); else if (Date.now() - t0 > {ms}) resolve(false);"
+                    " else setTimeout(f, 100); }; f(); })", timeout=timeout)
+            except RuntimeError as exc:  # the page (re)loaded under the promise: ask again
+                if "context" not in str(exc):
+                    raise
         if not ok:
-            text = self.eval("document.body ? document.body.textContent.slice(0, 3000) : ''")
-            raise AssertionError(f"timed out after {timeout} s waiting for {what or condition}; page text:\n{text}")
+            text = self.eval("(document.getElementById('root') || document.body).innerText.slice(0, 3000)")
+            raise AssertionError(f"timed out after {timeout} s waiting for {what or condition}; "
+                                 f"page text:\n{text}")
 
     def screenshot(self) -> bytes:
         return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])

@@ -1,0 +1,89 @@
+"""The dashboard's pure parts: plot history, per-axis series, force arrows, URDF paths, RTF."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from a3cqp.v1 import control_pb2
+from services.dashboard.scene3d import force_arrows, quat_to_rot, strip_package, xyzw_to_wxyz
+from services.dashboard.state import AXIS_CHOICES, History, LiveState, axis_series
+
+
+def status(t: float, w_z=(0.2, 0.3, 0.5), dom_z=3) -> control_pb2.ControllerStatus:
+    w = [1.0, 0.0, 0.0] * 6
+    w[6:9] = w_z
+    msg = control_pb2.ControllerStatus(weights_local=w, f_d=[0, 0, 7.0, 0, 0, 0],
+                                       e_x_local=[0, 0, 0.01, 0, 0, 0],
+                                       f_env_local=[0, 0, -4.0, 0, 0, 0], f_ope_local=[0, 0, 1.0, 0, 0, 0],
+                                       dominant_task=[1, 1, dom_z, 1, 1, 1])
+    msg.stamp.sim_time = t
+    return msg
+
+
+def test_axis_choices_put_z_first():
+    assert AXIS_CHOICES[0] == "z" and sorted(AXIS_CHOICES) == sorted(("x", "y", "z", "rx", "ry", "rz"))
+
+
+def test_history_keeps_a_rolling_window_in_order():
+    h = History(50)
+    for k in range(120):
+        assert h.append_status(status(k * 0.1))
+    assert not h.append_status(status(11.9))          # same sim time: not stored twice
+    rows = h.window(2.0)
+    t = rows[:, 0]
+    assert np.all(np.diff(t) > 0)
+    assert t[-1] == pytest.approx(11.9) and t[0] >= 11.9 - 2.0 - 1e-9
+    assert len(h.window(1e3)) == 50                   # capacity bounds the history
+
+
+def test_history_starts_over_when_sim_time_goes_back_and_skips_short_messages():
+    h = History(10)
+    h.append_status(status(5.0))
+    h.append_status(status(1.0))
+    assert h.window(100)[:, 0].tolist() == [1.0]
+    bad = status(2.0)
+    del bad.f_d[:]
+    assert not h.append_status(bad)
+
+
+def test_axis_series_stacks_the_weights_and_flags_the_dominant_task():
+    h = History(10)
+    h.append_status(status(0.0))
+    h.append_status(status(0.1, w_z=(0.6, 0.3, 0.1), dom_z=1))
+    s = axis_series(h.window(10), "z")
+    assert s["ik"].tolist() == pytest.approx([0.2, 0.6])
+    assert s["ik_ac"].tolist() == pytest.approx([0.5, 0.9])
+    assert s["all"].tolist() == pytest.approx([1.0, 1.0])
+    assert s["dom_fc"].tolist() == [1.0, 0.0] and s["dom_ik"].tolist() == [0.0, 1.0]
+    assert s["f_d"].tolist() == [7.0, 7.0] and s["f_env"].tolist() == [-4.0, -4.0]
+    assert axis_series(h.window(10), "x")["ik"].tolist() == [1.0, 1.0]
+
+
+def test_force_arrows_rotate_local_forces_to_the_world():
+    # tcp frame turned 180 deg about x (tool pointing down): local +z is world -z
+    quat = (1.0, 0.0, 0.0, 0.0)
+    assert quat_to_rot(quat) @ np.array([0, 0, 1.0]) == pytest.approx([0, 0, -1.0])
+    arrows = force_arrows((0.3, 0.0, 0.4), quat, [0, 0, 10.0, 0, 0, 0], [0] * 6, [5.0, 0, 0, 0, 0, 0], 0.01)
+    assert arrows.shape == (3, 2, 3)
+    assert arrows[0, 1] - arrows[0, 0] == pytest.approx([0, 0, -0.1])     # f_env
+    assert np.linalg.norm(arrows[1, 1] - arrows[1, 0]) == pytest.approx(1e-3)  # zero: a stub
+    assert arrows[2, 1] - arrows[2, 0] == pytest.approx([0.05, 0, 0])     # f* (already in W)
+    assert xyzw_to_wxyz((0.1, 0.2, 0.3, 0.9)).tolist() == [0.9, 0.1, 0.2, 0.3]
+
+
+def test_filename_handler_strips_package_urls(tmp_path):
+    assert strip_package("package://meshes/a.obj", tmp_path) == str(tmp_path / "meshes/a.obj")
+    assert strip_package("/abs/b.obj", tmp_path) == "/abs/b.obj"
+
+
+def test_live_state_tracks_liveliness_and_the_realtime_factor():
+    st = LiveState()
+    st.on_alive("sim", True)
+    st.on_alive("sim", False)
+    assert not st.is_alive("sim") and st.services["sim"].seen_alive and st.services["sim"].changes == 2
+    for k in range(11):
+        st.note_sim_time(k * 0.3, wall=100.0 + k * 0.1)   # 3x real time
+    assert st.realtime_factor() == pytest.approx(3.0)
+    st.note_sim_time(0.0, wall=101.2)                        # sim restarted: start over
+    assert st.realtime_factor() is None
