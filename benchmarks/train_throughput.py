@@ -82,7 +82,8 @@ def zenoh_throughput(cfg, workers: int, seconds: float):
         procs = [subprocess.Popen([sys.executable, "-m", "services.cli", "--log-level", "WARNING",
                                    "rollout-worker", "--index", str(i), "--envs", str(envs),
                                    "--idle-exit", "60"], cwd=REPO, env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                  stdout=open(f"/tmp/a3cqp-bench-worker{i}.log", "w"),
+                                  stderr=subprocess.STDOUT)
                  for i in range(workers)]
         try:
             with Bus("bench-trainer", load(overrides={"bus": {"router_endpoint": endpoint}})) as bus:
@@ -97,7 +98,12 @@ def zenoh_throughput(cfg, workers: int, seconds: float):
             for p in procs:
                 p.terminate()
             for p in procs:
-                p.wait(10)
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    print(f"worker {p.pid} did not stop on SIGTERM in 10 s: killed")
+                    p.kill()
+                    p.wait(10)
     return sps
 
 

@@ -109,6 +109,21 @@ class Browser:
     def screenshot(self) -> bytes:
         return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
 
+    def click_text(self, label: str, selector: str = "button, [role=tab]") -> bool:
+        """A real mouse click (pressed + released) at the centre of the enabled element whose text
+        is ``label``; False when there is none."""
+        rect = self.eval(
+            f"(() => {{ const e = Array.from(document.querySelectorAll({json.dumps(selector)})).find("
+            f"x => x.textContent.trim() === {json.dumps(label)} && !x.disabled);"
+            " if (!e) return null; e.scrollIntoView({block: 'center'}); const r = e.getBoundingClientRect();"
+            " return [r.x + r.width / 2, r.y + r.height / 2]; })()")
+        if not rect:
+            return False
+        for kind in ("mouseMoved", "mousePressed", "mouseReleased"):
+            self.call("Input.dispatchMouseEvent", type=kind, x=rect[0], y=rect[1], button="left",
+                      clickCount=1)
+        return True
+
     def press(self, key: str, code: str, key_code: int) -> None:
         for kind in ("keyDown", "keyUp"):
             self.call("Input.dispatchKeyEvent", type=kind, key=key, code=code,

@@ -36,11 +36,10 @@ def row_js(service: str, word: str) -> str:
             f"r.cells[1].textContent.includes({json.dumps(word)}))")
 
 
-def click_js(label: str) -> str:
-    """JS: click the (enabled) button or tab whose text is ``label``; true when it was found."""
-    return (f"(() => {{ const b = Array.from(document.querySelectorAll('button, [role=tab]')).find("
-            f"e => e.textContent.trim() === {json.dumps(label)} && !e.disabled);"
-            f" if (b) b.click(); return !!b; }})()")
+def button_js(label: str) -> str:
+    """JS: an enabled button whose text is ``label`` is on the page."""
+    return (f"Array.from(document.querySelectorAll('button')).some("
+            f"e => e.textContent.trim() === {json.dumps(label)} && !e.disabled)")
 
 
 def step_after(step: int) -> str:
@@ -120,12 +119,12 @@ def test_dashboard_in_chromium(stack, tmp_path):
         blue = (panel[..., 2] > panel[..., 0] + 40) & (panel[..., 2] > panel[..., 1] + 20)
         assert blue.sum() > 2000, f"no filled weight plot in the panel ({blue.sum()} blue pixels)"
 
-        assert browser.eval(click_js("Health"))
+        assert browser.click_text("Health")
         browser.wait_js(row_js("sim", "up") + " && " + row_js("controller", "up"), 30,
                         "sim and controller up")
 
         # a control whose service is not running says so (no job in this stack)
-        assert browser.eval(click_js("Controls"))
+        assert browser.click_text("Controls")
         browser.wait_js(f"{TEXT}.includes('`job` is not running') || {TEXT}.includes('job is not running')",
                         10, "the panel to say the job controls cannot act")
         assert browser.eval("Array.from(document.querySelectorAll('button')).find("
@@ -138,7 +137,7 @@ def test_dashboard_in_chromium(stack, tmp_path):
             browser.press("ArrowRight", "ArrowRight", 39)
         browser.wait_js("document.querySelectorAll('[role=slider]')[0].getAttribute('aria-valuenow') == '5'",
                         10, "the Fx slider at 5 N")
-        assert browser.eval(click_js("Push"))
+        assert browser.click_text("Push")
         assert got.wait(15), f"no operator/wrench from the page; got {wrenches}"
         push = next(m for m in wrenches if m.source == "dashboard" and m.wrench[0] > 0)
         assert list(push.wrench) == pytest.approx([5.0, 0, 0, 0, 0, 0])
@@ -146,7 +145,7 @@ def test_dashboard_in_chromium(stack, tmp_path):
         browser.wait_js(f"{TEXT}.includes('push sent')", 10)
 
         # the controller dies and comes back: the dashboard shows it and keeps working
-        assert browser.eval(click_js("Health"))
+        assert browser.click_text("Health")
         stack["controller"].stop()
         browser.wait_js(row_js("controller", "DOWN"), 30, "the controller shown down")
         restarted = stack["services"].start(["controller"], stack["router"])
@@ -155,8 +154,9 @@ def test_dashboard_in_chromium(stack, tmp_path):
         browser.wait_js(step_after(banner_step(browser)), 60, "the step counter to advance after the restart")
         got.clear()
         wrenches.clear()
-        assert browser.eval(click_js("Controls"))
-        browser.wait_js(click_js("Push"), 10, "the Push button")
+        assert browser.click_text("Controls")
+        browser.wait_js(button_js("Push"), 10, "the Push button")
+        assert browser.click_text("Push")
         assert got.wait(15), "no operator/wrench after the controller came back"
         assert stack["dashboard"].proc.poll() is None
     finally:

@@ -1,0 +1,71 @@
+"""``a3cqp operator SCENARIO``: scripted operator forces on ``operator/wrench`` (link 7).
+
+The scenario's clock starts at the first ``controller/status`` seen (or at ``--start-at`` sim
+seconds); the wrench is republished every ``--period`` steps with a matching duration, so it
+stops by itself when this process stops.  A new sim episode restarts the scenario.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from a3cqp.v1 import control_pb2
+from services.common.bus import Bus
+from services.common.config import load_config
+
+log = logging.getLogger("a3cqp.operator")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="a shipped scenario (relocate, disengage, perturb) or a YAML file")
+    parser.add_argument("--period", type=int, default=10, help="steps between wrench updates (10: 100 Hz)")
+    parser.add_argument("--loop", action="store_true", help="start the scenario again when it ends")
+
+
+class OperatorNode:
+    def __init__(self, bus: Bus, operator, period: int, dt: float, loop: bool):
+        self.bus, self.operator, self.period, self.dt, self.loop = bus, operator, period, dt, loop
+        self.t0 = None
+        self.episode = None
+        self.pub = bus.publisher(bus.keys.operator_wrench)
+        bus.subscribe(bus.keys.controller_status, control_pb2.ControllerStatus, self._on_status)
+
+    def _on_status(self, msg, _key) -> None:
+        if msg.stamp.step % self.period or len(msg.pose.position) != 3:
+            return
+        if msg.episode != self.episode or self.t0 is None:
+            self.episode, self.t0 = msg.episode, msg.stamp.sim_time
+        t = msg.stamp.sim_time - self.t0
+        if self.loop and t >= self.operator.end_s:
+            self.t0, t = msg.stamp.sim_time, 0.0
+        wrench = self.operator.wrench(t, list(msg.pose.position))
+        out = control_pb2.OperatorWrench(wrench=wrench.tolist(), source="operator",
+                                         duration_s=1.5 * self.period * self.dt)
+        out.stamp.step, out.stamp.sim_time = msg.stamp.step, msg.stamp.sim_time
+        self.pub.put(out)
+        self.bus.set_step(msg.stamp.step, msg.stamp.sim_time)
+
+
+def main(args) -> int:
+    from services.operator.scenario import Operator, ScenarioError, load
+
+    try:
+        name, segments = load(args.scenario)
+    except ScenarioError as exc:
+        print(f"a3cqp operator: {exc}", file=sys.stderr)
+        return 2
+    cfg = load_config(args.config)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with Bus("operator", cfg, announce=False) as bus:
+        OperatorNode(bus, Operator(segments), args.period, cfg.clock.dt, args.loop)
+        bus.announce()
+        log.info("operator: scenario %s (%d segments, %.1f s)", name, len(segments),
+                 Operator(segments).end_s)
+        stop.wait()
+    return 0

@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+
+from services.operator.scenario import SCENARIO_DIR, Operator, ScenarioError, load, parse
+
+
+def test_shipped_scenarios_load():
+    names = sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+    assert names == ["disengage", "perturb", "relocate"]
+    for name in names:
+        _, segments = load(name)
+        assert segments
+
+
+@pytest.mark.parametrize("doc, message", [
+    ({}, "segments"),
+    ({"segments": [{"kind": "shove", "start_s": 0, "duration_s": 1}]}, r"segments\[0\]\.kind"),
+    ({"segments": [{"kind": "constant", "start_s": 0, "duration_s": 1}]}, r"segments\[0\]\.wrench: missing"),
+    ({"segments": [{"kind": "constant", "start_s": 0, "duration_s": 1, "wrench": [1, 2]}]},
+     r"wrench: expected a list of 6"),
+    ({"segments": [{"kind": "constant", "start_s": 0, "duration_s": -1, "wrench": [0] * 6}]},
+     r"duration_s: must be > 0"),
+    ({"segments": [{"kind": "spring", "start_s": "soon", "duration_s": 1, "offset": [0, 0, 0],
+                    "stiffness": 1, "max_force": 1}]}, r"start_s: expected a finite number"),
+    ({"segments": [{"kind": "constant", "start_s": 0, "duration_s": 1, "wrench": [0] * 6, "x": 1}]},
+     r"unknown field\(s\) \['x'\]"),
+])
+def test_errors_name_the_field(doc, message):
+    with pytest.raises(ScenarioError, match=message):
+        parse(doc)
+
+
+def test_bad_yaml_file_is_a_clear_error(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("segments: [\n")
+    with pytest.raises(ScenarioError, match="not valid YAML"):
+        load(str(path))
+
+
+def test_spring_follows_a_moving_hand_and_is_capped():
+    _, segs = parse({"segments": [{"kind": "spring", "start_s": 1.0, "duration_s": 1.0,
+                                   "offset": [0.1, 0, 0], "stiffness": 1000.0, "max_force": 30.0}]})
+    op = Operator(segs)
+    tool = np.array([0.3, 0.0, 0.4])
+    assert np.allclose(op.wrench(0.5, tool), 0)           # not yet
+    assert np.allclose(op.wrench(1.0, tool), 0)           # grabbed where the tool is
+    mid = op.wrench(1.5, tool)                             # the hand is 5 cm ahead: 50 N, capped
+    assert mid[0] == pytest.approx(30.0) and np.allclose(mid[1:], 0)
+    assert np.allclose(op.wrench(1.5, tool + [0.05, 0, 0]), 0, atol=1e-9)  # the tool followed
+    assert np.allclose(op.wrench(2.5, tool), 0)           # released
+
+
+def test_random_pushes_are_seeded_and_bounded():
+    doc = {"segments": [{"kind": "random", "start_s": 0, "duration_s": 1, "max_force": 10,
+                         "period_s": 0.1, "seed": 4}]}
+    a, b = Operator(parse(doc)[1]), Operator(parse(doc)[1])
+    forces = [a.wrench(t, [0, 0, 0]) for t in np.arange(0, 1, 0.05)]
+    assert all(np.allclose(f, b.wrench(t, [0, 0, 0])) for f, t in zip(forces, np.arange(0, 1, 0.05)))
+    assert all(np.linalg.norm(f[:3]) <= 10 + 1e-9 for f in forces)
+    assert len({tuple(np.round(f, 6)) for f in forces}) >= 5
