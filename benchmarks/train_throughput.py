@@ -24,8 +24,7 @@ import sys
 import time
 
 import torch
-
-from _common import REPO, router_process  # noqa: I001  (puts the repository on sys.path)
+from _common import REPO, router_process
 
 from services.common.config import load_config
 from training.cli import validation_seeds

@@ -108,3 +108,11 @@ def cfg(router):
     from services.common.config import load_config
 
     return load_config(overrides={"bus": {"router_endpoint": router}})
+
+
+@pytest.fixture
+def stack_cfg(router):
+    """The configuration pointing at the ``router`` fixture (folders may define their own ``cfg``)."""
+    from services.common.config import load_config
+
+    return load_config(overrides={"bus": {"router_endpoint": router}})

@@ -131,7 +131,8 @@ def main(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with Bus(f"rollout-{name}", cfg, announce=False) as bus:
+    bus = Bus(f"rollout-{name}", cfg, announce=False)
+    try:
         try:
             worker = RolloutWorker(cfg, bus, name, args.index, PRESETS[args.preset], args.envs, args.seed)
         except ValueError as exc:
@@ -142,4 +143,12 @@ def main(args) -> int:
               f"publishing on {bus.keys.rollouts(name)})", flush=True)
         rounds = worker.serve(stop, args.rounds, args.idle_exit)
         print(f"rollout-worker {name}: {rounds} rounds, counters {bus.counters.snapshot()}", flush=True)
+    finally:
+        # Seen on the loaded 2-core machine: closing the Zenoh session now and then never returns
+        # (1 worker of 4); bound it so that SIGTERM always ends the worker.
+        closer = threading.Thread(target=bus.close, daemon=True, name="bus-close")
+        closer.start()
+        closer.join(5.0)
+        if closer.is_alive():
+            log.warning("rollout-worker %s: closing the bus took over 5 s; exiting anyway", name)
     return 0

@@ -52,7 +52,8 @@ GENES: dict[str, tuple[str, object]] = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="what the genes modify")
-    parser.add_argument("--genes", default=",".join(GENES), help="comma-separated subset of " + ", ".join(GENES))
+    parser.add_argument("--genes", default=",".join(GENES),
+                        help="comma-separated subset of " + ", ".join(GENES))
     parser.add_argument("--generations", type=int, default=50)
     parser.add_argument("--population", type=int, default=8)
     parser.add_argument("--parents", type=int, default=4, help="parents mating")

@@ -74,3 +74,10 @@ recorder:
   chunk_size: 1048576   # bytes before compression; a chunk also closes every flush_period_s
   flush_period_s: 1.0   # SIGKILL / power loss loses at most this much
   queue_size: 1000000   # Zenoh callback -> writer thread; a full queue is a counted drop
+
+dashboard:
+  render_hz: 30.0       # 3D refresh; the 1 kHz streams are sampled at this rate
+  plot_hz: 10.0         # uPlot refresh (each resends the window)
+  window_s: 20.0        # rolling plot window [s of sim time]
+  force_scale: 0.01     # arrow length per newton [m/N]
+  push_max: 40.0        # push sliders / drag handle limit [N]

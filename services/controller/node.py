@@ -46,6 +46,7 @@ class ControllerNode:
         self.joints: state_pb2.JointState | None = None
         self.ft: dict[int, np.ndarray] = {}
         self.last_step = -1
+        self.last_cmd = None
         self.episode = None
         self.waiting_since: float | None = None
         self.answers = DelayedAnswers(AGENTS + (JOB,), self.decimation)
@@ -95,7 +96,11 @@ class ControllerNode:
     def _on_joints(self, msg, _key) -> None:
         with self.lock:
             if msg.stamp.step <= self.last_step and msg.episode == self.episode:
-                return  # a republished state we already answered
+                # A republished state: our answer was lost (e.g. before the routes existed). The
+                # step is not computed twice (q* would be integrated twice): the answer is resent.
+                if msg.stamp.step == self.last_step and self.last_cmd is not None:
+                    self.pub_torque.put(self.last_cmd)
+                return
             self.joints = msg
         self._try_step()
 
@@ -164,6 +169,7 @@ class ControllerNode:
         cmd = control_pb2.TorqueCommand(tau=result.tau.tolist())
         cmd.stamp.step, cmd.stamp.sim_time = step, js.stamp.sim_time
         self.pub_torque.put(cmd)
+        self.last_cmd = cmd
         if step % self.decimation == 0:
             self._publish_obs(step, js.stamp.sim_time, result)
         self._publish_status(step, js.stamp.sim_time, result, model)

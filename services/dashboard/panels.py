@@ -126,7 +126,7 @@ class Panels:
             if name in ("dashboard", "router") or name.startswith("probe"):
                 continue
             seen = info is not None and info.seen_alive
-            alive = "✅ up" if info and info.alive else ("❌ DOWN" if seen else "— absent")
+            alive = "up" if info and info.alive else ("**DOWN**" if seen else "absent")
             h = info.health if info else None
             if h is None:
                 rows.append(f"| {name} | {alive} | | | | |")

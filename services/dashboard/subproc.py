@@ -42,7 +42,8 @@ class ChildCommand:
             except OSError as exc:
                 self.proc = None
                 return f"{self.name} failed to start: {exc}"
-            threading.Thread(target=self._read, args=(self.proc,), daemon=True).start()
+            self._reader = threading.Thread(target=self._read, args=(self.proc,), daemon=True)
+            self._reader.start()
             return f"{self.name} started (pid {self.proc.pid}): a3cqp {' '.join(args)}"
 
     def _read(self, proc: subprocess.Popen) -> None:

@@ -162,4 +162,5 @@ def test_dashboard_in_chromium(stack, tmp_path):
     finally:
         browser.close()
         probe.close()
-    assert "Traceback" not in stack["dashboard"].output, stack["dashboard"].output[-3000:]
+    out = stack["dashboard"].output      # (websockets logs the browser's idle preconnects: not ours)
+    assert "render tick failed" not in out and "services/dashboard/" not in out, out[-3000:]

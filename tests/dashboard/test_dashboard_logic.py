@@ -87,3 +87,16 @@ def test_live_state_tracks_liveliness_and_the_realtime_factor():
     assert st.realtime_factor() == pytest.approx(3.0)
     st.note_sim_time(0.0, wall=101.2)                        # sim restarted: start over
     assert st.realtime_factor() is None
+
+
+def test_a_child_command_that_fails_says_why():
+    from services.dashboard.subproc import ChildCommand
+
+    child = ChildCommand("recorder")
+    assert child.describe() == "recorder: idle"
+    assert "started" in child.start(["no-such-command"])
+    child.proc.wait(60)
+    child._reader.join(10)
+    text = child.describe()
+    assert "FAILED (exit 2)" in text and "invalid choice" in text, text
+    assert child.stop() == "recorder is not running"
