@@ -3,6 +3,7 @@
 import threading
 
 import torch
+from conftest import REPO
 
 from a3cqp.v1 import agent_pb2, health_pb2
 from services.agents.law import law_params
@@ -10,8 +11,6 @@ from services.agents.policy import load_checkpoint
 from services.agents.policy_bus import to_message
 from services.common.bus import Bus
 from services.common.keys import AXES
-
-from conftest import REPO
 
 
 def observation(step, episode=1):

@@ -6,9 +6,9 @@ import signal
 import subprocess
 import sys
 
-from services.common.net import loopback_endpoint
-
 from conftest import REPO, ServiceProcess
+
+from services.common.net import loopback_endpoint
 
 
 def pid_alive(pid):

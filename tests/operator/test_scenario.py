@@ -54,7 +54,8 @@ def test_random_pushes_are_seeded_and_bounded():
     doc = {"segments": [{"kind": "random", "start_s": 0, "duration_s": 1, "max_force": 10,
                          "period_s": 0.1, "seed": 4}]}
     a, b = Operator(parse(doc)[1]), Operator(parse(doc)[1])
-    forces = [a.wrench(t, [0, 0, 0]) for t in np.arange(0, 1, 0.05)]
-    assert all(np.allclose(f, b.wrench(t, [0, 0, 0])) for f, t in zip(forces, np.arange(0, 1, 0.05)))
+    times = np.arange(0, 1, 0.05)
+    forces = [a.wrench(t, [0, 0, 0]) for t in times]
+    assert all(np.allclose(f, b.wrench(t, [0, 0, 0])) for f, t in zip(forces, times, strict=True))
     assert all(np.linalg.norm(f[:3]) <= 10 + 1e-9 for f in forces)
     assert len({tuple(np.round(f, 6)) for f in forces}) >= 5

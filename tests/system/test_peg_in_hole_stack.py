@@ -5,11 +5,11 @@ import subprocess
 import sys
 import threading
 
+from conftest import REPO
+
 from a3cqp.v1 import job_pb2, state_pb2
 from services.common.bus import Bus
 from services.common.keys import AXES
-
-from conftest import REPO
 
 
 def test_peg_in_hole_trial_succeeds_with_phases_in_order(cfg, router, services):
