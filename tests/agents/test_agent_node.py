@@ -3,7 +3,7 @@
 import threading
 
 import torch
-from conftest import REPO
+from stack_helpers import REPO
 
 from a3cqp.v1 import agent_pb2, health_pb2
 from services.agents.law import law_params

@@ -6,7 +6,7 @@ import signal
 import subprocess
 import sys
 
-from conftest import REPO, ServiceProcess
+from stack_helpers import REPO, ServiceProcess
 
 from services.common.net import loopback_endpoint
 

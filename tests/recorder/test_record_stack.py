@@ -10,9 +10,9 @@ import threading
 from pathlib import Path
 
 import pytest
-from conftest import REPO, ServiceProcess
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from stack_helpers import REPO, ServiceProcess
 
 from a3cqp.v1 import control_pb2, health_pb2, job_pb2, state_pb2
 from services.common.bus import ENV_LISTEN, Bus

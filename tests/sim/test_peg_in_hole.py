@@ -2,7 +2,7 @@
 
 import numpy as np
 import pybullet as p
-from conftest import drive_down
+from sim_helpers import drive_down
 
 
 def _min_contact_distance(world):

@@ -134,7 +134,7 @@ def test_operator_wrench_duration_and_clear(make_world):
 
 def test_ft_and_tau_ext_are_the_sum_over_the_contact_points(make_world):
     """The vectorised sensing equals the per-point sum (reference formula) with the peg in the bore."""
-    from conftest import drive_down
+    from sim_helpers import drive_down
 
     world = make_world()
     world.reset("peg_in_hole", seed=0)

@@ -5,7 +5,7 @@ import subprocess
 import sys
 import threading
 
-from conftest import REPO
+from stack_helpers import REPO
 
 from a3cqp.v1 import job_pb2, state_pb2
 from services.common.bus import Bus
