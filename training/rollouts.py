@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import logging
 import re
-import signal
 import threading
 
 import torch
@@ -28,6 +27,7 @@ from services.agents.policy import PolicyError, build
 from services.agents.policy_bus import from_message
 from services.common.bus import Bus
 from services.common.config import load_config
+from services.common.lifecycle import stop_on_signals
 from training.distributed import encode_segment
 from training.env import PointMassEnv
 from training.trainer import PRESETS, actor_module
@@ -128,9 +128,7 @@ def main(args) -> int:
     torch.set_num_threads(1)
     cfg = load_config(args.config)
     name = args.worker or f"w{args.index}"
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     bus = Bus(f"rollout-{name}", cfg, announce=False)
     try:
         try:

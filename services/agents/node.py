@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from a3cqp.v1 import agent_pb2, train_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.keys import AXES
+from services.common.lifecycle import stop_on_signals
 
 log = logging.getLogger("a3cqp.agent")
 REPO = Path(__file__).resolve().parents[2]
@@ -169,9 +169,7 @@ def main(args) -> int:
         print(f"a3cqp agent: cannot use the policy {path}: {exc}", flush=True)
         return 2
     actor.eval()
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with Bus(f"agent-{args.axis}", cfg, announce=False) as bus:
         AgentNode(cfg, bus, args.axis, actor, law, args.mode)
         bus.announce()

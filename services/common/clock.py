@@ -21,8 +21,12 @@ def sim_time(step: int, dt: float) -> float:
 class RealtimePacer:
     """Calls :meth:`wait` once per period; keeps the phase (no drift) and counts late periods."""
 
-    def __init__(self, period_s: float, late_tolerance_s: float | None = None):
+    def __init__(self, period_s: float, late_tolerance_s: float | None = None, max_catchup: int = 20):
+        """A late period is counted; the following ones run back to back until the loop is on
+        the wall clock again (sim time keeps up with real time), unless it fell more than
+        ``max_catchup`` periods behind: then the missed periods are dropped and the phase reset."""
         self.period = period_s
+        self.max_catchup = max_catchup
         self.tolerance = period_s * 0.5 if late_tolerance_s is None else late_tolerance_s
         self.late = 0
         self.ticks = 0
@@ -43,9 +47,9 @@ class RealtimePacer:
         on_time = now <= self._next + self.tolerance
         if not on_time:
             self.late += 1
-            # Skip the missed periods instead of bursting to catch up.
             missed = int((now - self._next) // self.period)
-            self._next += missed * self.period
+            if missed > self.max_catchup:  # hopelessly behind: drop the backlog
+                self._next += missed * self.period
         remaining = self._next - now
         if remaining > SPIN_MARGIN_S:
             time.sleep(remaining - SPIN_MARGIN_S)

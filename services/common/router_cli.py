@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import threading
 from pathlib import Path
 
@@ -20,11 +19,10 @@ def add_router_arguments(parser: argparse.ArgumentParser) -> None:
 def main_router(args) -> int:
     from services.common.bus import ENV_LISTEN, env_list, run_router
     from services.common.config import load_config
+    from services.common.lifecycle import stop_on_signals
 
     cfg = load_config(args.config)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     extra = json.loads(args.access.read_text()) if args.access else None
     listen = args.listen or env_list(ENV_LISTEN) or [cfg.bus.router_endpoint]
     print(f"a3cqp router: listening on {', '.join(listen)}", flush=True)

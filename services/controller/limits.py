@@ -58,6 +58,10 @@ class JointAccelerationLimit:
         self._fast_hi = self.q_max - d_safe
         self._fast_v = v - dt * a
         self.fast_path = False
+        self._fast_mid = np.zeros((2, n))  # the fast-path test as one |[q; dq] - mid| < half (row 1: dq)
+        self._fast_half = np.zeros((2, n))
+        self._fast_tmp = np.zeros((2, n))
+        self._fast_for = None  # the (lo, hi, v) arrays _fast_mid/_fast_half were made from
 
     def _viability_upper(self, Q, DQ, Qn) -> np.ndarray:
         """Upper bound of the viability family on the mirrored state (Del Prete's closed form):
@@ -82,11 +86,11 @@ class JointAccelerationLimit:
 
         Priority merge, mirrored: the current interval is U (ub = U[0], lb = -U[1]); a lower-priority family
         V is restricted to it by V <- min(max(V, -U[::-1]), U) (nearest admissible point) and becomes U."""
-        if ((q > self._fast_lo).all() and (q < self._fast_hi).all()
-                and (np.abs(dq) < self._fast_v).all()):
+        if self.is_fast(q, dq):
+            if not self.fast_path:  # the arrays already hold +-qdd_max when the last call was fast too
+                self.ub[:] = self.ddq_max
+                np.negative(self.ddq_max, out=self.lb)
             self.fast_path = True
-            self.ub[:] = self.ddq_max
-            np.negative(self.ddq_max, out=self.lb)
             return self.lb, self.ub
         self.fast_path = False
         Q = self._sign * q
@@ -103,6 +107,21 @@ class JointAccelerationLimit:
         self.ub[:] = U[0]
         np.negative(U[1], out=self.lb)
         return self.lb, self.ub
+
+    def is_fast(self, q: np.ndarray, dq: np.ndarray) -> bool:
+        """q_lo < q < q_hi and |dq| < v of the fast path, as |[q; dq] - mid| < half (few numpy calls)."""
+        if self._fast_for is None or self._fast_for[2] is not self._fast_v or \
+                self._fast_for[0] is not self._fast_lo or self._fast_for[1] is not self._fast_hi:
+            self._fast_for = (self._fast_lo, self._fast_hi, self._fast_v)
+            self._fast_mid[0] = 0.5 * (self._fast_lo + self._fast_hi)
+            self._fast_half[0] = 0.5 * (self._fast_hi - self._fast_lo)
+            self._fast_half[1] = self._fast_v
+        t = self._fast_tmp
+        t[0] = q
+        t[1] = dq
+        t -= self._fast_mid
+        np.abs(t, out=t)
+        return bool((t < self._fast_half).all())
 
     def is_viable(self, q: np.ndarray, dq: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """Per joint: inside the limits and able to stop before them."""

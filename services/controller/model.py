@@ -59,9 +59,11 @@ class RobotModel:
         self.q_max = self.model.upperPositionLimit.copy()
         self.lambda_damping = lambda_damping
         self._eye6 = np.eye(6) * lambda_damping
-        self._rhs = np.zeros((6, 6 + 7))  # [I | J B^-1]: one solve gives Lambda and J^{T+}
-        self._rhs[:, :6] = np.eye(6)
         n = self.nv
+        self._rhs = np.zeros((6, 6 + n), order="F")  # [I | J B^-1]: one solve gives Lambda and J^{T+}
+        self._rhs[:, :6] = np.eye(6)
+        self._lam_inv = np.zeros((6, 6))
+        self.sensor_to_local = self._sensor_map()
         self.q = np.zeros(n)
         self.dq = np.zeros(n)
         self.p = np.zeros(3)
@@ -74,6 +76,23 @@ class RobotModel:
         self.nle = np.zeros(n)
         self.Lam = np.zeros((6, 6))
         self.JTpinv = np.zeros((6, n))
+
+    def _sensor_map(self) -> np.ndarray | None:
+        """The constant 6x6 map of an F/T reading in the sensor frame S (``tool`` link) to the same wrench
+        in L at the tcp, when S and the tcp ride on the same joint: with T_R_S, T_p_S of S in the tcp frame,
+        f^L = T_R_S f_S,  m^L = T_R_S m_S + T_p_S x (T_R_S f_S)  (= D^T of :func:`sensor_wrench_to_world`).
+        None when the two frames move relative to each other."""
+        f_tcp, f_tool = self.model.frames[self.tcp_id], self.model.frames[self.tool_id]
+        if f_tcp.parentJoint != f_tool.parentJoint:
+            return None
+        T = f_tcp.placement.inverse() * f_tool.placement
+        Rts, p = T.rotation, T.translation
+        skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+        A = np.zeros((6, 6))
+        A[:3, :3] = Rts
+        A[3:, 3:] = Rts
+        A[3:, :3] = skew @ Rts
+        return A
 
     def update(self, q: np.ndarray, dq: np.ndarray) -> None:
         """Recompute all terms at (q, dq) [rad, rad/s] in one Pinocchio pass (computeAllTerms)."""
@@ -100,11 +119,12 @@ class RobotModel:
         self.BinvJT = BinvJT
         JBinv = BinvJT.T
         self._rhs[:, 6:] = JBinv
-        Lam_inv = J @ BinvJT
+        Lam_inv = self._lam_inv
+        np.dot(J, BinvJT, out=Lam_inv)
         Lam_inv += self._eye6
         info = 1
-        if _dposv is not None:
-            _, x, info = _dposv(Lam_inv, self._rhs)
+        if _dposv is not None:  # Lam_inv symmetric: its .T is the F-ordered view LAPACK takes as is
+            _, x, info = _dposv(Lam_inv.T, self._rhs)
         if info == 0:
             self.Lam = x[:, :6]
             self.JTpinv = x[:, 6:]

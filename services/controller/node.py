@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 import time
 
@@ -25,6 +24,7 @@ from a3cqp.v1 import agent_pb2, control_pb2, job_pb2, state_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.keys import AXES
+from services.common.lifecycle import stop_on_signals
 from services.controller.answers import DelayedAnswers
 
 log = logging.getLogger("a3cqp.controller")
@@ -220,9 +220,7 @@ def _rot_to_quat_xyzw(R: np.ndarray) -> list[float]:
 def main(args) -> int:
     cfg = load_config(args.config)
     mode = args.clock or cfg.clock.mode
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with Bus("controller", cfg, announce=False) as bus:
         node = ControllerNode(cfg, bus, mode)
         bus.announce()

@@ -4,6 +4,11 @@
 - :class:`WrenchQP` (24b):       min 1/2 f^T H f + c^T f,  -f_max <= f <= f_max,  G f <= h_u (eq. 9).
 A solve that is not PIQP_SOLVED, or returns a non-finite x, reports ``ok = False`` (the controller then
 falls back for that step) and the next step sets the solver up afresh.
+
+Closed-form shortcut: H is positive definite, so when the unconstrained minimizer x = -H^-1 c (one Cholesky
+solve) satisfies every bound and row, it is the unique solution and PIQP is not called (status
+PIQP_SOLVED, 0 iterations; it agrees with PIQP's answer to PIQP's tolerance). Only when a constraint would
+be violated does PIQP solve the QP. ``closed_form = False`` disables it.
 """
 
 from __future__ import annotations
@@ -14,11 +19,18 @@ import time
 import numpy as np
 import piqp
 
+try:  # LAPACK's Cholesky solve (the closed-form shortcut of BoxQP.solve)
+    from scipy.linalg.lapack import dposv as _dposv
+except ImportError:  # pragma: no cover - scipy is optional
+    _dposv = None
+
 _SOLVED = piqp.PIQP_SOLVED
 
 
 class BoxQP:
     """A dense QP with box bounds and optional inequality rows, on one piqp.DenseSolver."""
+
+    closed_form = _dposv is not None  # try x = -H^-1 c first (see the module docstring)
 
     def __init__(self, n: int, n_ineq: int = 0, max_iter: int = 50, eps_abs: float = 1e-7,
                  eps_rel: float = 1e-7):
@@ -38,6 +50,8 @@ class BoxQP:
         self.failures = 0
         self._settings = (max_iter, eps_abs, eps_rel)
         self._solver = None
+        self._neg_c = np.zeros(n)
+        self._Gx = np.zeros(n_ineq)
 
     def _new_solver(self) -> None:
         solver = piqp.DenseSolver()
@@ -48,9 +62,28 @@ class BoxQP:
         solver.setup(self.H.T, self.c, None, None, self.G, self.h_l, self.h_u, self.x_l, self.x_u)
         self._solver = solver
 
+    def _try_closed_form(self) -> bool:
+        """x = -H^-1 c if it is feasible (then it is the solution); False otherwise (x untouched)."""
+        np.negative(self.c, out=self._neg_c)
+        _, x, info = _dposv(self.H.T, self._neg_c)  # H symmetric: H.T is the F-ordered view
+        if info != 0 or not ((x >= self.x_l).all() and (x <= self.x_u).all()):
+            return False  # NaN fails the comparisons too
+        if self.n_ineq:
+            Gx = self._Gx
+            np.dot(self.G, x, out=Gx)
+            if not (Gx <= self.h_u).all() or (self._two_sided and not (Gx >= self.h_l).all()):
+                return False
+        self.x[:] = x
+        return True
+
     def solve(self) -> bool:
-        """Solve with the current H, c, bounds (and G, h_u); True when PIQP reports solved."""
+        """Solve with the current H, c, bounds (and G, h_u); True when solved (closed form or PIQP)."""
         t0 = time.perf_counter_ns()
+        if self.closed_form and self._try_closed_form():
+            self.status = _SOLVED
+            self.iterations = 0
+            self.solve_us = (time.perf_counter_ns() - t0) * 1e-3
+            return True
         if self._solver is None:
             self._new_solver()
         elif self._two_sided:
@@ -100,6 +133,8 @@ class TorqueLimitQP(BoxQP):
         min 1/2 ||a - a_cmd||^2   s.t.  lb <= a <= ub (Del Prete),  -tau_max <= B a + h + g <= tau_max.
     Clipping the torque alone would change every joint's acceleration through B^-1 and could break the
     Del Prete bounds; this finds the nearest acceleration that respects both."""
+
+    closed_form = False  # only called when the unconstrained answer a_cmd saturates a motor
 
     def __init__(self, n: int = 7, **kw):
         super().__init__(n, n, **kw)

@@ -212,13 +212,17 @@ class ContactForceTask(Task):
         state it finds also decides whether the friction cone is imposed)."""
         return self.f_ctc
 
-    def update(self, ctx) -> np.ndarray:
-        """Contact state, pressing directions and f_ctc of eq. 20 for this step."""
-        f_env_L = ctx.f_env_L
+    def update_local(self, f_env_L: np.ndarray, f_d_L: np.ndarray) -> np.ndarray:
+        """Contact state, pressing directions and f_ctc^L = s * f_d^L (eq. 20 in L) for this step."""
         np.greater(np.abs(f_env_L), self.contact_force, out=self.in_contact)
         if self.in_contact.any():
             self.sign[self.in_contact] = -np.sign(f_env_L[self.in_contact])
-        np.multiply(self.sign, ctx.f_d_L, out=self.f_ctc_L)
+        np.multiply(self.sign, f_d_L, out=self.f_ctc_L)
+        return self.f_ctc_L
+
+    def update(self, ctx) -> np.ndarray:
+        """Contact state, pressing directions and f_ctc of eq. 20 for this step."""
+        self.update_local(ctx.f_env_L, ctx.f_d_L)
         R = ctx.model.R
         self.f_ctc[:3] = R @ self.f_ctc_L[:3]
         self.f_ctc[3:] = R @ self.f_ctc_L[3:]

@@ -108,6 +108,8 @@ class WeightBlender:
         self.last_fd = np.zeros(6)
         self.weights_L = SAFE_WEIGHTS_L.copy()
         self.f_d_L = np.zeros(6)
+        self.changed = True  # the last step() changed weights_L or f_d_L (False: same values as before)
+        self._state = None  # (beta, last_w, last_fd) the outputs were computed from
 
     def reset(self) -> None:
         self.__init__(self.dt, self.tau)
@@ -122,6 +124,12 @@ class WeightBlender:
         else:
             self.beta = min(1.0, self.beta + self.rate)
         b = self.beta
+        state = self._state
+        if state is not None and state[0] == b and state[1] is self.last_w and state[2] is self.last_fd:
+            self.changed = False  # same inputs (treated as immutable) and the same beta: same outputs
+            return self.weights_L, self.f_d_L
+        self._state = (b, self.last_w, self.last_fd)
+        self.changed = True
         if b == 0.0:
             self.weights_L[:] = self.last_w
             self.f_d_L[:] = self.last_fd

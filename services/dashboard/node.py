@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ from a3cqp.v1 import control_pb2, health_pb2, job_pb2, state_pb2
 from services.common import codec
 from services.common.bus import Bus
 from services.common.config import load_config
+from services.common.lifecycle import stop_on_signals
 from services.dashboard.panels import Panels
 from services.dashboard.scene3d import Scene3D
 from services.dashboard.state import History, LiveState
@@ -251,9 +251,7 @@ def main(args) -> int:
     import viser
 
     cfg = load_config(args.config)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with Bus("dashboard", cfg, announce=False) as bus:
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
         try:

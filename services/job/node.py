@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 
 import numpy as np
@@ -18,6 +17,7 @@ import numpy as np
 from a3cqp.v1 import control_pb2, job_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
+from services.common.lifecycle import stop_on_signals
 from services.job.peg_in_hole import PegInHoleJob
 from services.job.polishing import PolishingJob
 from services.job.trajectory import quat_multiply, quat_rotate, tilt_quaternion
@@ -127,9 +127,7 @@ class JobNode:
 def main(args) -> int:
     overrides = {"job": {"cycles": args.cycles}} if args.cycles is not None else None
     cfg = load_config(args.config, overrides)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with Bus("job", cfg, announce=False) as bus:
         JobNode(cfg, bus, args.job)
         bus.announce()

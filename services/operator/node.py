@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 
 from a3cqp.v1 import control_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
+from services.common.lifecycle import stop_on_signals
 
 log = logging.getLogger("a3cqp.operator")
 
@@ -59,9 +58,7 @@ def main(args) -> int:
         print(f"a3cqp operator: {exc}", file=sys.stderr)
         return 2
     cfg = load_config(args.config)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with Bus("operator", cfg, announce=False) as bus:
         OperatorNode(bus, Operator(segments), args.period, cfg.clock.dt, args.loop)
         bus.announce()

@@ -22,13 +22,13 @@ import argparse
 import logging
 import os
 import queue
-import signal
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
 
 from services.common.config import load_config
+from services.common.lifecycle import stop_on_signals
 from services.recorder.mcapio import MESSAGE_ENCODING, SCHEMA_ENCODING, message_class, schema_data
 
 log = logging.getLogger("a3cqp.recorder")
@@ -251,9 +251,7 @@ def main(args) -> int:
     from services.common.bus import Bus
 
     cfg = load_config(args.config)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with Bus(args.service, cfg, announce=False) as bus:
         recorder = Recorder(bus, args.output, cfg.recorder, args.keys).start()
         bus.announce()

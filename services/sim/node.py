@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 import time
 
@@ -23,6 +22,7 @@ from services.common.bus import Bus
 from services.common.clock import RealtimePacer
 from services.common.codec import Rejected
 from services.common.config import load_config
+from services.common.lifecycle import stop_on_signals
 
 log = logging.getLogger("a3cqp.sim")
 
@@ -215,9 +215,7 @@ def main(args) -> int:
 
     cfg = load_config(args.config)
     mode = args.clock or cfg.clock.mode
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     world = SimWorld(cfg)
     world.reset(args.scene, args.seed)
     with Bus("sim", cfg, announce=False) as bus:

@@ -4,7 +4,7 @@ from services.common.clock import RealtimePacer
 from services.common.stats import Counters, LoopTimer
 
 
-def test_pacer_counts_a_late_period_and_keeps_phase():
+def test_pacer_counts_a_late_period_and_catches_up():
     pacer = RealtimePacer(0.002)
     pacer.start()
     t0 = time.perf_counter()
@@ -18,8 +18,8 @@ def test_pacer_counts_a_late_period_and_keeps_phase():
     assert pacer.late >= 1
     assert pacer.ticks == 50
     assert 0 < pacer.late_fraction <= 0.1
-    # Missed periods are skipped, not replayed in a burst: no catch-up below the period.
-    assert elapsed >= 50 * 0.002 - 0.002
+    # The periods missed in the hiccup are made up: 50 periods take 50 periods of wall time.
+    assert 50 * 0.002 - 0.002 <= elapsed <= 50 * 0.002 + 0.004
 
 
 def test_pacer_on_time_when_idle():
@@ -47,3 +47,16 @@ def test_counters():
     assert counters.total("rejected") == 3
     assert counters.get("received/a") == 1
     assert counters.snapshot() == {"rejected/a": 1, "rejected/b": 2, "received/a": 1}
+
+
+def test_pacer_drops_a_hopeless_backlog():
+    pacer = RealtimePacer(0.001, max_catchup=5)
+    pacer.start()
+    busy_until = time.perf_counter() + 0.05  # 50 periods behind: more than max_catchup
+    while time.perf_counter() < busy_until:
+        pass
+    t0 = time.perf_counter()
+    for _ in range(10):
+        pacer.wait()
+    # No burst of 50 back-to-back periods: after the resync the 10 periods take ~10 ms.
+    assert time.perf_counter() - t0 >= 0.008
