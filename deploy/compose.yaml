@@ -51,7 +51,7 @@ services:
 
   job:
     <<: *service
-    command: ["a3cqp", "job", "${JOB:-peg-in-hole}"]
+    command: ["a3cqp", "job", "${JOB:-peg-in-hole}", "--cycles", "${CYCLES:-0}"]
     depends_on: {agents: {condition: service_healthy}}
     healthcheck:
       test: ["CMD", "a3cqp", "alive", "job"]

@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from services.controller.limits import FrictionCone, JointAccelerationLimit, WrenchLimit
-from services.controller.model import RobotModel, quat_xyzw_to_rot, sensor_wrench_to_world
+from services.controller.model import RobotModel, pose_error, quat_xyzw_to_rot, sensor_wrench_to_world
 from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
 from services.controller.tasks import (
     AdmittanceTask,
@@ -27,16 +27,11 @@ from services.controller.tasks import (
     IKTask,
     JointPostureTask,
     PostureTask,
+    StackedTasks,
     TaskContext,
     Tikhonov,
 )
-from services.controller.weights import (
-    SAFE_WEIGHTS_L,
-    WeightBlender,
-    rotate_all,
-    sanitize_fd,
-    sanitize_weights,
-)
+from services.controller.weights import SAFE_WEIGHTS_L, WeightBlender, sanitize_fd, sanitize_weights
 
 
 @dataclasses.dataclass
@@ -94,6 +89,8 @@ class QPController:
         self.fc = ContactForceTask(c.contact_force, c.fd_default_sign)
         self.tasks_a = [self.ik, self.jc, self.posture, Tikhonov(c.tikhonov_qdd, n)]
         self.tasks_b = [self.ac, self.fc, Tikhonov(c.tikhonov_f, 6)]
+        # the hot path: the same terms fused (the task objects stay the reference and hold the targets)
+        self.stack = StackedTasks(*self.tasks_a, *self.tasks_b, n=n)
         kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel)
         self.qp_a = AccelerationQP(n, **kw)
         self.qp_b_free = WrenchQP(cone=False, **kw)
@@ -103,19 +100,24 @@ class QPController:
         self.torque_projections = 0
         for qp in (self.qp_b_free, self.qp_b_cone):
             qp.x_l[:], qp.x_u[:] = self.wrench_limit.bounds()
+            qp.c = self.stack.c_b  # StackedTasks writes c of QP 24b there (one of the two is used per step)
         self.blender = WeightBlender(self.dt, c.safe_blend_tau)
         self.fd_max = np.asarray(c.fd_max, dtype=float)
         self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
         # state of eq. 6-7 (reference for the current instant), counters
-        self.ref = np.zeros((2, n))  # [q*; dq*] of eq. 6-7
+        self._ref_qdd = np.zeros((3, n))  # [q*; dq*; qdd*]: eq. 6-7 advance in one product
+        self.ref = self._ref_qdd[:2]  # [q*; dq*] of eq. 6-7
         self.q_star, self.dq_star = self.ref[0], self.ref[1]  # views
-        self._meas = np.zeros((2, n))  # [q; dq]
+        self._meas = self.stack.meas3[:2]  # [q; dq] (row 2 of meas3: q_d of eq. 23)
         dev = c.qstar_max_dev
         self._dev = np.array([[dev], [10.0 * dev]]) * np.ones((1, n))
         self._gains = np.array([c.cp, c.cv])
         dt = self.dt
-        self._phi = np.array([[1.0, dt], [0.0, 1.0]])  # eq. 6-7: ref <- phi ref + gam qdd*
-        self._gam = np.array([[0.5 * dt * dt], [dt]])
+        self._phi_gam = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt]])  # ref <- [phi gam] [ref; qdd*]
+        self._ref_next = np.zeros((2, n))
+        self._qdd = np.zeros(n)
+        self._a = np.zeros(n)
+        self._lb_prev = self._ub_prev = None  # bounds arrays last copied into QP 24a (fast path: unchanged)
         self._abs_tau = np.zeros(n)
         self._have_ref = False
         self._have_xd = False
@@ -124,7 +126,7 @@ class QPController:
         self.rejected = 0
         self._tau = np.zeros(n)
         self._last_q = np.asarray(rc.q_ready, dtype=float)
-        self._vecs = np.zeros((4, 6))  # e_x, f_ope, xdot, f_env (W) -> one product to L
+        self._w_state = None  # the blender's weights_L array StackedTasks.set_weights last saw
         self._last_xd = self._last_w = self._last_fd = None  # identity caches of the inputs
         self._w_clean = SAFE_WEIGHTS_L.copy()
         self._fd_clean = np.zeros(6)
@@ -182,7 +184,7 @@ class QPController:
         ``f_env_in_sensor``: ``f_env`` is the raw F/T reading in the sensor frame (``state/ft``); it is
         moved to W at the tcp with the pose of this very step."""
         t0 = time.perf_counter_ns()
-        m, ctx, c = self.model, self.ctx, self.cfg
+        m, c, st = self.model, self.cfg, self.stack
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
         if not (math.isfinite(q.sum()) and math.isfinite(dq.sum())):
@@ -197,10 +199,9 @@ class QPController:
             tau_ext, f_env = np.zeros(m.nv), np.zeros(6)
         m.update(q, dq)
         R = m.R
-        if f_env_in_sensor:
-            sensor = m.tool_pose()
-            f_env = sensor_wrench_to_world(np.asarray(f_env, dtype=float), sensor.rotation,
-                                           sensor.translation, m.p)
+        meas = self._meas
+        meas[0] = q
+        meas[1] = dq
         # --- inputs --------------------------------------------------------------------------------
         self._set_target(x_d)
         if weights_L is not None:
@@ -211,33 +212,42 @@ class QPController:
                 self.rejected += nw + nf
             weights_L, f_d_L = self._w_clean, self._fd_clean
         w_L, fd_L = self.blender.step(weights_L, f_d_L, fresh)
-        rotate_all(R, w_L, out=ctx.w)
-        ctx.refresh()
-        ctx.f_d_L[:] = fd_L
-        np.dot(m.JTpinv, tau_ext, out=ctx.f_ext)  # f_ext = J^{T+} tau_ext (eq. 12)
-        ctx.f_env[:] = f_env
-        np.dot(ctx.f_env.reshape(2, 3), R, out=ctx.f_env_L.reshape(2, 3))  # f_env^L = D^T f_env
+        if self.blender.changed or self._w_state is not w_L:
+            self._w_state = w_L
+            st.set_weights(w_L)
+            self.ctx.w1_mean = st.w1_mean
+        # --- the step's vectors in W, then all in L (one product) -----------------------------------
+        V, VL = st.V, st.VL
+        pose_error(self.ctx.p_d, self.ctx.R_d, m.p, R, out=V[0])  # = self.ik.e_x
+        V[1] = m.xdot
+        V[2] = m.Jdqd
+        np.dot(m.JTpinv, tau_ext, out=V[4])  # f_ext = J^{T+} tau_ext (eq. 12)
+        sensor = f_env_in_sensor and m.sensor_to_local is not None
+        if f_env_in_sensor and not sensor:  # tool frame not rigid with the tcp: the general transform
+            pose = m.tool_pose()
+            f_env = sensor_wrench_to_world(np.asarray(f_env, dtype=float), pose.rotation, pose.translation, m.p)
+        if not sensor:
+            V[5] = f_env
+        st.rotate_in(R, m.J)  # VL = D^T V, J_L = D^T J, qdd_d of eq. 23
+        if sensor:  # f_env^L straight from the sensor reading (a constant map: same link)
+            np.dot(m.sensor_to_local, np.asarray(f_env, dtype=float), out=VL[5])
         # --- QP 24a --------------------------------------------------------------------------------
         qa = self.qp_a
-        qa.H[:] = 0.0
-        qa.c[:] = 0.0
-        for task in self.tasks_a:
-            task.add_to(qa.H, qa.c, ctx)
-        lb, ub = self.joint_limit.bounds(m.q, m.dq)
-        qa.x_l[:] = lb
-        qa.x_u[:] = ub
+        st.assemble_a(qa.H, qa.c, self.ctx.JtW1J)
+        lb, ub = self.joint_limit.bounds(q, dq)
+        if not (self.joint_limit.fast_path and self._lb_prev is lb and self._ub_prev is ub):
+            qa.x_l[:] = lb
+            qa.x_u[:] = ub
+        self._lb_prev, self._ub_prev = (lb, ub) if self.joint_limit.fast_path else (None, None)
         ok_a = qa.solve()
         # --- QP 24b --------------------------------------------------------------------------------
         # FC first: the contact state it finds decides whether the friction cone (eq. 9) is imposed
-        f_ctc = self.fc.update(ctx)
+        st.assemble_b(self.qp_b_free.H, R, m.Lam, fd_L)  # H written into the free QP, copied if the cone
         sz = self.fc.sign[2]
         active = c.friction_cone and bool(self.fc.in_contact[2]) and sz != 0.0
         qb = self.qp_b = self.qp_b_cone if active else self.qp_b_free
-        qb.H[:] = 0.0
-        qb.c[:] = 0.0
-        for task in self.tasks_b:
-            task.add_to(qb.H, qb.c, ctx)
         if active:
+            qb.H[:] = self.qp_b_free.H
             G, h_u = self.cone.update(R, True, sz)
             qb.G[:] = G
             qb.h_u[:] = h_u
@@ -255,29 +265,24 @@ class QPController:
             qdd_star, f_star = qa.x, qb.x
             tau, sat, clipped = self._torque(qdd_star, f_star, lb, ub, w_L)
         # --- monitoring ----------------------------------------------------------------------------
-        power = float(f_ctc @ m.xdot)
+        S = st.S  # rows: f_adm^L, f_ctc^L; VL rows: e_x, xdot, -, -, f_ext, f_env (L)
+        power = float(np.dot(S[1], VL[1]))  # f_ctc^T xdot (rotation invariant: in L)
         if power > c.power_tol:
             self.power_violations += 1
-        vecs = self._vecs
-        vecs[0] = self.ik.e_x
-        np.subtract(ctx.f_ext, ctx.f_env, out=vecs[1])  # f_ope = f_ext - f_env
-        vecs[2] = m.xdot
-        vecs[3] = ctx.f_env
-        local = (vecs.reshape(8, 3) @ R).reshape(4, 6)  # rows v^T R = (R^T v)^T: eq. 2 for all four
         names = self._status_names
         sa = names.get(qa.status) or names.setdefault(qa.status, str(qa.status).split(".")[-1])
         sb = names.get(qb.status) or names.setdefault(qb.status, str(qb.status).split(".")[-1])
         return StepResult(
             tau=tau.copy(), qdd_star=qdd_star.copy(), f_star=f_star.copy(),
-            e_x_L=local[0], f_env_L=local[3], f_ope_L=local[1], xdot_L=local[2],
+            e_x_L=VL[0].copy(), f_env_L=VL[5].copy(), f_ope_L=np.subtract(VL[4], VL[5]), xdot_L=VL[1].copy(),
             weights_L=w_L.copy(), f_d_L=fd_L.copy(),
-            weights_W_diag=np.diagonal(ctx.w, axis1=1, axis2=2).copy(), f_ctc=f_ctc.copy(),
+            weights_W_diag=np.matmul(st.wT3, (R * R).T).reshape(3, 6), f_ctc=st.W[0].copy(),
             power=power, power_violations=self.power_violations,
             solve_us_a=qa.solve_us, solve_us_b=qb.solve_us,
             step_us=(time.perf_counter_ns() - t0) * 1e-3,
             status_a=sa, status_b=sb,
             fallback=fallback, fallbacks=self.fallbacks, safe_share=self.blender.beta,
-            dominant=np.argmax(w_L, axis=1), rejected=self.rejected,
+            dominant=st.dominant.copy(), rejected=self.rejected,
             torque_saturated=sat, accel_clipped=clipped)
 
     def _torque(self, qdd_star, f_star, lb, ub, w_L) -> tuple[np.ndarray, bool, bool]:
@@ -291,21 +296,22 @@ class QPController:
         nearest acceleration within both the Del Prete bounds and the torque limits is found by a small QP
         (:class:`TorqueLimitQP`); only if that fails is tau clipped (the motors' limits always win).
         """
-        m, c = self.model, self.cfg
-        meas = self._meas
-        meas[0] = m.q
-        meas[1] = m.dq
-        if not self._have_ref or w_L[:, 0].max() < c.qstar_reset_w1:
+        m = self.model
+        meas = self._meas  # [q; dq], set at the start of the step
+        if not self._have_ref or self.stack.w1_max < self.cfg.qstar_reset_w1:
             self.ref[:] = meas
             self._have_ref = True
         err = self.ref - meas  # [q* - q; dq* - dq], clamped to +-qstar_max_dev (x10 for velocity)
         np.maximum(err, -self._dev, out=err)
         np.minimum(err, self._dev, out=err)
         np.add(meas, err, out=self.ref)
-        qdd = self.ctx.JtW1J @ (self._gains @ err)  # eq. 5: J^T w1 J (c_p (q*-q) + c_v (dq*-dq))
+        qdd = self._qdd
+        np.dot(self.ctx.JtW1J, self._gains @ err, out=qdd)  # eq. 5: J^T w1 J (c_p (q*-q) + c_v (dq*-dq))
         qdd += qdd_star
         qdd += m.BinvJT @ f_star
-        a = np.minimum(np.maximum(qdd, lb), ub)
+        a = self._a
+        np.maximum(qdd, lb, out=a)
+        np.minimum(a, ub, out=a)
         clipped = bool((a != qdd).any())
         tau = self._tau
         np.dot(m.B, a, out=tau)
@@ -319,6 +325,8 @@ class QPController:
                 tau += m.nle
             np.maximum(tau, -self.tau_max, out=tau)
             np.minimum(tau, self.tau_max, out=tau)
-        # advance the reference to the next instant, eq. 6-7
-        self.ref[:] = self._phi @ self.ref + self._gam * qdd_star
+        # advance the reference to the next instant, eq. 6-7: ref <- phi ref + gam qdd*
+        self._ref_qdd[2] = qdd_star
+        np.dot(self._phi_gam, self._ref_qdd, out=self._ref_next)
+        self.ref[:] = self._ref_next
         return tau, sat, clipped

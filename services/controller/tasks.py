@@ -230,3 +230,128 @@ class ContactForceTask(Task):
 
     def weight(self, ctx):
         return ctx.w[2]
+
+
+class StackedTasks:
+    """The tasks of QP 24a (IK, JC, posture, Tikhonov) and QP 24b (AC, FC, Tikhonov) as a few large products:
+    the same H and c as summing the tasks' :meth:`Task.add_to` (up to rounding; tests/controller/test_qp.py),
+    in ~25 numpy calls instead of ~80. Everything is done in L, where the weights of eq. 8 are diagonal:
+    with D = blockdiag(R, R) and J_L = D^T J,
+      24a: H = (1 + eps) J_L^T diag(w1^L) J_L + (lambda_p mean(w1) + t_a) I,
+           c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p mean(w1) qdd_d,   b^L = D^T b of the IK task;
+      24b: H = D diag(w2^L + w3^L + t_b) D^T,  c = -D (w2^L * D^T f_adm + w3^L * f_ctc^L).
+    K_p, K_v, Lambda_d, C_d are scalars per 3-block, so they commute with D. The rows of ``V`` are the
+    step's 6-vectors in W (``VL`` the same in L): 0 e_x, 1 xdot, 2 Jdot qdot, 3 J_L qdd_d (L only; 0 in W),
+    4 f_ext, 5 f_env. ``ik.e_x``, ``fc.f_ctc_L``/``fc.f_ctc`` become views of these buffers."""
+
+    def __init__(self, ik: IKTask, jc: JointPostureTask, posture: PostureTask, tik_a: Tikhonov,
+                 ac: AdmittanceTask, fc: ContactForceTask, tik_b: Tikhonov, n: int = 7):
+        self.ik, self.jc, self.posture, self.ac, self.fc = ik, jc, posture, ac, fc
+        self.n = n
+        self.eps, self.t_a, self.t_b = jc.epsilon, tik_a._w, tik_b._w
+        self.V = np.zeros((6, 6))
+        self.VL = np.zeros((6, 6))
+        self._V3, self._VL3 = self.V.reshape(12, 3), self.VL.reshape(12, 3)
+        ik.e_x = self.V[0]
+        # IK target, -b^L - eps J_L qdd_d from VL rows 0-3 (per block: one row of coefficients)
+        self._VL_ik = self.VL[0:4].reshape(4, 2, 3).transpose(1, 0, 2)  # (block, row, axis)
+        self._K_ik = np.array([[[-ik.kp[3 * b], ik.kv[3 * b], 1.0, -self.eps]] for b in (0, 1)])
+        # AC: u from V rows 1-4 (W); f_adm = Lambda u - g
+        self._V_ac = self.V[1:5].reshape(4, 2, 3).transpose(1, 0, 2)
+        li, cd = ac.lambda_d_inv, ac.cd
+        if ac.form == "consistent":  # u = Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq, g = f_ext
+            self._K_ac = np.array([[[-li[3 * b] * cd[3 * b], -1.0, 0.0, li[3 * b]]] for b in (0, 1)])
+        else:  # printed eq. 18: u = Lambda_d^-1 f_ext - Jdot dq, g = f_ext + C_d xdot
+            self._K_ac = np.array([[[0.0, -1.0, 0.0, li[3 * b]]] for b in (0, 1)])
+        self._u = np.zeros(6)
+        self._u3 = self._u.reshape(2, 1, 3)
+        self._g = np.zeros(6)
+        self._nb = np.zeros(n + 6)  # [-b^L - eps J_L qdd_d; -lambda_p mean(w1) qdd_d]
+        self._nb3 = self._nb[:6].reshape(2, 1, 3)
+        self._Z = np.zeros((6 + n, n))  # [diag(w1^L) J_L; I]: c_a = Z^T nb in one product
+        self._Z[6:] = np.eye(n)
+        self.WJ = self._Z[:6]
+        self.JL = np.zeros((2, 3, n))
+        self._JL2 = self.JL.reshape(6, n)
+        # [q; dq; q_d] -> qdd_d of eq. 23 in one product
+        self.meas3 = np.zeros((3, n))
+        self.meas3[2] = jc.q_d
+        self._G3 = np.array([-jc.kq, -jc.kdq, jc.kq])
+        # QP 24b in L: S rows 0 f_adm^L, 1 f_ctc^L, 2 c_b^L; W rows 0 f_ctc, 1 c_b (rotated back in one product)
+        self.S = np.zeros((3, 6))
+        self._P, self._Q3 = self.S[0:2], self.S[1:3].reshape(4, 3)
+        self._fadm_L3 = self.S[0].reshape(2, 3)
+        self._fadm3 = ac.f_adm.reshape(2, 3)
+        fc.f_ctc_L = self.S[1]
+        self.W = np.zeros((2, 6))
+        self._W3 = self.W.reshape(4, 3)
+        fc.f_ctc = self.W[0]
+        self.c_b = self.W[1]
+        self._T2 = np.zeros((2, 6))
+        self._RD = np.zeros((2, 3, 3))
+        self._views = {}
+        self.set_weights(np.tile([1.0, 0.0, 0.0], (6, 1)))
+
+    def set_weights(self, w_L: np.ndarray) -> None:
+        """The parts that change only with the local weights (6x3) (every agent output, or during a blend)."""
+        self.w1 = w_L[:, 0].reshape(6, 1).copy()
+        self.w1_mean = float(self.w1.sum()) / 6.0  # tr(w1)/6 of eq. 8 (the trace is rotation invariant)
+        pw = self.posture.base_weight * self.w1_mean
+        self.neg_G3_pw = -pw * self._G3
+        self.s_a = pw + self.t_a
+        self.d_b3 = (w_L[:, 1] + w_L[:, 2] + self.t_b).reshape(2, 1, 3)
+        self.neg_w23 = -w_L[:, 1:].T.copy()  # (2, 6): -w2^L, -w3^L
+        self.w1_max = float(self.w1.max())
+        self.dominant = np.argmax(w_L, axis=1)
+        self.wT3 = w_L.T.reshape(3, 2, 3).copy()  # (task, block, axis): weights_W_diag in one product
+
+    def _view(self, H: np.ndarray, kind: str) -> np.ndarray:
+        """Cached writeable view of a C-ordered H: 'blocks' = its two diagonal 3x3 blocks (2, 3, 3) (6x6),
+        'diag' = its diagonal."""
+        key = (id(H), kind)
+        v = self._views.get(key)
+        if v is None or v[0] is not H:
+            if kind == "diag":
+                view = H.reshape(-1)[:: H.shape[0] + 1]
+            else:
+                s = H.strides
+                view = np.lib.stride_tricks.as_strided(H, shape=(2, 3, 3), strides=(3 * (s[0] + s[1]),) + s)
+            v = self._views[key] = (H, view)
+        return v[1]
+
+    def rotate_in(self, R: np.ndarray, J: np.ndarray) -> None:
+        """VL = D^T V (rows), J_L = D^T J; row 3 of VL then gets J_L qdd_d (meas3 must be set)."""
+        np.matmul(self._V3, R, out=self._VL3)  # rows v^T R = (R^T v)^T
+        np.matmul(R.T, J.reshape(2, 3, self.n), out=self.JL)
+        np.dot(self._G3, self.meas3, out=self.jc.qdd_d)  # eq. 23: k_q (q_d - q) - 2 sqrt(k_q) dq
+        np.dot(self._JL2, self.jc.qdd_d, out=self.VL[3])
+
+    def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray) -> None:
+        """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (eq. 5) as a by-product."""
+        np.multiply(self.w1, self._JL2, out=self.WJ)
+        np.dot(self._JL2.T, self.WJ, out=JtW1J)
+        np.multiply(JtW1J, 1.0 + self.eps, out=H)
+        d = self._view(H, "diag")
+        d += self.s_a
+        np.matmul(self._K_ik, self._VL_ik, out=self._nb3)
+        np.dot(self.neg_G3_pw, self.meas3, out=self._nb[6:])
+        np.dot(self._Z.T, self._nb, out=c)
+
+    def assemble_b(self, H: np.ndarray, R: np.ndarray, Lam: np.ndarray, f_d_L: np.ndarray) -> None:
+        """H and c_b (= ``self.c_b``) of QP 24b, f_adm (AC) and f_ctc (FC, eq. 20) in W and L."""
+        np.matmul(self._K_ac, self._V_ac, out=self._u3)
+        ac = self.ac
+        np.dot(Lam, self._u, out=ac.f_adm)
+        if ac.form == "consistent":
+            ac.f_adm -= self.V[4]
+        else:
+            np.multiply(ac.cd, self.V[1], out=self._g)
+            self._g += self.V[4]
+            ac.f_adm -= self._g
+        np.dot(self._fadm3, R, out=self._fadm_L3)  # f_adm^L
+        self.fc.update_local(self.VL[5], f_d_L)  # f_ctc^L into S[1]
+        np.multiply(self.neg_w23, self._P, out=self._T2)
+        np.add(self._T2[0], self._T2[1], out=self.S[2])
+        np.matmul(self._Q3, R.T, out=self._W3)  # f_ctc, c_b in W
+        np.multiply(R, self.d_b3, out=self._RD)  # R diag(d) per block
+        np.matmul(self._RD, R.T, out=self._view(H, "blocks"))
