@@ -71,3 +71,20 @@ class ServiceProcess:
             pass
         self._reader.join(timeout=2)
         return self.proc.returncode
+
+
+def start_stack(services, endpoint: str, job: list[str], scene: str, extra: tuple = ()) -> list:
+    """Controller, six agents, the job and ``extra`` services, each ready, then the sim last (so
+    that the lockstep run starts with everyone listening). Returns the processes."""
+    from services.common.keys import AXES
+
+    ready_line = {"controller": "controller: lockstep", "agent": "policy", "job": "waiting for",
+                  "operator": "operator: scenario"}
+    procs = [services.start(["controller"], endpoint)]
+    procs += [services.start(["agent", "--axis", axis], endpoint) for axis in AXES]
+    procs.append(services.start(["job", *job], endpoint))
+    procs += [services.start(list(args), endpoint) for args in extra]
+    for proc in procs:
+        proc.wait_for_line(ready_line[proc.args[0]], timeout=120)
+    procs.append(services.start(["sim", "--scene", scene], endpoint))
+    return procs

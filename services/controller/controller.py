@@ -33,6 +33,8 @@ from services.controller.tasks import (
 )
 from services.controller.weights import SAFE_WEIGHTS_L, WeightBlender, sanitize_fd, sanitize_weights
 
+_sum = np.add.reduce  # ndarray.sum without its Python wrapper
+
 
 @dataclasses.dataclass
 class StepResult:
@@ -114,7 +116,6 @@ class QPController:
         self._gains = np.array([c.cp, c.cv])
         dt = self.dt
         self._phi_gam = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt]])  # ref <- [phi gam] [ref; qdd*]
-        self._ref_next = np.zeros((2, n))
         self._qdd = np.zeros(n)
         self._a = np.zeros(n)
         self._lb_prev = self._ub_prev = None  # bounds arrays last copied into QP 24a (fast path: unchanged)
@@ -187,21 +188,23 @@ class QPController:
         m, c, st = self.model, self.cfg, self.stack
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
-        if not (math.isfinite(q.sum()) and math.isfinite(dq.sum())):
+        meas = self._meas
+        meas[0] = q
+        meas[1] = dq
+        if not math.isfinite(_sum(meas, axis=None)):
             # a corrupt state: never fed to the QPs; gravity compensation at the last valid state
             self.rejected += 1
             q, dq = self._last_q, np.zeros(m.nv)
+            meas[0] = q
+            meas[1] = dq
         else:
             self._last_q = q
         tau_ext = np.asarray(tau_ext, dtype=float)
-        if not (math.isfinite(tau_ext.sum()) and math.isfinite(float(np.sum(f_env)))):
+        if not (math.isfinite(_sum(tau_ext)) and math.isfinite(float(np.sum(f_env)))):
             self.rejected += 1
             tau_ext, f_env = np.zeros(m.nv), np.zeros(6)
         m.update(q, dq)
         R = m.R
-        meas = self._meas
-        meas[0] = q
-        meas[1] = dq
         # --- inputs --------------------------------------------------------------------------------
         self._set_target(x_d)
         if weights_L is not None:
@@ -217,17 +220,18 @@ class QPController:
             st.set_weights(w_L)
             self.ctx.w1_mean = st.w1_mean
         # --- the step's vectors in W, then all in L (one product) -----------------------------------
-        V, VL = st.V, st.VL
+        V, VL = st.Vr, st.VLr  # row views
         pose_error(self.ctx.p_d, self.ctx.R_d, m.p, R, out=V[0])  # = self.ik.e_x
-        V[1] = m.xdot
-        V[2] = m.Jdqd
+        V[1][:] = m.xdot
+        V[2][:] = m.Jdqd
         np.dot(m.JTpinv, tau_ext, out=V[4])  # f_ext = J^{T+} tau_ext (eq. 12)
         sensor = f_env_in_sensor and m.sensor_to_local is not None
         if f_env_in_sensor and not sensor:  # tool frame not rigid with the tcp: the general transform
             pose = m.tool_pose()
-            f_env = sensor_wrench_to_world(np.asarray(f_env, dtype=float), pose.rotation, pose.translation, m.p)
+            f_env = sensor_wrench_to_world(np.asarray(f_env, dtype=float), pose.rotation,
+                                           pose.translation, m.p)
         if not sensor:
-            V[5] = f_env
+            V[5][:] = f_env
         st.rotate_in(R, m.J)  # VL = D^T V, J_L = D^T J, qdd_d of eq. 23
         if sensor:  # f_env^L straight from the sensor reading (a constant map: same link)
             np.dot(m.sensor_to_local, np.asarray(f_env, dtype=float), out=VL[5])
@@ -265,7 +269,7 @@ class QPController:
             qdd_star, f_star = qa.x, qb.x
             tau, sat, clipped = self._torque(qdd_star, f_star, lb, ub, w_L)
         # --- monitoring ----------------------------------------------------------------------------
-        S = st.S  # rows: f_adm^L, f_ctc^L; VL rows: e_x, xdot, -, -, f_ext, f_env (L)
+        S = st.Sr  # rows: f_adm^L, f_ctc^L; VL rows: e_x, xdot, -, -, f_ext, f_env (L)
         power = float(np.dot(S[1], VL[1]))  # f_ctc^T xdot (rotation invariant: in L)
         if power > c.power_tol:
             self.power_violations += 1
@@ -276,7 +280,7 @@ class QPController:
             tau=tau.copy(), qdd_star=qdd_star.copy(), f_star=f_star.copy(),
             e_x_L=VL[0].copy(), f_env_L=VL[5].copy(), f_ope_L=np.subtract(VL[4], VL[5]), xdot_L=VL[1].copy(),
             weights_L=w_L.copy(), f_d_L=fd_L.copy(),
-            weights_W_diag=np.matmul(st.wT3, (R * R).T).reshape(3, 6), f_ctc=st.W[0].copy(),
+            weights_W_diag=np.matmul(st.wT3, (R * R).T).reshape(3, 6), f_ctc=self.fc.f_ctc.copy(),
             power=power, power_violations=self.power_violations,
             solve_us_a=qa.solve_us, solve_us_b=qb.solve_us,
             step_us=(time.perf_counter_ns() - t0) * 1e-3,
@@ -312,12 +316,12 @@ class QPController:
         a = self._a
         np.maximum(qdd, lb, out=a)
         np.minimum(a, ub, out=a)
-        clipped = bool((a != qdd).any())
+        clipped = bool(np.count_nonzero(a != qdd))
         tau = self._tau
         np.dot(m.B, a, out=tau)
         tau += m.nle
         np.abs(tau, out=self._abs_tau)
-        sat = bool((self._abs_tau > self.tau_max).any())
+        sat = bool(np.count_nonzero(self._abs_tau > self.tau_max))
         if sat:
             self.torque_projections += 1
             if self.qp_tau.project(a, lb, ub, m.B, m.nle, self.tau_max):
@@ -327,6 +331,5 @@ class QPController:
             np.minimum(tau, self.tau_max, out=tau)
         # advance the reference to the next instant, eq. 6-7: ref <- phi ref + gam qdd*
         self._ref_qdd[2] = qdd_star
-        np.dot(self._phi_gam, self._ref_qdd, out=self._ref_next)
-        self.ref[:] = self._ref_next
+        np.matmul(self._phi_gam, self._ref_qdd, out=self.ref)  # matmul buffers the overlap
         return tau, sat, clipped

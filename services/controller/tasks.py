@@ -214,9 +214,10 @@ class ContactForceTask(Task):
 
     def update_local(self, f_env_L: np.ndarray, f_d_L: np.ndarray) -> np.ndarray:
         """Contact state, pressing directions and f_ctc^L = s * f_d^L (eq. 20 in L) for this step."""
-        np.greater(np.abs(f_env_L), self.contact_force, out=self.in_contact)
-        if self.in_contact.any():
-            self.sign[self.in_contact] = -np.sign(f_env_L[self.in_contact])
+        ic = self.in_contact
+        np.greater(np.abs(f_env_L), self.contact_force, out=ic)
+        if np.count_nonzero(ic):
+            np.copyto(self.sign, -np.sign(f_env_L), where=ic)
         np.multiply(self.sign, f_d_L, out=self.f_ctc_L)
         return self.f_ctc_L
 
@@ -238,7 +239,7 @@ class StackedTasks:
     in ~25 numpy calls instead of ~80. Everything is done in L, where the weights of eq. 8 are diagonal:
     with D = blockdiag(R, R) and J_L = D^T J,
       24a: H = (1 + eps) J_L^T diag(w1^L) J_L + (lambda_p mean(w1) + t_a) I,
-           c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p mean(w1) qdd_d,   b^L = D^T b of the IK task;
+           c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p mean(w1) qdd_d  (b^L = D^T b, IK task);
       24b: H = D diag(w2^L + w3^L + t_b) D^T,  c = -D (w2^L * D^T f_adm + w3^L * f_ctc^L).
     K_p, K_v, Lambda_d, C_d are scalars per 3-block, so they commute with D. The rows of ``V`` are the
     step's 6-vectors in W (``VL`` the same in L): 0 e_x, 1 xdot, 2 Jdot qdot, 3 J_L qdd_d (L only; 0 in W),
@@ -252,6 +253,7 @@ class StackedTasks:
         self.V = np.zeros((6, 6))
         self.VL = np.zeros((6, 6))
         self._V3, self._VL3 = self.V.reshape(12, 3), self.VL.reshape(12, 3)
+        self.Vr, self.VLr = list(self.V), list(self.VL)  # row views, made once (a view costs a call)
         ik.e_x = self.V[0]
         # IK target, -b^L - eps J_L qdd_d from VL rows 0-3 (per block: one row of coefficients)
         self._VL_ik = self.VL[0:4].reshape(4, 2, 3).transpose(1, 0, 2)  # (block, row, axis)
@@ -259,10 +261,10 @@ class StackedTasks:
         # AC: u from V rows 1-4 (W); f_adm = Lambda u - g
         self._V_ac = self.V[1:5].reshape(4, 2, 3).transpose(1, 0, 2)
         li, cd = ac.lambda_d_inv, ac.cd
-        if ac.form == "consistent":  # u = Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq, g = f_ext
-            self._K_ac = np.array([[[-li[3 * b] * cd[3 * b], -1.0, 0.0, li[3 * b]]] for b in (0, 1)])
-        else:  # printed eq. 18: u = Lambda_d^-1 f_ext - Jdot dq, g = f_ext + C_d xdot
-            self._K_ac = np.array([[[0.0, -1.0, 0.0, li[3 * b]]] for b in (0, 1)])
+        self._K_ac = {  # consistent: u = Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq, g = f_ext
+            "consistent": np.array([[[-li[3 * b] * cd[3 * b], -1.0, 0.0, li[3 * b]]] for b in (0, 1)]),
+            # printed eq. 18: u = Lambda_d^-1 f_ext - Jdot dq, g = f_ext + C_d xdot
+            "printed": np.array([[[0.0, -1.0, 0.0, li[3 * b]]] for b in (0, 1)])}
         self._u = np.zeros(6)
         self._u3 = self._u.reshape(2, 1, 3)
         self._g = np.zeros(6)
@@ -277,7 +279,7 @@ class StackedTasks:
         self.meas3 = np.zeros((3, n))
         self.meas3[2] = jc.q_d
         self._G3 = np.array([-jc.kq, -jc.kdq, jc.kq])
-        # QP 24b in L: S rows 0 f_adm^L, 1 f_ctc^L, 2 c_b^L; W rows 0 f_ctc, 1 c_b (rotated back in one product)
+        # QP 24b in L: S rows 0 f_adm^L, 1 f_ctc^L, 2 c_b^L; W rows 0 f_ctc, 1 c_b (back to W in one product)
         self.S = np.zeros((3, 6))
         self._P, self._Q3 = self.S[0:2], self.S[1:3].reshape(4, 3)
         self._fadm_L3 = self.S[0].reshape(2, 3)
@@ -288,6 +290,7 @@ class StackedTasks:
         fc.f_ctc = self.W[0]
         self.c_b = self.W[1]
         self._T2 = np.zeros((2, 6))
+        self._T2r, self.Sr = list(self._T2), list(self.S)
         self._RD = np.zeros((2, 3, 3))
         self._views = {}
         self.set_weights(np.tile([1.0, 0.0, 0.0], (6, 1)))
@@ -324,7 +327,7 @@ class StackedTasks:
         np.matmul(self._V3, R, out=self._VL3)  # rows v^T R = (R^T v)^T
         np.matmul(R.T, J.reshape(2, 3, self.n), out=self.JL)
         np.dot(self._G3, self.meas3, out=self.jc.qdd_d)  # eq. 23: k_q (q_d - q) - 2 sqrt(k_q) dq
-        np.dot(self._JL2, self.jc.qdd_d, out=self.VL[3])
+        np.dot(self._JL2, self.jc.qdd_d, out=self.VLr[3])
 
     def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray) -> None:
         """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (eq. 5) as a by-product."""
@@ -339,19 +342,19 @@ class StackedTasks:
 
     def assemble_b(self, H: np.ndarray, R: np.ndarray, Lam: np.ndarray, f_d_L: np.ndarray) -> None:
         """H and c_b (= ``self.c_b``) of QP 24b, f_adm (AC) and f_ctc (FC, eq. 20) in W and L."""
-        np.matmul(self._K_ac, self._V_ac, out=self._u3)
         ac = self.ac
+        np.matmul(self._K_ac[ac.form], self._V_ac, out=self._u3)
         np.dot(Lam, self._u, out=ac.f_adm)
         if ac.form == "consistent":
-            ac.f_adm -= self.V[4]
+            ac.f_adm -= self.Vr[4]
         else:
-            np.multiply(ac.cd, self.V[1], out=self._g)
-            self._g += self.V[4]
+            np.multiply(ac.cd, self.Vr[1], out=self._g)
+            self._g += self.Vr[4]
             ac.f_adm -= self._g
         np.dot(self._fadm3, R, out=self._fadm_L3)  # f_adm^L
-        self.fc.update_local(self.VL[5], f_d_L)  # f_ctc^L into S[1]
+        self.fc.update_local(self.VLr[5], f_d_L)  # f_ctc^L into S[1]
         np.multiply(self.neg_w23, self._P, out=self._T2)
-        np.add(self._T2[0], self._T2[1], out=self.S[2])
+        np.add(self._T2r[0], self._T2r[1], out=self.Sr[2])
         np.matmul(self._Q3, R.T, out=self._W3)  # f_ctc, c_b in W
         np.multiply(R, self.d_b3, out=self._RD)  # R diag(d) per block
         np.matmul(self._RD, R.T, out=self._view(H, "blocks"))

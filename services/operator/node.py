@@ -1,8 +1,10 @@
 """``a3cqp operator SCENARIO``: scripted operator forces on ``operator/wrench`` (link 7).
 
-The scenario's clock starts at the first ``controller/status`` seen (or at ``--start-at`` sim
-seconds); the wrench is republished every ``--period`` steps with a matching duration, so it
-stops by itself when this process stops.  A new sim episode restarts the scenario.
+The scenario's clock starts at the first ``controller/status`` seen; the wrench is republished
+every ``--period`` steps and lasts four periods in the simulator (a late update does not leave a
+gap; the push stops by itself when this process stops).  A new sim episode restarts the scenario.
+The simulator applies a wrench when it arrives, so in lockstep an operator run is repeatable only
+to within a few steps.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ class OperatorNode:
             self.t0, t = msg.stamp.sim_time, 0.0
         wrench = self.operator.wrench(t, list(msg.pose.position))
         out = control_pb2.OperatorWrench(wrench=wrench.tolist(), source="operator",
-                                         duration_s=1.5 * self.period * self.dt)
+                                         duration_s=4 * self.period * self.dt)
         out.stamp.step, out.stamp.sim_time = msg.stamp.step, msg.stamp.sim_time
         self.pub.put(out)
         self.bus.set_step(msg.stamp.step, msg.stamp.sim_time)

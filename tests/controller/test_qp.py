@@ -100,3 +100,67 @@ def test_non_finite_state_never_reaches_the_qps(cfg):
     r = ctl.step(np.full(7, np.nan), np.zeros(7), np.full(7, np.inf), np.zeros(6), None)
     assert np.isfinite(r.tau).all() and r.rejected >= 2
     assert (np.abs(r.tau) <= np.asarray(cfg.robot.tau_max)).all()
+
+
+def _reference_terms(cfg, ctl, q, dq, tau_ext, f_env, w_L, fd_L):
+    """H, c of QP 24a/24b by the tasks' own add_to (eq. 8 weights in W), for the controller's last step."""
+    from services.controller.model import RobotModel
+    from services.controller.tasks import TaskContext
+    from services.controller.weights import rotate_all
+
+    m = RobotModel(cfg.robot, cfg.controller.lambda_damping)
+    m.update(q, dq)
+    ctx = TaskContext(m)
+    ctx.p_d[:], ctx.R_d[:] = ctl.ctx.p_d, ctl.ctx.R_d
+    rotate_all(m.R, w_L, out=ctx.w)
+    ctx.refresh()
+    ctx.f_d_L[:] = fd_L
+    ctx.f_ext[:] = m.JTpinv @ tau_ext
+    ctx.f_env[:] = f_env
+    ctx.f_env_L[:] = np.concatenate((m.R.T @ f_env[:3], m.R.T @ f_env[3:]))
+    Ha, ca, Hb, cb = np.zeros((7, 7)), np.zeros(7), np.zeros((6, 6)), np.zeros(6)
+    for task in ctl.tasks_a:
+        task.add_to(Ha, ca, ctx)
+    for task in ctl.tasks_b:  # FC's f_ctc is the controller's (its sign state was updated in the step)
+        task.add_to(Hb, cb, ctx)
+    return Ha, ca, Hb, cb
+
+
+def test_stacked_tasks_equal_the_sum_of_the_tasks(cfg, rng):
+    """The fused hot path (StackedTasks) builds the same QP terms as the Pink-style task classes."""
+    for form in ("consistent", "printed"):
+        ctl = QPController(cfg)
+        ctl.ac.form = form
+        ctl.blender.beta = 0.0
+        q0 = np.array(cfg.robot.q_ready)
+        for _ in range(3):
+            q = q0 + rng.uniform(-0.2, 0.2, 7)
+            dq = rng.uniform(-0.5, 0.5, 7)
+            tau_ext = rng.normal(size=7)
+            f_env = rng.normal(size=6) * 3.0
+            w_L = rng.dirichlet([1.0, 1.0, 1.0], size=6)
+            fd_L = rng.uniform(0.0, 3.0, 6)
+            x_d = (q0[:3] * 0.0 + [0.4, 0.1, 0.5], np.array([1.0, 0.0, 0.0, 0.0]))
+            r = ctl.step(q, dq, tau_ext, f_env, x_d, w_L, fd_L)
+            Ha, ca, Hb, cb = _reference_terms(cfg, ctl, q, dq, tau_ext, f_env, r.weights_L, r.f_d_L)
+            np.testing.assert_allclose(ctl.qp_a.H, Ha, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(ctl.qp_a.c, ca, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(ctl.qp_b.H, Hb, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(ctl.qp_b.c, cb, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(r.f_ctc, ctl.fc.f_ctc)
+
+
+def test_closed_form_shortcut_matches_piqp(rng):
+    """A QP whose unconstrained minimizer is feasible is solved without PIQP, to the same x."""
+    qp, ref = AccelerationQP(7), AccelerationQP(7)
+    ref.closed_form = False
+    for active in (False, True):
+        A = rng.normal(size=(7, 7))
+        H = A @ A.T + np.eye(7)
+        c = -10.0 * H.sum(axis=1) if active else 0.1 * rng.normal(size=7)  # active: minimizer x = 10
+        for p in (qp, ref):
+            p.H[:], p.c[:] = H, c
+            p.x_l[:], p.x_u[:] = -1.0, 1.0
+        assert qp.solve() and ref.solve()
+        assert (qp.iterations == 0) != active and ref.iterations > 0
+        np.testing.assert_allclose(qp.x, ref.x, atol=1e-5)

@@ -5,17 +5,16 @@ import subprocess
 import sys
 import threading
 
-from stack_helpers import REPO
+from stack_helpers import REPO, start_stack
 
 from a3cqp.v1 import job_pb2, state_pb2
 from services.common.bus import Bus
-from services.common.keys import AXES
 
 
-def test_peg_in_hole_trial_succeeds_with_phases_in_order(cfg, router, services):
+def test_peg_in_hole_trial_succeeds_with_phases_in_order(stack_cfg, router, services):
     events, truth = [], []
     done = threading.Event()
-    with Bus("test-probe", cfg, health=False) as bus:
+    with Bus("test-probe", stack_cfg, health=False) as bus:
         def on_event(msg, _key):
             events.append(msg)
             if msg.kind in (job_pb2.JobEvent.SUCCESS, job_pb2.JobEvent.FAILURE):
@@ -23,13 +22,7 @@ def test_peg_in_hole_trial_succeeds_with_phases_in_order(cfg, router, services):
 
         bus.subscribe(bus.keys.job_event, job_pb2.JobEvent, on_event)
         bus.subscribe(bus.keys.truth("peg_in_hole"), state_pb2.Truth, lambda m, _k: truth.append(m))
-        started = [services.start(["controller"], router)]
-        started += [services.start(["agent", "--axis", axis], router) for axis in AXES]
-        started.append(services.start(["job", "peg-in-hole", "--cycles", "1"], router))
-        for proc in started:
-            proc.wait_for_line("controller: lockstep" if proc.args[0] == "controller" else
-                               "policy" if proc.args[0] == "agent" else "waiting for", timeout=120)
-        services.start(["sim", "--scene", "peg_in_hole"], router)
+        start_stack(services, router, ["peg-in-hole", "--cycles", "1"], "peg_in_hole")
         assert done.wait(180), f"no success/failure event; events: {[e.phase for e in events]}"
     kinds = [job_pb2.JobEvent.Kind.Name(e.kind) for e in events]
     assert "SUCCESS" in kinds, kinds
