@@ -1,4 +1,4 @@
-"""Evaluation campaigns on the whole distributed stack: trials of peg-in-hole in lockstep.
+"""Evaluation campaigns on the whole distributed stack: trials of a job in lockstep.
 
 A *lane* is one complete stack (sim, controller, six agents, job) under its own robot name on a
 shared router, started with the launcher's :class:`Supervisor`.  Each trial: the job is told the
@@ -24,6 +24,8 @@ from services.launcher.compose import ServiceSpec
 from services.launcher.supervisor import LaunchError, Supervisor
 
 CONTROLLERS = ("adaptive", "ik", "blend", "rule")
+# job -> (scene, extra services): polishing runs with the operator relocating the tool once.
+JOB_SETUPS = {"peg-in-hole": ("peg_in_hole", ()), "polishing": ("polishing", (("operator", "relocate"),))}
 AGENT_MODE = {"adaptive": "learned", "ik": "ik", "blend": "blend", "rule": "rule"}
 
 
@@ -70,17 +72,20 @@ def fixture_pose(cfg, offset) -> tuple[np.ndarray, np.ndarray]:
     return mouth, quat
 
 
-def lane_specs(robot: str, controller: str, log_level: str = "WARNING") -> list[ServiceSpec]:
+def lane_specs(robot: str, controller: str, job: str = "peg-in-hole",
+               log_level: str = "WARNING") -> list[ServiceSpec]:
     env = {ENV_ROBOT: robot}
+    scene, extra = JOB_SETUPS[job]
     mode = AGENT_MODE[controller]
     base = ["a3cqp", "--log-level", log_level]
     specs = [ServiceSpec("controller", base + ["controller", "--clock", "lockstep"], environment=env,
                          liveliness="controller")]
     specs += [ServiceSpec(f"agent-{a}", base + ["agent", "--axis", a, "--mode", mode], environment=env,
                           liveliness=f"agent-{a}") for a in AXES]
-    specs.append(ServiceSpec("job", base + ["job", "peg-in-hole", "--cycles", "1"], environment=env,
+    specs.append(ServiceSpec("job", base + ["job", job, "--cycles", "1"], environment=env,
                              liveliness="job"))
-    specs.append(ServiceSpec("sim", base + ["sim", "--scene", "peg_in_hole", "--clock", "lockstep"],
+    specs += [ServiceSpec(args[0], base + list(args), environment=env, liveliness=args[0]) for args in extra]
+    specs.append(ServiceSpec("sim", base + ["sim", "--scene", scene, "--clock", "lockstep"],
                              environment=env, liveliness="sim"))
     return specs
 
@@ -88,12 +93,14 @@ def lane_specs(robot: str, controller: str, log_level: str = "WARNING") -> list[
 class Lane:
     """One stack and the bus session that steers and watches it."""
 
-    def __init__(self, index: int, cfg, router: str, controller: str, run_dir: Path):
-        self.index, self.cfg = index, cfg
+    def __init__(self, index: int, cfg, router: str, controller: str, run_dir: Path,
+                 job: str = "peg-in-hole"):
+        self.index, self.cfg, self.job = index, cfg, job
+        self.scene = JOB_SETUPS[job][0]
         self.robot = f"eval{index}"
         lane_cfg = dataclasses.replace(cfg.bus, robot=self.robot)
         self.lane_cfg = type(cfg)(sections={**cfg.sections, "bus": lane_cfg}, source=cfg.source)
-        self.supervisor = Supervisor(lane_specs(self.robot, controller), run_dir / self.robot,
+        self.supervisor = Supervisor(lane_specs(self.robot, controller, job), run_dir / self.robot,
                                      {ENV_CONNECT: router}, console=False)
         self.bus = Bus(f"eval-{index}", self.lane_cfg, health=False, connect=[router])
         self.bus.watch_alive(self.supervisor.on_alive)
@@ -106,7 +113,7 @@ class Lane:
         self.pub_job = self.bus.publisher(keys.job_control)
         self.pub_sim = self.bus.publisher(keys.sim_control)
         self.bus.subscribe(keys.job_event, job_pb2.JobEvent, self._on_event)
-        self.bus.subscribe(keys.truth("peg_in_hole"), state_pb2.Truth, self._on_truth)
+        self.bus.subscribe(keys.truth(self.scene), state_pb2.Truth, self._on_truth)
         self.bus.subscribe(keys.controller_status, control_pb2.ControllerStatus, self._on_status)
 
     def start(self) -> None:
@@ -146,12 +153,13 @@ class Lane:
         (self.pub_job if isinstance(msg, job_pb2.JobControl) else self.pub_sim).put(msg)
 
     def run_trial(self, spec: TrialSpec, sim_limit_s: float, wall_limit_s: float) -> dict:
-        mouth, quat = fixture_pose(self.cfg, spec.offset)
-        start = job_pb2.JobControl(command=job_pb2.JobControl.START, job="peg-in-hole",
-                                   approach_tolerance=spec.tolerance,
-                                   approach_error=list(spec.approach_error))
-        start.fixture.position.extend(mouth.tolist())
-        start.fixture.quaternion.extend(quat.tolist())
+        start = job_pb2.JobControl(command=job_pb2.JobControl.START, job=self.job)
+        if self.job == "peg-in-hole":
+            mouth, quat = fixture_pose(self.cfg, spec.offset)
+            start.approach_tolerance = spec.tolerance
+            start.approach_error.extend(spec.approach_error)
+            start.fixture.position.extend(mouth.tolist())
+            start.fixture.quaternion.extend(quat.tolist())
         with self.cond:
             n_events = len(self.events)
             episode = self.episode + 1
@@ -161,14 +169,15 @@ class Lane:
                 raise LaunchError(f"{self.robot}: the job did not acknowledge job/control")
             self.status = [s for s in self.status if s[0] >= episode]
             self.truth = [t for t in self.truth if t.episode >= episode]
-        self._control(control_pb2.SimControl(command=control_pb2.SimControl.RESET, scene="peg_in_hole",
-                                             seed=spec.seed, hole_offset=list(spec.offset)))
+        reset = control_pb2.SimControl(command=control_pb2.SimControl.RESET, scene=self.scene, seed=spec.seed)
+        if self.job == "peg-in-hole":
+            reset.hole_offset.extend(spec.offset)
+        self._control(reset)
         deadline = time.monotonic() + wall_limit_s
         outcome = None
         with self.cond:
             while outcome is None:
-                done = [e for e in self.events if e.episode == episode
-                        and e.kind in (job_pb2.JobEvent.SUCCESS, job_pb2.JobEvent.FAILURE)]
+                done = [e for e in self.events if e.episode == episode and _ends_trial(self.job, e)]
                 latest = max((s[1] for s in self.status if s[0] == episode), default=None)
                 first = min((s[1] for s in self.status if s[0] == episode), default=None)
                 if done:
@@ -181,7 +190,38 @@ class Lane:
                     self.cond.wait(0.5)
             status = [s for s in self.status if s[0] == episode]
             truth = [t for t in self.truth if t.episode == episode]
+            events = [e for e in self.events if e.episode == episode]
+        if self.job == "polishing":
+            return polish_row(spec, outcome, status, truth, events)
         return trial_row(spec, outcome, status, truth)
+
+
+def _ends_trial(job: str, event) -> bool:
+    if event.kind == job_pb2.JobEvent.FAILURE:
+        return True
+    if job == "polishing":  # the zone polished after the relocation, then the job is done
+        return event.kind == job_pb2.JobEvent.PHASE and event.phase == "done"
+    return event.kind == job_pb2.JobEvent.SUCCESS
+
+
+def polish_row(spec: TrialSpec, outcome, status: list, truth: list, events: list) -> dict:
+    """Force tracking while polishing in contact, time in contact, relocations followed."""
+    polishing = [s for s in status if s[7] == "polish"]
+    contact = [s for s in polishing if abs(s[5][2]) > 1.0]
+    errors = [abs(s[5][2]) - s[3][2] for s in contact]  # |f_env,z| - f_d,z
+    guided = [np.linalg.norm(s[6][:3]) for s in status if s[7] == "guided"]
+    success = outcome.kind != job_pb2.JobEvent.FAILURE
+    return {
+        "trial": spec.index, "seed": spec.seed, "success": int(success),
+        "force_rms_error_n": round(float(np.sqrt(np.mean(np.square(errors)))), 3) if errors else float("nan"),
+        "time_in_contact": round(len(contact) / len(polishing), 3) if polishing else 0.0,
+        "relocations": sum(1 for e in events if e.kind == job_pb2.JobEvent.PHASE and e.phase == "hold"),
+        "operator_effort_n": round(float(np.mean(guided)), 3) if guided else 0.0,
+        "peak_contact_force_n": round(max((float(np.linalg.norm(s[5][:3])) for s in status), default=0.0), 3),
+        "power_violations": int(status[-1][8] - status[0][8]) if status else 0,
+        "reason": outcome.reason,
+        "_series": status, "_truth": truth,
+    }
 
 
 def trial_row(spec: TrialSpec, outcome, status: list, truth: list) -> dict:

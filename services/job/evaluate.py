@@ -1,8 +1,10 @@
-"""``a3cqp eval peg-in-hole --trials N --seed S --out DIR``: the paper's Table VI on the full stack.
+"""``a3cqp eval peg-in-hole|polishing --trials N --seed S --out DIR``: campaigns on the full stack.
 
 Writes ``DIR/trials.csv`` (one row per trial), ``DIR/table6.md``, ``DIR/fig6_misalignment.png`` and
 ``DIR/fig7_trial0.png``; with ``--compare adaptive,ik,blend,rule`` one such folder per controller
-on the same seeded trials plus ``DIR/comparison.md``.  Every process is real (router, sim,
+on the same seeded trials plus ``DIR/comparison.md``.  ``polishing`` writes ``trials.csv`` (contact
+force RMS error, time in contact, operator relocations followed), ``polishing.md`` and a Fig. 8-style
+``fig8_trial0.png``.  Every process is real (router, sim,
 controller, six agents, job over Zenoh, in lockstep), so the results are reproducible from the seed.
 """
 
@@ -20,7 +22,7 @@ from services.common.config import load_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("job", choices=("peg-in-hole",))
+    parser.add_argument("job", choices=("peg-in-hole", "polishing"))
     parser.add_argument("--trials", type=int, default=20, help="number of trials (target: >= 100)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the trials' perturbations")
     parser.add_argument("--out", type=Path, default=Path("runs/eval"), help="output folder")
@@ -31,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
-def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progress: bool) -> list[dict]:
+def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progress: bool,
+                   job: str = "peg-in-hole") -> list[dict]:
     from tqdm import tqdm
 
     from services.common.bus import ENV_LISTEN
@@ -72,7 +75,7 @@ def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progr
 
     try:
         router_sup.start(router_sup.services["router"])
-        lanes = [Lane(i, cfg, router, controller, out / "logs") for i in range(parallel)]
+        lanes = [Lane(i, cfg, router, controller, out / "logs", job) for i in range(parallel)]
         threads = [threading.Thread(target=work, args=(lane,), daemon=True) for lane in lanes]
         for thread in threads:
             thread.start()
@@ -86,13 +89,19 @@ def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progr
     if errors:
         raise errors[0]
     rows.sort(key=lambda r: r["trial"])
-    write_outputs(cfg, controller, rows, out)
+    write_outputs(cfg, controller, rows, out, job)
     return rows
 
 
-def write_outputs(cfg, controller: str, rows: list[dict], out: Path) -> None:
+def write_outputs(cfg, controller: str, rows: list[dict], out: Path, job: str) -> None:
     from services.job import report
 
+    if job == "polishing":
+        report.write_csv(rows, out / "trials.csv", report.POLISH_FIELDS)
+        (out / "polishing.md").write_text(report.polishing_table(rows, controller))
+        if rows:
+            report.fig7(rows[0], out / "fig8_trial0.png")
+        return
     report.write_csv(rows, out / "trials.csv")
     (out / "table6.md").write_text(report.table_vi(rows, cfg, controller))
     report.fig6(rows, out / "fig6_misalignment.png")
@@ -112,13 +121,16 @@ def main(args) -> int:
     for controller in controllers:
         out = args.out / controller if args.compare else args.out
         results[controller] = run_controller(cfg, controller, trials, out, args.parallel,
-                                             not args.no_progress)
-        print(report.table_vi(results[controller], cfg, controller))
-    if args.compare:
+                                             not args.no_progress, args.job)
+        rows = results[controller]
+        print(report.polishing_table(rows, controller) if args.job == "polishing"
+              else report.table_vi(rows, cfg, controller))
+    if args.compare and args.job == "peg-in-hole":
         text = report.comparison(results)
         (args.out / "comparison.md").write_text(text)
         print(text)
-    summary = {name: {k: v for k, v in report.summary(rows).items() if not isinstance(v, str)}
-               for name, rows in results.items()}
-    print(json.dumps(summary))
+    if args.job == "peg-in-hole":
+        summary = {name: {k: v for k, v in report.summary(rows).items() if not isinstance(v, str)}
+                   for name, rows in results.items()}
+        print(json.dumps(summary))
     return 0

@@ -16,9 +16,13 @@ CSV_FIELDS = ("trial", "seed", "success", "insertion_time_s", "translation_misal
               "reason")
 
 
-def write_csv(rows: list[dict], path: Path) -> None:
+POLISH_FIELDS = ("trial", "seed", "success", "force_rms_error_n", "time_in_contact", "relocations",
+                 "operator_effort_n", "peak_contact_force_n", "power_violations", "reason")
+
+
+def write_csv(rows: list[dict], path: Path, fields: tuple = CSV_FIELDS) -> None:
     with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
 
@@ -62,6 +66,22 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
         f"Median insertion time {s['median_insertion_s']:.2f} s; largest touch-down translation "
         f"misalignment {s['max_translation_mm']:.1f} mm. Paper: 26 attempts, 89 %, 8.21 ± 0.24 s, "
         "3.66 ± 0.45°, 12.30 ± 4.24 mm.",
+        "",
+    ])
+
+
+def polishing_table(rows: list[dict], controller: str) -> str:
+    ok = [r for r in rows if r["success"]]
+    return "\n".join([
+        f"# Polishing results ({controller})",
+        "",
+        "| Trials | Completed | Force RMS error in contact [N] | Time in contact | Relocations followed "
+        "| Operator effort mean |f_ope| guided [N] | Peak contact force [N] |",
+        "|---|---|---|---|---|---|---|",
+        f"| {len(rows)} | {len(ok)} | {_mean_sd([r['force_rms_error_n'] for r in rows])} "
+        f"| {_mean_sd([r['time_in_contact'] for r in rows])} | {sum(r['relocations'] for r in rows)} "
+        f"| {_mean_sd([r['operator_effort_n'] for r in rows])} "
+        f"| {max((r['peak_contact_force_n'] for r in rows), default=0.0):.1f} |",
         "",
     ])
 
@@ -129,12 +149,16 @@ def fig7(row: dict, path: Path, axis: int = 2) -> None:
     axes[3].set_ylabel("force [N]")
     axes[3].legend(fontsize=8)
     truth = row["_truth"]
+    polishing = "force_rms_error_n" in row
     if truth:
         tt = np.array([m.stamp.sim_time for m in truth]) - series[0][1]
-        axes[4].plot(tt, [m.translation_misalignment_mm for m in truth], label="translation [mm]")
-        axes[4].plot(tt, [m.rotation_misalignment_deg for m in truth], label="rotation [°]")
+        if polishing:
+            axes[4].plot(tt, [m.tip_height_m * 1e3 for m in truth], label="tool above the plate [mm]")
+        else:
+            axes[4].plot(tt, [m.translation_misalignment_mm for m in truth], label="translation [mm]")
+            axes[4].plot(tt, [m.rotation_misalignment_deg for m in truth], label="rotation [°]")
         axes[4].legend(fontsize=8)
-    axes[4].set_ylabel("misalignment")
+    axes[4].set_ylabel("tool height" if polishing else "misalignment")
     axes[4].set_xlabel("time [s]")
     dominant = np.argmax(w, axis=1) + 1
     for ax in axes[1:]:

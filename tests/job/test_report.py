@@ -1,0 +1,64 @@
+"""Campaign tables and figures from trial rows (no stack needed)."""
+
+import csv
+import math
+
+import numpy as np
+
+from a3cqp.v1 import job_pb2
+from services.common.config import load_config
+from services.job import report
+from services.job.campaign import TrialSpec, draw_trials, fixture_pose, polish_row
+
+
+def rows(n=6):
+    out = []
+    for i in range(n):
+        ok = i % 3 != 2
+        out.append({"trial": i, "seed": i, "success": int(ok),
+                    "insertion_time_s": 2.0 + 0.1 * i if ok else math.nan,
+                    "translation_misalignment_mm": 5.0 + i, "rotation_misalignment_deg": 1.0 + 0.1 * i,
+                    "peak_contact_force_n": 10.0 + i, "operator_effort_n": 0.5, "power_violations": i,
+                    "reason": "" if ok else "insertion timeout", "_series": [], "_truth": []})
+    return out
+
+
+def test_table_vi_and_comparison(tmp_path):
+    cfg = load_config()
+    table = report.table_vi(rows(), cfg, "adaptive")
+    assert "| 6 | 4 | 66.7 % |" in table and "20.0 | 20.5" in table
+    text = report.comparison({"adaptive": rows(), "ik": rows(3)})
+    assert "| adaptive | 4/6 (67 %)" in text and "| ik | 2/3 (67 %)" in text
+    report.write_csv(rows(), tmp_path / "t.csv")
+    parsed = list(csv.DictReader(open(tmp_path / "t.csv")))
+    assert len(parsed) == 6 and parsed[2]["reason"] == "insertion timeout"
+    report.fig6(rows(), tmp_path / "fig6.png")
+    assert (tmp_path / "fig6.png").stat().st_size > 5000
+
+
+def test_trials_are_seeded_and_within_ranges():
+    cfg = load_config()
+    a, b = draw_trials(20, 7, cfg.job.eval), draw_trials(20, 7, cfg.job.eval)
+    assert a == b and a != draw_trials(20, 8, cfg.job.eval)
+    for t in a:
+        assert math.hypot(*t.offset[:2]) <= cfg.job.eval.max_offset + 1e-12
+        assert math.degrees(math.hypot(*t.offset[3:])) <= cfg.job.eval.max_tilt_deg + 1e-9
+        assert cfg.job.eval.tolerance_min <= t.tolerance <= cfg.job.eval.tolerance_max
+        assert math.hypot(*t.approach_error[:2]) <= cfg.job.eval.max_approach_error + 1e-12
+    mouth, quat = fixture_pose(cfg, (0.01, 0.0, 0.0, 0.0, 0.0))
+    assert np.allclose(mouth[:2], np.array(cfg.sim.peg.hole_xy) + [0.01, 0])
+    assert np.allclose(quat, [0, 0, 0, 1])
+
+
+def test_polishing_row_metrics():
+    spec = TrialSpec(0, 1, (0.0,) * 5, 0.01, (0.0,) * 4)
+    sample = lambda phase, fz, fd, fo: (1, 0.0, np.tile([0, 0, 1.0], 6), np.array([0, 0, fd, 0, 0, 0]),  # noqa: E731
+                                        np.zeros(6), np.array([0, 0, fz, 0, 0, 0]),
+                                        np.array([fo, 0, 0, 0, 0, 0]), phase, 0)
+    status = [sample("polish", -10.0, 8.0, 0.0)] * 4 + [sample("polish", 0.0, 8.0, 0.0)] * 4 \
+        + [sample("guided", 0.0, 0.0, 12.0)] * 2
+    events = [job_pb2.JobEvent(kind=job_pb2.JobEvent.PHASE, phase="hold")]
+    row = polish_row(spec, job_pb2.JobEvent(kind=job_pb2.JobEvent.PHASE, phase="done"), status, [], events)
+    assert row["force_rms_error_n"] == 2.0 and row["time_in_contact"] == 0.5
+    assert row["relocations"] == 1 and row["operator_effort_n"] == 12.0 and row["success"] == 1
+    assert "| 1 | 1 | 2.00 ± 0.00 |" in report.polishing_table([row], "adaptive")
