@@ -3,10 +3,20 @@
 # the service name), restarts by `restart` with deploy.restart_policy's delay doubling each time,
 # and stops everything in reverse order on Ctrl-C / SIGTERM / `a3cqp down`.
 # ${VAR:-default} are set with `a3cqp up --set VAR=value`.
+#
+# The same file is a Docker Compose file (image built by deploy/Dockerfile, which runs
+# deploy/install.sh); the container-only settings (endpoints, agents y..rz) are in
+# deploy/compose.docker.yaml:
+#   docker-compose -f deploy/compose.yaml -f deploy/compose.docker.yaml up --build
+# Do not put A3CQP_CONNECT / A3CQP_LISTEN here: `a3cqp up` applies `environment` over its own.
 name: a3cqp
 
 x-service: &service
   image: a3cqp:latest
+  build: {context: .., dockerfile: deploy/Dockerfile}
+  # The image's entrypoint is the venv's a3cqp; commands here start with `a3cqp` (as `a3cqp up`
+  # runs them), so containers run them through env (the venv is on the image's PATH).
+  entrypoint: ["env"]
   restart: on-failure
   deploy:
     restart_policy: {condition: on-failure, delay: 1s, max_attempts: 5}
@@ -40,7 +50,7 @@ services:
 
   agents:
     <<: *service
-    command: ["a3cqp", "agent", "--axis", "${AXIS}"]
+    command: ["a3cqp", "agent", "--axis", "${AXIS:-x}"]
     depends_on: {controller: {condition: service_healthy}}
     x-a3cqp:
       replicas: {AXIS: [x, y, z, rx, ry, rz]}
@@ -71,6 +81,7 @@ services:
     command: ["a3cqp", "record", "${RECORDING:-runs/recording.mcap}"]
     depends_on: {router: {condition: service_healthy}}
     profiles: [record]
+    volumes: ["../runs:/opt/a3cqp/runs"]
     healthcheck:
       test: ["CMD", "a3cqp", "alive", "recorder"]
       start_period: 30s

@@ -24,6 +24,7 @@ COLOURS = ("\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[91m
 RESET = "\033[0m"
 STOP_TIMEOUT_S = 8.0
 MAX_BACKOFF_S = 30.0
+STABLE_S = 60.0  # a service that ran this long before failing starts its restart backoff afresh
 POLL_S = 0.05
 
 
@@ -154,6 +155,8 @@ class Supervisor:
             running.process = None
             self.save_state()
             return
+        if now - running.started_at > STABLE_S:
+            running.failures = 0  # it had run fine for a while: a fresh failure, not a crash loop
         running.failures += 1
         if running.failures > spec.max_attempts:
             self._say(spec.name, f"exited with code {code}; gave up after {spec.max_attempts} restarts",
@@ -171,7 +174,6 @@ class Supervisor:
     def _wait_quietly(self, running: Running) -> None:
         try:
             self.wait_healthy(running)
-            running.failures = 0 if time.monotonic() - running.started_at < 60 else running.failures
         except LaunchError as exc:
             self._say(running.spec.name, str(exc), running.colour)
 
