@@ -12,6 +12,7 @@ x-endpoints: &endpoints
 
 x-agent: &agent
   image: a3cqp:latest
+  build: {context: .., dockerfile: deploy/Dockerfile}
   entrypoint: ["env"]
   restart: on-failure
   deploy:

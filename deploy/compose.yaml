@@ -9,7 +9,7 @@
 # deploy/compose.docker.yaml:
 #   docker-compose -f deploy/compose.yaml -f deploy/compose.docker.yaml up --build
 # Do not put A3CQP_CONNECT / A3CQP_LISTEN here: `a3cqp up` applies `environment` over its own.
-name: a3cqp
+# No top-level `name:` (Debian's docker-compose 1.29 rejects it): pass `-p a3cqp`.
 
 x-service: &service
   image: a3cqp:latest
@@ -54,7 +54,7 @@ services:
     depends_on: {controller: {condition: service_healthy}}
     x-a3cqp:
       replicas: {AXIS: [x, y, z, rx, ry, rz]}
-      liveliness: agent-${AXIS}
+      liveliness: agent-${AXIS:-x}
     healthcheck:
       test: ["CMD", "a3cqp", "alive", "agent-x"]
       start_period: 60s

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Install a3cqp and everything it needs into .venv/ at the repository root.
 #   deploy/install.sh          the runtime (and the test tools, which are small)
-#   deploy/install.sh --test   also the system packages the tests use (headless Chromium)
+#   deploy/install.sh --test   also the system packages the tests use (headless Chromium,
+#                              docker-compose to validate deploy/compose.yaml, iproute2)
 # Idempotent: a second run only checks. The Dockerfile runs this same script.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -39,6 +40,15 @@ if [ "$with_test" = 1 ] && ! command -v chromium >/dev/null 2>&1; then
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
   else
     echo "install: chromium not found and cannot apt-get it; the browser test will be skipped" >&2
+  fi
+fi
+if [ "$with_test" = 1 ] && ! command -v docker-compose >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "install: installing Debian's docker-compose (and iproute2) for the deployment tests"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+      docker-compose iproute2 >/dev/null
+  else
+    echo "install: docker-compose not found and cannot apt-get it; its tests will be skipped" >&2
   fi
 fi
 echo "install: ready (.venv)"

@@ -25,8 +25,14 @@ def main_router(args) -> int:
     stop = stop_on_signals()
     extra = json.loads(args.access.read_text()) if args.access else None
     listen = args.listen or env_list(ENV_LISTEN) or [cfg.bus.router_endpoint]
-    print(f"a3cqp router: listening on {', '.join(listen)}", flush=True)
-    run_router(cfg.bus, listen=listen, stop=stop, extra=extra)
+    ready = threading.Event()
+
+    def announce() -> None:  # once the session is open, not before: clients connect at once
+        if ready.wait():
+            print(f"a3cqp router: listening on {', '.join(listen)}", flush=True)
+
+    threading.Thread(target=announce, daemon=True).start()
+    run_router(cfg.bus, listen=listen, stop=stop, extra=extra, ready=ready)
     return 0
 
 

@@ -93,6 +93,7 @@ class QPController:
         self.tasks_b = [self.ac, self.fc, Tikhonov(c.tikhonov_f, 6)]
         # the hot path: the same terms fused (the task objects stay the reference and hold the targets)
         self.stack = StackedTasks(*self.tasks_a, *self.tasks_b, n=n)
+        m.xdot_out = self.stack.Vr[1]  # the model writes xdot = J dq straight into the stack's row
         kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel)
         self.qp_a = AccelerationQP(n, **kw)
         self.qp_b_free = WrenchQP(cone=False, **kw)
@@ -113,6 +114,7 @@ class QPController:
         self._meas = self.stack.meas3[:2]  # [q; dq] (row 2 of meas3: q_d of eq. 23)
         dev = c.qstar_max_dev
         self._dev = np.array([[dev], [10.0 * dev]]) * np.ones((1, n))
+        self._neg_dev = -self._dev
         self._gains = np.array([c.cp, c.cv])
         dt = self.dt
         self._phi_gam = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt]])  # ref <- [phi gam] [ref; qdd*]
@@ -200,7 +202,8 @@ class QPController:
         else:
             self._last_q = q
         tau_ext = np.asarray(tau_ext, dtype=float)
-        if not (math.isfinite(_sum(tau_ext)) and math.isfinite(float(np.sum(f_env)))):
+        f_env = np.asarray(f_env, dtype=float)
+        if not (math.isfinite(_sum(tau_ext)) and math.isfinite(_sum(f_env, axis=None))):
             self.rejected += 1
             tau_ext, f_env = np.zeros(m.nv), np.zeros(6)
         m.update(q, dq)
@@ -222,19 +225,17 @@ class QPController:
         # --- the step's vectors in W, then all in L (one product) -----------------------------------
         V, VL = st.Vr, st.VLr  # row views
         pose_error(self.ctx.p_d, self.ctx.R_d, m.p, R, out=V[0])  # = self.ik.e_x
-        V[1][:] = m.xdot
-        V[2][:] = m.Jdqd
+        V[2][:] = m.Jdqd  # V[1] is m.xdot itself (the model writes it there)
         np.dot(m.JTpinv, tau_ext, out=V[4])  # f_ext = J^{T+} tau_ext (eq. 12)
         sensor = f_env_in_sensor and m.sensor_to_local is not None
         if f_env_in_sensor and not sensor:  # tool frame not rigid with the tcp: the general transform
             pose = m.tool_pose()
-            f_env = sensor_wrench_to_world(np.asarray(f_env, dtype=float), pose.rotation,
-                                           pose.translation, m.p)
+            f_env = sensor_wrench_to_world(f_env, pose.rotation, pose.translation, m.p)
         if not sensor:
             V[5][:] = f_env
         st.rotate_in(R, m.J)  # VL = D^T V, J_L = D^T J, qdd_d of eq. 23
         if sensor:  # f_env^L straight from the sensor reading (a constant map: same link)
-            np.dot(m.sensor_to_local, np.asarray(f_env, dtype=float), out=VL[5])
+            np.dot(m.sensor_to_local, f_env, out=VL[5])
         # --- QP 24a --------------------------------------------------------------------------------
         qa = self.qp_a
         st.assemble_a(qa.H, qa.c, self.ctx.JtW1J)
@@ -306,7 +307,7 @@ class QPController:
             self.ref[:] = meas
             self._have_ref = True
         err = self.ref - meas  # [q* - q; dq* - dq], clamped to +-qstar_max_dev (x10 for velocity)
-        np.maximum(err, -self._dev, out=err)
+        np.maximum(err, self._neg_dev, out=err)
         np.minimum(err, self._dev, out=err)
         np.add(meas, err, out=self.ref)
         qdd = self._qdd

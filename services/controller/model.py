@@ -71,6 +71,7 @@ class RobotModel:
         self.J = np.zeros((6, n))
         self.Jdqd = np.zeros(6)
         self.xdot = np.zeros(6)
+        self.xdot_out = None  # a (6,) buffer to write xdot into (else a new array every update)
         self.B = np.zeros((n, n))
         self.BinvJT = np.zeros((n, 6))
         self.nle = np.zeros(n)
@@ -107,7 +108,11 @@ class RobotModel:
         self.J = J = pin.getFrameJacobian(model, data, self.tcp_id, LWA)
         # computeAllTerms leaves data.a = bias accelerations (qdd = 0): their frame value is Jdot qdot.
         self.Jdqd = pin.getFrameClassicalAcceleration(model, data, self.tcp_id, LWA).vector
-        self.xdot = J @ dq
+        if self.xdot_out is None:
+            self.xdot = J @ dq
+        else:  # into the caller's buffer (the controller's vector stack)
+            self.xdot = self.xdot_out
+            np.dot(J, dq, out=self.xdot)
         self.B = data.M  # Pinocchio 4 fills both triangles (checked in tests)
         self.nle = data.nle
         # B^-1 J^T by one Cholesky solve (no explicit B^-1), then Lambda^-1 = J B^-1 J^T (eq. 12)

@@ -56,6 +56,7 @@ class BoxQP:
         self._neg_c = np.zeros(n)
         self._Gx = np.zeros(n_ineq)
         self._xa = np.zeros(n)
+        self._diag = None
         self._g = np.zeros(n)
 
     def _new_solver(self) -> None:
@@ -91,9 +92,9 @@ class BoxQP:
         there and solved from the reduced system elsewhere. Sets that repeat satisfy the KKT conditions
         exactly (x within the box, mu >= 0 on U, <= 0 on L, 0 elsewhere): that x is the unique solution.
         Gives up (PIQP then solves) after ``active_set_iter`` set changes or on a non-finite x."""
-        if not math.isfinite(_sum(x)):
-            return False
         H, c, x_l, x_u = self.H, self.c, self.x_l, self.x_u
+        if not math.isfinite(_sum(x)) or np.count_nonzero(x_l > x_u):
+            return False  # an empty box: PIQP reports it
         xa, g = self._xa, self._g
         for _ in range(self.active_set_iter):
             fixed = up | lo
@@ -111,7 +112,8 @@ class BoxQP:
                 xa[fi] = xf
             np.dot(H, xa, out=g)
             g += c
-            np.subtract(xa, g, out=g)  # x + mu
+            g /= self._view_diag(H)
+            np.subtract(xa, g, out=g)  # x + mu / diag(H): each variable's own Newton step
             up2, lo2 = g > x_u, g < x_l
             if np.array_equal(up2, up) and np.array_equal(lo2, lo):
                 if not math.isfinite(_sum(xa)):
@@ -120,6 +122,12 @@ class BoxQP:
                 return True
             up, lo = up2, lo2
         return False
+
+    def _view_diag(self, H):
+        d = self._diag
+        if d is None or d.base is not H and d.base is not H.base:
+            d = self._diag = H.reshape(-1)[:: self.n + 1]
+        return d
 
     def solve(self) -> bool:
         """Solve with the current H, c, bounds (and G, h_u); True when solved (closed form or PIQP)."""

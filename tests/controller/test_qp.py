@@ -9,6 +9,7 @@ from services.controller.qp import AccelerationQP, WrenchQP
 
 def test_box_qp_matches_the_closed_form(rng):
     qp = AccelerationQP(7)
+    qp.closed_form = False  # PIQP itself (the shortcut: test_closed_form_shortcut_matches_piqp)
     A = rng.normal(size=(7, 7))
     qp.H[:] = A @ A.T + np.eye(7)
     qp.c[:] = rng.normal(size=7)
@@ -151,7 +152,7 @@ def test_stacked_tasks_equal_the_sum_of_the_tasks(cfg, rng):
 
 
 def test_closed_form_shortcut_matches_piqp(rng):
-    """A QP whose unconstrained minimizer is feasible is solved without PIQP, to the same x."""
+    """A box QP is solved without PIQP (closed form, or active set when a bound is active), to PIQP's x."""
     qp, ref = AccelerationQP(7), AccelerationQP(7)
     ref.closed_form = False
     for active in (False, True):
@@ -162,5 +163,10 @@ def test_closed_form_shortcut_matches_piqp(rng):
             p.H[:], p.c[:] = H, c
             p.x_l[:], p.x_u[:] = -1.0, 1.0
         assert qp.solve() and ref.solve()
-        assert (qp.iterations == 0) != active and ref.iterations > 0
+        assert qp.iterations == 0 and ref.iterations > 0
         np.testing.assert_allclose(qp.x, ref.x, atol=1e-5)
+        if active:  # KKT: within the box, the gradient pushes out of it on the active bounds
+            g = qp.H @ qp.x + qp.c
+            assert ((qp.x >= -1 - 1e-12) & (qp.x <= 1 + 1e-12)).all()
+            assert (g[qp.x >= 1 - 1e-12] <= 1e-9).all() and (g[qp.x <= -1 + 1e-12] >= -1e-9).all()
+            assert (np.abs(g[np.abs(qp.x) < 1 - 1e-12]) < 1e-9).all()

@@ -1,0 +1,96 @@
+"""Fault injection on the whole stack (issue 10): SIGKILL services in the middle of a run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+
+import numpy as np
+import yaml
+from stack_helpers import REPO, start_stack
+
+from a3cqp.v1 import control_pb2, job_pb2, state_pb2
+from services.common.bus import Bus
+from services.common.config import CONFIG_ENV_VAR
+
+
+def kill(proc) -> None:
+    os.killpg(proc.proc.pid, signal.SIGKILL)
+    proc.proc.wait(10)
+
+
+def test_killing_all_agents_falls_back_to_safe_weights_within_limits(stack_cfg, router, services):
+    tau_max = np.asarray(stack_cfg.robot.tau_max)
+    statuses, insert = [], threading.Event()
+    after_kill = threading.Event()
+    safe_after_kill = threading.Condition()
+
+    def on_status(msg, _k):
+        if after_kill.is_set():
+            with safe_after_kill:
+                statuses.append(msg)
+                safe_after_kill.notify_all()
+
+    def on_event(msg, _k):
+        if msg.kind == job_pb2.JobEvent.PHASE and msg.phase == "insert":
+            insert.set()
+
+    with Bus("test-probe", stack_cfg, health=False) as bus:
+        bus.subscribe(bus.keys.controller_status, control_pb2.ControllerStatus, on_status)
+        bus.subscribe(bus.keys.job_event, job_pb2.JobEvent, on_event)
+        procs = start_stack(services, router, ["peg-in-hole", "--cycles", "1"], "peg_in_hole")
+        assert insert.wait(120), "the job never reached the insert phase"
+        agents = [p for p in procs if p.args[0] == "agent"]
+        assert len(agents) == 6
+        after_kill.set()
+        for proc in agents:
+            kill(proc)
+        with safe_after_kill:
+            assert safe_after_kill.wait_for(
+                lambda: sum(s.safe_weights for s in statuses) >= 500, 60), \
+                f"no 500 steps on safe weights after the kill ({len(statuses)} statuses)"
+            seen = list(statuses)
+    controller = next(p for p in procs if p.args[0] == "controller")
+    assert controller.proc.poll() is None, controller.output[-3000:]
+    first_safe = next(i for i, s in enumerate(seen) if s.safe_weights)
+    assert all(s.safe_weights for s in seen[first_safe:]), "safe weights dropped with no agent alive"
+    for status in seen:
+        tau = np.asarray(status.tau)
+        assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= tau_max + 1e-9), tau
+        w = np.asarray(status.weights_local).reshape(6, 3)
+        assert np.all(w >= -1e-9) and np.allclose(w.sum(axis=1), 1.0, atol=1e-6), w
+
+
+def test_killing_the_controller_in_realtime_brakes_within_10_ms(tmp_path, stack_cfg, router, services):
+    config = yaml.safe_load((REPO / "services/common/a3cqp.yaml").read_text())
+    config["clock"]["mode"] = "realtime"
+    path = tmp_path / "realtime.yaml"
+    path.write_text(yaml.safe_dump(config))
+    env = {CONFIG_ENV_VAR: str(path)}
+    driven, braked = threading.Event(), threading.Event()
+    state = {"kill_step": None, "brake_step": None, "last": 0}
+
+    def on_joints(msg, _k):
+        state["last"] = msg.stamp.step
+        if not msg.braking and msg.stamp.step > 200:
+            driven.set()
+        if state["kill_step"] is not None and msg.braking and msg.stamp.step > state["kill_step"]:
+            if state["brake_step"] is None:
+                state["brake_step"] = msg.stamp.step
+            braked.set()
+
+    with Bus("test-probe", stack_cfg, health=False) as bus:
+        bus.subscribe(bus.keys.joints, state_pb2.JointState, on_joints)
+        controller = services.start(["controller"], router, env)
+        controller.wait_for_line("controller:", timeout=120)
+        sim = services.start(["sim", "--scene", "peg_in_hole"], router, env)
+        assert driven.wait(120), "the controller never drove the realtime sim"
+        state["kill_step"] = state["last"]  # the last step the sim published before the kill
+        kill(controller)
+        assert braked.wait(10), "the sim never braked after the controller died"
+    # hold_steps of held commands, then the brake: within 10 ms of sim time of the kill.
+    delay_ms = (state["brake_step"] - state["kill_step"]) * stack_cfg.clock.dt * 1e3
+    print(f"controller killed at step {state['kill_step']}: braking {delay_ms:.0f} ms of sim time later")
+    assert "realtime" in sim.output or "realtime" in controller.output, sim.output[-2000:]
+    assert delay_ms <= 10.0 + stack_cfg.clock.dt * 1e3, delay_ms
