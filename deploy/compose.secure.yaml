@@ -11,7 +11,6 @@
 # The launcher's own session and the `a3cqp alive` health checks use the monitor role (may watch,
 # may not publish). Known limit: `--set` variables reach every service's environment, so each
 # service can read the other roles' passwords; a per-service secret file is not implemented yet.
-name: a3cqp-secure
 
 x-service: &service
   image: a3cqp:latest

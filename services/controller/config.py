@@ -73,6 +73,11 @@ class ControllerConfig:
     contact_force: float = param(2.0, 0.0, 50.0,
                                  doc="[N] a sensed reaction above this on an axis is a contact: it sets the "
                                      "pressing direction of f_ctc on that axis and activates the cone")
+    fc_friction_aware: bool = param(True,
+                                    doc="a tangential reaction (local x, y) inside the friction cone of the "
+                                        "normal one, |f_t| <= mu |f_n|, is friction, not a surface to press: "
+                                        "f_ctc stays 0 along it (pressing 'against' rim friction pushes the "
+                                        "peg off the hole)")
     fd_default_sign: list[float] = param([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], -1.0, 1.0,
                                          doc="pressing direction per L axis before any contact was sensed: "
                                              "along the tool axis (+z of the tcp), nothing elsewhere")

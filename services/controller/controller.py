@@ -3,6 +3,9 @@
 ``QPController(cfg).step(q, dq, tau_ext, f_env, x_d, weights_L, f_d_L)`` does, in order:
 model update (model.py) -> input sanitizing -> weights, safe blend, eq. 8 (weights.py) -> tasks (tasks.py)
 -> QP 24a and 24b (qp.py) with the limits (limits.py) -> torque law eq. 4-7 (+ torque limits).
+Hot path: the task terms are built by ``tasks.StackedTasks`` (the same H, c as the task classes' add_to, in
+L where eq. 8 is diagonal, in a few large products); ``self.ctx`` keeps the target (p_d, R_d), J^T w1 J
+and mean(w1); its world weights ``w`` and wrenches are not filled on the hot path.
 
 Units: SI (rad, rad/s, m, N, N m). Frames: W = robot base/world; L = origin of W, axes of the tcp frame.
 Wrenches [f; m] and twists [v; w] in W are taken at the tcp point with W axes (LOCAL_WORLD_ALIGNED).
@@ -88,7 +91,7 @@ class QPController:
         self.jc = JointPostureTask(c.kq, q_d, c.epsilon)
         self.posture = PostureTask(self.jc, c.posture_weight)
         self.ac = AdmittanceTask(c.lambda_d_lin, c.lambda_d_rot, c.cd_lin, c.cd_rot, c.ac_form)
-        self.fc = ContactForceTask(c.contact_force, c.fd_default_sign)
+        self.fc = ContactForceTask(c.contact_force, c.fd_default_sign, c.mu if c.fc_friction_aware else None)
         self.tasks_a = [self.ik, self.jc, self.posture, Tikhonov(c.tikhonov_qdd, n)]
         self.tasks_b = [self.ac, self.fc, Tikhonov(c.tikhonov_f, 6)]
         # the hot path: the same terms fused (the task objects stay the reference and hold the targets)
@@ -239,7 +242,7 @@ class QPController:
         # --- QP 24a --------------------------------------------------------------------------------
         qa = self.qp_a
         st.assemble_a(qa.H, qa.c, self.ctx.JtW1J)
-        lb, ub = self.joint_limit.bounds(q, dq)
+        lb, ub = self.joint_limit.bounds(q, dq, meas)
         if not (self.joint_limit.fast_path and self._lb_prev is lb and self._ub_prev is ub):
             qa.x_l[:] = lb
             qa.x_u[:] = ub

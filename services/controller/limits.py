@@ -81,12 +81,14 @@ class JointAccelerationLimit:
         U = self._viability_upper(Q, DQ, Q + self.dt * DQ)
         return -U[1], U[0]
 
-    def bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lb, ub) of qdd for the state (q, dq); the arrays are reused between calls.
+    def bounds(self, q: np.ndarray, dq: np.ndarray,
+               qdq: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(lb, ub) of qdd for the state (q, dq) (``qdq``: the same stacked as [q; dq], if the caller has it);
+        the arrays are reused between calls.
 
         Priority merge, mirrored: the current interval is U (ub = U[0], lb = -U[1]); a lower-priority family
         V is restricted to it by V <- min(max(V, -U[::-1]), U) (nearest admissible point) and becomes U."""
-        if self.is_fast(q, dq):
+        if self.is_fast(q, dq, qdq):
             if not self.fast_path:  # the arrays already hold +-qdd_max when the last call was fast too
                 self.ub[:] = self.ddq_max
                 np.negative(self.ddq_max, out=self.lb)
@@ -108,7 +110,7 @@ class JointAccelerationLimit:
         np.negative(U[1], out=self.lb)
         return self.lb, self.ub
 
-    def is_fast(self, q: np.ndarray, dq: np.ndarray) -> bool:
+    def is_fast(self, q: np.ndarray, dq: np.ndarray, qdq: np.ndarray | None = None) -> bool:
         """q_lo < q < q_hi and |dq| < v of the fast path, as |[q; dq] - mid| < half (few numpy calls)."""
         if self._fast_for is None or self._fast_for[2] is not self._fast_v or \
                 self._fast_for[0] is not self._fast_lo or self._fast_for[1] is not self._fast_hi:
@@ -117,11 +119,14 @@ class JointAccelerationLimit:
             self._fast_half[0] = 0.5 * (self._fast_hi - self._fast_lo)
             self._fast_half[1] = self._fast_v
         t = self._fast_tmp
-        t[0] = q
-        t[1] = dq
-        t -= self._fast_mid
+        if qdq is None:
+            t[0] = q
+            t[1] = dq
+            t -= self._fast_mid
+        else:
+            np.subtract(qdq, self._fast_mid, out=t)
         np.abs(t, out=t)
-        return bool((t < self._fast_half).all())
+        return np.count_nonzero(t < self._fast_half) == t.size
 
     def is_viable(self, q: np.ndarray, dq: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """Per joint: inside the limits and able to stop before them."""

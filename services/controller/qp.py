@@ -33,7 +33,6 @@ class BoxQP:
     """A dense QP with box bounds and optional inequality rows, on one piqp.DenseSolver."""
 
     closed_form = _dposv is not None  # try x = -H^-1 c first (see the module docstring)
-    active_set_iter = 4  # box-only QPs: active-set steps before PIQP is called
 
     def __init__(self, n: int, n_ineq: int = 0, max_iter: int = 50, eps_abs: float = 1e-7,
                  eps_rel: float = 1e-7):
@@ -55,9 +54,6 @@ class BoxQP:
         self._solver = None
         self._neg_c = np.zeros(n)
         self._Gx = np.zeros(n_ineq)
-        self._xa = np.zeros(n)
-        self._diag = None
-        self._g = np.zeros(n)
 
     def _new_solver(self) -> None:
         solver = piqp.DenseSolver()
@@ -69,65 +65,24 @@ class BoxQP:
         self._solver = solver
 
     def _try_closed_form(self) -> bool:
-        """x = -H^-1 c if it is feasible (then it is the solution); for a box-only QP, else a few steps of
-        the primal-dual active-set method. False when neither gives the solution (x untouched)."""
+        """x = -H^-1 c if it is feasible (then it is the solution); False otherwise (x untouched)."""
         np.negative(self.c, out=self._neg_c)
         _, x, info = _dposv(self.H.T, self._neg_c)  # H symmetric: H.T is the F-ordered view
         if info != 0:
             return False
-        up, lo = x > self.x_u, x < self.x_l
-        if np.count_nonzero(up) or np.count_nonzero(lo) or not math.isfinite(_sum(x)):
-            return not self.n_ineq and self._active_set(x, up, lo)
-        if self.n_ineq:
+        n, m = self.n, self.n_ineq  # count what holds: a NaN anywhere never passes
+        if np.count_nonzero(x >= self.x_l) + np.count_nonzero(x <= self.x_u) != 2 * n \
+                or not math.isfinite(_sum(x)):
+            return False
+        if m:
             Gx = self._Gx
             np.dot(self.G, x, out=Gx)
-            if np.count_nonzero(Gx > self.h_u) or (self._two_sided and np.count_nonzero(Gx < self.h_l)):
+            if np.count_nonzero(Gx <= self.h_u) != m:
+                return False
+            if self._two_sided and np.count_nonzero(Gx >= self.h_l) != m:
                 return False
         self.x[:] = x
         return True
-
-    def _active_set(self, x: np.ndarray, up: np.ndarray, lo: np.ndarray) -> bool:
-        """Primal-dual active set for the box QP (Hintermueller, Ito, Kunisch 2002), from x = -H^-1 c:
-        with the multiplier mu = -(H x + c), the sets are U = {x + mu > x_u}, L = {x + mu < x_l}; x is fixed
-        there and solved from the reduced system elsewhere. Sets that repeat satisfy the KKT conditions
-        exactly (x within the box, mu >= 0 on U, <= 0 on L, 0 elsewhere): that x is the unique solution.
-        Gives up (PIQP then solves) after ``active_set_iter`` set changes or on a non-finite x."""
-        H, c, x_l, x_u = self.H, self.c, self.x_l, self.x_u
-        if not math.isfinite(_sum(x)) or np.count_nonzero(x_l > x_u):
-            return False  # an empty box: PIQP reports it
-        xa, g = self._xa, self._g
-        for _ in range(self.active_set_iter):
-            fixed = up | lo
-            np.copyto(xa, x_u, where=up)
-            np.copyto(xa, x_l, where=lo)
-            fi = np.flatnonzero(~fixed)
-            if fi.size:
-                rhs = -c[fi]
-                if fi.size < self.n:
-                    ai = np.flatnonzero(fixed)
-                    rhs -= H[np.ix_(fi, ai)] @ xa[ai]
-                _, xf, info = _dposv(H[np.ix_(fi, fi)], rhs)  # a principal block of a PD H: PD
-                if info != 0:
-                    return False
-                xa[fi] = xf
-            np.dot(H, xa, out=g)
-            g += c
-            g /= self._view_diag(H)
-            np.subtract(xa, g, out=g)  # x + mu / diag(H): each variable's own Newton step
-            up2, lo2 = g > x_u, g < x_l
-            if np.array_equal(up2, up) and np.array_equal(lo2, lo):
-                if not math.isfinite(_sum(xa)):
-                    return False
-                self.x[:] = xa
-                return True
-            up, lo = up2, lo2
-        return False
-
-    def _view_diag(self, H):
-        d = self._diag
-        if d is None or d.base is not H and d.base is not H.base:
-            d = self._diag = H.reshape(-1)[:: self.n + 1]
-        return d
 
     def solve(self) -> bool:
         """Solve with the current H, c, bounds (and G, h_u); True when solved (closed form or PIQP)."""

@@ -194,10 +194,13 @@ class ContactForceTask(Task):
     reaction: s_i = -sign(f_env^L_i) whenever |f_env^L_i| > contact_force; otherwise s_i keeps its last value
     (initially ``default_sign``, +1 along the tool axis z: the tool presses forward). f_env is the wrench the
     environment exerts on the tool, so a tool pressing along +z feels f_env^L_z < 0 and keeps s_z = +1.
+    With ``mu`` set (friction-aware), a tangential reaction on x or y inside the friction cone of the
+    normal (z) reaction, |f_env^L_t| <= mu |f_env^L_z|, is friction: s_t = 0 there (nothing to press).
     """
 
-    def __init__(self, contact_force: float, default_sign):
+    def __init__(self, contact_force: float, default_sign, mu: float | None = None):
         self.contact_force = float(contact_force)
+        self.mu = mu
         self.default_sign = np.asarray(default_sign, dtype=float).copy()
         self.sign = self.default_sign.copy()
         self.f_ctc_L = np.zeros(6)
@@ -218,6 +221,11 @@ class ContactForceTask(Task):
         np.greater(np.abs(f_env_L), self.contact_force, out=ic)
         if np.count_nonzero(ic):
             np.copyto(self.sign, -np.sign(f_env_L), where=ic)
+            if self.mu is not None and ic[2]:
+                cone = self.mu * abs(f_env_L[2])
+                for t in (0, 1):
+                    if ic[t] and abs(f_env_L[t]) <= cone:
+                        self.sign[t] = 0.0
         np.multiply(self.sign, f_d_L, out=self.f_ctc_L)
         return self.f_ctc_L
 

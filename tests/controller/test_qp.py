@@ -152,7 +152,8 @@ def test_stacked_tasks_equal_the_sum_of_the_tasks(cfg, rng):
 
 
 def test_closed_form_shortcut_matches_piqp(rng):
-    """A box QP is solved without PIQP (closed form, or active set when a bound is active), to PIQP's x."""
+    """A box QP whose unconstrained minimizer is feasible is solved without PIQP, to PIQP's x; with an
+    active bound PIQP solves it."""
     qp, ref = AccelerationQP(7), AccelerationQP(7)
     ref.closed_form = False
     for active in (False, True):
@@ -163,10 +164,9 @@ def test_closed_form_shortcut_matches_piqp(rng):
             p.H[:], p.c[:] = H, c
             p.x_l[:], p.x_u[:] = -1.0, 1.0
         assert qp.solve() and ref.solve()
-        assert qp.iterations == 0 and ref.iterations > 0
+        assert (qp.iterations > 0) == active and ref.iterations > 0
         np.testing.assert_allclose(qp.x, ref.x, atol=1e-5)
-        if active:  # KKT: within the box, the gradient pushes out of it on the active bounds
-            g = qp.H @ qp.x + qp.c
-            assert ((qp.x >= -1 - 1e-12) & (qp.x <= 1 + 1e-12)).all()
-            assert (g[qp.x >= 1 - 1e-12] <= 1e-9).all() and (g[qp.x <= -1 + 1e-12] >= -1e-9).all()
-            assert (np.abs(g[np.abs(qp.x) < 1 - 1e-12]) < 1e-9).all()
+    qp.x_l[:] = np.nan  # a NaN bound: never taken as satisfied
+    qp.c[:] = 0.0
+    qp.solve()
+    assert qp.iterations > 0 or not np.isfinite(qp.x).all()
