@@ -75,7 +75,11 @@ def run(endpoint: str, clock: str, seconds: float, wall_limit: float) -> dict:
         for proc in reversed(procs):
             proc.terminate()
         for proc in procs:
-            proc.wait(20)
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
         bus.close()
 
 

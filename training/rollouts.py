@@ -142,11 +142,5 @@ def main(args) -> int:
         rounds = worker.serve(stop, args.rounds, args.idle_exit)
         print(f"rollout-worker {name}: {rounds} rounds, counters {bus.counters.snapshot()}", flush=True)
     finally:
-        # Seen on the loaded 2-core machine: closing the Zenoh session now and then never returns
-        # (1 worker of 4); bound it so that SIGTERM always ends the worker.
-        closer = threading.Thread(target=bus.close, daemon=True, name="bus-close")
-        closer.start()
-        closer.join(5.0)
-        if closer.is_alive():
-            log.warning("rollout-worker %s: closing the bus took over 5 s; exiting anyway", name)
+        bus.close()  # bounded: a hanging Zenoh close never keeps the worker from exiting
     return 0

@@ -160,8 +160,11 @@ class Bus:
         out-of-range value); such samples are counted as rejected like undecodable ones.
         """
 
+        concrete = not any(c in key for c in "*$")  # then every sample's key is ``key`` itself
+        received = f"received/{key}"
+
         def handler(sample: zenoh.Sample) -> None:
-            key_str = str(sample.key_expr)
+            key_str = key if concrete else str(sample.key_expr)
             try:
                 msg = codec.decode(cls, sample.payload.to_bytes())
                 if check is not None:
@@ -169,7 +172,7 @@ class Bus:
             except codec.Rejected as exc:
                 self.reject(key_str, str(exc))
                 return
-            self.counters.add(f"received/{key_str}")
+            self.counters.add(received if concrete else f"received/{key_str}")
             try:
                 callback(msg, key_str)
             except Exception as exc:  # noqa: BLE001 - a bad sample must never kill the service
@@ -249,12 +252,22 @@ class Bus:
                     log.warning("%s: health publication failed: %r", self.service, exc)
 
     # -- lifetime ----------------------------------------------------------------------------
-    def close(self) -> None:
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Undeclare everything and close the session, waiting at most ``timeout_s``: a session
+        close can hang in Zenoh now and then, and a stopping service must not hang with it."""
         if self._closing.is_set():
             return
         self._closing.set()
         if self._health_thread is not None:
             self._health_thread.join(timeout=2.0)
+        closer = threading.Thread(target=self._close_session, daemon=True, name=f"{self.service}-close")
+        closer.start()
+        closer.join(timeout_s)
+        if closer.is_alive():
+            log.warning("%s: the Zenoh session did not close within %.0f s; leaving it", self.service,
+                        timeout_s)
+
+    def _close_session(self) -> None:
         for entity in reversed(self._entities):
             try:
                 entity.undeclare()
