@@ -17,11 +17,14 @@ import threading
 import time
 
 import numpy as np
+import zenoh
 from _common import REPO, report, router_process
 
 from a3cqp.v1 import state_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
+
+QOS = zenoh.CongestionControl.BLOCK  # the same quality of service as the project's publishers
 
 
 def joint_state(step: int) -> state_pb2.JointState:
@@ -37,7 +40,7 @@ def echo(endpoint: str) -> None:
     cfg = load_config()
     bus = Bus("bench-echo", cfg, health=False, connect=[endpoint])
     k = bus.keys.prefix
-    raw_pong = bus.session.declare_publisher(f"{k}/bench/raw/pong", express=True)
+    raw_pong = bus.session.declare_publisher(f"{k}/bench/raw/pong", express=True, congestion_control=QOS)
     keep = [bus.session.declare_subscriber(f"{k}/bench/raw/ping", lambda s: raw_pong.put(s.payload))]
     typed_pong = bus.publisher(f"{k}/bench/typed/pong")
     bus.subscribe(f"{k}/bench/typed/ping", state_pb2.JointState, lambda m, _k: typed_pong.put(m))
@@ -59,7 +62,7 @@ def measure(endpoint: str, pings: int, rounds: int) -> dict:
     if not ready.wait(30):
         raise RuntimeError("echo process did not come up")
     got = threading.Event()
-    raw_ping = bus.session.declare_publisher(f"{k}/bench/raw/ping", express=True)
+    raw_ping = bus.session.declare_publisher(f"{k}/bench/raw/ping", express=True, congestion_control=QOS)
     keep.append(bus.session.declare_subscriber(f"{k}/bench/raw/pong", lambda s: got.set()))
     typed_ping = bus.publisher(f"{k}/bench/typed/ping")
     bus.subscribe(f"{k}/bench/typed/pong", state_pb2.JointState, lambda m, _k: got.set())
