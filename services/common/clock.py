@@ -14,10 +14,6 @@ from services.common.stats import LoopTimer
 SPIN_MARGIN_S = 2e-4  # sleep until this close to the deadline, then spin: sub-100 µs jitter
 
 
-def sim_time(step: int, dt: float) -> float:
-    return step * dt
-
-
 class RealtimePacer:
     """Calls :meth:`wait` once per period; keeps the phase (no drift) and counts late periods."""
 

@@ -92,14 +92,22 @@ def test_policy_hot_swap_and_refusal(stack_cfg, router, services):
                 p.mul_(0.5)
         good = to_message(actor, base + 1, law_params(cfg, "x"))
         step = 0
-        for msg, version in ((bad, base), (good, base + 1)):
-            policy_pub.put(msg)
-            # Observations until the answer shows the expected version (the swap is asynchronous).
-            while True:
-                step += 10
+
+        def ask(step):
+            """Observation ``step`` until answered (a new publisher's first samples may be lost)."""
+            for _ in range(150):
                 obs_pub.put(observation(step))
-                assert answers.wait_for(lambda items, s=step: any(m.stamp.step == s for m in items))
-                last = answers.items[-1]
+                if answers.wait_for(lambda items: any(m.stamp.step == step for m in items), timeout=0.2):
+                    return [m for m in answers.items if m.stamp.step == step][-1]
+            raise AssertionError(f"the agent never answered observation {step}")
+
+        for msg, version in ((bad, base), (good, base + 1)):
+            # Until the answer shows the expected version (the swap is asynchronous; the policy is
+            # re-sent, a repeat of an already loaded version is refused as not newer).
+            while True:
+                policy_pub.put(msg)
+                step += 10
+                last = ask(step)
                 if last.policy_version == version and (version == base + 1 or step > 300) or step > 3000:
                     break
             assert last.policy_version == version

@@ -15,9 +15,9 @@ def test_pacer_counts_a_late_period_and_catches_up():
                 pass
         pacer.wait()
     elapsed = time.perf_counter() - t0
-    assert pacer.late >= 1
     assert pacer.ticks == 50
-    assert 0 < pacer.late_fraction <= 0.1
+    # The hiccup and the periods run back to back to catch up with it are late; no others.
+    assert 1 <= pacer.late <= 15
     # The periods missed in the hiccup are made up: 50 periods take 50 periods of wall time.
     assert 50 * 0.002 - 0.002 <= elapsed <= 50 * 0.002 + 0.004
 

@@ -76,23 +76,22 @@ def test_bad_commands_are_counted_not_fatal(stack_cfg, router, services):
     sim = services.start(["sim", "--scene", "empty"], router)
     sim.wait_for_line("lockstep clock", 60)
     with Bus("test-driver", stack_cfg, health=False) as bus:
-        raw = bus.publisher(bus.keys.cmd_torque)
-        bad = [b"\x00\xff garbage",
-               control_pb2.TorqueCommand(tau=[0.0] * 6).SerializeToString(),
-               control_pb2.TorqueCommand(tau=[float("nan")] + [0.0] * 6).SerializeToString()]
+        first = Driver(bus, stack_cfg.robot.q_ready, 100)
+        assert first.done.wait(60)  # the route to the sim's cmd/torque exists now
+        raw = first.pub
         future = control_pb2.TorqueCommand(tau=[0.0] * 7)
         future.stamp.step = 10_000
-        bad.append(future.SerializeToString())
-        driver = Driver(bus, stack_cfg.robot.q_ready, 200)
-
-        def flood():
-            for payload in bad * 5:
-                raw.put_bytes(payload)
-
-        flood()
-        assert driver.done.wait(60), "the sim stopped stepping after bad commands"
+        bad = [b"\x00\xff garbage",
+               control_pb2.TorqueCommand(tau=[0.0] * 6).SerializeToString(),
+               control_pb2.TorqueCommand(tau=[float("nan")] + [0.0] * 6).SerializeToString(),
+               future.SerializeToString()]
+        for payload in bad * 5:
+            raw.put_bytes(payload)
         ok, msg = wait_health(bus, "sim", lambda m: m.rejected >= 20)
         assert ok, f"rejections not counted: {msg}"
+        again = Driver(bus, stack_cfg.robot.q_ready, 100)
+        again.last = first.last
+        assert again.done.wait(60), "the sim stopped stepping after bad commands"
     assert sim.proc.poll() is None
 
 
