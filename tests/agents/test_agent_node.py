@@ -54,13 +54,18 @@ def test_six_agents_answer_every_observation_and_survive_garbage(stack_cfg, rout
         obs_pub = bus.publisher(bus.keys.agent_obs)
         garbage = [b"\xff\x00\x13", agent_pb2.AgentObservation(e_x=[0.0] * 5).SerializeToString(),
                    observation(5).SerializeToString().replace(b"\x00", b"\xff")]
+        policy_pub = bus.publisher(bus.keys.policy)
         for step in range(0, 200, 10):  # lockstep: the next observation once all six answered
             for payload in garbage:
                 obs_pub.put_bytes(payload)
-            bus.publisher(bus.keys.policy).put_bytes(b"not a policy")
-            obs_pub.put(observation(step))
-            assert answers.wait_for(lambda items, s=step: {m.axis for m in items if m.stamp.step == s}
-                                    == set(AXES)), f"not all agents answered step {step}"
+            policy_pub.put_bytes(b"not a policy")
+            for _ in range(150):  # re-sent until answered: a new publisher's first samples may be lost
+                obs_pub.put(observation(step))
+                if answers.wait_for(lambda items, s=step: {m.axis for m in items if m.stamp.step == s}
+                                    == set(AXES), timeout=0.2):
+                    break
+            else:
+                raise AssertionError(f"not all agents answered step {step}")
         for msg in answers.items:
             assert abs(msg.w1 + msg.w2 + msg.w3 - 1.0) < 1e-9 and 0.0 <= msg.f_d <= 20.0
         z = [m for m in answers.items if m.axis == "z"]
