@@ -60,16 +60,8 @@ def secure(tmp_path, services):
     proc = services.start(["router", "--access", str(tmp_path / "secure/access.json")], endpoint,
                           env={ENV_LISTEN: endpoint})
     proc.wait_for_line("listening on", timeout=30)
-    # The line comes before the router's session opens: retry a monitor connection (bounded).
-    deadline = time.monotonic() + 20
-    while True:
-        try:
-            zenoh.open(client_config(endpoint, creds["monitor"])).close()
-            break
-        except zenoh.ZError:
-            if time.monotonic() > deadline or proc.proc.poll() is not None:
-                raise AssertionError("secured router never accepted the monitor:\n" + proc.output) from None
-            time.sleep(0.05)
+    # The router prints that line once its session is open: the monitor connects at once.
+    zenoh.open(client_config(endpoint, creds["monitor"])).close()
     return SecureRouter(endpoint, creds, load_config(overrides={"bus": {"router_endpoint": endpoint}}))
 
 
