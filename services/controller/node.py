@@ -19,6 +19,7 @@ import threading
 import time
 
 import numpy as np
+import pinocchio as pin
 
 from a3cqp.v1 import agent_pb2, control_pb2, job_pb2, state_pb2
 from services.common.bus import Bus
@@ -211,8 +212,6 @@ class ControllerNode:
 
 
 def _rot_to_quat_xyzw(R: np.ndarray) -> list[float]:
-    import pinocchio as pin
-
     q = pin.Quaternion(R)
     return [q.x, q.y, q.z, q.w]
 
