@@ -13,7 +13,28 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from services.common.bus import ENV_CONNECT  # noqa: E402
 from services.common.net import loopback_endpoint  # noqa: E402
+
+
+def start_service(args: list[str], endpoint: str) -> subprocess.Popen:
+    """``a3cqp <args>`` connected to ``endpoint``, quiet, in its own process group."""
+    env = {**os.environ, ENV_CONNECT: endpoint, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "services.cli", "--log-level", "WARNING", *args],
+                            cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+
+
+def stop_services(procs: list[subprocess.Popen]) -> None:
+    """SIGTERM in reverse order, SIGKILL what does not stop within 20 s."""
+    for proc in reversed(procs):
+        proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
 
 
 @contextlib.contextmanager

@@ -12,25 +12,15 @@ Targets: realtime_factor >= 3 (lockstep), late_fraction < 0.001 (realtime).
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
-import sys
 import threading
 import time
 
-from _common import REPO, report, router_process
+from _common import report, router_process, start_service, stop_services
 
 from a3cqp.v1 import health_pb2
-from services.common.bus import ENV_CONNECT, Bus
+from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.keys import AXES
-
-
-def start(args: list[str], endpoint: str) -> subprocess.Popen:
-    env = {**os.environ, ENV_CONNECT: endpoint, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen([sys.executable, "-m", "services.cli", "--log-level", "WARNING", *args],
-                            cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
 
 
 def run(endpoint: str, clock: str, seconds: float, wall_limit: float) -> dict:
@@ -53,13 +43,13 @@ def run(endpoint: str, clock: str, seconds: float, wall_limit: float) -> dict:
 
     bus.watch_alive(on_alive)
     bus.subscribe(bus.keys.health("sim"), health_pb2.Health, on_health)
-    procs = [start(["controller", "--clock", clock], endpoint)]
-    procs += [start(["agent", "--axis", a], endpoint) for a in AXES]
-    procs.append(start(["job", "peg-in-hole", "--cycles", "0"], endpoint))
+    procs = [start_service(["controller", "--clock", clock], endpoint)]
+    procs += [start_service(["agent", "--axis", a], endpoint) for a in AXES]
+    procs.append(start_service(["job", "peg-in-hole", "--cycles", "0"], endpoint))
     try:
         if not ready.wait(180):
             raise RuntimeError(f"services did not come up: {sorted(names - alive)}")
-        procs.append(start(["sim", "--scene", "peg_in_hole", "--clock", clock], endpoint))
+        procs.append(start_service(["sim", "--scene", "peg_in_hole", "--clock", clock], endpoint))
         target = int(seconds / cfg.clock.dt)
         with cond:
             # From the first health with the loop running to the one past the target step.
@@ -72,14 +62,7 @@ def run(endpoint: str, clock: str, seconds: float, wall_limit: float) -> dict:
                 "late": last.late - first.late, "complete": bool(ok),
                 "sim_loop_p50_us": last.loop_p50_us, "sim_loop_p99_us": last.loop_p99_us}
     finally:
-        for proc in reversed(procs):
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+        stop_services(procs)
         bus.close()
 
 
