@@ -37,7 +37,8 @@ fi
 if [ "$with_test" = 1 ] && ! command -v chromium >/dev/null 2>&1; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
     echo "install: installing Debian's chromium for the dashboard browser test"
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } \
+      || echo "install: apt-get could not install chromium; the browser test will be skipped" >&2
   else
     echo "install: chromium not found and cannot apt-get it; the browser test will be skipped" >&2
   fi
@@ -45,8 +46,9 @@ fi
 if [ "$with_test" = 1 ] && ! command -v docker-compose >/dev/null 2>&1; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
     echo "install: installing Debian's docker-compose (and iproute2) for the deployment tests"
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
-      docker-compose iproute2 >/dev/null
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+      docker-compose iproute2 >/dev/null; } \
+      || echo "install: apt-get could not install docker-compose; its tests will be skipped" >&2
   else
     echo "install: docker-compose not found and cannot apt-get it; its tests will be skipped" >&2
   fi
