@@ -204,12 +204,8 @@ class ZenohTrainer:
         over the bus, until ``total_steps`` env steps or the time budget."""
         tr = self.tr
         total = int(total_steps or tr.pre.total_steps)
-        t0 = time.perf_counter()
-        bar = None
-        if tr.progress:
-            from tqdm import tqdm
-            bar = tqdm(total=total, unit="step", unit_scale=True, desc=f"seed {tr.seed} (zenoh)")
-        tr._bar, tr._t0 = bar, t0
+        t0 = tr.start_run(total, f"seed {tr.seed} (zenoh)")
+        bar = tr._bar
         fresh = tr.iters == 0
         if fresh:
             tr.imitate()

@@ -201,16 +201,21 @@ class Trainer:
         for _ in range(self.pre.critic_warmup_iters):
             self._log(self._a2c_iter(train_actor=False))
 
+    def start_run(self, total: int, desc: str) -> float:
+        """Start the clock and the progress bar of a run of ``total`` env steps; the start time."""
+        self._bar = None
+        if self.progress:
+            from tqdm import tqdm
+            self._bar = tqdm(total=total, unit="step", unit_scale=True, desc=desc)
+        self._t0 = time.perf_counter()
+        return self._t0
+
     def run(self, total_steps: int | None = None, time_budget_s: float | None = None,
             callback=None) -> list[dict]:
         """All phases; A2C until ``total_steps`` env steps (all phases counted) or the time budget."""
         total = int(total_steps or self.pre.total_steps)
-        t0 = time.perf_counter()
-        bar = None
-        if self.progress:
-            from tqdm import tqdm
-            bar = tqdm(total=total, unit="step", unit_scale=True, desc=f"seed {self.seed}")
-        self._bar, self._t0 = bar, t0
+        t0 = self.start_run(total, f"seed {self.seed}")
+        bar = self._bar
         if self.iters == 0:
             self.imitate()
             self.warmup_critic()

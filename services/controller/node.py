@@ -124,14 +124,11 @@ class ControllerNode:
 
     def _inputs_at(self, step: int) -> bool:
         """Set weights, f_d and x_d answering observations up to ``step - 10``; True if fresh."""
-        answered = []
-        for axis in AXES:
-            at, _ = self.answers.at(f"agent-{axis}", step)
-            answered.append(at)
-        key = tuple(answered)
+        answers = [self.answers.at(agent, step) for agent in AGENTS]  # (answered step, value)
+        key = tuple(at for at, _ in answers)
         if key != self._weights_key and None not in key:
             self._weights_key = key
-            values = np.array([self.answers.at(f"agent-{a}", step)[1] for a in AXES])
+            values = np.array([value for _, value in answers])
             self.weights, self.f_d = values[:, :3].copy(), values[:, 3].copy()
         _, target = self.answers.at(JOB, step)
         if target is not None:
