@@ -17,12 +17,14 @@ from services.common.bus import ENV_CONNECT  # noqa: E402
 from services.common.net import loopback_endpoint  # noqa: E402
 
 
-def start_service(args: list[str], endpoint: str) -> subprocess.Popen:
-    """``a3cqp <args>`` connected to ``endpoint``, quiet, in its own process group."""
-    env = {**os.environ, ENV_CONNECT: endpoint, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen([sys.executable, "-m", "services.cli", "--log-level", "WARNING", *args],
-                            cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+def start_service(args: list[str], endpoint: str, wrap: list[str] | None = None,
+                  env: dict[str, str] | None = None) -> subprocess.Popen:
+    """``a3cqp <args>`` connected to ``endpoint``, quiet, in its own process group; ``wrap`` runs
+    it through a prefix (e.g. ``ip netns exec NS``), ``env`` adds to its environment."""
+    full_env = {**os.environ, ENV_CONNECT: endpoint, "PYTHONUNBUFFERED": "1", **(env or {})}
+    command = [sys.executable, "-m", "services.cli", "--log-level", "WARNING", *args]
+    return subprocess.Popen([*(wrap or []), *command], cwd=REPO, env=full_env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
 
 
 def stop_services(procs: list[subprocess.Popen]) -> None:

@@ -10,6 +10,13 @@
 #   docker-compose -f deploy/compose.yaml -f deploy/compose.docker.yaml up --build
 # Do not put A3CQP_CONNECT / A3CQP_LISTEN here: `a3cqp up` applies `environment` over its own.
 # No top-level `name:` (Debian's docker-compose 1.29 rejects it): pass `-p a3cqp`.
+#
+# Hosts: x-a3cqp.host puts each service in a host group, for a stack spread over machines
+# (`a3cqp up --hosts robot` on the robot PC, `a3cqp up --hosts edge --connect tcp/<robot-pc>:7447`
+# elsewhere; see the README's "Several machines"). `robot` holds the 1 kHz loop (router, sim,
+# controller: keep them on one host), `edge` what talks at 100 Hz or less. A dependency on the
+# other host is not started: `a3cqp up` waits for its liveliness token over the bus. Docker
+# Compose ignores x- fields.
 
 x-service: &service
   image: a3cqp:latest
@@ -26,6 +33,7 @@ x-service: &service
 services:
   router:
     <<: *service
+    x-a3cqp: {host: robot}
     command: ["a3cqp", "router"]
     ports: ["7447:7447"]
     healthcheck:
@@ -34,6 +42,7 @@ services:
 
   sim:
     <<: *service
+    x-a3cqp: {host: robot}
     command: ["a3cqp", "sim", "--scene", "${SCENE:-peg_in_hole}"]
     depends_on: {router: {condition: service_healthy}}
     healthcheck:
@@ -42,6 +51,7 @@ services:
 
   controller:
     <<: *service
+    x-a3cqp: {host: robot}
     command: ["a3cqp", "controller"]
     depends_on: {sim: {condition: service_healthy}}
     healthcheck:
@@ -53,6 +63,7 @@ services:
     command: ["a3cqp", "agent", "--axis", "${AXIS:-x}"]
     depends_on: {controller: {condition: service_healthy}}
     x-a3cqp:
+      host: edge
       replicas: {AXIS: [x, y, z, rx, ry, rz]}
       liveliness: agent-${AXIS:-x}
     healthcheck:
@@ -61,6 +72,7 @@ services:
 
   job:
     <<: *service
+    x-a3cqp: {host: edge}
     command: ["a3cqp", "job", "${JOB:-peg-in-hole}", "--cycles", "${CYCLES:-0}"]
     depends_on: {agents: {condition: service_healthy}}
     healthcheck:
@@ -69,6 +81,7 @@ services:
 
   dashboard:
     <<: *service
+    x-a3cqp: {host: edge}
     command: ["a3cqp", "dashboard", "--port", "${DASHBOARD_PORT:-8080}"]
     depends_on: {router: {condition: service_healthy}}
     ports: ["8080:8080"]
@@ -78,7 +91,11 @@ services:
 
   recorder:
     <<: *service
-    command: ["a3cqp", "record", "${RECORDING:-runs/recording.mcap}"]
+    x-a3cqp: {host: edge}
+    # RECORD_KEYS: what to record under a3cqp/<robot>/ (default all). Across hosts, see the
+    # README ("Several machines"): a subscriber of the 1 kHz keys behind a stalled link stalls them.
+    command: ["a3cqp", "record", "${RECORDING:-runs/recording.mcap}",
+              "--keys", "a3cqp/${ROBOT:-panda}/${RECORD_KEYS:-**}"]
     depends_on: {router: {condition: service_healthy}}
     profiles: [record]
     volumes: ["../runs:/opt/a3cqp/runs"]

@@ -24,6 +24,19 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", action="append", default=[], help="enable a compose profile")
     parser.add_argument("--router", help="router endpoint (default: bus.router_endpoint), "
                                          "e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--hosts", metavar="NAME[,NAME]",
+                        help="start only the services of these host groups (x-a3cqp.host in the "
+                             "compose file: robot, edge); a dependency on another host is waited "
+                             "for on the bus (its liveliness token), not started")
+    parser.add_argument("--connect", metavar="ENDPOINT[,ENDPOINT]",
+                        help="the router the services (and the launcher) connect to (default: the "
+                             "--router started here; with --hosts and no router here: $A3CQP_CONNECT)")
+    parser.add_argument("--listen", metavar="ENDPOINT[,ENDPOINT]",
+                        help="where the services started here listen (default: $A3CQP_LISTEN, else "
+                             "loopback); across hosts an address the others reach, e.g. tcp/10.0.0.5:0")
+    parser.add_argument("--remote-timeout", type=float, metavar="S",
+                        help="seconds to wait for a dependency on another host (default: its "
+                             "healthcheck start_period)")
     parser.add_argument("--set", action="append", default=[], metavar="VAR=VALUE",
                         help="a variable for ${VAR} in the compose file and the services' environment")
     parser.add_argument("--quiet", action="store_true", help="log to files only, not to the console")
@@ -31,7 +44,7 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main_up(args) -> int:
-    from services.common.bus import ENV_CONNECT, ENV_LISTEN, Bus
+    from services.common.bus import ENV_CONNECT, ENV_LISTEN, Bus, env_list
     from services.common.config import CONFIG_ENV_VAR, load_config
     from services.launcher.compose import ComposeError, load_compose
     from services.launcher.supervisor import LaunchError, Supervisor
@@ -40,15 +53,24 @@ def main_up(args) -> int:
     router = args.router or cfg.bus.router_endpoint
     variables = dict(item.split("=", 1) for item in args.set)
     try:
-        specs = load_compose(args.file, tuple(args.profile), tuple(args.services), variables)
+        hosts = _names(args.hosts, "--hosts") if args.hosts is not None else ()
+        specs = load_compose(args.file, tuple(args.profile), tuple(args.services), variables, hosts)
+        connect = _connect(args, specs, hosts, router)
     except ComposeError as exc:
         print(f"a3cqp up: {exc}", file=sys.stderr)
         return 2
-    env = {ENV_CONNECT: router, **variables}
+    env = {ENV_CONNECT: ",".join(connect), **variables}
+    listen = _names(args.listen, "--listen") if args.listen else None
+    if listen:
+        env[ENV_LISTEN] = ",".join(listen)
+    elif hosts and not (env_list(ENV_LISTEN) or cfg.bus.listen):
+        print("a3cqp up: note: no --listen / A3CQP_LISTEN: the services listen on loopback only, "
+              "so peers on other hosts cannot connect to them directly", file=sys.stderr)
     if args.config:
         env[CONFIG_ENV_VAR] = str(Path(args.config).resolve())
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    supervisor = Supervisor(specs, args.run_dir, env, console=not args.quiet)
+    supervisor = Supervisor(specs, args.run_dir, env, console=not args.quiet, connect=connect,
+                            remote_timeout_s=args.remote_timeout)
     # The router listens where the others connect.
     for spec in specs:
         if spec.command[:2] == ["a3cqp", "router"]:
@@ -62,23 +84,24 @@ def main_up(args) -> int:
     bus = None
     code = 0
     try:
-        first, rest = (specs[0], specs[1:]) if specs else (None, [])
+        first = specs[0] if specs and not specs[0].remote else None
+        rest = specs[1:] if first is not None else specs
         if first is not None:
             # Start the first service (the router) before the launcher's own session connects to it.
             supervisor.start(supervisor.services[first.name])
-        bus = Bus("launcher", cfg, health=False, connect=[router])
+        bus = Bus("launcher", cfg, health=False, connect=connect, listen=listen)
         bus.watch_alive(supervisor.on_alive)
         if first is not None:
             supervisor.wait_healthy(supervisor.services[first.name])
         for spec in rest:
             if supervisor.stopping.is_set():
                 break
-            running = supervisor.services[spec.name]
-            supervisor.start(running)
-            supervisor.wait_healthy(running)
+            supervisor.bring_up(supervisor.services[spec.name])
         if not supervisor.stopping.is_set():
-            print(f"a3cqp up: {len(specs)} services healthy; logs in {supervisor.log_dir}; "
-                  "Ctrl-C to stop", flush=True)
+            remote = sum(s.remote for s in specs)
+            print(f"a3cqp up: {len(specs) - remote} services healthy"
+                  + (f" ({remote} on other hosts alive)" if remote else "")
+                  + f"; logs in {supervisor.log_dir}; Ctrl-C to stop", flush=True)
             supervisor.supervise()
     except LaunchError as exc:
         if not supervisor.stopping.is_set():
@@ -89,6 +112,35 @@ def main_up(args) -> int:
         if bus is not None:
             bus.close()
     return code
+
+
+def _names(value: str, flag: str) -> tuple[str, ...]:
+    from services.launcher.compose import ComposeError
+
+    names = tuple(n.strip() for n in value.split(",") if n.strip())
+    if not names:
+        raise ComposeError(f"{flag}: give at least one name, e.g. {flag} robot or {flag} robot,edge")
+    return names
+
+
+def _connect(args, specs, hosts: tuple[str, ...], router: str) -> list[str]:
+    """Where the services connect: ``--connect``; else the router started here; else, when the
+    router runs on another host (``--hosts`` without it), ``$A3CQP_CONNECT``."""
+    from services.common.bus import ENV_CONNECT, env_list
+    from services.launcher.compose import ComposeError
+
+    if args.connect:
+        return list(_names(args.connect, "--connect"))
+    routers = [s for s in specs if s.command[:2] == ["a3cqp", "router"]]
+    if not hosts or any(not s.remote for s in routers):
+        return [router]
+    found = env_list(ENV_CONNECT)
+    if not found:
+        where = f"host {'/'.join(routers[0].hosts)}" if routers else "another host"
+        raise ComposeError(f"--hosts {','.join(hosts)} starts no router (it runs on {where}): "
+                           f"give its endpoint with --connect tcp/<router-host>:7447 or "
+                           f"{ENV_CONNECT}=tcp/<router-host>:7447")
+    return found
 
 
 def _state(run_dir: Path) -> dict:

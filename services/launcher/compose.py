@@ -7,7 +7,9 @@ The file keeps to the Compose specification so that Docker Compose reads it too;
   …) with ``${VAR}`` substituted in the command and set in the environment;
 - ``x-a3cqp.liveliness``: the liveliness token that proves the service healthy (default: the
   service's own name), checked natively instead of running the healthcheck command;
-- ``x-a3cqp.local_command``: the command to run without Docker, when it differs.
+- ``x-a3cqp.local_command``: the command to run without Docker, when it differs;
+- ``x-a3cqp.host``: the host group (a name, or a list of names) the service runs on, for
+  ``a3cqp up --hosts robot`` / ``--hosts edge``: see :func:`load_compose`.
 
 ``restart`` (``no`` / ``on-failure`` / ``always``) and ``deploy.restart_policy`` (``delay``,
 ``max_attempts``) give the restart policy; ``depends_on`` (list or long form) the order.
@@ -17,13 +19,14 @@ from __future__ import annotations
 
 import re
 import shlex
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import yaml
 
 DEFAULT_COMPOSE = Path(__file__).resolve().parents[2] / "deploy" / "compose.yaml"
 _VAR = re.compile(r"\$\{(\w+)(?::?-([^}]*))?\}")
+_HOST = re.compile(r"[a-z][a-z0-9_-]*")
 
 
 class ComposeError(ValueError):
@@ -43,6 +46,8 @@ class ServiceSpec:
     health_timeout_s: float = 60.0
     profiles: list[str] = field(default_factory=list)
     group: str = ""  # the compose entry it came from (replicas share one)
+    hosts: list[str] = field(default_factory=list)  # x-a3cqp.host; empty: not declared
+    remote: bool = False  # runs on another host: only waited for (liveliness), never started here
 
 
 def _duration(value, where: str) -> float:
@@ -91,6 +96,17 @@ def _environment(value, where: str) -> dict[str, str]:
     raise ComposeError(f"{where}: environment must be a mapping or a list of KEY=VALUE")
 
 
+def _hosts(value, where: str) -> list[str]:
+    if value is None:
+        return []
+    names = [value] if isinstance(value, str) else value
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) and _HOST.fullmatch(n)
+                                                            for n in names):
+        raise ComposeError(f"{where}: {value!r} is not a host name (lower case, e.g. robot) "
+                           "or a non-empty list of them")
+    return list(names)
+
+
 def _expand(name: str, body: dict, base_env: dict[str, str]) -> list[ServiceSpec]:
     where = f"services.{name}"
     if not isinstance(body, dict):
@@ -106,6 +122,7 @@ def _expand(name: str, body: dict, base_env: dict[str, str]) -> list[ServiceSpec
     policy = (body.get("deploy") or {}).get("restart_policy") or {}
     health = body.get("healthcheck") or {}
     replicas = ext.get("replicas") or {}
+    hosts = _hosts(ext.get("host"), f"{where}.x-a3cqp.host")
     if len(replicas) > 1:
         raise ComposeError(f"{where}.x-a3cqp.replicas: one variable at most")
     values = [(None, None)]
@@ -135,16 +152,23 @@ def _expand(name: str, body: dict, base_env: dict[str, str]) -> list[ServiceSpec
                                        f"{where}.healthcheck.start_period"),
             profiles=[str(p) for p in body.get("profiles", [])],
             group=name,
+            hosts=hosts,
         ))
     return specs
 
 
 def load_compose(path: str | Path | None = None, profiles: tuple[str, ...] = (),
-                 only: tuple[str, ...] = (), base_env: dict[str, str] | None = None) -> list[ServiceSpec]:
+                 only: tuple[str, ...] = (), base_env: dict[str, str] | None = None,
+                 hosts: tuple[str, ...] = ()) -> list[ServiceSpec]:
     """The services to start, in dependency order (a service after all it depends on).
 
     ``profiles`` enables the services of those Compose profiles (services without a profile are
     always on); ``only`` keeps the named services (entry or instance names) and their dependencies.
+
+    ``hosts`` keeps the services whose ``x-a3cqp.host`` is one of them (then every service must
+    declare one).  A dependency on a service of another host is not followed further: it is
+    returned with ``remote=True`` and no dependencies of its own, so that the launcher waits for
+    its liveliness token on the bus instead of starting it.
     """
     path = Path(path or DEFAULT_COMPOSE)
     try:
@@ -156,8 +180,10 @@ def load_compose(path: str | Path | None = None, profiles: tuple[str, ...] = (),
     if not isinstance(doc, dict) or not isinstance(doc.get("services"), dict):
         raise ComposeError(f"{path}: needs a top-level `services:` mapping")
     specs: dict[str, ServiceSpec] = {}
+    declared: set[str] = set()
     for name, body in doc["services"].items():
         for spec in _expand(str(name), body, base_env or {}):
+            declared.update(spec.hosts)
             if spec.profiles and not set(spec.profiles) & set(profiles):
                 continue
             specs[spec.name] = spec
@@ -171,19 +197,44 @@ def load_compose(path: str | Path | None = None, profiles: tuple[str, ...] = (),
                 raise ComposeError(f"services.{spec.group}.depends_on: unknown service {dep!r}")
             resolved += groups[dep]
         spec.depends_on = resolved
-    if only:
-        wanted: set[str] = set()
-        todo = [n for o in only for n in groups.get(o, [o])]
-        for name in todo:
-            if name not in specs:
-                raise ComposeError(f"unknown service {name!r}; known: {sorted(specs)}")
-        while todo:
-            name = todo.pop()
-            if name not in wanted:
-                wanted.add(name)
-                todo += specs[name].depends_on
-        specs = {n: s for n, s in specs.items() if n in wanted}
-    return _topological(specs)
+    local = set(specs)
+    if hosts:
+        _check_hosts(path, hosts, declared, specs.values())
+        local = {n for n, s in specs.items() if set(s.hosts) & set(hosts)}
+    if not (only or hosts):
+        return _topological(specs)
+    todo = [n for o in only for n in groups.get(o, [o])] if only else [n for n in specs if n in local]
+    for name in todo:
+        if name not in specs:
+            raise ComposeError(f"unknown service {name!r}; known: {sorted(specs)}")
+        if name not in local:
+            raise ComposeError(f"service {name!r} runs on host {', '.join(specs[name].hosts)}, "
+                               f"not on {', '.join(hosts)}")
+    wanted: dict[str, ServiceSpec] = {}
+    while todo:
+        name = todo.pop()
+        if name in wanted:
+            continue
+        if name in local:
+            wanted[name] = specs[name]
+            todo += specs[name].depends_on
+        else:
+            wanted[name] = replace(specs[name], remote=True, depends_on=[])
+    return _topological({n: wanted[n] for n in specs if n in wanted})
+
+
+def _check_hosts(path: Path, hosts: tuple[str, ...], declared: set[str], specs) -> None:
+    if not declared:
+        raise ComposeError(f"{path}: no service declares a host (x-a3cqp.host), so --hosts "
+                           f"{','.join(hosts)} cannot split it")
+    for host in hosts:
+        if host not in declared:
+            raise ComposeError(f"unknown host {host!r}; the hosts of {path} are: "
+                               f"{', '.join(sorted(declared))}")
+    for spec in specs:
+        if not spec.hosts:
+            raise ComposeError(f"services.{spec.group}.x-a3cqp.host: missing; with --hosts every "
+                               f"service needs one of: {', '.join(sorted(declared))}")
 
 
 def _topological(specs: dict[str, ServiceSpec]) -> list[ServiceSpec]:

@@ -4,6 +4,8 @@ Every service runs in its own process group (so a stop reaches its children too)
 prefixed and coloured on the console and written to ``<run_dir>/logs/<service>.log``, and the
 state of the stack (pids, restarts) is kept in ``<run_dir>/state.json`` for ``ps``/``down``/``logs``.
 Health is the service's liveliness token on the bus, watched through the launcher's own session.
+A *remote* service (one of another host, ``a3cqp up --hosts``) is never started: :meth:`bring_up`
+only waits for its token, and ``ps`` shows it as ``remote``.
 """
 
 from __future__ import annotations
@@ -54,8 +56,11 @@ def resolve_command(command: list[str]) -> list[str]:
 
 class Supervisor:
     def __init__(self, specs: list[ServiceSpec], run_dir: Path, env: dict[str, str], *,
-                 console: bool = True, alive: set[str] | None = None):
+                 console: bool = True, alive: set[str] | None = None,
+                 connect: list[str] | None = None, remote_timeout_s: float | None = None):
         self.specs = specs
+        self.connect = list(connect or [])  # where the launcher's session reaches the router
+        self.remote_timeout_s = remote_timeout_s  # None: a remote service's own start_period
         self.run_dir = Path(run_dir)
         self.log_dir = self.run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -78,23 +83,44 @@ class Supervisor:
         spec = running.spec
         if spec.liveliness is None:
             return
-        deadline = time.monotonic() + spec.health_timeout_s
+        timeout = self.remote_timeout_s if spec.remote and self.remote_timeout_s else spec.health_timeout_s
+        deadline = time.monotonic() + timeout
         with self.alive_changed:
             while spec.liveliness not in self.alive:
                 if self.stopping.is_set():
                     raise LaunchError("stopping")
-                if running.process.poll() is not None:
+                if running.process is not None and running.process.poll() is not None:
                     raise LaunchError(f"{spec.name} exited with code {running.process.returncode} "
                                       f"before becoming healthy; see {self.log_dir / spec.name}.log")
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    raise LaunchError(f"{spec.name} not healthy after {spec.health_timeout_s:.0f} s "
-                                      f"(no liveliness token {spec.liveliness!r})")
+                    raise LaunchError(self._not_alive(spec, timeout))
                 self.alive_changed.wait(min(remaining, 0.2))
-        running.status = "healthy"
-        self._say(spec.name, f"healthy again (restart {running.restarts})" if running.restarts else "healthy",
+        running.status = "remote (alive)" if spec.remote else "healthy"
+        self._say(spec.name, f"alive on host {'/'.join(spec.hosts)}" if spec.remote else
+                  f"healthy again (restart {running.restarts})" if running.restarts else "healthy",
                   running.colour)
         self.save_state()
+
+    def _not_alive(self, spec: ServiceSpec, timeout: float) -> str:
+        if not spec.remote:
+            return f"{spec.name} not healthy after {timeout:.0f} s (no liveliness token {spec.liveliness!r})"
+        host = "/".join(spec.hosts)
+        return (f"{spec.name} (host {host}) not alive after {timeout:.0f} s: no liveliness token "
+                f"{spec.liveliness!r} on the bus through {', '.join(self.connect) or 'the router'}; "
+                f"is `a3cqp up --hosts {host}` running there, and is its router reachable "
+                "(--connect / A3CQP_CONNECT)?")
+
+    def bring_up(self, running: Running) -> None:
+        """Start a local service and wait until it is healthy; only wait for a remote one."""
+        if running.spec.remote:
+            running.status = "remote (waiting)"
+            self.save_state()
+            self._say(running.spec.name, f"on host {'/'.join(running.spec.hosts)}: waiting for its "
+                      f"liveliness token {running.spec.liveliness!r}", running.colour)
+        else:
+            self.start(running)
+        self.wait_healthy(running)
 
     # -- processes ------------------------------------------------------------------------
     def start(self, running: Running) -> None:
@@ -210,6 +236,8 @@ class Supervisor:
                     "restarts": r.restarts,
                     "log": str(self.log_dir / f"{name}.log"),
                     "command": r.spec.command,
+                    "hosts": r.spec.hosts,
+                    "remote": r.spec.remote,
                 }
                 for name, r in self.services.items()
             },

@@ -1,39 +1,39 @@
-"""Three test hosts made of Linux network namespaces: the router in h1, sim + controller in h2, the
-six agents + job in h3, every service given only the router's address.
+"""Three test hosts made of Linux network namespaces (tests/netns_helpers.py): the router in h1,
+sim + controller in h2, and in h3 `a3cqp up --hosts edge` with the six agents, the job and the
+recorder, every service given only the router's address. h3's launcher does not start the
+controller its agents depend on: it runs on host robot, so it waits for its liveliness token over
+the bus.
 
-h1 is the hub: one veth pair h1<->h2 (10.200.12.0/24) and one h1<->h3 (10.200.13.0/24); h1
-forwards between the two (a routed LAN, as between machines: peers that learn each other's
-addresses from the router's gossip may then connect directly); there is no default route anywhere.
-The addresses exist only on veths inside the namespaces this test makes (and removes).
-
-A lockstep peg-in-hole trial must succeed; then h3's link is cut for 2 s: the
-controller (watched by a probe in h2) must fall back to safe weights, the robot must stay within its
-joint limits, and the agents and the job must be back (fresh weights, job targets) once the link
-returns.
+A lockstep peg-in-hole trial must succeed; then h3's link is cut for 2 s: the controller (watched
+by a probe in h2) must fall back to safe weights, the robot must stay within its joint limits, and
+the agents, the job and the recorder must be back (fresh weights, job targets, the agents' traffic
+in the recording) once the link returns, with no edge service restarted. The h3 recorder records
+``agent/**`` only: see :func:`check_recording`. Every namespace the test made is gone afterwards.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 
 import pytest
 import yaml
+from netns_helpers import Hosts, netns_unavailable
 from stack_helpers import REPO, ServiceProcess
 
-from services.common.bus import ENV_CONNECT, ENV_LISTEN
+from a3cqp.v1 import agent_pb2
+from services.common.bus import ENV_CONNECT
 from services.common.config import CONFIG_ENV_VAR, DEFAULT_CONFIG_PATH
-from services.common.keys import AXES
+from services.common.keys import AXES, Keys
+from services.recorder.mcapio import ReadResult, iter_records
 
-PORT = 7447  # the namespaces are fresh: nothing else listens there
 OUTAGE_S = 2.0
-H1_H2 = ("10.200.12.1", "10.200.12.2")
-H1_H3 = ("10.200.13.1", "10.200.13.2")
+EDGE = [f"agent-{a}" for a in AXES] + ["job", "recorder"]  # the liveliness tokens of h3
 
 PROBE = r'''
 import json, os, sys, threading
@@ -91,81 +91,17 @@ with Bus("probe", cfg, health=False) as bus:
 '''
 
 
-def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20, check=check)
-
-
-def ip_available() -> str | None:
-    """None if `ip netns` works here, else why not (installs Debian's iproute2 if `ip` is missing)."""
-    if os.geteuid() != 0:
-        return "network namespaces need root (ip netns add)"
-    if shutil.which("ip") is None and shutil.which("apt-get"):
-        subprocess.run("apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "
-                       "iproute2", shell=True, capture_output=True, timeout=300)
-    if shutil.which("ip") is None:
-        return "`ip` (Debian's iproute2) is not installed and could not be installed"
-    probe = f"a3cqp-probe-{os.getpid()}"
-    result = ip("netns", "add", probe, check=False)
-    if result.returncode != 0:
-        return f"the kernel refuses network namespaces: ip netns add: {result.stderr.strip()}"
-    ip("netns", "del", probe, check=False)
-    return None
-
-
-class Hosts:
-    """h1 (router hub), h2, h3: namespaces and veth pairs, all removed by :meth:`remove`."""
-
-    def __init__(self):
-        tag = os.getpid() % 100000
-        self.ns = {h: f"a3cqp{tag}{h}" for h in ("h1", "h2", "h3")}
-        self.h3_link = f"a3v{tag}c"  # h3's end of the h1<->h3 pair
-        self.made: list[str] = []
-
-    def make(self) -> None:
-        tag = os.getpid() % 100000
-        for ns in self.ns.values():
-            ip("netns", "add", ns)
-            self.made.append(ns)
-            ip("-n", ns, "link", "set", "lo", "up")
-        for peer, (hub_ip, peer_ip), a, b in (
-                ("h2", H1_H2, f"a3v{tag}a", f"a3v{tag}b"), ("h3", H1_H3, f"a3v{tag}d", self.h3_link)):
-            # Both ends created directly inside the namespaces: nothing appears in the host's own.
-            ip("-n", self.ns["h1"], "link", "add", a, "type", "veth", "peer", "name", b,
-               "netns", self.ns[peer])
-            ip("-n", self.ns["h1"], "addr", "add", f"{hub_ip}/24", "dev", a)
-            ip("-n", self.ns[peer], "addr", "add", f"{peer_ip}/24", "dev", b)
-            ip("-n", self.ns["h1"], "link", "set", a, "up")
-            ip("-n", self.ns[peer], "link", "set", b, "up")
-            # h1 routes between the two test subnets (and nowhere else: no default route).
-            ip("-n", self.ns[peer], "route", "add", "10.200.0.0/16", "via", hub_ip)
-        self.exec("h1", "sysctl", "-qw", "net.ipv4.ip_forward=1")
-
-    def exec(self, host: str, *cmd: str) -> subprocess.CompletedProcess:
-        return subprocess.run(["ip", "netns", "exec", self.ns[host], *cmd], capture_output=True,
-                              text=True, timeout=20)
-
-    def remove(self) -> None:
-        for ns in reversed(self.made):
-            for pid in ip("netns", "pids", ns, check=False).stdout.split():
-                try:
-                    os.kill(int(pid), 9)
-                except (ProcessLookupError, ValueError):
-                    pass
-            ip("netns", "del", ns, check=False)
-        self.made.clear()
-
-
 class NsProcess(ServiceProcess):
     """``a3cqp <args>`` (or ``python <script>``) inside a namespace, in its own process group."""
 
-    def __init__(self, ns: str, args: list[str], env: dict, script: str | None = None):
+    def __init__(self, hosts: Hosts, host: str, args: list[str], env: dict, script: str | None = None):
         self.args = args
         self.lines: list[str] = []
         self._line_event = threading.Condition()
         self._log = None
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **env}
         target = [script] if script else ["-m", "services.cli", *args]
-        self.proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *target], cwd=REPO,
+        self.proc = subprocess.Popen(hosts.command(host, [sys.executable, *target]), cwd=REPO,
                                      env=full_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      stdin=subprocess.PIPE, start_new_session=True)
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -193,17 +129,13 @@ class NsProcess(ServiceProcess):
 
 @pytest.fixture
 def hosts():
-    reason = ip_available()
+    reason = netns_unavailable()
     if reason:
         pytest.skip(reason)
     made = Hosts()
-    try:
-        made.make()
+    with made:
         yield made
-    finally:
-        made.remove()
-    leftover = set(ip("netns", "list", check=False).stdout.split()) & set(made.ns.values())
-    assert not leftover, f"namespaces left behind: {leftover}"
+    assert not made.leftover(), f"namespaces left behind: {made.leftover()}"
 
 
 def test_three_hosts_trial_then_link_cut_falls_back_and_recovers(hosts, tmp_path):
@@ -219,19 +151,11 @@ def test_three_hosts_trial_then_link_cut_falls_back_and_recovers(hosts, tmp_path
     config.setdefault("clock", {})["lockstep_timeout_s"] = 0.1
     config_path = tmp_path / "a3cqp.yaml"
     config_path.write_text(yaml.safe_dump(config))
-    router_ep = {"h2": f"tcp/{H1_H2[0]}:{PORT}", "h3": f"tcp/{H1_H3[0]}:{PORT}"}
-
-    def env(host: str) -> dict:
-        own = H1_H2[1] if host == "h2" else H1_H3[1]
-        return {ENV_CONNECT: router_ep[host], ENV_LISTEN: f"tcp/{own}:0",
-                CONFIG_ENV_VAR: str(config_path)}
-
+    recording = tmp_path / "h3.mcap"
     procs: list[NsProcess] = []
 
     def start(host: str, args: list[str], script: str | None = None) -> NsProcess:
-        proc = NsProcess(ns[host], args, env(host) if host != "h1" else {
-            ENV_LISTEN: f"tcp/{H1_H2[0]}:{PORT},tcp/{H1_H3[0]}:{PORT}", CONFIG_ENV_VAR: str(config_path)},
-            script)
+        proc = NsProcess(hosts, host, args, {**hosts.env(host), CONFIG_ENV_VAR: str(config_path)}, script)
         procs.append(proc)
         return proc
 
@@ -241,15 +165,22 @@ def test_three_hosts_trial_then_link_cut_falls_back_and_recovers(hosts, tmp_path
         start("h1", ["router"]).wait_for_line("listening on", timeout=30)
         probe = start("h2", ["probe"], script=str(probe_py))
         probe.wait_for(lambda r: r.get("probe") == "ready", timeout=60)
-        controller = start("h2", ["controller"])
-        agents = [start("h3", ["agent", "--axis", axis]) for axis in AXES]
-        job = start("h3", ["job", "peg-in-hole", "--cycles", "1"])
-        controller.wait_for_line("controller: lockstep", timeout=90)
-        for proc in agents:
-            proc.wait_for_line("policy", timeout=90)
-        job.wait_for_line("waiting for", timeout=90)
+        start("h2", ["controller"]).wait_for_line("controller: lockstep", timeout=90)
+        # h3 is an edge host: its launcher gets the router's address by --connect only (no
+        # A3CQP_CONNECT), and waits for the controller of host robot instead of starting it.
+        edge = NsProcess(hosts, "h3", [
+            "--config", str(config_path), "up", "--hosts", "edge", "agents", "job", "recorder",
+            "--profile", "record", "--connect", hosts.router_endpoint("h3"),
+            "--listen", f"tcp/{hosts.address('h3')}:0", "--set", "CYCLES=1",
+            "--set", f"RECORDING={recording}", "--set", "RECORD_KEYS=agent/**",
+            "--run-dir", str(tmp_path / "h3-stack")],
+            {k: v for k, v in hosts.env("h3").items() if k != ENV_CONNECT})
+        procs.append(edge)
+        edge.wait_for_line("alive on host robot", timeout=60, count=2)  # the router, the controller
+        ready = edge.wait_for_line("services healthy", timeout=240)
+        assert "8 services healthy (2 on other hosts alive)" in ready, edge.output[-3000:]
         # The controller must see all of h3's services through the router before the sim starts.
-        for name in [f"agent-{a}" for a in AXES] + ["job"]:
+        for name in EDGE:
             probe.wait_for(lambda r, n=name: r.get("alive") == n and r.get("up"), timeout=30)
         start("h2", ["sim", "--scene", "peg_in_hole"])
 
@@ -257,10 +188,10 @@ def test_three_hosts_trial_then_link_cut_falls_back_and_recovers(hosts, tmp_path
         assert success["event"] == "SUCCESS", probe.records()
         settled = probe.wait_for(lambda r: "status" in r and r["safe"] is False, timeout=20)
 
-        # Cut h3 (agents + job) off for 2 s.
+        # Cut h3 (agents, job, recorder) off for 2 s.
         mark = len(probe.lines)
         cut_at = time.monotonic()
-        ip("-n", ns["h3"], "link", "set", hosts.h3_link, "down")
+        hosts.set_link("h3", up=False)
         fallback = None
         try:
             try:
@@ -270,10 +201,7 @@ def test_three_hosts_trial_then_link_cut_falls_back_and_recovers(hosts, tmp_path
                 pass  # not yet: on a loaded machine the lockstep timeouts add up slowly
             threading.Event().wait(max(0.0, OUTAGE_S - (time.monotonic() - cut_at)))  # the outage
         finally:
-            ip("-n", ns["h3"], "link", "set", hosts.h3_link, "up")
-            # A link going down takes its gateway routes with it: restore h3's, as a host's
-            # network configuration would when the cable is back.
-            ip("-n", ns["h3"], "route", "replace", "10.200.0.0/16", "via", H1_H3[0])
+            hosts.set_link("h3", up=True)
         if fallback is None:  # steps of the outage the controller is still working through
             fallback = probe.wait_for(lambda r: "status" in r and r["safe"] is True, start=mark,
                                       timeout=3.0)
@@ -288,12 +216,39 @@ def test_three_hosts_trial_then_link_cut_falls_back_and_recovers(hosts, tmp_path
                               start=back_mark, timeout=20)
         for proc in procs:
             assert proc.proc.poll() is None, f"{proc.args} exited:\n{proc.output[-3000:]}"
+        state = json.loads((tmp_path / "h3-stack" / "state.json").read_text())["services"]
+        assert not {n: s["restarts"] for n, s in state.items() if s["restarts"]}, "an edge service restarted"
 
         assert last["q_out"] <= 0.0, f"a joint left its range by {last['q_out']:.4f} rad"
         assert last["dq"] <= 1.0, f"joint speed reached {last['dq']:.2f} x dq_max"
         assert last["tau"] <= 1.0 + 1e-6, f"commanded torque reached {last['tau']:.2f} x tau_max"
+
+        # The recorder in h3 closes its file cleanly, with what crossed the link before and after the cut.
+        assert edge.stop(timeout=60) == 0, edge.output[-3000:]
+        check_recording(recording, after_step=back["status"])
     finally:
         for proc in reversed(procs):
             if proc.proc.stdin:
                 proc.proc.stdin.close()
             proc.stop()
+
+
+def check_recording(path, after_step: int) -> None:
+    """The agents' traffic (what crosses into h3, 100 Hz each way) recorded before and after the cut.
+
+    Only ``agent/**``: the 1 kHz publishers use Zenoh's BLOCK congestion control, so a subscriber
+    of them behind a cut link (a recorder of everything) stalls the 1 kHz loop (README, "Several
+    machines").
+    """
+    keys = Keys()
+    result = ReadResult()
+    topics: Counter = Counter()
+    obs_steps = []
+    for msg in iter_records(path, result):
+        topics[msg.topic] += 1
+        if msg.topic == keys.agent_obs:
+            obs_steps.append(agent_pb2.AgentObservation.FromString(msg.data).stamp.step)
+    assert result.summary and not result.truncated, result.reason
+    assert set(topics) == {keys.agent_obs, *map(keys.agent_out, AXES)}, dict(topics)
+    assert min(topics.values()) > 100, dict(topics)
+    assert max(obs_steps) > after_step, "nothing recorded after the link came back"
