@@ -3,21 +3,34 @@
 Each ``agent/obs`` (100 Hz) is answered on ``agent/<axis>/out`` with the observation's step, the
 weights, ``f_d``, the raw action and the policy version.  An observation older than the last one
 answered, or more than ``agents.stale_after_ticks`` ticks behind the newest seen, is not acted on:
-the last output is held, counted and published with ``held``.  A new episode resets the integrators.
+the last output is held, counted and published with ``held``; ``clock.STALE_RESYNC`` older ones
+in a row (a restarted simulator, a bogus future step before) restart it afresh, as a new episode
+does: it resets the integrators.
 A policy on ``train/policy`` is validated and swapped in between two ticks; a bad one is refused,
 counted and logged.
+
+``--mode train`` (issues #5, #6; default of ``--mode``: ``$A3CQP_AGENT_MODE``, so that
+``a3cqp up --set A3CQP_AGENT_MODE=train`` starts all six so): the learned policy, *sampled*, and the
+transitions published as segments of the ``--preset``'s ``n_steps`` on
+``train/rollouts/agent-<axis>`` for ``a3cqp train --rollouts zenoh`` (:mod:`services.agents.training_mode`).
+The first ``train/policy`` is taken whatever its version (the trainer numbers its own), later ones
+must be newer; a re-published version is counted as ``policy_repeats``.  The answer is published
+before a finished segment is encoded and published.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
+import sys
 import threading
 import time
 from pathlib import Path
 
 from a3cqp.v1 import agent_pb2, train_pb2
 from services.common.bus import Bus
+from services.common.clock import STALE_RESYNC
 from services.common.config import load_config
 from services.common.keys import AXES
 from services.common.lifecycle import stop_on_signals
@@ -25,7 +38,9 @@ from services.common.lifecycle import stop_on_signals
 log = logging.getLogger("a3cqp.agent")
 REPO = Path(__file__).resolve().parents[2]
 TRANSLATIONAL = AXES[:3]
-MODES = ("learned", "ik", "blend", "rule")
+MODES = ("learned", "ik", "blend", "rule", "train")
+MODE_ENV = "A3CQP_AGENT_MODE"
+LEARNED = ("learned", "train")          # the modes that run (and hot-swap) the learned policy
 
 
 class FixedBlend:
@@ -70,12 +85,22 @@ def make_adapter(cfg, axis: str, mode: str, actor):
     return AxisAdapter(cfg, axis, actor)
 
 
+def default_mode() -> str:
+    """``$A3CQP_AGENT_MODE`` or "learned" (checked in :func:`main`: argparse leaves defaults be)."""
+    return os.environ.get(MODE_ENV, "") or "learned"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--axis", required=True, choices=AXES, help="the local axis this agent adapts")
     parser.add_argument("--policy", type=Path, help="checkpoint (default: agents.policy)")
-    parser.add_argument("--mode", choices=MODES, default="learned",
+    parser.add_argument("--mode", choices=MODES, default=default_mode(),
                         help="learned: the policy; baselines: ik (IK only), blend (fixed hand-tuned "
-                             "weights), rule (the Fig. 5 rule through the same law)")
+                             "weights), rule (the Fig. 5 rule through the same law); train: the policy "
+                             "sampled, transitions published for `a3cqp train --rollouts zenoh` "
+                             f"(default: ${MODE_ENV} or learned)")
+    parser.add_argument("--preset", default="default",
+                        help="train: the trainer's preset (its n_steps, observation and network)")
+    parser.add_argument("--seed", type=int, default=0, help="train: seed of the exploration noise")
 
 
 def policy_path(cfg, override: Path | None) -> Path:
@@ -84,14 +109,24 @@ def policy_path(cfg, override: Path | None) -> Path:
 
 
 class AgentNode:
-    def __init__(self, cfg, bus: Bus, axis: str, actor, law, mode: str = "learned"):
+    def __init__(self, cfg, bus: Bus, axis: str, actor, law, mode: str = "learned", n_steps: int = 0):
         self.cfg, self.bus, self.axis, self.mode = cfg, bus, axis, mode
         self.index = AXES.index(axis)
         self.law = law
         self.actor = actor
-        self.adapter = make_adapter(cfg, axis, mode, actor)
+        self.training = None
+        if mode == "train":
+            from services.agents.training_mode import TrainingMode
+
+            self.training = TrainingMode(cfg, axis, actor, n_steps)
+            self.adapter = self.training.adapter
+            self.worker = f"agent-{axis}"
+            self.rollout_pub = bus.publisher(bus.keys.rollouts(self.worker))
+        else:
+            self.adapter = make_adapter(cfg, axis, mode, actor)
         self.lock = threading.Lock()
         self.last_step = -1
+        self.stale_obs = 0
         self.episode = None
         self.last = None
         self.decimation = cfg.clock.agent_decimation
@@ -101,13 +136,24 @@ class AgentNode:
 
     def _on_obs(self, msg, _key) -> None:
         t0 = time.perf_counter()
+        segment = None
         with self.lock:
             step = msg.stamp.step
             if msg.episode != self.episode:
-                self.adapter.reset()
+                if self.training is None:
+                    self.adapter.reset()
+                elif self.training.reset():     # the law's reset, and the partial segment dropped
+                    self.bus.counters.add("segments_dropped/episode")
                 self.episode = msg.episode
                 self.last_step = -1
             stale = step <= self.last_step
+            self.stale_obs = self.stale_obs + 1 if stale else 0
+            if self.stale_obs >= STALE_RESYNC:  # the steps went back for good: start afresh
+                self.bus.counters.add("resyncs")
+                self.adapter.reset()
+                if self.training is not None and self.training.reset():
+                    self.bus.counters.add("segments_dropped/resync")
+                self.stale_obs, self.last_step, stale = 0, -1, False
             if stale:
                 self.bus.counters.add("held")
                 self.bus.reject(self.bus.keys.agent_obs, f"observation {step} is not newer than "
@@ -117,8 +163,13 @@ class AgentNode:
                 lag = (step - self.last_step) // self.decimation if self.last_step >= 0 else 1
                 if lag > self.cfg.agents.stale_after_ticks:
                     self.bus.counters.add("gaps")
+                    if self.training is not None and self.training.builder.drop():
+                        self.bus.counters.add("segments_dropped/gap")
                 i = self.index
-                out = self.adapter.tick((msg.e_x[i], msg.f_env[i], msg.f_ope[i]))
+                if self.training is not None:
+                    out, segment = self.training.tick(msg.e_x[i], msg.f_env[i], msg.f_ope[i], msg.xdot[i])
+                else:
+                    out = self.adapter.tick((msg.e_x[i], msg.f_env[i], msg.f_ope[i]))
                 self.last, self.last_step, held = out, step, False
             if out is None:
                 return
@@ -127,6 +178,9 @@ class AgentNode:
                                           policy_version=getattr(self.actor, "version", 0))
             reply.stamp.step, reply.stamp.sim_time = step, msg.stamp.sim_time
             self.pub.put(reply)
+        if segment is not None:     # after the answer: the lockstep path does not wait for it
+            self.rollout_pub.put(segment.encode(self.worker))
+            self.bus.counters.add("segments")
         self.bus.set_step(step, msg.stamp.sim_time)
         self.bus.loop.record(time.perf_counter() - t0)
 
@@ -134,23 +188,53 @@ class AgentNode:
         from services.agents.law import AxisAdapter
         from services.agents.policy import PolicyError
 
-        if self.mode != "learned":
+        if self.mode not in LEARNED:
             self.bus.reject(key, f"policy ignored: this agent runs the {self.mode!r} baseline")
             return
         from services.agents.policy_bus import from_message
 
+        floor = None
+        if self.training is not None:   # the trainer's versions: the first is taken, then newer ones
+            with self.lock:
+                floor = self.training.version or 0
+            if msg.version == floor:
+                self.bus.counters.add("policy_repeats")  # re-published while the trainer waits
+                return
         try:
-            actor = from_message(msg, self.actor, self.law, strict=self.axis in TRANSLATIONAL)
+            actor = from_message(msg, self.actor, self.law, strict=self.axis in TRANSLATIONAL, floor=floor)
         except PolicyError as exc:
             self.bus.reject(key, f"policy refused: {exc}")
             return
         with self.lock:  # between two ticks: the integrators carry on with the new policy
-            state = (self.adapter.w_breve, self.adapter.fd)
+            if self.training is not None and actor.version <= (self.training.version or 0):
+                return                          # a newer one came in meanwhile
             self.actor = actor
-            self.adapter = AxisAdapter(self.cfg, self.axis, actor)
-            self.adapter.w_breve, self.adapter.fd = state
+            if self.training is not None:
+                if self.training.swap(actor, msg.stamp.step):
+                    self.bus.counters.add("segments_dropped/policy")
+                self.adapter = self.training.adapter
+            else:
+                state = (self.adapter.w_breve, self.adapter.fd)
+                self.adapter = AxisAdapter(self.cfg, self.axis, actor)
+                self.adapter.w_breve, self.adapter.fd = state
         self.bus.counters.add("policy_swaps")
         log.info("agent %s: policy version %d loaded from the bus", self.axis, actor.version)
+
+
+def train_preset_steps(name: str, actor, path: Path) -> int:
+    """The preset's ``n_steps`` after checking that its actor is this policy's (0: refused)."""
+    from training.trainer import PRESETS
+
+    preset = PRESETS.get(name)
+    if preset is None:
+        print(f"a3cqp agent: unknown --preset {name!r}; known: {sorted(PRESETS)}", flush=True)
+        return 0
+    if preset.obs_mode != actor.obs_mode or tuple(preset.hidden) != tuple(actor.hidden):
+        print(f"a3cqp agent: preset {name!r} trains an actor on {preset.obs_mode!r} features with "
+              f"hidden {tuple(preset.hidden)}, the policy {path.name} is {actor.obs_mode!r} with "
+              f"hidden {tuple(actor.hidden)}", flush=True)
+        return 0
+    return preset.n_steps
 
 
 def main(args) -> int:
@@ -159,6 +243,9 @@ def main(args) -> int:
     from services.agents.law import law_params
     from services.agents.policy import PolicyError, load_checkpoint
 
+    if args.mode not in MODES:
+        print(f"a3cqp agent: mode {args.mode!r} (${MODE_ENV}) is not one of {MODES}", flush=True)
+        return 2
     torch.set_num_threads(1)
     cfg = load_config(args.config)
     law = law_params(cfg, args.axis)
@@ -169,11 +256,28 @@ def main(args) -> int:
         print(f"a3cqp agent: cannot use the policy {path}: {exc}", flush=True)
         return 2
     actor.eval()
+    n_steps = 0
+    if args.mode == "train":
+        n_steps = train_preset_steps(args.preset, actor, path)
+        if not n_steps:
+            return 2
+        torch.manual_seed(args.seed * len(AXES) + AXES.index(args.axis))
     stop = stop_on_signals()
     with Bus(f"agent-{args.axis}", cfg, announce=False) as bus:
-        AgentNode(cfg, bus, args.axis, actor, law, args.mode)
+        AgentNode(cfg, bus, args.axis, actor, law, args.mode, n_steps)
         bus.announce()
         log.info("agent %s: %s policy %s (version %d)", args.axis, args.mode, path.name,
                  getattr(actor, "version", 0))
+        if n_steps:
+            log.info("agent %s: training mode, segments of %d steps (preset %s) on %s", args.axis,
+                     n_steps, args.preset, bus.keys.rollouts(f"agent-{args.axis}"))
         stop.wait()
+    if n_steps:
+        # Everything is closed.  With tensordict / torchrl imported, the interpreter's own teardown
+        # takes seconds (3-7 s measured on 2 busy cores), past the stop timeouts of the launcher
+        # and the tests: flush and leave without it.
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0

@@ -34,10 +34,14 @@ def to_message(actor, version: int, law: LawParams) -> train_pb2.PolicyParameter
     return msg
 
 
-def from_message(msg: train_pb2.PolicyParameters, current, expected_law: LawParams, strict: bool = True):
-    """A new actor built like ``current`` with the message's parameters; PolicyError if refused."""
-    if msg.version <= getattr(current, "version", 0):
-        raise PolicyError(f"policy version {msg.version} is not newer than {current.version}")
+def from_message(msg: train_pb2.PolicyParameters, current, expected_law: LawParams, strict: bool = True,
+                 floor: int | None = None):
+    """A new actor built like ``current`` with the message's parameters; PolicyError if refused.
+
+    The version must be above ``floor`` (default: ``current``'s version)."""
+    floor = getattr(current, "version", 0) if floor is None else int(floor)
+    if msg.version <= floor:
+        raise PolicyError(f"policy version {msg.version} is not newer than {floor}")
     if tensors_hash(msg.tensors) != msg.sha256:
         raise PolicyError("policy hash mismatch: corrupt parameters")
     try:

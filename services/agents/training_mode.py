@@ -1,0 +1,229 @@
+"""Training mode of a live agent (``a3cqp agent --axis X --mode train``): sample, act, record.
+
+Issues #5 and #6: at run time an agent acts with the mean of its policy; in training mode it
+*samples* its action from the trainer's distribution, acts with it through the shared law and
+publishes its transitions as ``RolloutSegment`` s on ``train/rollouts/agent-<axis>``, so that the
+policy trained on the point mass (eq. 35) can be fine-tuned with A2C on the full 3-D system
+(``a3cqp train --rollouts zenoh --workers 6``, :mod:`training.distributed`).
+
+One 100 Hz tick ``t`` (:meth:`TrainingMode.tick`), in the order of the point-mass environment:
+
+1. ``s̃_t`` = eq. 26 of the observation; actor features ``o_t`` (:func:`law.actor_features`, the
+   integrators before this tick's action) and critic features ``c_t`` (:func:`critic_features`);
+2. the pending transition ``t-1`` gets its eq. 30 reward ``r_{t-1} = law.reward(s̃_t, f_d,t)``: an
+   action is scored on the state it led to, as in :meth:`training.pointmass.PointMassBatch.step`
+   (on the 3-D system the controller applies an answer one agent period later, DESIGN section 3,
+   so ``s̃_t`` shows little of ``a_{t-1}`` yet: that delay is left to the returns, nothing shifted);
+3. ``a_t ~ π(·|o_t)`` (:class:`Sampler`), integrated by eq. 27-29 (:meth:`AxisAdapter.apply`, which
+   clips to [-1, 1]; the segment keeps the raw draw, as a TorchRL rollout does).
+
+A segment is ``n_steps`` transitions (the trainer preset's ``n_steps``, which the agent gets from
+``--preset``, as ``a3cqp rollout-worker`` does), i.e. ``n_steps + 1`` observations, ``N = 1``
+environment, in the tensor layout of :func:`training.distributed.encode_segment` (which encodes it).
+It is stamped with the version of the actor that drew every one of its actions and the trainer's
+round (``PolicyParameters.stamp.step``).  Bookkeeping (:class:`SegmentBuilder`):
+
+- before the first ``train/policy`` the agent samples with its checkpoint but records nothing (there
+  is no round to stamp); each new version starts a fresh segment (a partial one is dropped:
+  the trainer would drop it as stale anyway);
+- the trainer takes one segment per worker and round, so once its segment is out the agent keeps
+  sampling with the same policy without recording, until the next version arrives;
+- an episode change (``AgentObservation.episode``) or a gap in the observations (more than
+  ``agents.stale_after_ticks`` ticks: a transition must be one agent period) drops the partial
+  segment and starts a fresh one at the next tick, same version and round.  A segment has no
+  reset inside (:mod:`training.distributed`), and the real system has no terminal state (an episode
+  change is a reset by the simulator or the job: a truncation), so ``done`` and ``terminated``
+  are always 0 and the last observation bootstraps the return.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from tensordict import TensorDict
+
+from services.agents import law
+from services.agents.law import DTYPE, AdapterOutput, AxisAdapter
+from training.distributed import encode_segment, segment_dims
+from training.pointmass import CRITIC_EXTRA
+from training.trainer import actor_module
+
+# The point mass's velocity scale of its privileged critic input (0.5 m/s for ē_x = 0.1 m,
+# training.pointmass.PointMassBatch.critic_obs), per unit of the axis's error bound.
+VELOCITY_SCALE_PER_E = 5.0
+SIGNED_ERROR, VELOCITY = 3, 4       # columns of CRITIC_EXTRA that the 3-D system can provide
+
+
+class Sampler:
+    """``a ~ π(·|o)``: the distribution of the trainer's stochastic actor.
+
+    The distribution class and its arguments are those of :func:`training.trainer.actor_module`
+    (an ``IndependentNormal`` of the actor's ``(loc, scale)``), drawn as TorchRL's ``RANDOM``
+    exploration draws (``rsample``), without the TensorDict plumbing (≈ 65 µs a tick instead of
+    300 µs): for one seed, the same draws as the trainer's module (tested).
+    """
+
+    def __init__(self, actor):
+        prob = actor_module(actor).module[-1]
+        self.actor = actor
+        self.dist_class, self.dist_kwargs = prob.distribution_class, dict(prob.distribution_kwargs)
+
+    def __call__(self, features) -> torch.Tensor:
+        with torch.no_grad():
+            loc, scale = self.actor(torch.as_tensor(features))
+            dist = self.dist_class(loc, scale, **self.dist_kwargs)
+            return (dist.rsample() if dist.has_rsample else dist.sample()).to(DTYPE)
+
+
+def critic_features(s, w_breve, fd, e_x: float, xdot: float, p: law.LawParams,
+                    base: torch.Tensor | None = None) -> torch.Tensor:
+    """The critic's input ``[7 + CRITIC_EXTRA]`` as far as the 3-D system can honestly give it.
+
+    The first 7 are the actor's "law" features (``s̃``, ``w``, ``f_d/f̄_d``), as in the point mass.
+    Of the point mass's privileged extras (:meth:`training.pointmass.PointMassBatch.critic_obs`) the
+    agent knows two from its observation: the signed error ``e_x/ē_x`` and the velocity ``ẋ`` (both
+    clipped to ±3, the velocity scaled as the point mass's 0.5 m/s per 0.1 m of ``ē_x``).  The
+    others do not exist on the real system and are 0: the scenario type one-hot (free / contact /
+    operator), the distance to the wall, the hand flag, the segment phase and the episode progress.
+    The critic is used in training only; the deployed actor never sees these inputs.  ``base``:
+    the "law" features when already computed (the actor's own, for an actor on "law").
+    """
+    if base is None:
+        base = law.actor_features(s, w_breve, fd, p, "law")
+    extra = [0.0] * CRITIC_EXTRA
+    extra[SIGNED_ERROR] = min(3.0, max(-3.0, float(e_x) / p.e_max))
+    extra[VELOCITY] = min(3.0, max(-3.0, float(xdot) / (VELOCITY_SCALE_PER_E * p.e_max)))
+    return torch.cat([base, torch.tensor(extra, dtype=DTYPE)])
+
+
+class Segment(NamedTuple):
+    """``n_steps`` transitions of one agent: ``observation [T+1, F]``, ``critic_obs [T+1, C]``,
+    ``action [T, 4]``, ``reward [T]``, from policy ``version`` in the trainer's ``round``."""
+
+    version: int
+    round: int
+    observation: torch.Tensor
+    critic_obs: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+
+    def rollout(self) -> TensorDict:
+        """As a TorchRL rollout ``[1, T]`` (no reset inside, never done)."""
+        T = self.action.shape[0]
+        obs, cobs = self.observation.unsqueeze(0), self.critic_obs.unsqueeze(0)
+        flag = torch.zeros(1, T, 1, dtype=torch.bool)
+        nxt = TensorDict({"observation": obs[:, 1:], "critic_obs": cobs[:, 1:],
+                          "reward": self.reward.reshape(1, T, 1), "done": flag,
+                          "terminated": flag.clone(), "truncated": flag.clone()}, batch_size=[1, T])
+        return TensorDict({"observation": obs[:, :-1], "critic_obs": cobs[:, :-1],
+                           "action": self.action.unsqueeze(0), "next": nxt}, batch_size=[1, T])
+
+    def encode(self, worker: str):
+        """The ``RolloutSegment`` of :func:`training.distributed.encode_segment`."""
+        return encode_segment(self.rollout(), worker, self.version, self.round)
+
+
+class SegmentBuilder:
+    """The transitions of one policy version and round; see the module docstring."""
+
+    def __init__(self, n_steps: int):
+        if n_steps < 1:
+            raise ValueError(f"n_steps must be at least 1, got {n_steps}")
+        self.n_steps = int(n_steps)
+        self.version: int | None = None
+        self.round: int | None = None
+        self.complete = False
+        self._clear()
+
+    def _clear(self) -> None:
+        self.obs: list[torch.Tensor] = []
+        self.critic: list[torch.Tensor] = []
+        self.actions: list[torch.Tensor] = []
+        self.rewards: list[float] = []
+
+    @property
+    def recording(self) -> bool:
+        return self.version is not None and not self.complete
+
+    def start(self, version: int, round_: int) -> int:
+        """A new policy: a fresh segment; returns the actions of a partial one dropped."""
+        dropped = self.drop()
+        self.version, self.round, self.complete = int(version), int(round_), False
+        return dropped
+
+    def drop(self) -> int:
+        """Forget the partial segment (the next observation starts a fresh one): its actions drawn."""
+        n = len(self.actions) if self.recording else 0
+        self._clear()
+        return n
+
+    def observe(self, obs: torch.Tensor, critic: torch.Tensor, reward: float) -> Segment | None:
+        """Observation ``t``; ``reward`` completes transition ``t-1`` (if any).  The full segment
+        when this was its last observation."""
+        if not self.recording:
+            return None
+        if len(self.actions) > len(self.rewards):
+            self.rewards.append(float(reward))
+        self.obs.append(obs)
+        self.critic.append(critic)
+        if len(self.actions) < self.n_steps:
+            return None
+        seg = Segment(self.version, self.round, torch.stack(self.obs), torch.stack(self.critic),
+                      torch.stack(self.actions), torch.tensor(self.rewards, dtype=DTYPE))
+        self.complete = True
+        self._clear()
+        return seg
+
+    def act(self, action: torch.Tensor) -> None:
+        """Action ``t``, drawn after :meth:`observe` of observation ``t``."""
+        if self.recording:
+            self.actions.append(action.detach().to(DTYPE).reshape(-1))
+
+
+class TrainingMode:
+    """One agent in training mode: its law (an :class:`AxisAdapter`), sampler and segments."""
+
+    def __init__(self, cfg, axis: str, actor, n_steps: int):
+        self.cfg, self.axis = cfg, axis
+        self.adapter = AxisAdapter(cfg, axis, actor)
+        self.dims = segment_dims(self.adapter.obs_mode)
+        self.sampler = Sampler(actor)
+        self.builder = SegmentBuilder(n_steps)
+
+    @property
+    def version(self) -> int | None:
+        """The trainer's policy version in use (``None`` before the first one)."""
+        return self.builder.version
+
+    def swap(self, actor, round_: int) -> int:
+        """Hot-swap to the trainer's ``actor`` for ``round_``: the integrators carry on, a fresh
+        segment starts; returns the actions of a partial segment dropped."""
+        state = (self.adapter.w_breve, self.adapter.fd)
+        self.adapter = AxisAdapter(self.cfg, self.axis, actor)
+        self.adapter.w_breve, self.adapter.fd = state
+        self.sampler = Sampler(actor)
+        return self.builder.start(actor.version, round_)
+
+    def reset(self) -> int:
+        """A new episode: the law's initial state; the partial segment is dropped (its actions)."""
+        self.adapter.reset()
+        return self.builder.drop()
+
+    def tick(self, e_x: float, f_env: float, f_ope: float, xdot: float = 0.0
+             ) -> tuple[AdapterOutput, Segment | None]:
+        """One 100 Hz tick from this axis's signed observation: the output, and the segment it
+        completed (at most one every ``n_steps`` ticks)."""
+        ad, p = self.adapter, self.adapter.params
+        s = law.normalize(e_x, f_env, f_ope, p)
+        ad.last_s = s
+        obs = ad.features(s)
+        segment = None
+        if self.builder.recording:
+            critic = critic_features(s, ad.w_breve, ad.fd, e_x, xdot, p,
+                                     obs if ad.obs_mode == "law" else None)
+            segment = self.builder.observe(obs, critic, float(law.reward(s, ad.fd, p)))
+        action = self.sampler(obs)
+        out = ad.apply(action)
+        self.builder.act(action)
+        return out, segment
