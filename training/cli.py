@@ -54,6 +54,8 @@ def train_one(cfg, preset, seed: int, args, out: Path | None, make_runner=None) 
     ``make_runner(trainer)`` gives what runs the rounds (default: the trainer itself, in-process;
     :class:`training.distributed.ZenohTrainer` for ``--rollouts zenoh``)."""
     tr = Trainer(cfg, preset, seed=seed, out_dir=out, progress=not args.no_progress)
+    if getattr(args, "init_policy", None):
+        tr.init_from(args.init_policy)
     state_path = out / f"state_seed{seed}.pt" if out else None
     if args.resume and state_path and state_path.exists():
         tr.load_state(state_path)
@@ -102,6 +104,9 @@ def train_main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true", help="continue from the states in --out")
     ap.add_argument("--fig4", type=int, default=0, help="N repeated runs for Fig. 4 (quick: 5)")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--init-policy", default=None,
+                    help="start from this checkpoint (e.g. training/policies/default.pt) instead of the "
+                         "imitation warm start: fine-tuning, with versions numbered above its own")
     ap.add_argument("--lr", type=float, default=None, help="override the preset's actor lr")
     ap.add_argument("--rollouts", choices=("local", "zenoh"), default="local",
                     help="local: in-process environments; zenoh: segments of `a3cqp rollout-worker`s")
@@ -136,7 +141,8 @@ def _train_zenoh(cfg, preset, args, out: Path, command: str) -> int:
             if runners:
                 runners[0].tr = tr
             else:
-                runners.append(ZenohTrainer(tr, bus, args.workers, args.round_timeout))
+                runners.append(ZenohTrainer(tr, bus, args.workers, args.round_timeout,
+                                           first_version=tr.pretrained_version + 1))
             return runners[0]
         bus.announce()
         print(f"trainer: waiting for {args.workers} workers on {bus.keys.rollouts('*')}", flush=True)

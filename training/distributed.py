@@ -208,10 +208,10 @@ class ZenohTrainer:
         total = int(total_steps or tr.pre.total_steps)
         t0 = tr.start_run(total, f"seed {tr.seed} (zenoh)")
         bar = tr._bar
-        fresh = tr.iters == 0
-        if fresh:
+        first = tr.iters == 0
+        if tr.fresh:
             tr.imitate()
-        warm = tr.pre.critic_warmup_iters if fresh else 0
+        warm = tr.pre.critic_warmup_iters if first else 0
         rounds = 0
         while tr.steps < total:
             if time_budget_s is not None and time.perf_counter() - t0 > time_budget_s:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import logging
 import time
 from pathlib import Path
 
@@ -59,6 +60,8 @@ class Preset:
     bc_epochs: int = 8          # gradient steps per imitation batch
     critic_warmup_iters: int = 300
 
+
+log = logging.getLogger("a3cqp.train")
 
 PRESETS = {
     "paper": Preset(obs_mode="paper", shared=True, privileged=False, num_envs=4, n_steps=4,
@@ -105,7 +108,32 @@ class Trainer:
                        average_gae=False)
         self.opt = self._optimizer()
         self.steps, self.iters, self.history = 0, 0, []
+        self.pretrained_version = 0     # > 0: started from a checkpoint (no imitation warm start)
         self.td = self.env.reset()
+
+    def init_from(self, path) -> int:
+        """Start from a policy checkpoint (fine-tuning, e.g. the shipped policy on the full system):
+        its actor (and critic when it has one of the same shape) replace the fresh ones, and the
+        imitation warm start is skipped (the critic warm-up still runs). Returns its version."""
+        from services.agents.policy import PolicyError, load_checkpoint
+
+        actor, critic, _law, ckpt = load_checkpoint(path, self.law)
+        if actor.obs_mode != self.pre.obs_mode or actor.hidden != tuple(self.pre.hidden):
+            raise PolicyError(f"{path}: actor {actor.obs_mode} {actor.hidden} does not match the preset's "
+                              f"{self.pre.obs_mode} {tuple(self.pre.hidden)}")
+        self.actor.load_state_dict(actor.state_dict())
+        if critic is not None:
+            try:
+                self.critic.load_state_dict(critic.state_dict())
+            except RuntimeError:
+                log.warning("%s: critic of another shape, trained from scratch", path)
+        self.pretrained_version = int(ckpt.get("version", 1)) or 1
+        return self.pretrained_version
+
+    @property
+    def fresh(self) -> bool:
+        """True before the first iteration of a run that starts from scratch (imitation due)."""
+        return self.iters == 0 and not self.pretrained_version
 
     def _optimizer(self):
         p = self.pre
@@ -217,7 +245,8 @@ class Trainer:
         t0 = self.start_run(total, f"seed {self.seed}")
         bar = self._bar
         if self.iters == 0:
-            self.imitate()
+            if self.fresh:
+                self.imitate()
             self.warmup_critic()
         while self.steps < total:
             if time_budget_s is not None and time.perf_counter() - t0 > time_budget_s:
