@@ -1,15 +1,18 @@
 # The one configuration file of a3cqp. Every value is validated on load (range, type);
 # the justification of each parameter is in the `doc` of its field in the section's module:
-#   bus, clock      -> services/common/settings.py
-#   sim             -> services/sim/config.py
-#   controller      -> services/controller/config.py
-#   agents          -> services/agents/config.py
-#   training        -> training/config.py
+#   bus, clock, robot -> services/common/settings.py
+#   sim               -> services/sim/config.py
+#   controller        -> services/controller/config.py
+#   agents            -> services/agents/config.py
+#   training          -> training/config.py
 # A section or field left out takes its default.
 bus:
   robot: panda
   mode: peer
   multicast_scouting: false
+
+robot:
+  tcp_speed_max: 0.5  # [m/s] the tool tip never goes faster, whatever service fails (issue 10)
 
 clock:
   mode: lockstep
@@ -17,7 +20,7 @@ clock:
   agent_decimation: 10
 
 controller:
-  kp: 100.0          # IK, eq. 10-11 (K_v = 2 sqrt(K_p))
+  kp: 900.0          # IK, eq. 10-11 (K_v = 2 sqrt(K_p))
   ktheta: 100.0
   kq: 25.0           # JC, eq. 23
   epsilon: 0.001     # JC weight relative to IK (eq. 1)

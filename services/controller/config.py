@@ -12,16 +12,20 @@ from services.common.config import param, section
 @section("controller")
 class ControllerConfig:
     # --- IK task, eq. 10-11 -------------------------------------------------------------------
-    kp: float = param(100.0, 1.0, 2500.0,
-                      doc="IK translational stiffness k_p [1/s^2]: omega_n = 10 rad/s, 2 % settling "
-                          "~0.58 s; a 5 cm step peaks at 0.18 m/s, inside the Panda's limits")
+    kp: float = param(900.0, 1.0, 2500.0,
+                      doc="IK translational stiffness k_p [1/s^2]: omega_n = 30 rad/s, 2 % settling "
+                          "~0.19 s. Stiff enough that the x-y guidance drags the peg over the rim "
+                          "against friction: Lambda k_p e > mu f_d (Lambda ~3 kg, mu f_d = 0.5 x 20 N) "
+                          "from e ~4 mm; at 100 rad/s^2 the peg stalled 3-4 mm from the bore with 3 N of "
+                          "pull. The jobs' references are rate-limited segments, so the gain never meets "
+                          "a raw step in service")
     ktheta: float = param(100.0, 1.0, 2500.0,
                           doc="IK rotational stiffness k_theta [1/s^2]: same bandwidth as k_p")
     # --- JC task, eq. 23, and the regularizers of design section 2 ----------------------------
     kq: float = param(25.0, 0.0, 400.0,
                       doc="JC posture gain k_q [1/s^2]: omega = 5 rad/s, half the IK bandwidth, so the "
                           "nullspace settles in ~1.2 s without exciting the Cartesian task")
-    q_posture: list[float] = param([], -3.0, 3.8,
+    q_posture: list[float] = param([], -3.0, 3.8, length=(0, 7),
                                    doc="q_d of eq. 23 [rad]; empty = robot.q_ready (far from limits and "
                                        "singularities)")
     epsilon: float = param(1e-3, 0.0, 0.1,
@@ -78,12 +82,23 @@ class ControllerConfig:
                                         "normal one, |f_t| <= mu |f_n|, is friction, not a surface to press: "
                                         "f_ctc stays 0 along it (pressing 'against' rim friction pushes the "
                                         "peg off the hole)")
+    agents_see_friction: bool = param(False,
+                                      doc="False: agent/obs reports a tangential reaction that is "
+                                          "friction (inside the cone of the normal one, the test above) as "
+                                          "0 on that axis (tasks.observed_f_env): rim friction under the "
+                                          "pressing peg is no contact of the x-y axes, which keep IK "
+                                          "guiding the peg to the hole (paper VI-B-1); True: the raw "
+                                          "f_env^L (status always has it)")
     fd_default_sign: list[float] = param([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], -1.0, 1.0,
                                          doc="pressing direction per L axis before any contact was sensed: "
                                              "along the tool axis (+z of the tcp), nothing elsewhere")
     # --- joint limits (Del Prete, RA-L 2018) ---------------------------------------------------
     q_margin: float = param(0.02, 0.0, 0.2, doc="[rad] kept inside the URDF position limits")
     # --- safety, stale agents, fallback --------------------------------------------------------
+    target_max_distance: float = param(0.3, 0.01, 2.0,
+                                       doc="[m] a job/target farther than this from the tool is refused "
+                                           "(counted): the jobs plan from where the tool is, so x_d stays "
+                                           "within their tracking error (a few cm) of it")
     safe_blend_tau: float = param(0.5, 0.001, 10.0,
                                   doc="[s] time to ramp linearly between agent and safe weights (IK only, "
                                       "f_d = 0): within the 1-2 s task transitions of the paper")
@@ -96,6 +111,10 @@ class ControllerConfig:
     qp_max_iter: int = param(50, 5, 1000, doc="PIQP iterations; warm-started box QPs take 5-12")
     qp_eps_abs: float = param(1e-7, 1e-12, 1e-3, doc="PIQP absolute tolerance")
     qp_eps_rel: float = param(1e-7, 0.0, 1e-2, doc="PIQP relative tolerance")
+    qp_active_set_iter: int = param(8, 0, 50,
+                                    doc="box-only QPs: primal-dual active-set updates of the last step's "
+                                        "active bounds before PIQP is called (qp.py); 1 is enough on "
+                                        "~97 % of the steps with a bound active, 0 = closed form only")
     lambda_damping: float = param(1e-8, 0.0, 1.0,
                                   doc="added to J B^-1 J^T (eigenvalues 1e-2..1e2) before inversion: "
                                       "Lambda stays finite at "

@@ -23,10 +23,13 @@ import pinocchio as pin
 
 from a3cqp.v1 import agent_pb2, control_pb2, job_pb2, state_pb2
 from services.common.bus import Bus
+from services.common.clock import STALE_RESYNC
+from services.common.codec import Rejected
 from services.common.config import load_config
 from services.common.keys import AXES
 from services.common.lifecycle import stop_on_signals
 from services.controller.answers import DelayedAnswers
+from services.controller.tasks import observed_f_env
 
 log = logging.getLogger("a3cqp.controller")
 AGENTS = tuple(f"agent-{axis}" for axis in AXES)
@@ -57,15 +60,18 @@ class ControllerNode:
         self.f_d = np.zeros(6)
         self.x_d = None
         self.phase = ""
+        self.stale_states = 0
+        self.fd_max = np.asarray(cfg.controller.fd_max, dtype=float)
         keys = bus.keys
         self.pub_torque = bus.publisher(keys.cmd_torque)
         self.pub_status = bus.publisher(keys.controller_status)
         self.pub_obs = bus.publisher(keys.agent_obs)
         bus.subscribe(keys.ft, state_pb2.FtWrench, self._on_ft)
         bus.subscribe(keys.joints, state_pb2.JointState, self._on_joints)
-        bus.subscribe(keys.job_target, job_pb2.JobTarget, self._on_target)
+        bus.subscribe(keys.job_target, job_pb2.JobTarget, self._on_target, check=self._check_answer)
         for axis in AXES:
-            bus.subscribe(keys.agent_out(axis), agent_pb2.AgentOutput, self._on_agent)
+            bus.subscribe(keys.agent_out(axis), agent_pb2.AgentOutput, self._on_agent,
+                          check=lambda msg, axis=axis: self._check_agent(msg, axis))
         bus.watch_alive(self._on_alive)
 
     # -- inputs ------------------------------------------------------------------------------
@@ -75,9 +81,30 @@ class ControllerNode:
         if not up:
             self._try_step()
 
-    def _on_target(self, msg, _key) -> None:
+    def _check_answer(self, msg) -> None:
+        """An answer (job target, agent output) must answer an observation this controller sent:
+        not an older one (stale, or of another episode) nor one still to come."""
+        if msg.stamp.step not in self.answers.sent:
+            raise Rejected(f"answers step {msg.stamp.step}, not an observation of the last "
+                           f"{self.answers.keep} sent")
+
+    def _check_agent(self, msg, axis: str) -> None:
+        if msg.axis != axis:
+            raise Rejected(f"axis {msg.axis!r} on the key of agent {axis!r}")
+        if abs(msg.w1 + msg.w2 + msg.w3 - 1.0) > 1e-6:
+            raise Rejected(f"weights {msg.w1:g} + {msg.w2:g} + {msg.w3:g} do not sum to 1")
+        if msg.f_d > self.fd_max[AXES.index(axis)]:
+            raise Rejected(f"f_d {msg.f_d:g} above controller.fd_max")
+        self._check_answer(msg)
+
+    def _on_target(self, msg, key) -> None:
         target = ((np.array(msg.pose.position), np.array(msg.pose.quaternion)), msg.phase)
         with self.lock:
+            if self.last_step >= 0:
+                distance = float(np.linalg.norm(target[0][0] - self.ctrl.model.p))
+                if distance > self.cfg.controller.target_max_distance:
+                    self.bus.reject(key, f"target {distance:.2f} m from the tool")
+                    return
             self.answers.put(JOB, msg.stamp.step, target)
         self._try_step()
 
@@ -88,20 +115,33 @@ class ControllerNode:
 
     def _on_ft(self, msg, _key) -> None:
         with self.lock:
-            self.ft[msg.stamp.step] = np.array(msg.wrench)
-            if len(self.ft) > 64:
-                for step in sorted(self.ft)[:-32]:
+            self.ft[msg.stamp.step] = np.array(msg.wrench[:])  # [:]: a list, ~5x faster to convert
+            if len(self.ft) > 64:  # keep the readings nearest the step in work (not bogus far ones)
+                for step in sorted(self.ft, key=lambda s: abs(s - self.last_step))[32:]:
                     del self.ft[step]
         self._try_step()
 
-    def _on_joints(self, msg, _key) -> None:
+    def _on_joints(self, msg, key) -> None:
         with self.lock:
-            if msg.stamp.step <= self.last_step and msg.episode == self.episode:
+            step = msg.stamp.step
+            if step <= self.last_step and msg.episode == self.episode:
                 # A republished state: our answer was lost (e.g. before the routes existed). The
                 # step is not computed twice (q* would be integrated twice): the answer is resent.
-                if msg.stamp.step == self.last_step and self.last_cmd is not None:
-                    self.pub_torque.put(self.last_cmd)
-                return
+                if step == self.last_step:
+                    if self.last_cmd is not None:
+                        self.pub_torque.put(self.last_cmd)
+                    return
+                self.stale_states += 1
+                if self.stale_states < STALE_RESYNC:
+                    self.bus.reject(key, f"state of step {step} is older than step {self.last_step}")
+                    return
+                # The sim's steps went back for good (restarted; or a bogus far-future state got
+                # in): follow them afresh, as in a new episode.
+                log.warning("controller: state/joints went back from step %d to %d: resynchronized",
+                            self.last_step, step)
+                self.bus.counters.add("resyncs")
+                self.episode, self.last_step = None, -1
+            self.stale_states = 0
             self.joints = msg
         self._try_step()
 
@@ -159,13 +199,12 @@ class ControllerNode:
             self._weights_key, self.x_d = None, None
             self.episode = js.episode
         self.last_step = step
-        q, dq, tau_ext = np.array(js.q), np.array(js.dq), np.array(js.tau_ext)
+        q, dq, tau_ext = np.array(js.q[:]), np.array(js.dq[:]), np.array(js.tau_ext[:])
         fresh = self._inputs_at(step)
         result = self.ctrl.step(q, dq, tau_ext, wrench_sensor, self.x_d, self.weights, self.f_d,
                                 fresh=fresh, f_env_in_sensor=True)
         model = self.ctrl.model
-        cmd = control_pb2.TorqueCommand(tau=result.tau.tolist())
-        cmd.stamp.step, cmd.stamp.sim_time = step, js.stamp.sim_time
+        cmd = torque_message(step, js.stamp.sim_time, result)
         self.pub_torque.put(cmd)
         self.last_cmd = cmd
         if step % self.decimation == 0:
@@ -176,7 +215,9 @@ class ControllerNode:
         self.ft.pop(step, None)
 
     def _publish_obs(self, step: int, sim_time: float, r) -> None:
-        obs = agent_pb2.AgentObservation(e_x=r.e_x_L.tolist(), f_env=r.f_env_L.tolist(),
+        c = self.cfg.controller
+        f_env = r.f_env_L if c.agents_see_friction else observed_f_env(r.f_env_L, c.mu, c.contact_force)
+        obs = agent_pb2.AgentObservation(e_x=r.e_x_L.tolist(), f_env=f_env.tolist(),
                                          f_ope=r.f_ope_L.tolist(), xdot=r.xdot_L.tolist(),
                                          episode=self.episode)
         obs.stamp.step, obs.stamp.sim_time = step, sim_time
@@ -184,21 +225,7 @@ class ControllerNode:
         self.pub_obs.put(obs)
 
     def _publish_status(self, step: int, sim_time: float, r, model) -> None:
-        msg = control_pb2.ControllerStatus(
-            weights_local=r.weights_L.ravel().tolist(), weights_world=r.weights_W_diag.ravel().tolist(),
-            f_d=r.f_d_L.tolist(), f_star=r.f_star.tolist(), qdd_star=r.qdd_star.tolist(),
-            tau=r.tau.tolist(), e_x_local=r.e_x_L.tolist(), f_env_local=r.f_env_L.tolist(),
-            f_ope_local=r.f_ope_L.tolist(), power=r.power, power_violations=r.power_violations,
-            solve_us_a=r.solve_us_a, solve_us_b=r.solve_us_b, fallbacks=r.fallbacks,
-            safe_weights=r.safe_share > 0.0, dominant_task=(r.dominant + 1).tolist(), phase=self.phase,
-            episode=self.episode)
-        msg.stamp.step, msg.stamp.sim_time = step, sim_time
-        msg.pose.position.extend(model.p.tolist())
-        msg.pose.quaternion.extend(_rot_to_quat_xyzw(model.R))
-        if self.x_d is not None:
-            msg.target.position.extend(self.x_d[0].tolist())
-            msg.target.quaternion.extend(self.x_d[1].tolist())
-        self.pub_status.put(msg)
+        self.pub_status.put(status_message(step, sim_time, r, model, self.phase, self.episode, self.x_d))
 
     def watchdog(self, stop: threading.Event) -> None:
         """Resolve a lockstep wait on agents that never answer (they died mid-observation)."""
@@ -208,9 +235,32 @@ class ControllerNode:
                 self._try_step()
 
 
-def _rot_to_quat_xyzw(R: np.ndarray) -> list[float]:
-    q = pin.Quaternion(R)
-    return [q.x, q.y, q.z, q.w]
+def torque_message(step: int, sim_time: float, r) -> control_pb2.TorqueCommand:
+    """``cmd/torque`` of a step's result."""
+    cmd = control_pb2.TorqueCommand(tau=r.tau.tolist())
+    cmd.stamp.step, cmd.stamp.sim_time = step, sim_time
+    return cmd
+
+
+def status_message(step: int, sim_time: float, r, model, phase: str, episode,
+                   x_d) -> control_pb2.ControllerStatus:
+    """``controller/status`` of a step's result ``r`` (model: the controller's, at that step)."""
+    msg = control_pb2.ControllerStatus(
+        weights_local=r.weights_L.ravel().tolist(), weights_world=r.weights_W_diag.ravel().tolist(),
+        f_d=r.f_d_L.tolist(), f_star=r.f_star.tolist(), qdd_star=r.qdd_star.tolist(),
+        tau=r.tau.tolist(), e_x_local=r.e_x_L.tolist(), f_env_local=r.f_env_L.tolist(),
+        f_ope_local=r.f_ope_L.tolist(), power=r.power, power_violations=r.power_violations,
+        solve_us_a=r.solve_us_a, solve_us_b=r.solve_us_b, fallbacks=r.fallbacks,
+        safe_weights=r.safe_share > 0.0, dominant_task=(r.dominant + 1).tolist(), phase=phase,
+        episode=episode)
+    msg.stamp.step, msg.stamp.sim_time = step, sim_time
+    xyzquat = pin.SE3ToXYZQUAT(model.oMf).tolist()  # the tcp pose, quaternion (x, y, z, w)
+    msg.pose.position.extend(xyzquat[:3])
+    msg.pose.quaternion.extend(xyzquat[3:])
+    if x_d is not None:
+        msg.target.position.extend(x_d[0].tolist())
+        msg.target.quaternion.extend(x_d[1].tolist())
+    return msg
 
 
 def main(args) -> int:

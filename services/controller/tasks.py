@@ -221,11 +221,9 @@ class ContactForceTask(Task):
         np.greater(np.abs(f_env_L), self.contact_force, out=ic)
         if np.count_nonzero(ic):
             np.copyto(self.sign, -np.sign(f_env_L), where=ic)
-            if self.mu is not None and ic[2]:
-                cone = self.mu * abs(f_env_L[2])
-                for t in (0, 1):
-                    if ic[t] and abs(f_env_L[t]) <= cone:
-                        self.sign[t] = 0.0
+            if self.mu is not None:
+                for t in tangential_friction(f_env_L, self.mu, self.contact_force):
+                    self.sign[t] = 0.0
         np.multiply(self.sign, f_d_L, out=self.f_ctc_L)
         return self.f_ctc_L
 
@@ -239,6 +237,28 @@ class ContactForceTask(Task):
 
     def weight(self, ctx):
         return ctx.w[2]
+
+
+def tangential_friction(f_env_L, mu: float, contact_force: float) -> tuple[int, ...]:
+    """The local tangential axes (0 = x, 1 = y) whose sensed reaction is friction: the tool presses
+    along z (|f_env^L_z| > contact_force) and the tangential reaction lies inside the friction cone
+    of the normal one, contact_force < |f_env^L_t| <= mu |f_env^L_z| (eq. 9 read as a test)."""
+    normal = abs(f_env_L[2])
+    if normal <= contact_force:
+        return ()
+    cone = mu * normal
+    return tuple(t for t in (0, 1) if contact_force < abs(f_env_L[t]) <= cone)
+
+
+def observed_f_env(f_env_L, mu: float, contact_force: float) -> np.ndarray:
+    """f_env^L as the agents observe it (eq. 25): a tangential reaction that is friction
+    (:func:`tangential_friction`) is no surface that axis could press, so it reads 0 there.
+    Otherwise the x-y agents take rim friction under the pressing peg for a contact of their own
+    and leave IK, and the peg stops short of the hole instead of being guided to it (VI-B-1)."""
+    out = np.array(f_env_L, dtype=float, copy=True)
+    for t in tangential_friction(out, mu, contact_force):
+        out[t] = 0.0
+    return out
 
 
 class StackedTasks:
@@ -283,6 +303,7 @@ class StackedTasks:
         self.WJ = self._Z[:6]
         self.JL = np.zeros((2, 3, n))
         self._JL2 = self.JL.reshape(6, n)
+        self._JL2T, self._ZT = self._JL2.T, self._Z.T  # views, made once
         # [q; dq; q_d] -> qdd_d of eq. 23 in one product
         self.meas3 = np.zeros((3, n))
         self.meas3[2] = jc.q_d
@@ -300,6 +321,9 @@ class StackedTasks:
         self._T2 = np.zeros((2, 6))
         self._T2r, self.Sr = list(self._T2), list(self.S)
         self._RD = np.zeros((2, 3, 3))
+        self._xb_L, self._xb = np.zeros(6), np.zeros(6)
+        self._xb_L3, self._xb3 = self._xb_L.reshape(2, 3), self._xb.reshape(2, 3)
+        self._Rt_b = np.eye(3)
         self._views = {}
         self.set_weights(np.tile([1.0, 0.0, 0.0], (6, 1)))
 
@@ -311,45 +335,50 @@ class StackedTasks:
         self.neg_G3_pw = -pw * self._G3
         self.s_a = pw + self.t_a
         self.d_b3 = (w_L[:, 1] + w_L[:, 2] + self.t_b).reshape(2, 1, 3)
+        self.neg_inv_d_b = -1.0 / self.d_b3.reshape(6)  # QP 24b's closed form (wrench_minimizer)
         self.neg_w23 = -w_L[:, 1:].T.copy()  # (2, 6): -w2^L, -w3^L
         self.w1_max = float(self.w1.max())
         self.dominant = np.argmax(w_L, axis=1)
         self.wT3 = w_L.T.reshape(3, 2, 3).copy()  # (task, block, axis): weights_W_diag in one product
+        self.wT6 = self.wT3.reshape(6, 3)  # the same as rows (task, block)
 
     def _view(self, H: np.ndarray, kind: str) -> np.ndarray:
         """Cached writeable view of a C-ordered H: 'blocks' = its two diagonal 3x3 blocks (2, 3, 3) (6x6),
-        'diag' = its diagonal."""
-        key = (id(H), kind)
-        v = self._views.get(key)
+        'diag' = its diagonal (one cached per kind: the controller passes the same H every step)."""
+        v = self._views.get(kind)
         if v is None or v[0] is not H:
             if kind == "diag":
                 view = H.reshape(-1)[:: H.shape[0] + 1]
             else:
                 s = H.strides
                 view = np.lib.stride_tricks.as_strided(H, shape=(2, 3, 3), strides=(3 * (s[0] + s[1]),) + s)
-            v = self._views[key] = (H, view)
+            v = self._views[kind] = (H, view)
         return v[1]
 
-    def rotate_in(self, R: np.ndarray, J: np.ndarray) -> None:
-        """VL = D^T V (rows), J_L = D^T J; row 3 of VL then gets J_L qdd_d (meas3 must be set)."""
-        np.matmul(self._V3, R, out=self._VL3)  # rows v^T R = (R^T v)^T
-        np.matmul(R.T, J.reshape(2, 3, self.n), out=self.JL)
+    def rotate_in(self, R: np.ndarray, J: np.ndarray, Rt: np.ndarray | None = None) -> None:
+        """VL = D^T V (rows), J_L = D^T J; row 3 of VL then gets J_L qdd_d (meas3 must be set).
+        ``Rt``: R.T if the caller has it (a view made once)."""
+        np.dot(self._V3, R, out=self._VL3)  # rows v^T R = (R^T v)^T (np.dot: less overhead than matmul)
+        np.matmul(R.T if Rt is None else Rt, J.reshape(2, 3, self.n), out=self.JL)
         np.dot(self._G3, self.meas3, out=self.jc.qdd_d)  # eq. 23: k_q (q_d - q) - 2 sqrt(k_q) dq
         np.dot(self._JL2, self.jc.qdd_d, out=self.VLr[3])
 
     def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray) -> None:
         """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (eq. 5) as a by-product."""
         np.multiply(self.w1, self._JL2, out=self.WJ)
-        np.dot(self._JL2.T, self.WJ, out=JtW1J)
+        np.dot(self._JL2T, self.WJ, out=JtW1J)
         np.multiply(JtW1J, 1.0 + self.eps, out=H)
         d = self._view(H, "diag")
         d += self.s_a
         np.matmul(self._K_ik, self._VL_ik, out=self._nb3)
         np.dot(self.neg_G3_pw, self.meas3, out=self._nb[6:])
-        np.dot(self._Z.T, self._nb, out=c)
+        np.dot(self._ZT, self._nb, out=c)
 
-    def assemble_b(self, H: np.ndarray, R: np.ndarray, Lam: np.ndarray, f_d_L: np.ndarray) -> None:
-        """H and c_b (= ``self.c_b``) of QP 24b, f_adm (AC) and f_ctc (FC, eq. 20) in W and L."""
+    def assemble_b(self, H: np.ndarray, R: np.ndarray, Lam: np.ndarray, f_d_L: np.ndarray,
+                   Rt: np.ndarray | None = None) -> None:
+        """H and c_b (= ``self.c_b``) of QP 24b, f_adm (AC) and f_ctc (FC, eq. 20) in W and L
+        (``Rt``: R.T if the caller has it)."""
+        Rt = R.T if Rt is None else Rt
         ac = self.ac
         np.matmul(self._K_ac[ac.form], self._V_ac, out=self._u3)
         np.dot(Lam, self._u, out=ac.f_adm)
@@ -363,6 +392,14 @@ class StackedTasks:
         self.fc.update_local(self.VLr[5], f_d_L)  # f_ctc^L into S[1]
         np.multiply(self.neg_w23, self._P, out=self._T2)
         np.add(self._T2r[0], self._T2r[1], out=self.Sr[2])
-        np.matmul(self._Q3, R.T, out=self._W3)  # f_ctc, c_b in W
+        np.dot(self._Q3, Rt, out=self._W3)  # f_ctc, c_b in W
         np.multiply(R, self.d_b3, out=self._RD)  # R diag(d) per block
-        np.matmul(self._RD, R.T, out=self._view(H, "blocks"))
+        np.matmul(self._RD, Rt, out=self._view(H, "blocks"))
+        self._Rt_b = Rt
+
+    def wrench_minimizer(self) -> np.ndarray:
+        """The unconstrained minimizer -H^-1 c of QP 24b (after :meth:`assemble_b`), in closed form:
+        H = D diag(d) D^T and c = D c^L, so x = D (-c^L / d) (no factorization)."""
+        np.multiply(self.Sr[2], self.neg_inv_d_b, out=self._xb_L)
+        np.dot(self._xb_L3, self._Rt_b, out=self._xb3)  # rows (R x^L_b)^T = x^L_b^T R^T
+        return self._xb

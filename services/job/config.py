@@ -18,9 +18,12 @@ class PegJobConfig:
     approach_tolerance: float = param(0.005, 0.0005, 0.05,
                                       doc="switch to insertion when within this of the approach pose [m]: "
                                           "lenient, so the peg usually touches down on the rim (paper)")
-    insert_target_depth: float = param(0.040, 0.0, 0.1,
-                                       doc="x_d below the nominal mouth during insertion [m] (deeper than "
-                                           "the 30 mm bore: IK keeps pressing down until FC takes over)")
+    insert_target_depth: float = param(0.025, 0.0, 0.1,
+                                       doc="x_d below the nominal mouth during insertion [m]: past the "
+                                           "success depth, inside the 30 mm bore. Not deeper: while z is "
+                                           "in FC the z error stays, and a tilt of the peg turns it into a "
+                                           "sideways IK push in the tool frame (eq. 8); with 40 mm, tilts "
+                                           "of 4-6 deg jammed the peg on the rim")
     success_depth: float = param(0.020, 0.002, 0.08, doc="tip this deep below the mouth = inserted [m]")
     retract_height: float = param(0.05, 0.0, 0.3, doc="tip above the mouth after a success [m]")
     insert_speed: float = param(0.02, 0.001, 0.5, doc="descent speed of x_d during insertion [m/s]")

@@ -10,6 +10,7 @@ from services.controller.controller import QPController
 
 IK_ONLY = np.tile([1.0, 0.0, 0.0], (6, 1))
 AC_ONLY = np.tile([0.0, 1.0, 0.0], (6, 1))
+STEP_KP = 100.0
 
 
 def _controller(cfg, **over):
@@ -22,8 +23,10 @@ def _controller(cfg, **over):
 
 @pytest.mark.parametrize("axis", [0, 1, 2])
 def test_ik_step_is_critically_damped(cfg, axis):
-    """A 5 cm step: eq. 15 with f_ext = 0 is xdd + 2 w xd + w^2 (x - x_d) = 0, w = sqrt(k_p)."""
-    cfg, ctl = _controller(cfg)
+    """A 5 cm step: eq. 15 with f_ext = 0 is xdd + 2 w xd + w^2 (x - x_d) = 0, w = sqrt(k_p).
+    At k_p = 100: eq. 15 holds while the response stays inside the arm's limits, and a raw 5 cm step
+    at the service gain (900: 45 m/s^2 at once) saturates the torques; the jobs never send raw steps."""
+    cfg, ctl = _controller(cfg, kp=STEP_KP)
     plant = PinPlant(cfg.robot, cfg.robot.q_ready)
     p0, R0 = tcp_pose(ctl, plant.q)
     step = np.zeros(3)
@@ -45,6 +48,33 @@ def test_ik_step_is_critically_damped(cfg, axis):
     # the other axes stay put
     others = [i for i in range(3) if i != axis]
     assert np.abs(xs[:, others] - p0[others]).max() < 2e-3
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_ik_rotation_step_is_critically_damped(cfg, axis):
+    """A 0.1 rad rotation step about each world axis: the rotational part of eq. 15 on the rotation error
+    log3(R_d R^T) (a fixed axis u: phi'' + 2 w phi' + w^2 (phi - theta) = 0, w = sqrt(k_theta))."""
+    cfg, ctl = _controller(cfg)
+    plant = PinPlant(cfg.robot, cfg.robot.q_ready)
+    p0, R0 = tcp_pose(ctl, plant.q)
+    theta, u = 0.1, np.eye(3)[axis]
+    x_d = target_of(p0, pin.exp3(theta * u) @ R0)
+    T = 1.2
+    poses = run(ctl, plant, int(T / 0.001), x_d, IK_ONLY, record=lambda r, pl: tcp_pose(ctl, pl.q))
+    phi = np.array([pin.log3(R @ R0.T) for _, R in poses])  # rotation vector from the start pose, W
+    x = phi[:, axis] / theta
+    t = 0.001 * np.arange(1, len(x) + 1)
+    w = np.sqrt(cfg.controller.ktheta)
+    analytic = 1.0 - (1.0 + w * t) * np.exp(-w * t)
+    assert x.max() - 1.0 < 0.02  # overshoot
+    settle = t[np.nonzero(np.abs(x - 1.0) > 0.02)[0][-1]]
+    t_s = 5.8335 / w  # (1 + w t) e^{-w t} = 0.02
+    assert abs(settle - t_s) < 0.1 * t_s, (settle, t_s)
+    assert np.abs(x - analytic).max() < 0.05
+    # the other rotation axes and the position stay put
+    others = [i for i in range(3) if i != axis]
+    assert np.abs(phi[:, others]).max() < 0.02 * theta
+    assert np.abs(np.array([p for p, _ in poses]) - p0).max() < 2e-3
 
 
 def test_ac_constant_force_gives_velocity_f_over_cd(cfg):
