@@ -1,0 +1,31 @@
+"""What the agents observe of the contact (eq. 25): rim friction is no contact of the x-y axes."""
+
+import numpy as np
+
+from services.controller.tasks import ContactForceTask, observed_f_env, tangential_friction
+
+MU, CONTACT = 0.5, 2.0
+
+
+def test_friction_inside_the_cone_reads_zero_on_that_axis_only():
+    f = np.array([-8.0, 3.0, -20.0, 0.4, -0.2, 0.0])      # pressing 20 N, 8 N and 3 N of rim friction
+    seen = observed_f_env(f, MU, CONTACT)
+    assert tangential_friction(f, MU, CONTACT) == (0, 1)
+    np.testing.assert_array_equal(seen, [0.0, 0.0, -20.0, 0.4, -0.2, 0.0])
+    np.testing.assert_array_equal(f, [-8.0, 3.0, -20.0, 0.4, -0.2, 0.0])  # the input is left alone
+
+
+def test_a_wall_beyond_the_cone_or_without_pressing_stays_a_contact():
+    wall = np.array([15.0, 0.0, -20.0, 0, 0, 0])          # 15 N > mu 20 N: a side wall, not friction
+    assert tangential_friction(wall, MU, CONTACT) == ()
+    np.testing.assert_array_equal(observed_f_env(wall, MU, CONTACT), wall)
+    free_z = np.array([6.0, -6.0, -1.0, 0, 0, 0])         # no pressing along z: nothing is friction
+    np.testing.assert_array_equal(observed_f_env(free_z, MU, CONTACT), free_z)
+
+
+def test_fc_presses_no_tangential_axis_where_the_agents_see_friction():
+    fc = ContactForceTask(CONTACT, [0, 0, 1, 0, 0, 0], mu=MU)
+    f = np.array([-8.0, 12.0, -20.0, 0, 0, 0])            # x: friction; y: 12 N > 10 N, a wall
+    f_ctc = fc.update_local(f, np.full(6, 5.0))
+    assert f_ctc[0] == 0.0 and f_ctc[1] == -5.0 and f_ctc[2] == 5.0
+    assert observed_f_env(f, MU, CONTACT)[0] == 0.0 and observed_f_env(f, MU, CONTACT)[1] == 12.0
