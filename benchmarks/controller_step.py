@@ -2,8 +2,10 @@
 
 The robot state follows a closed loop on a Pinocchio plant (pin.aba) toward targets that change every
 0.5 s, with the agents' weights drifting through mixed blends, so the QPs see realistic warm starts.
-Only ``QPController.step`` is timed (the plant is not). Prints the figures; the LAST line is one JSON
-object with ``p50_us`` and ``p99_us`` (design section 6; target p99 <= 150 us, p50 <= 80 us).
+``QPController.step`` is timed (``p50_us``, ``p99_us``), and separately the messages the controller node
+makes of its result, built and encoded as in node.py (``cmd/torque`` + ``controller/status``:
+``encode_p50_us``; step + encode: ``with_encode_p50_us``, ``with_encode_p99_us``); the plant is not.
+Prints the figures; the LAST line is one JSON object (design section 6; target p99 <= 150 us, p50 <= 80 us).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.common.config import load_config  # noqa: E402
 from services.controller.controller import QPController  # noqa: E402
+from services.controller.node import status_message, torque_message  # noqa: E402
 
 
 def main() -> None:
@@ -44,6 +47,7 @@ def main() -> None:
     dt = cfg.clock.dt
     times = np.empty(args.steps)
     parts = np.empty((args.steps, 2))
+    encode = np.empty(args.steps)
     total = args.steps + args.warmup
     x_d = None
     w = np.tile([1.0, 0.0, 0.0], (6, 1))
@@ -68,8 +72,12 @@ def main() -> None:
         t0 = time.perf_counter_ns()
         r = ctl.step(q, dq, zeros7, zeros6, x_d, w, fd)
         t1 = time.perf_counter_ns()
+        torque_message(k, k * dt, r).SerializeToString()
+        status_message(k, k * dt, r, ctl.model, "approach", 1, x_d).SerializeToString()
+        t2 = time.perf_counter_ns()
         if k >= args.warmup:
             times[k - args.warmup] = (t1 - t0) * 1e-3
+            encode[k - args.warmup] = (t2 - t1) * 1e-3
             parts[k - args.warmup] = (r.solve_us_a, r.solve_us_b)
         ddq = pin.aba(model, data, q, dq, r.tau)
         q = q + dt * dq + 0.5 * dt * dt * ddq
@@ -77,13 +85,19 @@ def main() -> None:
     gc.enable()
     p50, p99 = np.percentile(times, [50, 99])
     qa50, qb50 = np.median(parts, axis=0)
+    both50, both99 = np.percentile(times + encode, [50, 99])
     print(f"steps {args.steps}: step p50 {p50:.1f} us, p90 {np.percentile(times, 90):.1f} us, "
           f"p99 {p99:.1f} us, max {times.max():.1f} us")
     print(f"QP 24a p50 {qa50:.1f} us, QP 24b p50 {qb50:.1f} us, fallbacks {ctl.fallbacks}, "
           f"torque projections {ctl.torque_projections}; machine: one small numpy op = {numpy_op_ns:.0f} ns, "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print(f"node messages (cmd/torque + controller/status, built + encoded) p50 {np.median(encode):.1f} us; "
+          f"step + messages p50 {both50:.1f} us, p99 {both99:.1f} us")
     print(json.dumps({"p50_us": round(float(p50), 2), "p99_us": round(float(p99), 2),
                       "qp_a_p50_us": round(float(qa50), 2), "qp_b_p50_us": round(float(qb50), 2),
+                      "encode_p50_us": round(float(np.median(encode)), 2),
+                      "with_encode_p50_us": round(float(both50), 2),
+                      "with_encode_p99_us": round(float(both99), 2),
                       "numpy_op_ns": round(numpy_op_ns, 1),
                       "steps": args.steps}))
 

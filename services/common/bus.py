@@ -57,9 +57,11 @@ def zenoh_config(bus_cfg, *, mode: str | None = None, connect: list[str] | None 
         listen = env_list(ENV_LISTEN) or list(bus_cfg.listen) or (
             [bus_cfg.router_endpoint] if mode == "router" else
             ["tcp/127.0.0.1:0"] if mode == "peer" else [])
+    retry_ms = round(bus_cfg.reconnect_period_s * 1000)
     conf = {
         "mode": mode,
-        "connect": {"endpoints": connect},
+        "connect": {"endpoints": connect, "retry": {"period_init_ms": min(250, retry_ms),
+                                                    "period_max_ms": retry_ms, "period_increase_factor": 2}},
         "listen": {"endpoints": listen},
         "scouting": {"multicast": {"enabled": bool(bus_cfg.multicast_scouting)}},
     }
@@ -130,6 +132,7 @@ class Bus:
         self._started = time.monotonic()
         self._closing = threading.Event()
         self._entities: list = []
+        self._handlers: list = []  # (key expression, handle(key, payload)) for :meth:`inject`
         self.session = zenoh.open(zenoh_config(cfg.bus, mode=mode, connect=connect, listen=listen))
         self._token = None
         if announce:
@@ -163,10 +166,9 @@ class Bus:
         concrete = not any(c in key for c in "*$")  # then every sample's key is ``key`` itself
         received = f"received/{key}"
 
-        def handler(sample: zenoh.Sample) -> None:
-            key_str = key if concrete else str(sample.key_expr)
+        def handle(key_str: str, payload: bytes) -> None:
             try:
-                msg = codec.decode(cls, sample.payload.to_bytes())
+                msg = codec.decode(cls, payload)
                 if check is not None:
                     check(msg)
             except codec.Rejected as exc:
@@ -180,9 +182,26 @@ class Bus:
                 self._rejections.warning(f"error:{key_str}",
                                          f"{self.service}: callback on {key_str} failed: {exc!r}")
 
+        def handler(sample: zenoh.Sample) -> None:
+            handle(key if concrete else str(sample.key_expr), sample.payload.to_bytes())
+
+        return self._declare(key, handler, handle)
+
+    def _declare(self, key: str, handler, handle):
         sub = self.session.declare_subscriber(key, handler)
         self._entities.append(sub)
+        self._handlers.append((zenoh.KeyExpr(key), handle))
         return sub
+
+    def inject(self, key: str, payload: bytes) -> int:
+        """Hand ``payload`` to this bus's own subscribers whose key expression matches the concrete
+        ``key``, synchronously and through the same checks as a sample from Zenoh (bad-input and
+        fault-injection tests drive a service's handlers this way).  Returns how many got it."""
+        target = zenoh.KeyExpr(key)
+        handles = [handle for expr, handle in self._handlers if expr.intersects(target)]
+        for handle in handles:
+            handle(key, payload)
+        return len(handles)
 
     def reject(self, key: str, reason: str) -> None:
         """Count and (rate-limited) log a rejected sample."""
@@ -192,16 +211,17 @@ class Bus:
     def subscribe_raw(self, key: str, callback: Callable[[str, bytes], None]):
         """Receive every payload undecoded (recorder, bus tools)."""
 
-        def handler(sample: zenoh.Sample) -> None:
+        def handle(key_str: str, payload: bytes) -> None:
             try:
-                callback(str(sample.key_expr), sample.payload.to_bytes())
+                callback(key_str, payload)
             except Exception as exc:  # noqa: BLE001
                 self.counters.add("errors/raw")
                 self._rejections.warning("error:raw", f"{self.service}: raw callback failed: {exc!r}")
 
-        sub = self.session.declare_subscriber(key, handler)
-        self._entities.append(sub)
-        return sub
+        def handler(sample: zenoh.Sample) -> None:
+            handle(str(sample.key_expr), sample.payload.to_bytes())
+
+        return self._declare(key, handler, handle)
 
     # -- liveliness --------------------------------------------------------------------------
     def watch_alive(self, on_change: Callable[[str, bool], None], service: str = "*"):

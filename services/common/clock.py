@@ -59,3 +59,10 @@ class RealtimePacer:
     @property
     def late_fraction(self) -> float:
         return self.late / self.ticks if self.ticks else 0.0
+
+
+STALE_RESYNC = 3
+"""A consumer of a step-ordered stream (the controller's ``state/joints``, an agent's
+``agent/obs``) rejects a step older than the last one it used; this many older steps in a row mean
+the stream itself went back (a restarted simulator counts from 0 again, or one bogus far-future
+step got in before): the consumer then follows the stream afresh, as after a new episode."""

@@ -2,8 +2,9 @@
 
 :func:`decode` either returns a message that is safe to use or raises :class:`Rejected` with a
 short reason; the bus layer counts and rate-limit-logs rejections, so bad input never kills a
-service.  Validation checks the lengths of the fixed-size arrays, that every float is finite,
-and that quaternions are unit (within a tolerance; consumers re-normalize).
+service.  Validation checks the lengths of the fixed-size arrays, that every float is finite and
+within its physically plausible range (:data:`RANGES`), and that quaternions are unit (within a
+tolerance; consumers re-normalize).
 """
 
 from __future__ import annotations
@@ -38,6 +39,25 @@ OPTIONAL: dict[type, set[str]] = {
 REQUIRED_SUBMESSAGES: dict[type, tuple[str, ...]] = {
     job_pb2.JobTarget: ("pose",),
 }
+# Physical plausibility: a value outside its range is no reading or command of this system but a
+# corrupt or hostile payload, whatever the configuration (the services check their configured
+# limits on top: the sim clamps torques to robot.tau_max and bounds the operator's wrench, the
+# controller puts the agents' weights back on the simplex).  Generous on purpose.
+RANGES: dict[type, dict[str, tuple[float, float]]] = {
+    common_pb2.Pose: {"position": (-100.0, 100.0)},
+    state_pb2.JointState: {"q": (-10.0, 10.0), "dq": (-100.0, 100.0), "tau_ext": (-1e4, 1e4),
+                           "tau": (-1e4, 1e4)},
+    state_pb2.FtWrench: {"wrench": (-1e5, 1e5)},
+    control_pb2.TorqueCommand: {"tau": (-1e4, 1e4)},
+    control_pb2.OperatorWrench: {"wrench": (-1e4, 1e4), "duration_s": (0.0, 1e6)},
+    control_pb2.SimControl: {"hole_offset": (-1.0, 1.0)},
+    agent_pb2.AgentObservation: {"e_x": (-1e5, 1e5), "f_env": (-1e5, 1e5), "f_ope": (-1e5, 1e5),
+                                 "xdot": (-1e5, 1e5)},
+    job_pb2.JobControl: {"approach_error": (-1.0, 1.0), "approach_tolerance": (0.0, 1.0)},
+}
+RANGE_SLACK = 1e-9  # rounding
+# (The agents' weights and f_d are checked by the controller, which must count a refused answer as
+# answered, so that lockstep does not wait for it.)
 SIM_CONTROL_OFFSET_LEN = 5
 
 
@@ -69,14 +89,18 @@ def _plan(cls: type) -> tuple:
         return plan
     lengths = FIELD_LENGTHS.get(cls, {})
     optional = OPTIONAL.get(cls, set())
+    ranges = RANGES.get(cls, {})
     floats, lists, messages = [], [], []
     for field in cls.DESCRIPTOR.fields:
         repeated = field.is_repeated
         is_float = field.type in (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT)
+        bounds = ranges.get(field.name)
+        if bounds is not None:
+            bounds = (bounds[0] - RANGE_SLACK, bounds[1] + RANGE_SLACK)
         if repeated and (is_float or field.name in lengths):
-            lists.append((field.name, lengths.get(field.name), field.name in optional, is_float))
+            lists.append((field.name, lengths.get(field.name), field.name in optional, is_float, bounds))
         elif is_float:
-            floats.append(field.name)
+            floats.append((field.name, bounds))
         elif field.type == FieldDescriptor.TYPE_MESSAGE:
             is_map = field.message_type.GetOptions().map_entry
             if not is_map:
@@ -89,6 +113,10 @@ def _plan(cls: type) -> tuple:
 _PLANS: dict[type, tuple] = {}
 
 
+def _range(bounds: tuple[float, float]) -> str:
+    return f"[{bounds[0] + RANGE_SLACK:g}, {bounds[1] - RANGE_SLACK:g}]"
+
+
 def validate(msg: Message, path: str = "") -> None:
     """Raise :class:`Rejected` if ``msg`` has a wrong length, a non-finite value or a bad pose."""
     cls = type(msg)
@@ -96,10 +124,13 @@ def validate(msg: Message, path: str = "") -> None:
     for name in required:
         if not msg.HasField(name):
             raise Rejected(f"{path}{name}: missing")
-    for name in floats:
-        if not math.isfinite(getattr(msg, name)):
+    for name, bounds in floats:
+        value = getattr(msg, name)
+        if not math.isfinite(value):
             raise Rejected(f"{path}{name}: non-finite value")
-    for name, length, optional, is_float in lists:
+        if bounds is not None and not bounds[0] <= value <= bounds[1]:
+            raise Rejected(f"{path}{name}: {value!r} out of the range {_range(bounds)}")
+    for name, length, optional, is_float, bounds in lists:
         value = getattr(msg, name)
         n = len(value)
         if length is not None and n != length and not (n == 0 and optional):
@@ -107,6 +138,8 @@ def validate(msg: Message, path: str = "") -> None:
         # A sum is non-finite iff some element is (or the values are absurdly large).
         if is_float and n and not math.isfinite(sum(value)):
             raise Rejected(f"{path}{name}: non-finite value")
+        if bounds is not None and n and not (bounds[0] <= min(value) and max(value) <= bounds[1]):
+            raise Rejected(f"{path}{name}: a value out of the range {_range(bounds)}")
     for name, repeated in messages:
         if repeated:
             for i, item in enumerate(getattr(msg, name)):

@@ -29,9 +29,15 @@ class ConfigError(ValueError):
 
 
 def param(default: Any, lo: float | None = None, hi: float | None = None, doc: str = "",
-          choices: tuple | None = None) -> Any:
-    """A configuration field with its allowed range (inclusive) or its allowed choices."""
-    meta = {"lo": lo, "hi": hi, "doc": doc, "choices": choices}
+          choices: tuple | None = None, length: int | tuple[int, ...] | None = None) -> Any:
+    """A configuration field with its allowed range (inclusive) or its allowed choices.
+
+    A list keeps the length of its default (7 joints, 6 axes, a [lo, hi] range) unless ``length``
+    says which lengths it may have (an empty default: any)."""
+    if length is None and isinstance(default, list) and default:
+        length = len(default)
+    meta = {"lo": lo, "hi": hi, "doc": doc, "choices": choices,
+            "length": (length,) if isinstance(length, int) else length}
     if isinstance(default, (list, dict)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -59,7 +65,10 @@ def _check_scalar(path: str, value: Any, typ: type, meta: dict) -> Any:
             raise ConfigError(f"{path}: expected a number, got {value!r}")
         if typ is int and not float(value).is_integer():
             raise ConfigError(f"{path}: expected an integer, got {value!r}")
-        value = typ(value)
+        try:
+            value = typ(value)
+        except OverflowError:
+            raise ConfigError(f"{path}: must be finite, got {value!r}") from None
         if not math.isfinite(value):
             raise ConfigError(f"{path}: must be finite, got {value!r}")
         lo, hi = meta.get("lo"), meta.get("hi")
@@ -83,16 +92,22 @@ def _check_value(path: str, value: Any, typ: Any, meta: dict) -> Any:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{path}: expected a list, got {value!r}")
         items = [_check_scalar(f"{path}[{i}]", v, item_type, meta) for i, v in enumerate(value)]
+        lengths = meta.get("length")
+        if lengths is not None and len(items) not in lengths:
+            expected = " or ".join(str(n) for n in lengths)
+            raise ConfigError(f"{path}: expected a list of {expected} values, got {len(items)}")
         return tuple(items)
     return _check_scalar(path, value, typ, meta)
 
 
 def build_section(cls: type, values: dict | None, prefix: str) -> Any:
     """Build the dataclass ``cls`` from ``values`` (a partial dict), validating each field."""
+    if values is not None and not isinstance(values, dict):
+        raise ConfigError(f"{prefix}: expected a mapping of fields, got {values!r}")
     values = dict(values or {})
     hints = get_type_hints(cls)
     known = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - set(known))
+    unknown = sorted(set(values) - set(known), key=str)
     if unknown:
         raise ConfigError(f"{prefix}: unknown field(s) {unknown}; known: {sorted(known)}")
     kwargs = {}
@@ -151,12 +166,14 @@ def load_config(path: str | os.PathLike | None = None, overrides: dict | None = 
         raw = yaml.safe_load(path.read_text()) or {}
     except FileNotFoundError:
         raise ConfigError(f"config file {path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config file {path} cannot be read: {exc}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"config file {path}: the top level must be a mapping of sections")
     raw = _merge(raw, overrides or {})
-    unknown = sorted(set(raw) - set(_SECTIONS))
+    unknown = sorted(set(raw) - set(_SECTIONS), key=str)
     if unknown:
         raise ConfigError(f"{path}: unknown section(s) {unknown}; known: {sorted(_SECTIONS)}")
     sections = {}

@@ -14,6 +14,10 @@ class BusConfig:
     multicast_scouting: bool = param(False, doc="off: never send multicast on the LAN")
     router_endpoint: str = param("tcp/127.0.0.1:7447", doc="where `a3cqp router` listens")
     reject_log_period_s: float = param(1.0, 0.01, 60.0, doc="at most one log line per period")
+    reconnect_period_s: float = param(1.0, 0.05, 60.0,
+                                      doc="a peer retries its connect endpoints (the router) at least "
+                                          "this often (Zenoh's default backs off to 4 s): after a router "
+                                          "restart everyone is reachable through it again within this")
 
 
 @section("clock")
@@ -55,6 +59,11 @@ class RobotConfig:
                                 doc="Panda joint velocity limits [rad/s] (datasheet)")
     ddq_max: list[float] = param([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0], 0.0, 50.0,
                                  doc="Panda joint acceleration limits [rad/s^2] (datasheet)")
+    tcp_speed_max: float = param(0.5, 0.05, 3.0,
+                                 doc="bound on the tool-tip speed [m/s] that the system must respect "
+                                     "whatever fails (tests/system/test_faults*, benchmarks/faults.py): "
+                                     "5x the jobs' 0.1 m/s, and the admittance's 20 N / C_d = 0.5 m/s "
+                                     "ceiling; ISO 10218-1's reduced speed is 0.25 m/s")
     tool: str = param("peg", choices=("peg", "polisher"), doc="tool on the F/T sensor")
     sensor_length: float = param(0.0333, 0.0, 0.1, doc="F/T sensor thickness [m] (ATI mini45: 33.3 mm)")
     sensor_mass: float = param(0.0917, 0.0, 1.0, doc="F/T sensor mass [kg] (ATI mini45)")

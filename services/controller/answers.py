@@ -8,6 +8,8 @@ late, as a real 100 Hz node would be — so that a run does not depend on when a
 
 from __future__ import annotations
 
+import bisect
+
 
 class DelayedAnswers:
     """Answers per source, applied ``delay`` steps after the observation they answer."""
@@ -20,6 +22,7 @@ class DelayedAnswers:
 
     def reset(self) -> None:
         self._answers: dict[str, dict[int, object]] = {s: {} for s in self.sources}
+        self._steps: dict[str, list[int]] = {s: [] for s in self.sources}  # the answered steps, sorted
         self.sent: dict[int, frozenset[str]] = {}  # observation step -> sources expected to answer
 
     def observation_sent(self, step: int, expected: set[str]) -> None:
@@ -28,11 +31,14 @@ class DelayedAnswers:
             del self.sent[old]
 
     def put(self, source: str, step: int, value) -> None:
-        answers = self._answers[source]
+        answers, steps = self._answers[source], self._steps[source]
+        if step not in answers:
+            bisect.insort(steps, step)
         answers[step] = value
-        if len(answers) > self.keep:
-            for old in sorted(answers)[: len(answers) - self.keep]:
+        if len(steps) > self.keep:
+            for old in steps[: len(steps) - self.keep]:
                 del answers[old]
+            del steps[: len(steps) - self.keep]
 
     def missing(self, step: int, alive: set[str]) -> list[str]:
         """Sources that were expected to answer the observation applied at ``step``, are still
@@ -44,9 +50,9 @@ class DelayedAnswers:
     def at(self, source: str, step: int):
         """The newest answer of ``source`` to an observation at or before ``step - delay``:
         ``(answered_step, value)``, or ``(None, None)``."""
-        limit = step - self.delay
-        usable = [s for s in self._answers[source] if s <= limit]
-        if not usable:
+        steps = self._steps[source]
+        i = bisect.bisect_right(steps, step - self.delay)  # every control step, for 7 sources: no scan
+        if not i:
             return None, None
-        newest = max(usable)
+        newest = steps[i - 1]
         return newest, self._answers[source][newest]

@@ -20,9 +20,10 @@ import math
 import time
 
 import numpy as np
+import pinocchio as pin
 
 from services.controller.limits import FrictionCone, JointAccelerationLimit, WrenchLimit
-from services.controller.model import RobotModel, pose_error, quat_xyzw_to_rot, sensor_wrench_to_world
+from services.controller.model import RobotModel, quat_xyzw_to_rot, sensor_wrench_to_world
 from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
 from services.controller.tasks import (
     AdmittanceTask,
@@ -39,7 +40,7 @@ from services.controller.weights import SAFE_WEIGHTS_L, WeightBlender, sanitize_
 _sum = np.add.reduce  # ndarray.sum without its Python wrapper
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class StepResult:
     """Everything one step produced (all arrays are fresh copies)."""
 
@@ -97,7 +98,8 @@ class QPController:
         # the hot path: the same terms fused (the task objects stay the reference and hold the targets)
         self.stack = StackedTasks(*self.tasks_a, *self.tasks_b, n=n)
         m.xdot_out = self.stack.Vr[1]  # the model writes xdot = J dq straight into the stack's row
-        kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel)
+        kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel,
+                  active_set_iter=c.qp_active_set_iter)
         self.qp_a = AccelerationQP(n, **kw)
         self.qp_b_free = WrenchQP(cone=False, **kw)
         self.qp_b_cone = WrenchQP(cone=True, **kw)
@@ -107,6 +109,7 @@ class QPController:
         for qp in (self.qp_b_free, self.qp_b_cone):
             qp.x_l[:], qp.x_u[:] = self.wrench_limit.bounds()
             qp.c = self.stack.c_b  # StackedTasks writes c of QP 24b there (one of the two is used per step)
+        self.qp_b_free.unconstrained = self.stack.wrench_minimizer  # -H^-1 c without a factorization
         self.blender = WeightBlender(self.dt, c.safe_blend_tau)
         self.fd_max = np.asarray(c.fd_max, dtype=float)
         self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
@@ -122,6 +125,8 @@ class QPController:
         dt = self.dt
         self._phi_gam = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt]])  # ref <- [phi gam] [ref; qdd*]
         self._qdd = np.zeros(n)
+        self._err = np.zeros((2, n))
+        self._tmp7 = np.zeros(n)
         self._a = np.zeros(n)
         self._lb_prev = self._ub_prev = None  # bounds arrays last copied into QP 24a (fast path: unchanged)
         self._abs_tau = np.zeros(n)
@@ -137,6 +142,10 @@ class QPController:
         self._w_clean = SAFE_WEIGHTS_L.copy()
         self._fd_clean = np.zeros(6)
         self._status_names: dict = {}
+        self._ex_p, self._ex_r = self.stack.V[0][:3], self.stack.V[0][3:]  # e_x translation, rotation
+        self._RdRt = np.zeros((3, 3))
+        self._RR = np.zeros((3, 3))
+        self._RRt = self._RR.T
 
     def reset(self) -> None:
         """Forget the integrated references, the target and the blend (counters are kept)."""
@@ -227,7 +236,10 @@ class QPController:
             self.ctx.w1_mean = st.w1_mean
         # --- the step's vectors in W, then all in L (one product) -----------------------------------
         V, VL = st.Vr, st.VLr  # row views
-        pose_error(self.ctx.p_d, self.ctx.R_d, m.p, R, out=V[0])  # = self.ik.e_x
+        # e_x = x_d (-) x of eq. 10 (= model.pose_error, into the views of V[0] = self.ik.e_x)
+        np.subtract(self.ctx.p_d, m.p, out=self._ex_p)
+        np.dot(self.ctx.R_d, m.Rt, out=self._RdRt)
+        self._ex_r[:] = pin.log3(self._RdRt)
         V[2][:] = m.Jdqd  # V[1] is m.xdot itself (the model writes it there)
         np.dot(m.JTpinv, tau_ext, out=V[4])  # f_ext = J^{T+} tau_ext (eq. 12)
         sensor = f_env_in_sensor and m.sensor_to_local is not None
@@ -236,7 +248,7 @@ class QPController:
             f_env = sensor_wrench_to_world(f_env, pose.rotation, pose.translation, m.p)
         if not sensor:
             V[5][:] = f_env
-        st.rotate_in(R, m.J)  # VL = D^T V, J_L = D^T J, qdd_d of eq. 23
+        st.rotate_in(R, m.J, m.Rt)  # VL = D^T V, J_L = D^T J, qdd_d of eq. 23
         if sensor:  # f_env^L straight from the sensor reading (a constant map: same link)
             np.dot(m.sensor_to_local, f_env, out=VL[5])
         # --- QP 24a --------------------------------------------------------------------------------
@@ -250,7 +262,7 @@ class QPController:
         ok_a = qa.solve()
         # --- QP 24b --------------------------------------------------------------------------------
         # FC first: the contact state it finds decides whether the friction cone (eq. 9) is imposed
-        st.assemble_b(self.qp_b_free.H, R, m.Lam, fd_L)  # H written into the free QP, copied if the cone
+        st.assemble_b(self.qp_b_free.H, R, m.Lam, fd_L, m.Rt)  # H into the free QP, copied if the cone
         sz = self.fc.sign[2]
         active = c.friction_cone and bool(self.fc.in_contact[2]) and sz != 0.0
         qb = self.qp_b = self.qp_b_cone if active else self.qp_b_free
@@ -275,6 +287,7 @@ class QPController:
         # --- monitoring ----------------------------------------------------------------------------
         S = st.Sr  # rows: f_adm^L, f_ctc^L; VL rows: e_x, xdot, -, -, f_ext, f_env (L)
         power = float(np.dot(S[1], VL[1]))  # f_ctc^T xdot (rotation invariant: in L)
+        np.multiply(R, R, out=self._RR)  # weights_W_diag: diag(R diag(w^L) R^T) = (R * R) w^L per block
         if power > c.power_tol:
             self.power_violations += 1
         names = self._status_names
@@ -284,7 +297,7 @@ class QPController:
             tau=tau.copy(), qdd_star=qdd_star.copy(), f_star=f_star.copy(),
             e_x_L=VL[0].copy(), f_env_L=VL[5].copy(), f_ope_L=np.subtract(VL[4], VL[5]), xdot_L=VL[1].copy(),
             weights_L=w_L.copy(), f_d_L=fd_L.copy(),
-            weights_W_diag=np.matmul(st.wT3, (R * R).T).reshape(3, 6), f_ctc=self.fc.f_ctc.copy(),
+            weights_W_diag=np.dot(st.wT6, self._RRt).reshape(3, 6), f_ctc=self.fc.f_ctc.copy(),
             power=power, power_violations=self.power_violations,
             solve_us_a=qa.solve_us, solve_us_b=qb.solve_us,
             step_us=(time.perf_counter_ns() - t0) * 1e-3,
@@ -309,14 +322,17 @@ class QPController:
         if not self._have_ref or self.stack.w1_max < self.cfg.qstar_reset_w1:
             self.ref[:] = meas
             self._have_ref = True
-        err = self.ref - meas  # [q* - q; dq* - dq], clamped to +-qstar_max_dev (x10 for velocity)
+        err = self._err  # [q* - q; dq* - dq], clamped to +-qstar_max_dev (x10 for velocity)
+        np.subtract(self.ref, meas, out=err)
         np.maximum(err, self._neg_dev, out=err)
         np.minimum(err, self._dev, out=err)
         np.add(meas, err, out=self.ref)
-        qdd = self._qdd
-        np.dot(self.ctx.JtW1J, self._gains @ err, out=qdd)  # eq. 5: J^T w1 J (c_p (q*-q) + c_v (dq*-dq))
+        qdd, tmp = self._qdd, self._tmp7
+        np.dot(self._gains, err, out=tmp)
+        np.dot(self.ctx.JtW1J, tmp, out=qdd)  # eq. 5: J^T w1 J (c_p (q*-q) + c_v (dq*-dq))
         qdd += qdd_star
-        qdd += m.BinvJT @ f_star
+        np.dot(m.BinvJT, f_star, out=tmp)
+        qdd += tmp
         a = self._a
         np.maximum(qdd, lb, out=a)
         np.minimum(a, ub, out=a)

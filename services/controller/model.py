@@ -66,15 +66,20 @@ class RobotModel:
         self.sensor_to_local = self._sensor_map()
         self.q = np.zeros(n)
         self.dq = np.zeros(n)
-        self.p = np.zeros(3)
-        self.R = np.eye(3)
+        # views of Pinocchio's data, made once (they follow every update; read them, never keep them):
+        # tcp pose, position and rotation (data.oMf), R^T, B = data.M, h + g = data.nle
+        pin.updateFramePlacements(self.model, self.data)
+        self.oMf = oMf = self.data.oMf[self.tcp_id]  # the tcp pose (SE3), a reference into data
+        self.p = oMf.translation
+        self.R = oMf.rotation
+        self.Rt = self.R.T
+        self.B = self.data.M
+        self.nle = self.data.nle
         self.J = np.zeros((6, n))
         self.Jdqd = np.zeros(6)
         self.xdot = np.zeros(6)
         self.xdot_out = None  # a (6,) buffer to write xdot into (else a new array every update)
-        self.B = np.zeros((n, n))
         self.BinvJT = np.zeros((n, 6))
-        self.nle = np.zeros(n)
         self.Lam = np.zeros((6, 6))
         self.JTpinv = np.zeros((6, n))
 
@@ -96,15 +101,14 @@ class RobotModel:
         return A
 
     def update(self, q: np.ndarray, dq: np.ndarray) -> None:
-        """Recompute all terms at (q, dq) [rad, rad/s] in one Pinocchio pass (computeAllTerms)."""
+        """Recompute all terms at (q, dq) [rad, rad/s] in one Pinocchio pass (computeAllTerms).
+        p, R, Rt, B, nle are views of Pinocchio's data (updated in place); the other arrays are rebound
+        (not copied into) every update: read them all from the model each step."""
         model, data = self.model, self.data
-        # The arrays below are rebound (not copied into) every update: read them from the model each step.
         self.q = q = np.asarray(q, dtype=float)
         self.dq = dq = np.asarray(dq, dtype=float)
         pin.computeAllTerms(model, data, q, dq)  # FK, crba, nle, joint Jacobians, g
-        oMf = pin.updateFramePlacement(model, data, self.tcp_id)
-        self.p = oMf.translation
-        self.R = oMf.rotation
+        pin.updateFramePlacement(model, data, self.tcp_id)  # into data.oMf: self.p, self.R
         self.J = J = pin.getFrameJacobian(model, data, self.tcp_id, LWA)
         # computeAllTerms leaves data.a = bias accelerations (qdd = 0): their frame value is Jdot qdot.
         self.Jdqd = pin.getFrameClassicalAcceleration(model, data, self.tcp_id, LWA).vector
@@ -113,14 +117,13 @@ class RobotModel:
         else:  # into the caller's buffer (the controller's vector stack)
             self.xdot = self.xdot_out
             np.dot(J, dq, out=self.xdot)
-        self.B = data.M  # Pinocchio 4 fills both triangles (checked in tests)
-        self.nle = data.nle
+        # B = data.M: Pinocchio 4 fills both triangles (checked in tests)
         # B^-1 J^T by one Cholesky solve (no explicit B^-1), then Lambda^-1 = J B^-1 J^T (eq. 12)
         info = 1
         if _dposv is not None:
-            _, BinvJT, info = _dposv(data.M, J.T)
+            _, BinvJT, info = _dposv(self.B, J.T)
         if info != 0:
-            BinvJT = np.linalg.solve(data.M, J.T)
+            BinvJT = np.linalg.solve(self.B, J.T)
         self.BinvJT = BinvJT
         JBinv = BinvJT.T
         self._rhs[:, 6:] = JBinv

@@ -7,6 +7,12 @@ not answered yet.  In ``realtime`` it uses whatever answers have arrived.  Answe
 ``clock.agent_stale_steps`` are stale: the controller blends in the safe weights.  It then publishes
 ``cmd/torque`` for ``k`` and ``controller/status``.
 
+Bad input (issue 10) is refused and counted: an answer to no observation it sent; an agent output
+off the simplex, with ``f_d`` beyond ``controller.fd_max`` or on another axis's key, and a job target
+farther than ``controller.target_max_distance`` from the tool (these still answer their observation:
+lockstep does not wait, the value is not used); a state older than the last one computed, unless
+``clock.STALE_RESYNC`` of them in a row show the sim's steps went back (then it starts afresh).
+
 The step is computed in the bus callback that completes its inputs (no thread hop on the 1 kHz
 path); a watchdog thread only resolves a lockstep wait on agents that time out.
 """
@@ -71,7 +77,7 @@ class ControllerNode:
         bus.subscribe(keys.job_target, job_pb2.JobTarget, self._on_target, check=self._check_answer)
         for axis in AXES:
             bus.subscribe(keys.agent_out(axis), agent_pb2.AgentOutput, self._on_agent,
-                          check=lambda msg, axis=axis: self._check_agent(msg, axis))
+                          check=self._check_answer)
         bus.watch_alive(self._on_alive)
 
     # -- inputs ------------------------------------------------------------------------------
@@ -88,15 +94,18 @@ class ControllerNode:
             raise Rejected(f"answers step {msg.stamp.step}, not an observation of the last "
                            f"{self.answers.keep} sent")
 
-    def _check_agent(self, msg, axis: str) -> None:
+    def _agent_problem(self, msg, axis: str) -> str | None:
+        w = (msg.w1, msg.w2, msg.w3)
         if msg.axis != axis:
-            raise Rejected(f"axis {msg.axis!r} on the key of agent {axis!r}")
-        if abs(msg.w1 + msg.w2 + msg.w3 - 1.0) > 1e-6:
-            raise Rejected(f"weights {msg.w1:g} + {msg.w2:g} + {msg.w3:g} do not sum to 1")
-        if msg.f_d > self.fd_max[AXES.index(axis)]:
-            raise Rejected(f"f_d {msg.f_d:g} above controller.fd_max")
-        self._check_answer(msg)
+            return f"axis {msg.axis!r} on the key of agent {axis!r}"
+        if min(w) < 0.0 or abs(sum(w) - 1.0) > 1e-6:
+            return f"weights {w} are not on the simplex"
+        if not 0.0 <= msg.f_d <= self.fd_max[AXES.index(axis)]:
+            return f"f_d {msg.f_d:g} outside [0, controller.fd_max]"
+        return None
 
+    # A refused answer is kept as None: the observation counts as answered (lockstep does not wait
+    # for it), its value is not used (no new target; that agent's weights are not fresh).
     def _on_target(self, msg, key) -> None:
         target = ((np.array(msg.pose.position), np.array(msg.pose.quaternion)), msg.phase)
         with self.lock:
@@ -104,13 +113,18 @@ class ControllerNode:
                 distance = float(np.linalg.norm(target[0][0] - self.ctrl.model.p))
                 if distance > self.cfg.controller.target_max_distance:
                     self.bus.reject(key, f"target {distance:.2f} m from the tool")
-                    return
+                    target = None
             self.answers.put(JOB, msg.stamp.step, target)
         self._try_step()
 
-    def _on_agent(self, msg, _key) -> None:
+    def _on_agent(self, msg, key) -> None:
+        axis = key.split("/")[-2]
+        problem = self._agent_problem(msg, axis)
+        if problem:
+            self.bus.reject(key, problem)
         with self.lock:
-            self.answers.put(f"agent-{msg.axis}", msg.stamp.step, (msg.w1, msg.w2, msg.w3, msg.f_d))
+            self.answers.put(f"agent-{axis}", msg.stamp.step,
+                             None if problem else (msg.w1, msg.w2, msg.w3, msg.f_d))
         self._try_step()
 
     def _on_ft(self, msg, _key) -> None:
@@ -165,6 +179,7 @@ class ControllerNode:
     def _inputs_at(self, step: int) -> bool:
         """Set weights, f_d and x_d answering observations up to ``step - 10``; True if fresh."""
         answers = [self.answers.at(agent, step) for agent in AGENTS]  # (answered step, value)
+        answers = [(None, None) if value is None else (at, value) for at, value in answers]  # refused
         key = tuple(at for at, _ in answers)
         if key != self._weights_key and None not in key:
             self._weights_key = key

@@ -8,8 +8,11 @@ falls back for that step) and the next step sets the solver up afresh.
 Closed-form shortcut: H is positive definite, so when the unconstrained minimizer x = -H^-1 c (one Cholesky
 solve) satisfies every bound and row, it is the unique solution and PIQP is not called (status
 PIQP_SOLVED, 0 iterations; it agrees with PIQP's answer to PIQP's tolerance). A box-only QP whose
-minimizer leaves the box gets a few primal-dual active-set steps, exact when they converge. Only when
-neither gives the solution does PIQP solve the QP. ``closed_form = False`` disables both.
+minimizer leaves the box gets a few primal-dual active-set steps (Hintermueller, Ito, Kunisch, SIAM J.
+Optim. 2003), warm-started from the last step's active set: each holds the active bounds and solves the
+rest by one Cholesky solve; when the KKT conditions hold (x in the box, multipliers of the right sign) x
+is the unique solution (``iterations`` = the number of those solves; PIQP's iterations when PIQP solved
+it). Only when neither gives the solution does PIQP solve the QP. ``closed_form = False`` disables both.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ class BoxQP:
     closed_form = _dposv is not None  # try x = -H^-1 c first (see the module docstring)
 
     def __init__(self, n: int, n_ineq: int = 0, max_iter: int = 50, eps_abs: float = 1e-7,
-                 eps_rel: float = 1e-7):
+                 eps_rel: float = 1e-7, active_set_iter: int = 8):
         self.n, self.n_ineq = n, n_ineq
         self.H = np.zeros((n, n))  # C order, symmetric: H.T is the F-ordered view PIQP wants
         self.c = np.zeros(n)
@@ -50,10 +53,30 @@ class BoxQP:
         self.iterations = 0
         self.solve_us = 0.0
         self.failures = 0
+        self.piqp_solves = 0  # solves that needed PIQP (neither the closed form nor the active-set steps)
         self._settings = (max_iter, eps_abs, eps_rel)
         self._solver = None
         self._neg_c = np.zeros(n)
         self._Gx = np.zeros(n_ineq)
+        # active-set steps (box-only): bounds held at lower / upper, and the masked system of those sets
+        self.active_set_iter = int(active_set_iter)  # updates of the warm set before PIQP
+        self.unconstrained = None  # a callable returning -H^-1 c in closed form (else a Cholesky solve)
+        self._lo = np.zeros(n, dtype=bool)
+        self._up = np.zeros(n, dtype=bool)
+        self._held = np.zeros(n, dtype=bool)
+        self._n_held = 0
+        self._free = np.ones(n)  # 1.0 where free
+        self._free_col = self._free.reshape(n, 1)
+        self._sgn = np.zeros(n)  # +1 held at lower, -1 at upper: the multiplier sign the KKT check wants
+        self._FF = np.ones((n, n))  # free x free mask of H
+        self._M = np.zeros((n, n))
+        self._M_diag = self._M.reshape(-1)[:: n + 1]
+        self._xa = np.zeros(n)  # the held values (0 where free)
+        self._rhs = np.zeros(n)
+        self._g = np.zeros(n)
+        self._t = np.zeros(n)
+        self._new_lo = np.zeros(n, dtype=bool)
+        self._new_up = np.zeros(n, dtype=bool)
 
     def _new_solver(self) -> None:
         solver = piqp.DenseSolver()
@@ -84,14 +107,93 @@ class BoxQP:
         self.x[:] = x
         return True
 
+    def _set_active(self, lo: np.ndarray, up: np.ndarray) -> None:
+        """Hold the bounds of ``lo`` / ``up`` (boolean masks) in the next active-set step."""
+        self._lo[:] = lo
+        self._up[:] = up
+        np.logical_or(lo, up, out=self._held)
+        self._n_held = int(np.count_nonzero(self._held))
+        np.subtract(1.0, self._held, out=self._free)
+        np.multiply(self._free_col, self._free, out=self._FF)
+        np.subtract(self._lo, self._up, out=self._sgn, dtype=float)
+
+    def _try_active_set(self) -> bool:
+        """Primal-dual active-set steps on a box-only QP from the warm set (see the module docstring):
+        x = argmin with the held bounds fixed; done when x is in the box and every held bound has a
+        multiplier of the right sign (then x is the unique solution); otherwise the sets are updated,
+        at most ``active_set_iter`` times. False: not found (x untouched)."""
+        H, c, x_l, x_u, n = self.H, self.c, self.x_l, self.x_u, self.n
+        g, t, xa = self._g, self._t, self._xa
+        tol = 1e-9  # on the multipliers [units of H x]: rounding only
+        for k in range(self.active_set_iter + 1):
+            held, rhs = self._n_held, self._rhs  # the solve overwrites rhs with x (no copies)
+            if held:  # [H_FF 0; 0 I] x = [-c_F - H_FA x_A; x_A]
+                xa.fill(0.0)
+                np.copyto(xa, x_l, where=self._lo)
+                np.copyto(xa, x_u, where=self._up)
+                np.dot(H, xa, out=rhs)
+                rhs += c
+                np.multiply(rhs, self._free, out=rhs)
+                np.subtract(xa, rhs, out=rhs)
+                M = self._M
+                np.multiply(H, self._FF, out=M)
+                self._M_diag += self._held
+                _, x, info = _dposv(M.T, rhs, overwrite_a=1, overwrite_b=1)  # M symmetric, factored in place
+            elif self.unconstrained is not None:
+                x, info = self.unconstrained(), 0
+            else:
+                np.negative(c, out=rhs)
+                _, x, info = _dposv(H.T, rhs, overwrite_b=1)  # H symmetric: H.T is the F-ordered view
+            if info != 0:
+                return False
+            ok = np.count_nonzero(x >= x_l) + np.count_nonzero(x <= x_u) == 2 * n  # NaN never passes
+            if held:  # the gradient: 0 where free, >= 0 held at lower, <= 0 held at upper
+                np.dot(H, x, out=g)
+                g += c
+                np.multiply(g, self._sgn, out=t)  # 0 * (NaN or inf) where free: a bad x never passes
+                ok = ok and np.count_nonzero(t >= -tol) == n
+            elif ok:
+                ok = math.isfinite(_sum(x))
+            if ok:
+                if x is rhs:
+                    self.x, self._rhs = x, self.x  # x is the rhs buffer: swap, do not copy
+                else:
+                    self.x[:] = x
+                self.iterations = k + 1 if held else 0
+                return True
+            if k == self.active_set_iter:
+                return False
+            # the semismooth Newton update: hold what left the box, release held bounds pulling inward
+            lo, up = self._new_lo, self._new_up
+            np.less(x, x_l, out=lo)
+            np.greater(x, x_u, out=up)
+            if held:
+                lo |= self._lo & (g >= -tol)
+                up |= self._up & (g <= tol)
+            pinned = x_l >= x_u  # an interval of one point (a joint that must brake at the maximum):
+            lo |= pinned  # held at both bounds, its multiplier may have either sign
+            up |= pinned
+            if np.array_equal(lo, self._lo) and np.array_equal(up, self._up):
+                return False  # no change: not converging (rounding)
+            self._set_active(lo, up)
+        return False
+
     def solve(self) -> bool:
-        """Solve with the current H, c, bounds (and G, h_u); True when solved (closed form or PIQP)."""
+        """Solve with the current H, c, bounds (and G, h_u); True when solved (closed form, active-set
+        steps, or PIQP)."""
         t0 = time.perf_counter_ns()
-        if self.closed_form and self._try_closed_form():
-            self.status = _SOLVED
-            self.iterations = 0
-            self.solve_us = (time.perf_counter_ns() - t0) * 1e-3
-            return True
+        if self.closed_form:
+            if self.n_ineq:
+                done = self._try_closed_form()
+                if done:
+                    self.iterations = 0
+            else:
+                done = self._try_active_set()
+            if done:
+                self.status = _SOLVED
+                self.solve_us = (time.perf_counter_ns() - t0) * 1e-3
+                return True
+        self.piqp_solves += 1
         if self._solver is None:
             self._new_solver()
         elif self._two_sided:
@@ -110,6 +212,9 @@ class BoxQP:
         if ok:
             self.x[:] = result.x
             ok = math.isfinite(self.x.sum())  # NaN or inf anywhere makes the sum non-finite
+            if ok and self.closed_form and not self.n_ineq:  # warm set of the next active-set steps
+                span = 1e-6 * (1.0 + np.abs(self.x))
+                self._set_active(self.x <= self.x_l + span, self.x >= self.x_u - span)
         if not ok:
             self.failures += 1
             self._solver = None  # no warm start from a failed solve
@@ -118,6 +223,7 @@ class BoxQP:
 
     def reset(self) -> None:
         self._solver = None
+        self._set_active(self._held & False, self._held & False)
 
 
 class AccelerationQP(BoxQP):
@@ -130,7 +236,8 @@ class AccelerationQP(BoxQP):
 class WrenchQP(BoxQP):
     """QP 24b in f in R^6: H = w2 + w3 + Tikhonov; box +-f_max; with ``cone``, the 4 friction-cone rows of
     eq. 9 (the controller keeps one box-only instance for free motion and one with the cone for contact,
-    each set up once: the box-only solve is ~25 % faster)."""
+    each set up once: the box-only solve is ~25 % faster). Its H = D diag(d) D^T is inverted in closed form:
+    the controller sets ``unconstrained`` of the box-only one to ``StackedTasks.wrench_minimizer``."""
 
     def __init__(self, cone: bool = True, **kw):
         super().__init__(6, 4 if cone else 0, **kw)

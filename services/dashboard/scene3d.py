@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -94,7 +95,13 @@ class Scene3D:
         server.initial_camera.position = (1.25, -1.05, 0.85)
         server.initial_camera.look_at = (0.3, 0.0, 0.3)
         server.scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, -0.001))
-        self.urdf = self._load_robot()
+        # The 3D robot (yourdfpy, trimesh, its meshes: seconds of CPU) loads in the background: the
+        # dashboard serves and is healthy at once, the robot shows up when it is there.
+        self.urdf = None
+        self.robot_error = None
+        self.robot_loaded = threading.Thread(target=self._load_robot_in_background, daemon=True,
+                                             name="dashboard-urdf")
+        self.robot_loaded.start()
         self.target = server.scene.add_frame("/x_d", axes_length=0.12, axes_radius=0.004,
                                              origin_radius=0.008, visible=False)
         self.tcp = server.scene.add_frame("/tcp", axes_length=0.06, axes_radius=0.002,
@@ -105,6 +112,9 @@ class Scene3D:
                                               colors=colours, shaft_radius=0.004, head_radius=0.01,
                                               head_length=0.02, visible=False)
         self.handle = None
+
+    def _load_robot_in_background(self) -> None:
+        self.urdf = self._load_robot()
 
     def _load_robot(self):
         try:

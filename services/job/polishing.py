@@ -47,7 +47,10 @@ class PolishingJob:
         tcp = np.asarray(tcp, dtype=float)
         events: list[Event] = []
         c, pc = self.cfg, self.pcfg
-        if self.phase is None:
+        if self.phase is None and tcp[2] < self.plate[2] + pc.approach_height / 2:
+            self.zone = tcp[:2].copy()  # (re)started with the tool on the plate: polish on right there
+            self._enter("contact", t, self._pressed(), 0.02, tcp, events, reason="started on the plate")
+        elif self.phase is None:
             self._enter("approach", t, self._above(), c.speed, tcp, events)
         reached = self.segment is not None and self.segment.done(t)
         guiding = f_ope_norm > pc.guide_force

@@ -25,6 +25,7 @@ Errors name the segment and the field.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,8 +58,15 @@ class Segment:
         return self.start_s <= t < self.start_s + self.duration_s
 
 
+def _finite(value) -> bool:
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an int beyond any float
+        return False
+
+
 def _number(where: str, value, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
         raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
     if positive and value <= 0:
         raise ScenarioError(f"{where}: must be > 0, got {value!r}")
@@ -74,7 +82,7 @@ def parse(doc, source: str = "scenario") -> tuple[str, list[Segment]]:
         if not isinstance(raw, dict):
             raise ScenarioError(f"{where}: must be a mapping")
         kind = raw.get("kind")
-        if kind not in KINDS:
+        if not isinstance(kind, str) or kind not in KINDS:
             raise ScenarioError(f"{where}.kind: {kind!r} is not one of {sorted(KINDS)}")
         unknown = set(raw) - set(COMMON) - set(KINDS[kind])
         if unknown:
@@ -108,6 +116,8 @@ def load(name_or_path: str) -> tuple[str, list[Segment]]:
         doc = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot be read: {exc}") from None
     return parse(doc, str(path))
 
 

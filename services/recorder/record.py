@@ -35,10 +35,12 @@ log = logging.getLogger("a3cqp.recorder")
 
 _STOP = object()
 EPOCH_GAP_NS = 1_000_000  # between the end of an episode and the start of the next one
+MAX_SIM_TIME_S = 1e8       # ~3 years of simulation: a larger stamp is corrupt
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("output", help="MCAP file to write (its folder is created)")
+    parser.add_argument("output", help="MCAP file to write (its folder is created; an existing file is "
+                                       "kept: then NAME.1.mcap, NAME.2.mcap, ...)")
     parser.add_argument("--keys", action="append", default=None, metavar="KEY_EXPR",
                         help="key expression to record (repeatable; default: a3cqp/<robot>/**)")
     parser.add_argument("--duration", type=float, default=0.0, metavar="S",
@@ -212,9 +214,11 @@ class Recorder:
             self.rejected[key] = self.rejected.get(key, 0) + 1
             self.bus.counters.add(f"rejected/{key}")
             return False
-        stamped = msg.HasField("stamp")
         stamp = msg.stamp
-        log_time = self._clock.log_time(ch, stamped, round(stamp.sim_time * 1e9), stamp.step)
+        # A sim time that is no time (NaN, inf, negative, beyond any run) is taken as no stamp.
+        stamped = msg.HasField("stamp") and 0.0 <= stamp.sim_time <= MAX_SIM_TIME_S
+        sim_ns = round(stamp.sim_time * 1e9) if stamped else 0
+        log_time = self._clock.log_time(ch, stamped, sim_ns, stamp.step)
         self._writer.add_message(ch.channel_id, log_time=log_time, data=payload,
                                  publish_time=wall_ns, sequence=ch.sequence)
         ch.sequence += 1
@@ -247,15 +251,28 @@ class Recorder:
         return "\n".join(lines)
 
 
+def fresh_path(path: str) -> str:
+    """``path``, or ``<stem>.<n><suffix>`` with the first free ``n`` if a file is there: a recorder
+    restarted after a crash (``restart: on-failure``) never overwrites the recording it died in."""
+    if not os.path.exists(path):
+        return path
+    stem, suffix = os.path.splitext(path)
+    n = 1
+    while os.path.exists(f"{stem}.{n}{suffix}"):
+        n += 1
+    return f"{stem}.{n}{suffix}"
+
+
 def main(args) -> int:
     from services.common.bus import Bus
 
     cfg = load_config(args.config)
     stop = stop_on_signals()
+    output = fresh_path(args.output)
     with Bus(args.service, cfg, announce=False) as bus:
-        recorder = Recorder(bus, args.output, cfg.recorder, args.keys).start()
+        recorder = Recorder(bus, output, cfg.recorder, args.keys).start()
         bus.announce()
-        print(f"a3cqp record: recording {', '.join(recorder.key_exprs)} to {args.output}", flush=True)
+        print(f"a3cqp record: recording {', '.join(recorder.key_exprs)} to {output}", flush=True)
         deadline = time.monotonic() + args.duration if args.duration > 0 else None
         period = cfg.recorder.stats_period_s
         next_stats = time.monotonic() + period
@@ -272,7 +289,7 @@ def main(args) -> int:
         recorder.close()
         n, b, d = recorder.totals()
         print(recorder.summary(), flush=True)
-        print(f"a3cqp record: closed {args.output}: {n} messages, {b} bytes, {d} dropped, "
+        print(f"a3cqp record: closed {output}: {n} messages, {b} bytes, {d} dropped, "
               f"{time.time() - recorder.started_wall:.1f} s", flush=True)
     if recorder.error is not None:
         print(f"a3cqp record: writer failed: {recorder.error!r}", file=sys.stderr)

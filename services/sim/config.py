@@ -79,6 +79,16 @@ class SimConfig:
     table_size: list[float] = param([0.8, 1.0], 0.1, 3.0,
                                     doc="table x, y [m], centred 0.25 m in front of the base")
     settle_steps: int = param(0, 0, 5000, doc="steps with brake torque run by reset() (0: start at rest)")
+    operator_max_force: float = param(150.0, 1.0, 1000.0,
+                                      doc="an operator/wrench with a force above this [N] is refused "
+                                          "(counted): ISO/TS 15066's transient limit for a hand is 140 N; "
+                                          "the scenarios push up to 30 N, the dashboard 40 N")
+    operator_max_torque: float = param(15.0, 0.1, 100.0,
+                                       doc="an operator/wrench with a moment above this [N m] is refused")
+    reset_max_offset: float = param(0.05, 0.0, 0.5,
+                                    doc="a sim/control reset moving the hole more than this [m] along any "
+                                        "axis is refused (the seeded draws stay within peg.offset_xy_range)")
+    reset_max_tilt_deg: float = param(10.0, 0.0, 45.0, doc="... or tilting it more than this [deg]")
     physics: PhysicsConfig = param(None, doc="contact and joint physics")
     peg: PegHoleConfig = param(None, doc="peg-in-hole scene")
     polish: PolishConfig = param(None, doc="polishing scene")

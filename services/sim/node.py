@@ -3,7 +3,9 @@
 Each step ``k``: publish ``state/ft`` then ``state/joints`` for ``k``; take the torque answering ``k``
 (``lockstep``: wait for it; ``realtime``: whatever arrived by the next wall-clock tick, the previous
 one held up to ``clock.hold_steps``); step the physics.  With no valid command the robot is braked
-(gravity compensation + joint damping), counted and logged.  All PyBullet calls stay on the main
+(gravity compensation + joint damping), counted and logged; in lockstep that is after
+``clock.lockstep_timeout_s``, or at once when the controller's liveliness token goes (a controller
+that comes back gets the state again right away).  All PyBullet calls stay on the main
 thread: the bus callbacks only hand commands over.  The step ``k`` counts on across resets; each
 reset increments the ``episode`` that every state message carries.
 """
@@ -23,6 +25,7 @@ from services.common.clock import RealtimePacer
 from services.common.codec import Rejected
 from services.common.config import load_config
 from services.common.lifecycle import stop_on_signals
+from services.sim.scenes import SCENES
 
 log = logging.getLogger("a3cqp.sim")
 
@@ -52,14 +55,17 @@ class SimNode:
         self._tau: np.ndarray | None = None
         self._tau_step = -1
         self._inbox: list = []           # operator wrenches and sim controls, for the main thread
+        self._controller_change: bool | None = None  # the controller's token came (True) or went (False)
         keys = bus.keys
         self.pub_joints = bus.publisher(keys.joints)
         self.pub_ft = bus.publisher(keys.ft)
         self.pub_scene = bus.publisher(keys.scene)
         self.pub_truth: dict[str, object] = {}
         bus.subscribe(keys.cmd_torque, control_pb2.TorqueCommand, self._on_torque, check=self._check_torque)
-        bus.subscribe(keys.operator_wrench, control_pb2.OperatorWrench, self._on_inbox)
-        bus.subscribe(keys.sim_control, control_pb2.SimControl, self._on_inbox)
+        bus.subscribe(keys.operator_wrench, control_pb2.OperatorWrench, self._on_inbox,
+                      check=self._check_wrench)
+        bus.subscribe(keys.sim_control, control_pb2.SimControl, self._on_inbox, check=self._check_control)
+        bus.watch_alive(self._on_controller_alive, service="controller")
 
     # -- bus callbacks (Zenoh threads): hand over only ------------------------------------
     def _check_torque(self, msg) -> None:
@@ -69,6 +75,26 @@ class SimNode:
         if self.mode == "realtime" and not (self.step - self.cfg.clock.hold_steps <= step <= self.step):
             raise Rejected(f"torque for step {step} outside [{self.step - self.cfg.clock.hold_steps}, "
                            f"{self.step}]")
+
+    def _check_wrench(self, msg) -> None:
+        sc = self.cfg.sim
+        force, moment = np.linalg.norm(msg.wrench[:3]), np.linalg.norm(msg.wrench[3:])
+        if force > sc.operator_max_force or moment > sc.operator_max_torque:
+            raise Rejected(f"operator wrench of {force:.0f} N, {moment:.1f} N m exceeds "
+                           f"{sc.operator_max_force:.0f} N, {sc.operator_max_torque:.1f} N m")
+
+    def _check_control(self, msg) -> None:
+        sc = self.cfg.sim
+        if msg.command not in (control_pb2.SimControl.RESET, control_pb2.SimControl.PAUSE,
+                               control_pb2.SimControl.RESUME):
+            raise Rejected(f"unknown sim/control command {msg.command}")
+        if msg.scene and msg.scene not in SCENES:
+            raise Rejected(f"unknown scene {msg.scene!r}; known: {list(SCENES)}")
+        offset = np.abs(np.asarray(msg.hole_offset))
+        if len(offset) and (offset[:3].max() > sc.reset_max_offset
+                            or offset[3:].max() > np.radians(sc.reset_max_tilt_deg)):
+            raise Rejected(f"hole_offset {list(msg.hole_offset)} beyond {sc.reset_max_offset} m / "
+                           f"{sc.reset_max_tilt_deg} deg")
 
     def _on_torque(self, msg, _key) -> None:
         with self._cmd:
@@ -80,6 +106,13 @@ class SimNode:
     def _on_inbox(self, msg, _key) -> None:
         with self._cmd:
             self._inbox.append(msg)
+            self._cmd.notify_all()
+
+    def _on_controller_alive(self, _name: str, up: bool) -> None:
+        """Lockstep: a controller that dies is braked for at once (not after the timeout); one that
+        (re)joins gets the current state right away."""
+        with self._cmd:
+            self._controller_change = up
             self._cmd.notify_all()
 
     # -- main thread -----------------------------------------------------------------------
@@ -150,19 +183,25 @@ class SimNode:
                 self.paused = msg.command == control_pb2.SimControl.PAUSE
 
     def _command_lockstep(self, stop: threading.Event) -> np.ndarray | None:
-        """The torque answering this step, or None (brake) after the timeout."""
+        """The torque answering this step, the brake (after the timeout, or at once when the
+        controller's token goes), or None (publish the state again and wait on)."""
         timeout = self.cfg.clock.lockstep_timeout_s
         with self._cmd:
             while self._tau_step != self.step:
-                got = self._cmd.wait(timeout)
+                got = self._controller_change is not None or self._cmd.wait(timeout)
                 if stop.is_set() or self._inbox:
                     return None
+                change, self._controller_change = self._controller_change, None
+                if change and self._tau_step != self.step:
+                    return None  # a (re)started controller: republish the state it waits for
+                if change is False and self.commanded_once:
+                    got = False  # the controller is gone: brake now, not after the timeout
                 if not got and self._tau_step != self.step:
                     if not self.commanded_once:
                         return None  # nobody drives yet: republish and keep waiting
                     self.bus.counters.add("missing_command")
                     self.bus.reject(self.bus.keys.cmd_torque, f"no torque for step {self.step} "
-                                    f"within {timeout} s: braking")
+                                    f"within {timeout} s or no controller: braking")
                     return self.world.brake_torque()
             self.commanded_once = True
             return self._tau

@@ -170,3 +170,49 @@ def test_closed_form_shortcut_matches_piqp(rng):
     qp.c[:] = 0.0
     qp.solve()
     assert qp.iterations > 0 or not np.isfinite(qp.x).all()
+
+
+def test_active_set_steps_match_piqp(rng):
+    """Box QPs shaped like 24a (J^T W J, nearly singular in the nullspace, + a small identity), solved in
+    warm-started sequences by the active-set steps and by PIQP itself: the same minimizer (the objective
+    never worse than PIQP's beyond rounding, the same bounds active), PIQP rarely needed, few steps per
+    solve (a control step changes the problem less than these do: 1 step on ~97 % of them)."""
+    qp, ref = AccelerationQP(7), AccelerationQP(7, eps_abs=1e-10, eps_rel=1e-10)
+    ref.closed_form = False
+    steps, held_solves = [], 0
+    for _ in range(150):
+        J = rng.normal(size=(6, 7))
+        c = rng.normal(size=7) * 10.0 ** rng.uniform(0, 2)
+        bound = rng.uniform(1.0, 20.0, 7)
+        for _ in range(5):  # a slowly changing problem, as from one control step to the next
+            J = J + 0.01 * rng.normal(size=(6, 7))
+            c = c + rng.normal(size=7)
+            H = J.T @ np.diag(rng.uniform(0.0, 1.0, 6)) @ J + 1e-4 * np.eye(7)
+            for p in (qp, ref):
+                p.H[:], p.c[:] = H, c
+                p.x_l[:], p.x_u[:] = -bound, bound
+            piqp_before = qp.piqp_solves
+            assert qp.solve() and ref.solve()
+            assert (qp.x >= -bound).all() and (qp.x <= bound).all()
+            f, f_ref = (0.5 * x @ H @ x + c @ x for x in (qp.x, ref.x))
+            assert f <= f_ref + 1e-9 * (1.0 + abs(f_ref))
+            at_bound = np.abs(np.abs(ref.x) - bound) < 1e-6
+            np.testing.assert_allclose(qp.x[at_bound], ref.x[at_bound], atol=1e-5)
+            if qp.piqp_solves == piqp_before:  # solved without PIQP
+                steps.append(qp.iterations)
+                held_solves += qp.iterations > 0
+    assert len(steps) >= 0.95 * 750 and held_solves > 500  # PIQP rarely needed; bounds active on most
+    assert np.mean(steps) < 4.0
+
+
+def test_active_set_steps_hold_a_pinned_variable(rng):
+    """lb = ub (a joint that must brake at the maximum): held there whichever way the cost pulls, no PIQP."""
+    qp = AccelerationQP(7)
+    A = rng.normal(size=(7, 7))
+    qp.H[:] = A @ A.T + np.eye(7)
+    qp.x_l[:], qp.x_u[:] = -1.0, 1.0
+    qp.x_l[2] = qp.x_u[2] = 0.5
+    for sign in (1.0, -1.0, 1.0):  # the cost pulls joint 2 up, down, up again (warm sets of both kinds)
+        qp.c[:] = -sign * 100.0 * qp.H[:, 2]
+        assert qp.solve() and qp.piqp_solves == 0
+        assert qp.x[2] == 0.5 and (np.abs(qp.x) <= 1.0).all()
