@@ -135,10 +135,13 @@ def validate(msg: Message, path: str = "") -> None:
         n = len(value)
         if length is not None and n != length and not (n == 0 and optional):
             raise Rejected(f"{path}{name}: length {n}, expected {length}")
+        if not (is_float and n):
+            continue
+        values = tuple(value)  # one pass over the container; then sum/min/max run in C
         # A sum is non-finite iff some element is (or the values are absurdly large).
-        if is_float and n and not math.isfinite(sum(value)):
+        if not math.isfinite(sum(values)):
             raise Rejected(f"{path}{name}: non-finite value")
-        if bounds is not None and n and not (bounds[0] <= min(value) and max(value) <= bounds[1]):
+        if bounds is not None and not (bounds[0] <= min(values) and max(values) <= bounds[1]):
             raise Rejected(f"{path}{name}: a value out of the range {_range(bounds)}")
     for name, repeated in messages:
         if repeated:

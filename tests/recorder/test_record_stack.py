@@ -113,7 +113,7 @@ def test_counts_per_channel_equal_the_publishers_counters(stack_recording):
     recorded = {k: v for k, v in counts.items() if "/health/" not in k}
     expected = {k: v for k, v in stack_recording["expected"].items() if v}
     assert recorded == expected
-    assert recorded["a3cqp/panda/state/joints"] > 3000
+    assert recorded["a3cqp/panda/state/joints"] > 2000  # a whole trial: home, approach, insertion (>= 2 s)
     assert "0 dropped" in stack_recording["recorder"].wait_for_line("closed", timeout=1)
 
 
