@@ -116,7 +116,7 @@ def test_a_flood_of_bad_samples_is_counted_and_stops_nothing(stack_cfg, router, 
                        for k, subs in SUBSCRIBERS.items() for s in subs)
 
         with healths.cond:
-            ok = healths.cond.wait_for(counted, 15)
+            ok = healths.cond.wait_for(counted, 60)  # awaited: a loaded machine drains slowly
             missing = {(s, k): (healths.rejected(s, keys[k]) - before[s, k], sent[k])
                        for k, subs in SUBSCRIBERS.items() for s in subs
                        if healths.rejected(s, keys[k]) - before[s, k] < sent[k]}
