@@ -117,6 +117,13 @@ class QPController:
         self._ref_qdd = np.zeros((3, n))  # [q*; dq*; qdd*]: eq. 6-7 advance in one product
         self.ref = self._ref_qdd[:2]  # [q*; dq*] of eq. 6-7
         self.q_star, self.dq_star = self.ref[0], self.ref[1]  # views
+        # the step's inputs in one buffer [f_env (6), tau_ext, q, dq, q_d]: one finiteness sum over the first
+        # four; its tail is the stack's [q; dq; q_d] of eq. 23
+        self._inputs = np.zeros(6 + 4 * n)
+        self._in_f_env, self._in_tau_ext = self._inputs[:6], self._inputs[6:6 + n]
+        self._in_checked = self._inputs[:6 + 3 * n]
+        self._inputs[6 + 3 * n:] = self.stack.meas3[2]
+        self.stack.meas3 = self._inputs[6 + n:].reshape(3, n)
         self._meas = self.stack.meas3[:2]  # [q; dq] (row 2 of meas3: q_d of eq. 23)
         dev = c.qstar_max_dev
         self._dev = np.array([[dev], [10.0 * dev]]) * np.ones((1, n))
@@ -126,6 +133,7 @@ class QPController:
         self._phi_gam = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt]])  # ref <- [phi gam] [ref; qdd*]
         self._qdd = np.zeros(n)
         self._err = np.zeros((2, n))
+        self._ref_next = np.zeros((2, n))
         self._tmp7 = np.zeros(n)
         self._a = np.zeros(n)
         self._lb_prev = self._ub_prev = None  # bounds arrays last copied into QP 24a (fast path: unchanged)
@@ -199,27 +207,32 @@ class QPController:
         ``f_env_in_sensor``: ``f_env`` is the raw F/T reading in the sensor frame (``state/ft``); it is
         moved to W at the tcp with the pose of this very step."""
         t0 = time.perf_counter_ns()
-        m, c, st = self.model, self.cfg, self.stack
+        m, c, st, ctx = self.model, self.cfg, self.stack, self.ctx
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
-        meas = self._meas
+        meas, te, fe = self._meas, self._in_tau_ext, self._in_f_env
         meas[0] = q
         meas[1] = dq
-        if not math.isfinite(_sum(meas, axis=None)):
-            # a corrupt state: never fed to the QPs; gravity compensation at the last valid state
-            self.rejected += 1
-            q, dq = self._last_q, np.zeros(m.nv)
-            meas[0] = q
-            meas[1] = dq
-        else:
+        te[:] = tau_ext
+        fe[:] = f_env
+        if math.isfinite(_sum(self._in_checked)):  # one sum over [f_env, tau_ext, q, dq]
             self._last_q = q
-        tau_ext = np.asarray(tau_ext, dtype=float)
-        f_env = np.asarray(f_env, dtype=float)
-        if not (math.isfinite(_sum(tau_ext)) and math.isfinite(_sum(f_env, axis=None))):
-            self.rejected += 1
-            tau_ext, f_env = np.zeros(m.nv), np.zeros(6)
+        else:
+            if not math.isfinite(_sum(meas, axis=None)):
+                # a corrupt state: never fed to the QPs; gravity compensation at the last valid state
+                self.rejected += 1
+                q, dq = self._last_q, np.zeros(m.nv)
+                meas[0] = q
+                meas[1] = dq
+            else:
+                self._last_q = q
+            if not (math.isfinite(_sum(te)) and math.isfinite(_sum(fe))):
+                self.rejected += 1
+                te[:] = 0.0
+                fe[:] = 0.0
+        tau_ext, f_env = te, fe  # the checked copies
         m.update(q, dq)
-        R = m.R
+        R, Rt = m.R, m.Rt
         # --- inputs --------------------------------------------------------------------------------
         self._set_target(x_d)
         if weights_L is not None:
@@ -229,16 +242,17 @@ class QPController:
                 self._fd_clean, nf = sanitize_fd(f_d_L if f_d_L is not None else np.zeros(6), self.fd_max)
                 self.rejected += nw + nf
             weights_L, f_d_L = self._w_clean, self._fd_clean
-        w_L, fd_L = self.blender.step(weights_L, f_d_L, fresh)
-        if self.blender.changed or self._w_state is not w_L:
+        blender = self.blender
+        w_L, fd_L = blender.step(weights_L, f_d_L, fresh)
+        if blender.changed or self._w_state is not w_L:
             self._w_state = w_L
             st.set_weights(w_L)
-            self.ctx.w1_mean = st.w1_mean
+            ctx.w1_mean = st.w1_mean
         # --- the step's vectors in W, then all in L (one product) -----------------------------------
         V, VL = st.Vr, st.VLr  # row views
         # e_x = x_d (-) x of eq. 10 (= model.pose_error, into the views of V[0] = self.ik.e_x)
-        np.subtract(self.ctx.p_d, m.p, out=self._ex_p)
-        np.dot(self.ctx.R_d, m.Rt, out=self._RdRt)
+        np.subtract(ctx.p_d, m.p, out=self._ex_p)
+        np.dot(ctx.R_d, Rt, out=self._RdRt)
         self._ex_r[:] = pin.log3(self._RdRt)
         V[2][:] = m.Jdqd  # V[1] is m.xdot itself (the model writes it there)
         np.dot(m.JTpinv, tau_ext, out=V[4])  # f_ext = J^{T+} tau_ext (eq. 12)
@@ -248,29 +262,35 @@ class QPController:
             f_env = sensor_wrench_to_world(f_env, pose.rotation, pose.translation, m.p)
         if not sensor:
             V[5][:] = f_env
-        st.rotate_in(R, m.J, m.Rt)  # VL = D^T V, J_L = D^T J, qdd_d of eq. 23
+        st.rotate_in(R, m.J, Rt)  # VL = D^T V, J_L = D^T J, qdd_d of eq. 23
         if sensor:  # f_env^L straight from the sensor reading (a constant map: same link)
             np.dot(m.sensor_to_local, f_env, out=VL[5])
         # --- QP 24a --------------------------------------------------------------------------------
-        qa = self.qp_a
-        st.assemble_a(qa.H, qa.c, self.ctx.JtW1J)
-        lb, ub = self.joint_limit.bounds(q, dq, meas)
-        if not (self.joint_limit.fast_path and self._lb_prev is lb and self._ub_prev is ub):
+        qa, jl = self.qp_a, self.joint_limit
+        st.assemble_a(qa.H, qa.c, ctx.JtW1J)
+        lb, ub = jl.bounds(q, dq, meas)
+        if jl.fast_path:
+            if self._lb_prev is not lb or self._ub_prev is not ub:  # the same arrays hold +-ddq_max
+                qa.x_l[:] = lb
+                qa.x_u[:] = ub
+                self._lb_prev, self._ub_prev = lb, ub
+        else:
             qa.x_l[:] = lb
             qa.x_u[:] = ub
-        self._lb_prev, self._ub_prev = (lb, ub) if self.joint_limit.fast_path else (None, None)
+            self._lb_prev = self._ub_prev = None
         ok_a = qa.solve()
         # --- QP 24b --------------------------------------------------------------------------------
         # FC first: the contact state it finds decides whether the friction cone (eq. 9) is imposed
-        st.assemble_b(self.qp_b_free.H, R, m.Lam, fd_L, m.Rt)  # H into the free QP, copied if the cone
-        sz = self.fc.sign[2]
-        active = c.friction_cone and bool(self.fc.in_contact[2]) and sz != 0.0
-        qb = self.qp_b = self.qp_b_cone if active else self.qp_b_free
-        if active:
+        qb = self.qp_b_free
+        st.assemble_b(qb.H, R, m.Lam, fd_L, Rt)  # H into the free QP, copied if the cone
+        fc = self.fc
+        if c.friction_cone and fc.in_contact[2] and fc.sign[2] != 0.0:
+            qb = self.qp_b_cone
             qb.H[:] = self.qp_b_free.H
-            G, h_u = self.cone.update(R, True, sz)
+            G, h_u = self.cone.update(R, True, fc.sign[2])
             qb.G[:] = G
             qb.h_u[:] = h_u
+        self.qp_b = qb
         ok_b = qb.solve()
         # --- torque, eq. 4-7 -------------------------------------------------------------------------
         fallback = not (ok_a and ok_b)
@@ -283,7 +303,7 @@ class QPController:
             f_star = np.zeros(6)
         else:
             qdd_star, f_star = qa.x, qb.x
-            tau, sat, clipped = self._torque(qdd_star, f_star, lb, ub, w_L)
+            tau, sat, clipped = self._torque(qdd_star, f_star, lb, ub)
         # --- monitoring ----------------------------------------------------------------------------
         S = st.Sr  # rows: f_adm^L, f_ctc^L; VL rows: e_x, xdot, -, -, f_ext, f_env (L)
         power = float(np.dot(S[1], VL[1]))  # f_ctc^T xdot (rotation invariant: in L)
@@ -297,16 +317,16 @@ class QPController:
             tau=tau.copy(), qdd_star=qdd_star.copy(), f_star=f_star.copy(),
             e_x_L=VL[0].copy(), f_env_L=VL[5].copy(), f_ope_L=np.subtract(VL[4], VL[5]), xdot_L=VL[1].copy(),
             weights_L=w_L.copy(), f_d_L=fd_L.copy(),
-            weights_W_diag=np.dot(st.wT6, self._RRt).reshape(3, 6), f_ctc=self.fc.f_ctc.copy(),
+            weights_W_diag=np.dot(st.wT6, self._RRt).reshape(3, 6), f_ctc=fc.f_ctc.copy(),
             power=power, power_violations=self.power_violations,
             solve_us_a=qa.solve_us, solve_us_b=qb.solve_us,
             step_us=(time.perf_counter_ns() - t0) * 1e-3,
             status_a=sa, status_b=sb,
-            fallback=fallback, fallbacks=self.fallbacks, safe_share=self.blender.beta,
+            fallback=fallback, fallbacks=self.fallbacks, safe_share=blender.beta,
             dominant=st.dominant.copy(), rejected=self.rejected,
             torque_saturated=sat, accel_clipped=clipped)
 
-    def _torque(self, qdd_star, f_star, lb, ub, w_L) -> tuple[np.ndarray, bool, bool]:
+    def _torque(self, qdd_star, f_star, lb, ub) -> tuple[np.ndarray, bool, bool]:
         """Eq. 4: tau = B (qdd* + qdd_pd) + J^T f* + h + g;
         eq. 5: qdd_pd = J^T w1 J (c_v (dq* - dq) + c_p (q* - q)).
 
@@ -351,5 +371,6 @@ class QPController:
             np.minimum(tau, self.tau_max, out=tau)
         # advance the reference to the next instant, eq. 6-7: ref <- phi ref + gam qdd*
         self._ref_qdd[2] = qdd_star
-        np.matmul(self._phi_gam, self._ref_qdd, out=self.ref)  # matmul buffers the overlap
+        np.dot(self._phi_gam, self._ref_qdd, out=self._ref_next)  # (np.dot into ref would overlap its input)
+        self.ref[:] = self._ref_next
         return tau, sat, clipped

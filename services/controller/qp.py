@@ -77,6 +77,7 @@ class BoxQP:
         self._t = np.zeros(n)
         self._new_lo = np.zeros(n, dtype=bool)
         self._new_up = np.zeros(n, dtype=bool)
+        self._tol = (np.array(1e-9), np.array(-1e-9))
 
     def _new_solver(self) -> None:
         solver = piqp.DenseSolver()
@@ -124,7 +125,7 @@ class BoxQP:
         at most ``active_set_iter`` times. False: not found (x untouched)."""
         H, c, x_l, x_u, n = self.H, self.c, self.x_l, self.x_u, self.n
         g, t, xa = self._g, self._t, self._xa
-        tol = 1e-9  # on the multipliers [units of H x]: rounding only
+        tol, neg_tol = self._tol  # on the multipliers [units of H x]: rounding only (0-d arrays)
         for k in range(self.active_set_iter + 1):
             held, rhs = self._n_held, self._rhs  # the solve overwrites rhs with x (no copies)
             if held:  # [H_FF 0; 0 I] x = [-c_F - H_FA x_A; x_A]
@@ -151,7 +152,7 @@ class BoxQP:
                 np.dot(H, x, out=g)
                 g += c
                 np.multiply(g, self._sgn, out=t)  # 0 * (NaN or inf) where free: a bad x never passes
-                ok = ok and np.count_nonzero(t >= -tol) == n
+                ok = ok and np.count_nonzero(t >= neg_tol) == n
             elif ok:
                 ok = math.isfinite(_sum(x))
             if ok:
@@ -168,7 +169,7 @@ class BoxQP:
             np.less(x, x_l, out=lo)
             np.greater(x, x_u, out=up)
             if held:
-                lo |= self._lo & (g >= -tol)
+                lo |= self._lo & (g >= neg_tol)
                 up |= self._up & (g <= tol)
             pinned = x_l >= x_u  # an interval of one point (a joint that must brake at the maximum):
             lo |= pinned  # held at both bounds, its multiplier may have either sign

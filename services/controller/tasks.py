@@ -206,6 +206,8 @@ class ContactForceTask(Task):
         self.f_ctc_L = np.zeros(6)
         self.f_ctc = np.zeros(6)
         self.in_contact = np.zeros(6, dtype=bool)
+        self._threshold = np.array(self.contact_force)  # 0-d: a Python scalar costs a conversion per call
+        self._abs = np.zeros(6)
 
     def reset(self) -> None:
         self.sign[:] = self.default_sign
@@ -218,7 +220,7 @@ class ContactForceTask(Task):
     def update_local(self, f_env_L: np.ndarray, f_d_L: np.ndarray) -> np.ndarray:
         """Contact state, pressing directions and f_ctc^L = s * f_d^L (eq. 20 in L) for this step."""
         ic = self.in_contact
-        np.greater(np.abs(f_env_L), self.contact_force, out=ic)
+        np.greater(np.abs(f_env_L, out=self._abs), self._threshold, out=ic)
         if np.count_nonzero(ic):
             np.copyto(self.sign, -np.sign(f_env_L), where=ic)
             if self.mu is not None:
@@ -278,6 +280,7 @@ class StackedTasks:
         self.ik, self.jc, self.posture, self.ac, self.fc = ik, jc, posture, ac, fc
         self.n = n
         self.eps, self.t_a, self.t_b = jc.epsilon, tik_a._w, tik_b._w
+        self._one_eps = np.array(1.0 + self.eps)  # 0-d
         self.V = np.zeros((6, 6))
         self.VL = np.zeros((6, 6))
         self._V3, self._VL3 = self.V.reshape(12, 3), self.VL.reshape(12, 3)
@@ -330,10 +333,12 @@ class StackedTasks:
     def set_weights(self, w_L: np.ndarray) -> None:
         """The parts that change only with the local weights (6x3) (every agent output, or during a blend)."""
         self.w1 = w_L[:, 0].reshape(6, 1).copy()
+        self._w1_JL = np.repeat(self.w1, self.n, axis=1)  # w1 per row of J_L, full shape: no broadcasting
         self.w1_mean = float(self.w1.sum()) / 6.0  # tr(w1)/6 of eq. 8 (the trace is rotation invariant)
         pw = self.posture.base_weight * self.w1_mean
         self.neg_G3_pw = -pw * self._G3
         self.s_a = pw + self.t_a
+        self._s_a0 = np.array(self.s_a)  # 0-d (the hot path adds it to the diagonal of H)
         self.d_b3 = (w_L[:, 1] + w_L[:, 2] + self.t_b).reshape(2, 1, 3)
         self.neg_inv_d_b = -1.0 / self.d_b3.reshape(6)  # QP 24b's closed form (wrench_minimizer)
         self.neg_w23 = -w_L[:, 1:].T.copy()  # (2, 6): -w2^L, -w3^L
@@ -365,11 +370,11 @@ class StackedTasks:
 
     def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray) -> None:
         """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (eq. 5) as a by-product."""
-        np.multiply(self.w1, self._JL2, out=self.WJ)
+        np.multiply(self._w1_JL, self._JL2, out=self.WJ)
         np.dot(self._JL2T, self.WJ, out=JtW1J)
-        np.multiply(JtW1J, 1.0 + self.eps, out=H)
+        np.multiply(JtW1J, self._one_eps, out=H)
         d = self._view(H, "diag")
-        d += self.s_a
+        d += self._s_a0
         np.matmul(self._K_ik, self._VL_ik, out=self._nb3)
         np.dot(self.neg_G3_pw, self.meas3, out=self._nb[6:])
         np.dot(self._ZT, self._nb, out=c)
