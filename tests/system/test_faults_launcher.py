@@ -45,6 +45,8 @@ def test_peg_in_hole_survives_a_kill_of_each_service_kind(tmp_path):
         check(res)
     by = {r.fault: r for r in results}
     assert by["agent"].in_phase, "the agent was not killed during an insertion"
-    assert by["controller"].brake_steps == 1, "lockstep: the sim must brake the first step without command"
+    # 1: the first step without a command is braked. The count starts at the last command the probe saw,
+    # and the killed controller's final sample can die with its process before the probe receives it: 2.
+    assert by["controller"].brake_steps in (1, 2), "lockstep: the sim must brake the first commandless step"
     assert by["router"].lost == "0 sim states", by["router"].lost
     assert by["recorder"].lost.endswith("not recorded"), by["recorder"].lost  # both files read back
