@@ -110,6 +110,8 @@ class QPController:
             qp.x_l[:], qp.x_u[:] = self.wrench_limit.bounds()
             qp.c = self.stack.c_b  # StackedTasks writes c of QP 24b there (one of the two is used per step)
         self.qp_b_free.unconstrained = self.stack.wrench_minimizer  # -H^-1 c without a factorization
+        for qp in (self.qp_a, self.qp_b_free):  # their bounds change only through set_bounds
+            qp.track_bounds = True
         self.blender = WeightBlender(self.dt, c.safe_blend_tau)
         self.fd_max = np.asarray(c.fd_max, dtype=float)
         self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
@@ -271,12 +273,10 @@ class QPController:
         lb, ub = jl.bounds(q, dq, meas)
         if jl.fast_path:
             if self._lb_prev is not lb or self._ub_prev is not ub:  # the same arrays hold +-ddq_max
-                qa.x_l[:] = lb
-                qa.x_u[:] = ub
+                qa.set_bounds(lb, ub)
                 self._lb_prev, self._ub_prev = lb, ub
         else:
-            qa.x_l[:] = lb
-            qa.x_u[:] = ub
+            qa.set_bounds(lb, ub)
             self._lb_prev = self._ub_prev = None
         ok_a = qa.solve()
         # --- QP 24b --------------------------------------------------------------------------------

@@ -47,6 +47,14 @@ class JointAccelerationLimit:
         self._inv_2dt2 = 1.0 / (2.0 * dt * dt)
         self._4dt2 = 4.0 * dt * dt
         self.U = np.zeros((2, n))
+        # scratch of bounds() and _viability_into(); their scalars as 0-d arrays (a Python float costs a
+        # conversion in every ufunc call)
+        self._buf = tuple(np.zeros((2, n)) for _ in range(8))
+        self._vbuf = tuple(np.zeros((2, n)) for _ in range(5))
+        self._vmask = np.zeros((2, n), dtype=bool)
+        self._k = {name: np.array(v) for name, v in (
+            ("dt", dt), ("neg_dt", -dt), ("two_dt", 2.0 * dt), ("4dt2", self._4dt2),
+            ("inv_2dt2", self._inv_2dt2), ("k_pos", self._k_pos), ("zero", 0.0), ("-inf", -np.inf))}
         self.lb = np.zeros(n)
         self.ub = np.zeros(n)
         # Fast path: farther than D from both limits and |dq| <= dq_max - dt qdd_max, every family is looser
@@ -61,19 +69,46 @@ class JointAccelerationLimit:
         self._fast_mid = np.zeros((2, n))  # the fast-path test as one |[q; dq] - mid| < half (row 1: dq)
         self._fast_half = np.zeros((2, n))
         self._fast_tmp = np.zeros((2, n))
+        # Velocity path: as far from the limits, but only |dq| <= v + dt a (= dq_max): the viability and
+        # position families are still looser than +-qdd_max (the D above covers a stop from dq_max + dt a),
+        # so the bounds are the velocity family merged with the acceleration limits (the same values as the
+        # full computation, where the looser families leave the merge unchanged).
+        self.velocity_path = True
+        self.path = ""  # which of "fast", "velocity", "full" the last bounds() took
+        self._vel_v = np.zeros(n)
+        self._t_q, self._t_dq, self._half_q = self._fast_tmp[0], self._fast_tmp[1], self._fast_half[0]
+        self._neg_a_rev = -self._a[::-1]
         self._fast_for = None  # the (lo, hi, v) arrays _fast_mid/_fast_half were made from
 
     def _viability_upper(self, Q, DQ, Qn) -> np.ndarray:
         """Upper bound of the viability family on the mirrored state (Del Prete's closed form):
         the largest qdd with (dq + dt qdd)^2 <= 2 a (q_lim - q - dt dq - dt^2/2 qdd), and at least -dq/dt."""
-        dt = self.dt
-        stop = DQ / -dt
-        b = 2.0 * dt * DQ + self._a_dt2
-        c = DQ * DQ - self._two_a * (self._lim - Qn)
-        delta = b * b - self._4dt2 * c
-        root = (np.sqrt(np.maximum(delta, 0.0)) - b) * self._inv_2dt2
-        root[delta < 0.0] = -np.inf  # no real root: only the 'stop' value, as in Del Prete's code
-        return np.maximum(root, stop)
+        out = np.empty_like(DQ)
+        self._viability_into(DQ, self._lim - Qn, out)
+        return out
+
+    def _viability_into(self, DQ, LQ, out) -> None:
+        """:meth:`_viability_upper` into ``out`` from DQ and LQ = q_lim - Qn (preallocated scratch, 0-d
+        constants: the same arithmetic, in the same order, without temporaries):
+            stop = dq / -dt,  b = 2 dt dq + a dt^2,  c = dq^2 - 2 a LQ,  delta = b^2 - 4 dt^2 c,
+            root = (sqrt(max(delta, 0)) - b) / (2 dt^2)  (-inf where delta < 0),  out = max(root, stop)."""
+        k, (S, B, C, D, T), mask = self._k, self._vbuf, self._vmask
+        np.divide(DQ, k["neg_dt"], out=S)
+        np.multiply(k["two_dt"], DQ, out=B)
+        B += self._a_dt2
+        np.multiply(DQ, DQ, out=C)
+        np.multiply(self._two_a, LQ, out=T)
+        C -= T
+        np.multiply(B, B, out=D)
+        np.multiply(k["4dt2"], C, out=T)
+        D -= T
+        np.maximum(D, k["zero"], out=out)
+        np.sqrt(out, out=out)
+        out -= B
+        out *= k["inv_2dt2"]
+        np.less(D, k["zero"], out=mask)
+        np.copyto(out, k["-inf"], where=mask)  # no real root: only the 'stop' value, as in Del Prete's code
+        np.maximum(out, S, out=out)
 
     def viability_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lb, ub) of the viability family alone."""
@@ -87,22 +122,43 @@ class JointAccelerationLimit:
         the arrays are reused between calls.
 
         Priority merge, mirrored: the current interval is U (ub = U[0], lb = -U[1]); a lower-priority family
-        V is restricted to it by V <- min(max(V, -U[::-1]), U) (nearest admissible point) and becomes U."""
+        V is restricted to it by V <- min(max(V, -U[::-1]), U) (nearest admissible point) and becomes U.
+        (Preallocated buffers and 0-d constants: the arithmetic of the plain expressions, op for op.)"""
         if self.is_fast(q, dq, qdq):
             if not self.fast_path:  # the arrays already hold +-qdd_max when the last call was fast too
                 self.ub[:] = self.ddq_max
                 np.negative(self.ddq_max, out=self.lb)
-            self.fast_path = True
+            self.fast_path, self.path = True, "fast"
             return self.lb, self.ub
         self.fast_path = False
-        Q = self._sign * q
-        DQ = self._sign * dq
-        Qn = Q + self.dt * DQ
+        k, (Q, DQ, Qn, LQ, V1, V2, V3, NU) = self._k, self._buf
+        n = self.q_min.size
+        if self.velocity_path and np.count_nonzero(self._t_q < self._half_q) \
+                + np.count_nonzero(self._t_dq <= self._vel_v) == 2 * n:  # |[q; dq] - mid| from is_fast
+            np.multiply(self._sign, dq, out=DQ)
+            np.divide(DQ, k["dt"], out=V1)
+            np.subtract(self._v_dt, V1, out=V1)  # velocity
+            np.maximum(V1, self._neg_a_rev, out=V1)  # merged with the acceleration limits
+            np.minimum(V1, self._a, out=V1)
+            self.U[:] = V1
+            self.ub[:] = V1[0]
+            np.negative(V1[1], out=self.lb)
+            self.path = "velocity"
+            return self.lb, self.ub
+        self.path = "full"
+        np.multiply(self._sign, q, out=Q)
+        np.multiply(self._sign, dq, out=DQ)
+        np.multiply(k["dt"], DQ, out=Qn)
+        Qn += Q  # Q + dt DQ
+        np.subtract(self._lim, Qn, out=LQ)
+        np.divide(DQ, k["dt"], out=V1)
+        np.subtract(self._v_dt, V1, out=V1)  # velocity
+        self._viability_into(DQ, LQ, V2)  # viability
+        np.multiply(LQ, k["k_pos"], out=V3)  # position of the next sample
         U = self._a  # acceleration limits first
-        for V in (self._v_dt - DQ / self.dt,  # velocity
-                  self._viability_upper(Q, DQ, Qn),  # viability
-                  (self._lim - Qn) * self._k_pos):  # position of the next sample
-            np.maximum(V, -U[::-1], out=V)
+        for V in (V1, V2, V3):
+            np.negative(U[::-1], out=NU)
+            np.maximum(V, NU, out=V)
             np.minimum(V, U, out=V)
             U = V
         self.U[:] = U
@@ -118,6 +174,7 @@ class JointAccelerationLimit:
             self._fast_mid[0] = 0.5 * (self._fast_lo + self._fast_hi)
             self._fast_half[0] = 0.5 * (self._fast_hi - self._fast_lo)
             self._fast_half[1] = self._fast_v
+            self._vel_v[:] = self._fast_v + self.dt * self.ddq_max  # the velocity path's |dq| bound
         t = self._fast_tmp
         if qdq is None:
             t[0] = q

@@ -60,7 +60,7 @@ class BoxQP:
         self._Gx = np.zeros(n_ineq)
         # active-set steps (box-only): bounds held at lower / upper, and the masked system of those sets
         self.active_set_iter = int(active_set_iter)  # updates of the warm set before PIQP
-        self.unconstrained = None  # a callable returning -H^-1 c in closed form (else a Cholesky solve)
+        self.unconstrained = None  # a callable(out) writing -H^-1 c into out in closed form (else Cholesky)
         self._lo = np.zeros(n, dtype=bool)
         self._up = np.zeros(n, dtype=bool)
         self._held = np.zeros(n, dtype=bool)
@@ -68,16 +68,33 @@ class BoxQP:
         self._free = np.ones(n)  # 1.0 where free
         self._free_col = self._free.reshape(n, 1)
         self._sgn = np.zeros(n)  # +1 held at lower, -1 at upper: the multiplier sign the KKT check wants
+        self._SG = np.zeros((n, n))  # sgn per row of H (the multiplier rows of the KKT test)
+        self._n_both = 0  # held at both bounds (pinned: x_l = x_u)
         self._FF = np.ones((n, n))  # free x free mask of H
         self._M = np.zeros((n, n))
         self._M_diag = self._M.reshape(-1)[:: n + 1]
         self._xa = np.zeros(n)  # the held values (0 where free)
-        self._rhs = np.zeros(n)
-        self._g = np.zeros(n)
-        self._t = np.zeros(n)
+        self._xe = np.ones(n + 1)  # [x; 1]: the solves write x into its head (the rhs buffer)
+        self._rhs = self._xe[:n]
+        # The KKT test as one product y = K [x; 1] >= thr:  rows [sgn H | sgn c] (multipliers of the held
+        # bounds, 0 where free: >= -tol), [I | -x_l] and [-I | x_u] (inside the box: >= 0).
+        self._K = np.zeros((3 * n, n + 1))
+        self._K[n:2 * n, :n] = np.eye(n)
+        self._K[2 * n:, :n] = -np.eye(n)
+        self._K_mult, self._K_multc = self._K[:n, :n], self._K[:n, n]
+        self._K_box, self._K_lo, self._K_up = self._K[n:], self._K[n:2 * n, n], self._K[2 * n:, n]
+        self._thr = np.zeros(3 * n)
+        self._thr[:n] = -1e-9  # on the multipliers [units of H x]: rounding only
+        self._y = np.zeros(3 * n)
+        self._y_mult, self._y_box = self._y[:n], self._y[n:]
+        self._y_lo, self._y_up = self._y[n:2 * n], self._y[2 * n:]
+        self._thr_mult, self._thr_box = self._thr[:n], self._thr[n:]
         self._new_lo = np.zeros(n, dtype=bool)
         self._new_up = np.zeros(n, dtype=bool)
-        self._tol = (np.array(1e-9), np.array(-1e-9))
+        # xa and the box rows of K are kept while the held sets and the bounds stay: opt-in (track_bounds),
+        # for an owner that writes the bounds only through set_bounds (a direct write would not be seen)
+        self.track_bounds = False
+        self._xa_valid = self._box_valid = False
 
     def _new_solver(self) -> None:
         solver = piqp.DenseSolver()
@@ -108,8 +125,15 @@ class BoxQP:
         self.x[:] = x
         return True
 
+    def set_bounds(self, lb: np.ndarray, ub: np.ndarray) -> None:
+        """x_l, x_u = lb, ub (the way to change them when ``track_bounds`` is set)."""
+        self.x_l[:] = lb
+        self.x_u[:] = ub
+        self._xa_valid = self._box_valid = False
+
     def _set_active(self, lo: np.ndarray, up: np.ndarray) -> None:
         """Hold the bounds of ``lo`` / ``up`` (boolean masks) in the next active-set step."""
+        self._xa_valid = False
         self._lo[:] = lo
         self._up[:] = up
         np.logical_or(lo, up, out=self._held)
@@ -117,6 +141,8 @@ class BoxQP:
         np.subtract(1.0, self._held, out=self._free)
         np.multiply(self._free_col, self._free, out=self._FF)
         np.subtract(self._lo, self._up, out=self._sgn, dtype=float)
+        self._SG[:] = self._sgn.reshape(-1, 1)
+        self._n_both = int(np.count_nonzero(self._lo & self._up))
 
     def _try_active_set(self) -> bool:
         """Primal-dual active-set steps on a box-only QP from the warm set (see the module docstring):
@@ -124,14 +150,24 @@ class BoxQP:
         multiplier of the right sign (then x is the unique solution); otherwise the sets are updated,
         at most ``active_set_iter`` times. False: not found (x untouched)."""
         H, c, x_l, x_u, n = self.H, self.c, self.x_l, self.x_u, self.n
-        g, t, xa = self._g, self._t, self._xa
-        tol, neg_tol = self._tol  # on the multipliers [units of H x]: rounding only (0-d arrays)
+        xa, rhs, y = self._xa, self._rhs, self._y
+        tracked = self.track_bounds
+        if not (self._box_valid and tracked):  # the box rows of the KKT test
+            np.negative(x_l, out=self._K_lo)
+            self._K_up[:] = x_u
+            self._box_valid = True
+        if self._n_both:  # held at both bounds: only while the interval is one point (its multiplier is free)
+            stale = self._lo & self._up & (x_l < x_u)
+            if stale.any():
+                self._set_active(self._lo & ~stale, self._up & ~stale)
         for k in range(self.active_set_iter + 1):
-            held, rhs = self._n_held, self._rhs  # the solve overwrites rhs with x (no copies)
+            held = self._n_held
             if held:  # [H_FF 0; 0 I] x = [-c_F - H_FA x_A; x_A]
-                xa.fill(0.0)
-                np.copyto(xa, x_l, where=self._lo)
-                np.copyto(xa, x_u, where=self._up)
+                if not (self._xa_valid and tracked):  # the held values
+                    xa.fill(0.0)
+                    np.copyto(xa, x_l, where=self._lo)
+                    np.copyto(xa, x_u, where=self._up)
+                    self._xa_valid = True
                 np.dot(H, xa, out=rhs)
                 rhs += c
                 np.multiply(rhs, self._free, out=rhs)
@@ -141,36 +177,38 @@ class BoxQP:
                 self._M_diag += self._held
                 _, x, info = _dposv(M.T, rhs, overwrite_a=1, overwrite_b=1)  # M symmetric, factored in place
             elif self.unconstrained is not None:
-                x, info = self.unconstrained(), 0
+                self.unconstrained(rhs)
+                x, info = rhs, 0
             else:
                 np.negative(c, out=rhs)
                 _, x, info = _dposv(H.T, rhs, overwrite_b=1)  # H symmetric: H.T is the F-ordered view
             if info != 0:
                 return False
-            ok = np.count_nonzero(x >= x_l) + np.count_nonzero(x <= x_u) == 2 * n  # NaN never passes
-            if held:  # the gradient: 0 where free, >= 0 held at lower, <= 0 held at upper
-                np.dot(H, x, out=g)
-                g += c
-                np.multiply(g, self._sgn, out=t)  # 0 * (NaN or inf) where free: a bad x never passes
-                ok = ok and np.count_nonzero(t >= neg_tol) == n
-            elif ok:
-                ok = math.isfinite(_sum(x))
+            if x is not rhs:
+                rhs[:] = x
+            # the KKT test in one product (NaN or inf in x never passes: some row is NaN or -inf)
+            if held:
+                np.multiply(H, self._SG, out=self._K_mult)
+                np.multiply(c, self._sgn, out=self._K_multc)
+                np.dot(self._K, self._xe, out=y)
+                ok = np.count_nonzero(y >= self._thr) == 3 * n
+            else:
+                np.dot(self._K_box, self._xe, out=self._y_box)
+                ok = np.count_nonzero(self._y_box >= self._thr_box) == 2 * n
             if ok:
-                if x is rhs:
-                    self.x, self._rhs = x, self.x  # x is the rhs buffer: swap, do not copy
-                else:
-                    self.x[:] = x
+                self.x[:] = rhs
                 self.iterations = k + 1 if held else 0
                 return True
             if k == self.active_set_iter:
                 return False
             # the semismooth Newton update: hold what left the box, release held bounds pulling inward
             lo, up = self._new_lo, self._new_up
-            np.less(x, x_l, out=lo)
-            np.greater(x, x_u, out=up)
-            if held:
-                lo |= self._lo & (g >= neg_tol)
-                up |= self._up & (g <= tol)
+            np.less(self._y_lo, 0.0, out=lo)  # x < x_l
+            np.less(self._y_up, 0.0, out=up)  # x > x_u
+            if held:  # sgn g >= -tol: the multiplier still holds it
+                keep = self._y_mult >= self._thr_mult
+                lo |= self._lo & keep
+                up |= self._up & keep
             pinned = x_l >= x_u  # an interval of one point (a joint that must brake at the maximum):
             lo |= pinned  # held at both bounds, its multiplier may have either sign
             up |= pinned

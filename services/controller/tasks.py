@@ -402,9 +402,10 @@ class StackedTasks:
         np.matmul(self._RD, Rt, out=self._view(H, "blocks"))
         self._Rt_b = Rt
 
-    def wrench_minimizer(self) -> np.ndarray:
-        """The unconstrained minimizer -H^-1 c of QP 24b (after :meth:`assemble_b`), in closed form:
-        H = D diag(d) D^T and c = D c^L, so x = D (-c^L / d) (no factorization)."""
+    def wrench_minimizer(self, out: np.ndarray) -> None:
+        """The unconstrained minimizer -H^-1 c of QP 24b (after :meth:`assemble_b`) into ``out`` (6), in
+        closed form: H = D diag(d) D^T and c = D c^L, so x = D (-c^L / d) (no factorization)."""
+        if out is not self._xb:
+            self._xb, self._xb3 = out, out.reshape(2, 3)
         np.multiply(self.Sr[2], self.neg_inv_d_b, out=self._xb_L)
         np.dot(self._xb_L3, self._Rt_b, out=self._xb3)  # rows (R x^L_b)^T = x^L_b^T R^T
-        return self._xb

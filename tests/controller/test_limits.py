@@ -91,3 +91,23 @@ def test_friction_cone_in_local_frame():
     assert (G @ f_out > h).any()
     G, h = cone.update(R, False)
     assert (G @ f_out <= h).all()  # inactive: no constraint
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(0.2, 0.8), min_size=7, max_size=7), sym7, st.integers(0, 6))
+def test_velocity_path_agrees_with_the_full_computation(u_q, u_dq, fast_joint):
+    """Far from the position limits but up to full speed (the fast path's |dq| test fails): the velocity
+    path gives exactly the bounds of the full computation (the looser families leave the merge unchanged)."""
+    lim = JointAccelerationLimit(Q_MIN, Q_MAX, DQ_MAX, DDQ_MAX, DT)
+    q = Q_MIN + (Q_MAX - Q_MIN) * np.asarray(u_q)
+    dq = DQ_MAX * np.asarray(u_dq)
+    dq[fast_joint] = DQ_MAX[fast_joint] * (1.0 if u_dq[fast_joint] >= 0 else -1.0)  # one joint at full speed
+    if (q <= lim._fast_lo).any() or (q >= lim._fast_hi).any():
+        return  # too near a position limit for this path (the strategy keeps most samples far)
+    lb, ub = (b.copy() for b in lim.bounds(q, dq))
+    assert lim.path == "velocity" and not lim.fast_path
+    lim.velocity_path = False
+    lb2, ub2 = lim.bounds(q, dq)
+    assert lim.path == "full"
+    np.testing.assert_array_equal(lb, lb2)
+    np.testing.assert_array_equal(ub, ub2)

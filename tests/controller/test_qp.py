@@ -216,3 +216,7 @@ def test_active_set_steps_hold_a_pinned_variable(rng):
         qp.c[:] = -sign * 100.0 * qp.H[:, 2]
         assert qp.solve() and qp.piqp_solves == 0
         assert qp.x[2] == 0.5 and (np.abs(qp.x) <= 1.0).all()
+    qp.x_l[2], qp.x_u[2] = -1.0, 1.0  # unpinned: the warm set holds it at both bounds, which no longer fits
+    qp.c[:] = -qp.H @ np.full(7, 0.1)  # minimizer 0.1 everywhere, inside the box
+    assert qp.solve()
+    np.testing.assert_allclose(qp.x, 0.1, atol=1e-9)
