@@ -6,9 +6,14 @@ default preset, after the warm start), ``env_steps_per_s`` (the batched env alon
 installed; else null), ``ratio_vs_sb3`` and ``seconds_to_quality`` (wall seconds of the default
 training until the validation return beats the Fig. 5 rule and always-IK on 32 validation scenarios,
 the bar of ``training/policies/README.md``; null when not reached in ``--quality-budget`` s), and
-``zenoh_steps_per_s`` / ``zenoh_ratio``: the same A2C rounds with ``--workers`` `a3cqp rollout-worker`
-processes over a loopback router (``preset.num_envs / workers`` environments each, so an update
-sees the same batch as in-process), against the in-process ``steps_per_s``.
+``zenoh_steps_per_s`` / ``zenoh_ratio``: A2C rounds with ``--workers`` `a3cqp rollout-worker`
+processes over a loopback router, each with its default environments (the preset's ``num_envs``, as
+``a3cqp rollout-worker`` starts them: an update sees ``workers`` times the in-process batch), against
+the in-process ``steps_per_s``; ``zenoh_same_batch_steps_per_s`` / ``zenoh_same_batch_ratio``: the
+same with ``num_envs / workers`` environments each, so that an update sees the in-process batch.
+That one is bounded by the machine, not the bus: a rollout's cost is TorchRL's per-step overhead,
+nearly independent of the number of environments, so four workers of a quarter of the batch pay it
+four times over on two cores (about 0.55 at best here).
 
     .venv/bin/python benchmarks/train_throughput.py            # ≈ 3-4 min on the 2-core machine
 """
@@ -69,13 +74,14 @@ def sb3_throughput(cfg, steps: int):
     return steps / (time.perf_counter() - t0)
 
 
-def zenoh_throughput(cfg, workers: int, seconds: float):
-    """Env steps/s of A2C rounds whose segments come from ``workers`` worker processes."""
+def zenoh_throughput(cfg, workers: int, seconds: float, envs: int = 0):
+    """Env steps/s of A2C rounds whose segments come from ``workers`` worker processes, each with
+    ``envs`` environments (0: the preset's ``num_envs / workers``, the in-process batch per update)."""
     from services.common.bus import ENV_CONNECT, Bus
     from services.common.config import load_config as load
     from training.distributed import ZenohTrainer
     pre = dataclasses.replace(PRESETS["default"], bc_iters=0, critic_warmup_iters=0)
-    envs = max(1, pre.num_envs // workers)
+    envs = envs or max(1, pre.num_envs // workers)
     with router_process() as endpoint:
         env = {**os.environ, ENV_CONNECT: endpoint, "PYTHONUNBUFFERED": "1"}
         procs = [subprocess.Popen([sys.executable, "-m", "services.cli", "--log-level", "WARNING",
@@ -138,18 +144,23 @@ def main(argv=None) -> int:
     env_sps = env_throughput(cfg)
     sps = trainer_throughput(cfg, args.seconds)
     sb3 = sb3_throughput(cfg, args.sb3_steps)
-    zsps = zenoh_throughput(cfg, args.workers, args.zenoh_seconds) if args.workers > 0 else None
+    pre = PRESETS["default"]
+    zsps = zenoh_throughput(cfg, args.workers, args.zenoh_seconds, pre.num_envs) if args.workers > 0 else None
+    zsame = zenoh_throughput(cfg, args.workers, args.zenoh_seconds) if args.workers > 0 else None
     sps2 = trainer_throughput(cfg, args.seconds)          # again, after: the machine is shared
     sps = (sps + sps2) / 2
     stq = seconds_to_quality(cfg, args.quality_budget) if args.quality_budget > 0 else None
     print(f"env only: {env_sps:.0f} steps/s; A2C training: {sps:.0f} steps/s (runs {sps2:.0f} and "
-          f"{2 * sps - sps2:.0f}); SB3: {sb3}; zenoh x{args.workers}: {zsps}")
+          f"{2 * sps - sps2:.0f}); SB3: {sb3}; zenoh x{args.workers}: {zsps} ({pre.num_envs} envs each), "
+          f"{zsame} ({max(1, pre.num_envs // max(1, args.workers))} envs each)")
     print(json.dumps({"steps_per_s": round(sps, 1), "env_steps_per_s": round(env_sps, 1),
                       "sb3_steps_per_s": None if sb3 is None else round(sb3, 1),
                       "ratio_vs_sb3": None if not sb3 else round(sps / sb3, 2),
                       "seconds_to_quality": None if stq is None else round(stq, 1),
                       "zenoh_steps_per_s": None if zsps is None else round(zsps, 1),
                       "zenoh_ratio": None if zsps is None else round(zsps / sps, 3),
+                      "zenoh_same_batch_steps_per_s": None if zsame is None else round(zsame, 1),
+                      "zenoh_same_batch_ratio": None if zsame is None else round(zsame / sps, 3),
                       "workers": args.workers}))
     return 0
 

@@ -32,9 +32,10 @@ class ControllerConfig:
                            doc="eps of eq. 1/24a: JC weight relative to IK in the range of J; << 1 so "
                                "the IK bias it causes stays ~0.1 %")
     posture_weight: float = param(1e-4, 0.0, 1e-1,
-                                  doc="identity-weighted posture term lambda_p ||qdd - qdd_d||^2, scaled by "
-                                      "mean(w1): the eps J^T w1 J of eq. 1 vanishes in the nullspace of "
-                                      "J; 1e-4 biases IK by < 1 % at sigma_min(J)^2 = 0.01")
+                                  doc="nullspace posture term lambda_p ||qdd - qdd_d||^2_N, N = I - J^+ J "
+                                      "(tasks.PostureTask): the eps J^T w1 J of eq. 1 vanishes in the "
+                                      "nullspace of J; N keeps it out of the tool's directions, so it "
+                                      "holds whatever the weights (>> tikhonov_qdd)")
     tikhonov_qdd: float = param(1e-7, 1e-12, 1e-2,
                                 doc="Tikhonov term on qdd (QP 24a): keeps the Hessian PD when w1 = 0, "
                                     "then qdd* = 0 (paper: 'the optimization variable ... set to null')")
@@ -94,6 +95,13 @@ class ControllerConfig:
                                              "along the tool axis (+z of the tcp), nothing elsewhere")
     # --- joint limits (Del Prete, RA-L 2018) ---------------------------------------------------
     q_margin: float = param(0.02, 0.0, 0.2, doc="[rad] kept inside the URDF position limits")
+    tcp_speed_share: float = param(0.9, 0.1, 1.0,
+                                   doc="the joint-limit layer holds the tool tip's predicted speed below "
+                                       "this share of robot.tcp_speed_max (the rest: the margin for the "
+                                       "model and the one-period delay of the measured push)")
+    tcp_brake_acc: float = param(2.0, 0.1, 50.0,
+                                 doc="[m/s^2] a tool tip already faster than the bound is braked at this "
+                                     "rate along its motion (limits.ToolSpeedLimit)")
     # --- safety, stale agents, fallback --------------------------------------------------------
     target_max_distance: float = param(0.3, 0.01, 2.0,
                                        doc="[m] a job/target farther than this from the tool is refused "

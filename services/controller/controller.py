@@ -22,7 +22,7 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from services.controller.limits import FrictionCone, JointAccelerationLimit, WrenchLimit
+from services.controller.limits import FrictionCone, JointAccelerationLimit, ToolSpeedLimit, WrenchLimit
 from services.controller.model import RobotModel, quat_xyzw_to_rot, sensor_wrench_to_world
 from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
 from services.controller.tasks import (
@@ -69,6 +69,7 @@ class StepResult:
     rejected: int  # inputs repaired or rejected so far (weights, f_d, x_d)
     torque_saturated: bool  # the torque limit clipped this step
     accel_clipped: bool  # the joint limit layer clipped the total commanded qdd this step
+    speed_limited: bool  # the tool-speed row of the joint-limit layer bound this step
 
 
 class QPController:
@@ -105,7 +106,10 @@ class QPController:
         self.qp_b_cone = WrenchQP(cone=True, **kw)
         self.qp_b = self.qp_b_free  # the one used last step
         self.qp_tau = TorqueLimitQP(n, **kw)
+        self.qp_speed = TorqueLimitQP(n, speed_row=True, **kw)
         self.torque_projections = 0
+        self.speed_limit = ToolSpeedLimit(c.tcp_speed_share * rc.tcp_speed_max, c.tcp_brake_acc, self.dt, n)
+        self.speed_limits = 0
         for qp in (self.qp_b_free, self.qp_b_cone):
             qp.x_l[:], qp.x_u[:] = self.wrench_limit.bounds()
             qp.c = self.stack.c_b  # StackedTasks writes c of QP 24b there (one of the two is used per step)
@@ -138,6 +142,9 @@ class QPController:
         self._ref_next = np.zeros((2, n))
         self._tmp7 = np.zeros(n)
         self._a = np.zeros(n)
+        self._a_ext = np.zeros(n)
+        self._a_box = np.zeros(n)  # the clipped command before the speed row
+        self._lo, self._hi = np.zeros(n), np.zeros(n)
         self._lb_prev = self._ub_prev = None  # bounds arrays last copied into QP 24a (fast path: unchanged)
         self._abs_tau = np.zeros(n)
         self._have_ref = False
@@ -294,7 +301,7 @@ class QPController:
         ok_b = qb.solve()
         # --- torque, eq. 4-7 -------------------------------------------------------------------------
         fallback = not (ok_a and ok_b)
-        sat = clipped = False
+        sat = clipped = slow = False
         if fallback:
             self.fallbacks += 1
             tau = self._fallback_torque()
@@ -303,7 +310,7 @@ class QPController:
             f_star = np.zeros(6)
         else:
             qdd_star, f_star = qa.x, qb.x
-            tau, sat, clipped = self._torque(qdd_star, f_star, lb, ub)
+            tau, sat, clipped, slow = self._torque(qdd_star, f_star, lb, ub, V[4])
         # --- monitoring ----------------------------------------------------------------------------
         S = st.Sr  # rows: f_adm^L, f_ctc^L; VL rows: e_x, xdot, -, -, f_ext, f_env (L)
         power = float(np.dot(S[1], VL[1]))  # f_ctc^T xdot (rotation invariant: in L)
@@ -324,18 +331,23 @@ class QPController:
             status_a=sa, status_b=sb,
             fallback=fallback, fallbacks=self.fallbacks, safe_share=blender.beta,
             dominant=st.dominant.copy(), rejected=self.rejected,
-            torque_saturated=sat, accel_clipped=clipped)
+            torque_saturated=sat, accel_clipped=clipped, speed_limited=slow)
 
-    def _torque(self, qdd_star, f_star, lb, ub) -> tuple[np.ndarray, bool, bool]:
+    def _torque(self, qdd_star, f_star, lb, ub, f_ext) -> tuple[np.ndarray, bool, bool, bool]:
         """Eq. 4: tau = B (qdd* + qdd_pd) + J^T f* + h + g;
         eq. 5: qdd_pd = J^T w1 J (c_v (dq* - dq) + c_p (q* - q)).
 
         Eq. 6-7 integrate qdd*: here (q*, dq*) is the reference for the current instant, and after use it is
         advanced by qdd* to the next instant (eq. 6-7 with the index of the sample they describe).
-        Joint-limit layer: the total commanded acceleration qdd* + qdd_pd + B^-1 J^T f* is clipped to the
-        Del Prete bounds (without a clip this is exactly eq. 4). If the torque then exceeds +-tau_max, the
-        nearest acceleration within both the Del Prete bounds and the torque limits is found by a small QP
-        (:class:`TorqueLimitQP`); only if that fails is tau clipped (the motors' limits always win).
+        Joint-limit layer: the robot's acceleration is the commanded one plus a_ext = B^-1 J^T f_ext, what
+        the measured external wrench (f_ext = J^{T+} tau_ext, eq. 12) adds; the commanded total
+        qdd* + qdd_pd + B^-1 J^T f* is clipped so that their sum stays within the Del Prete bounds (a hand
+        pushing a joint toward its limit is resisted; without a push this is exactly eq. 4). If the torque
+        then exceeds +-tau_max, or the tool tip would go faster than the bound of
+        :class:`~services.controller.limits.ToolSpeedLimit`, the nearest acceleration within all of them
+        is found by a small QP (:class:`TorqueLimitQP`); a speed row that cannot be met this period is
+        dropped (the other limits still hold), and only if that fails is tau clipped (the motors' limits
+        always win).
         """
         m = self.model
         meas = self._meas  # [q; dq], set at the start of the step
@@ -353,10 +365,20 @@ class QPController:
         qdd += qdd_star
         np.dot(m.BinvJT, f_star, out=tmp)
         qdd += tmp
-        a = self._a
-        np.maximum(qdd, lb, out=a)
-        np.minimum(a, ub, out=a)
+        a, a_ext, lo, hi = self._a, self._a_ext, self._lo, self._hi
+        np.dot(m.BinvJT, f_ext, out=a_ext)
+        np.subtract(lb, a_ext, out=lo)  # bounds on the commanded part: lb <= a + a_ext <= ub
+        np.subtract(ub, a_ext, out=hi)
+        np.maximum(qdd, lo, out=a)
+        np.minimum(a, hi, out=a)
         clipped = bool(np.count_nonzero(a != qdd))
+        limit = self.speed_limit
+        slow = limit.exceeded(m.xdot, m.J, m.Jdqd, a, a_ext)
+        if slow:  # the nearest acceleration within the bounds and the speed row (exact, no QP solver)
+            self.speed_limits += 1
+            self._a_box[:] = a
+            bound = limit.bound(m.xdot, m.J)
+            slow = limit.project_box(a, lo, hi, bound)
         tau = self._tau
         np.dot(m.B, a, out=tau)
         tau += m.nle
@@ -364,8 +386,14 @@ class QPController:
         sat = bool(np.count_nonzero(self._abs_tau > self.tau_max))
         if sat:
             self.torque_projections += 1
-            if self.qp_tau.project(a, lb, ub, m.B, m.nle, self.tau_max):
-                np.dot(m.B, self.qp_tau.x, out=tau)
+            a_cmd = self._a_box if slow else a  # the clipped command, before the speed row met in the box
+            qp = self.qp_speed
+            ok = slow and qp.project(a_cmd, lo, hi, m.B, m.nle, self.tau_max, limit.row, bound)
+            if not ok:  # no speed row, or not reachable within the torques: the other limits still hold
+                slow, qp = False, self.qp_tau
+                ok = qp.project(a_cmd, lo, hi, m.B, m.nle, self.tau_max)
+            if ok:
+                np.dot(m.B, qp.x, out=tau)
                 tau += m.nle
             np.maximum(tau, -self.tau_max, out=tau)
             np.minimum(tau, self.tau_max, out=tau)
@@ -373,4 +401,4 @@ class QPController:
         self._ref_qdd[2] = qdd_star
         np.dot(self._phi_gam, self._ref_qdd, out=self._ref_next)  # (np.dot into ref would overlap its input)
         self.ref[:] = self._ref_next
-        return tau, sat, clipped
+        return tau, sat, clipped, slow

@@ -4,6 +4,8 @@
   acceleration limits by the invariance (viability) method of Del Prete, RA-L 2018 (paper ref. [26]).
 - :class:`WrenchLimit`: the box bounds of QP 24b (paper: +-20 N, +-5 N m).
 - :class:`FrictionCone`: the linearized friction cone U(mu) f <= 0 of eq. 9, in the local contact frame.
+- :class:`ToolSpeedLimit`: the bound on the tool tip's speed (``robot.tcp_speed_max``, issue 10) as one
+  row on the commanded acceleration of the joint-limit layer (eq. 4).
 """
 
 from __future__ import annotations
@@ -235,3 +237,78 @@ class FrictionCone:
         self.G[:, :3] = U @ R.T
         self.h_u[:] = 0.0
         return self.G, self.h_u
+
+
+class ToolSpeedLimit:
+    """The tool tip's linear speed held below ``v_lim``, whatever pushes it (an operator's hand can drive
+    the admittance of eq. 17 at F / C_d, well past what a person next to the robot should meet).
+
+    With ``a`` the commanded joint acceleration of eq. 4 and ``a_ext`` = B^-1 J^T f_ext the one the
+    measured external wrench adds, the tool tip's next velocity is
+        v+ = v + dt (J_p (a + a_ext) + (Jdot dq)_p).
+    When ||v+|| > v_lim, one linear row bounds its component along u = v+ / ||v+|| (the ball linearized
+    where it is crossed):  dt u^T J_p a <= max(v_lim, u^T v - dt a_brake) - u^T (v + dt (J_p a_ext +
+    (Jdot dq)_p)). A tool already faster than v_lim (from before the bound bit) is braked at ``a_brake``
+    along u rather than asked to reach v_lim in one period.
+    """
+
+    def __init__(self, v_lim: float, a_brake: float, dt: float, n: int = 7):
+        self.v_lim, self.a_brake, self.dt = float(v_lim), float(a_brake), float(dt)
+        self._v_next = np.zeros(3)
+        self._drift = np.zeros(3)  # v + dt (J_p a_ext + (Jdot dq)_p): v+ at a = 0
+        self._tmp = np.zeros(3)
+        self.row = np.zeros(n)
+
+    def exceeded(self, xdot, J, Jdqd, a, a_ext) -> bool:
+        """Predict v+ for ``a``; True when its norm exceeds v_lim (then :meth:`bound` gives the row)."""
+        dt, drift, v_next = self.dt, self._drift, self._v_next
+        Jp = J[:3]
+        np.dot(Jp, a_ext, out=drift)
+        drift += Jdqd[:3]
+        drift *= dt
+        drift += xdot[:3]
+        np.dot(Jp, a, out=v_next)
+        v_next *= dt
+        v_next += drift
+        return float(np.dot(v_next, v_next)) > self.v_lim * self.v_lim
+
+    def bound(self, xdot, J) -> float:
+        """After :meth:`exceeded` returned True: fills :attr:`row` (7) and returns its upper bound."""
+        u = self._tmp
+        np.multiply(self._v_next, 1.0 / float(np.linalg.norm(self._v_next)), out=u)
+        np.dot(u, J[:3], out=self.row)
+        self.row *= self.dt
+        target = max(self.v_lim, float(np.dot(u, xdot[:3])) - self.dt * self.a_brake)
+        return target - float(np.dot(u, self._drift))
+
+    def project_box(self, a, lo, hi, bound: float) -> bool:
+        """The nearest a' to ``a`` (within lo..hi) with lo <= a' <= hi and row^T a' <= bound, into ``a``
+        (the QP of the joint-limit layer without its torque rows, solved exactly): by the KKT conditions
+        a' = clip(a - lam row, lo, hi) for the lam >= 0 where row^T a' = bound. phi(lam) = row^T a'(lam)
+        is piecewise linear, non-increasing and convex: coordinate i moves at -row_i until it reaches
+        its bound at lam_i, so the slope is -(sum of row_i^2 over the coordinates still moving). The
+        kinks are walked in order (7 scalars: plain floats beat numpy calls here). False when even the
+        largest lam leaves the row unmet (a' is then the box corner that brakes the most)."""
+        g, x, low, high = self.row.tolist(), a.tolist(), lo.tolist(), hi.tolist()
+        phi = sum(gi * xi for gi, xi in zip(g, x, strict=True))
+        if phi <= bound:
+            return True
+        stops, slope = [], 0.0  # (lam_i, row_i^2) of the coordinates that move
+        for gi, xi, li, hi_ in zip(g, x, low, high, strict=True):
+            if gi != 0.0:
+                lam_i = (xi - li) / gi if gi > 0.0 else (xi - hi_) / gi
+                if lam_i > 0.0:
+                    stops.append((lam_i, gi * gi))
+                    slope += gi * gi
+        stops.sort()
+        lam, met = 0.0, False
+        for lam_i, g2 in stops:
+            phi_i = phi - slope * (lam_i - lam)
+            if phi_i <= bound:
+                lam, met = lam + (phi - bound) / slope, True
+                break
+            phi, lam, slope = phi_i, lam_i, slope - g2
+        else:
+            lam = stops[-1][0] if stops else 0.0
+        np.clip(a - lam * self.row, lo, hi, out=a)
+        return met

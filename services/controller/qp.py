@@ -283,23 +283,31 @@ class WrenchQP(BoxQP):
 
 
 class TorqueLimitQP(BoxQP):
-    """Joint-limit layer with torque limits, solved only when the clipped command saturates a motor:
-        min 1/2 ||a - a_cmd||^2   s.t.  lb <= a <= ub (Del Prete),  -tau_max <= B a + h + g <= tau_max.
+    """Joint-limit layer with torque limits (and, with ``speed_row``, the tool-speed row), solved only when
+    the clipped command saturates a motor or would drive the tool tip too fast:
+        min 1/2 ||a - a_cmd||^2   s.t.  lb <= a <= ub (Del Prete),  -tau_max <= B a + h + g <= tau_max,
+                                        g_v^T a <= h_v (:class:`~services.controller.limits.ToolSpeedLimit`).
     Clipping the torque alone would change every joint's acceleration through B^-1 and could break the
-    Del Prete bounds; this finds the nearest acceleration that respects both."""
+    Del Prete bounds; this finds the nearest acceleration that respects them all. The controller keeps
+    one instance with the speed row and one without (a row left free would need an infinite bound, which
+    PIQP drops with a warning, or a huge finite one, which spoils its scaling)."""
 
     closed_form = False  # only called when the unconstrained answer a_cmd saturates a motor
 
-    def __init__(self, n: int = 7, **kw):
-        super().__init__(n, n, **kw)
+    def __init__(self, n: int = 7, speed_row: bool = False, **kw):
+        super().__init__(n, n + 1 if speed_row else n, **kw)
         self._two_sided = True
         self.H[:] = np.eye(n)
 
-    def project(self, a_cmd, lb, ub, B, nle, tau_max) -> bool:
+    def project(self, a_cmd, lb, ub, B, nle, tau_max, speed_row=None, speed_bound: float = 0.0) -> bool:
+        n = self.n
         np.negative(a_cmd, out=self.c)
         self.x_l[:] = lb
         self.x_u[:] = ub
-        self.G[:] = B
-        np.subtract(-tau_max, nle, out=self.h_l)
-        np.subtract(tau_max, nle, out=self.h_u)
+        self.G[:n] = B
+        np.subtract(-tau_max, nle, out=self.h_l[:n])
+        np.subtract(tau_max, nle, out=self.h_u[:n])
+        if self.n_ineq > n:
+            self.G[n] = speed_row
+            self.h_u[n] = speed_bound
         return self.solve()

@@ -17,6 +17,11 @@ import numpy as np
 
 from services.controller.model import pose_error
 
+try:  # LAPACK's Cholesky solve (the posture term's J^+ J)
+    from scipy.linalg.lapack import dposv as _dposv
+except ImportError:  # pragma: no cover - scipy is optional
+    _dposv = None
+
 
 class TaskContext:
     """What the tasks of one control step read (W axes unless named _L)."""
@@ -122,10 +127,28 @@ class JointPostureTask(Task):
         c -= self.epsilon * (ctx.JtW1J @ b)
 
 
+def nullspace_projector(J: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """N = I - J^+ J, the orthogonal projector onto the nullspace of J (J^+ = J^T (J J^T + delta I)^-1,
+    ``delta`` = NULLSPACE_DAMPING keeps it finite at singularities): J N = 0, N = N^T = N^2."""
+    G = J @ J.T
+    G.flat[:: G.shape[0] + 1] += NULLSPACE_DAMPING
+    P = J.T @ np.linalg.solve(G, J)
+    out = np.empty_like(P) if out is None else out
+    np.subtract(np.eye(P.shape[0]), P, out=out)
+    return out
+
+
+NULLSPACE_DAMPING = 1e-6  # added to J J^T (eigenvalues ~1e-2..1 away from singularities)
+
+
 class PostureTask(Task):
-    """Identity-weighted posture term lambda_p mean(w1) ||qdd - qdd_d||^2 (design section 2): eps J^T w1 J of
-    eq. 1 vanishes in the nullspace of J, where the 7-DoF arm moves freely; this small term makes the JC
-    reference act there. Scaled by mean(w1) since the JC task is "activated alongside the IK task"."""
+    """Nullspace posture term lambda_p ||qdd - qdd_d||^2_N, N = I - J^+ J (design section 2): eps J^T w1 J of
+    eq. 1 vanishes in the nullspace of J, where the 7-DoF arm moves freely; this term makes the JC reference
+    (its posture spring and its damping) act there, and only there (J N = 0: it never moves the tool).
+    Deviation from the design note's "identity-weighted": an identity weight acts on the tool's directions
+    too, so it had to be scaled by mean(w1) to leave AC and FC alone, and with every axis in AC or FC
+    (w1 = 0) the nullspace then had no control at all: a sustained push made the arm whirl in it with the
+    joints at their speed limits (the polishing fault of issue 10). Projected, it needs no scaling."""
 
     def __init__(self, joint_task: JointPostureTask, weight: float):
         self.joint_task = joint_task
@@ -135,7 +158,7 @@ class PostureTask(Task):
         return self.joint_task.qdd_d  # filled by JointPostureTask.add_to earlier in the same step
 
     def weight(self, ctx):
-        return float(self.base_weight * ctx.w1_mean)
+        return self.base_weight * nullspace_projector(ctx.model.J)
 
 
 class Tikhonov(Task):
@@ -268,8 +291,8 @@ class StackedTasks:
     the same H and c as summing the tasks' :meth:`Task.add_to` (up to rounding; tests/controller/test_qp.py),
     in ~25 numpy calls instead of ~80. Everything is done in L, where the weights of eq. 8 are diagonal:
     with D = blockdiag(R, R) and J_L = D^T J,
-      24a: H = (1 + eps) J_L^T diag(w1^L) J_L + (lambda_p mean(w1) + t_a) I,
-           c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p mean(w1) qdd_d  (b^L = D^T b, IK task);
+      24a: H = (1 + eps) J_L^T diag(w1^L) J_L + lambda_p N + t_a I,   N = I - J^+ J (= I - J_L^+ J_L),
+           c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p N qdd_d  (b^L = D^T b, IK task);
       24b: H = D diag(w2^L + w3^L + t_b) D^T,  c = -D (w2^L * D^T f_adm + w3^L * f_ctc^L).
     K_p, K_v, Lambda_d, C_d are scalars per 3-block, so they commute with D. The rows of ``V`` are the
     step's 6-vectors in W (``VL`` the same in L): 0 e_x, 1 xdot, 2 Jdot qdot, 3 J_L qdd_d (L only; 0 in W),
@@ -328,6 +351,10 @@ class StackedTasks:
         self._xb_L3, self._xb3 = self._xb_L.reshape(2, 3), self._xb.reshape(2, 3)
         self._Rt_b = np.eye(3)
         self._views = {}
+        self._GJ = np.zeros((6, 6))  # J_L J_L^T, J^+ J and lambda_p N q_d of the posture term
+        self._GJ_diag = self._GJ.reshape(-1)[::7]
+        self._P7 = np.zeros((n, n))
+        self._t7 = np.zeros(n)
         self.set_weights(np.tile([1.0, 0.0, 0.0], (6, 1)))
 
     def set_weights(self, w_L: np.ndarray) -> None:
@@ -335,7 +362,7 @@ class StackedTasks:
         self.w1 = w_L[:, 0].reshape(6, 1).copy()
         self._w1_JL = np.repeat(self.w1, self.n, axis=1)  # w1 per row of J_L, full shape: no broadcasting
         self.w1_mean = float(self.w1.sum()) / 6.0  # tr(w1)/6 of eq. 8 (the trace is rotation invariant)
-        pw = self.posture.base_weight * self.w1_mean
+        pw = self.posture.base_weight  # the identity part of lambda_p N = lambda_p (I - J^+ J)
         self.neg_G3_pw = -pw * self._G3
         self.s_a = pw + self.t_a
         self._s_a0 = np.array(self.s_a)  # 0-d (the hot path adds it to the diagonal of H)
@@ -378,6 +405,19 @@ class StackedTasks:
         np.matmul(self._K_ik, self._VL_ik, out=self._nb3)
         np.dot(self.neg_G3_pw, self.meas3, out=self._nb[6:])
         np.dot(self._ZT, self._nb, out=c)
+        # the posture term's -lambda_p J^+ J part (the identity part is in s_a and nb above)
+        JL, G = self._JL2, self._GJ
+        np.dot(JL, self._JL2T, out=G)
+        self._GJ_diag += NULLSPACE_DAMPING
+        X, info = (None, 1) if _dposv is None else _dposv(G, JL)[1:]  # G symmetric: C order is fine
+        if info != 0:
+            X = np.linalg.solve(G, JL)
+        P = self._P7
+        np.dot(self._JL2T, X, out=P)
+        np.multiply(P, self.posture.base_weight, out=P)
+        H -= P
+        np.dot(P, self.jc.qdd_d, out=self._t7)
+        c += self._t7
 
     def assemble_b(self, H: np.ndarray, R: np.ndarray, Lam: np.ndarray, f_d_L: np.ndarray,
                    Rt: np.ndarray | None = None) -> None:

@@ -6,7 +6,8 @@ import pinocchio as pin
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.controller.limits import FrictionCone, JointAccelerationLimit
+from services.controller.limits import FrictionCone, JointAccelerationLimit, ToolSpeedLimit
+from services.controller.qp import TorqueLimitQP
 
 Q_MIN = np.array([-2.9, -1.8, -2.9, -3.0, -2.9, 0.0, -2.9])
 Q_MAX = np.array([2.9, 1.8, 2.9, -0.1, 2.9, 3.7, 2.9])
@@ -111,3 +112,30 @@ def test_velocity_path_agrees_with_the_full_computation(u_q, u_dq, fast_joint):
     assert lim.path == "full"
     np.testing.assert_array_equal(lb, lb2)
     np.testing.assert_array_equal(ub, ub2)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_tool_speed_box_projection_is_the_qp_solution(seed):
+    """ToolSpeedLimit.project_box solves min ||a' - a||^2, lo <= a' <= hi, g^T a' <= h exactly: the same
+    answer as PIQP on that QP (TorqueLimitQP with the speed row and torque rows that never bind)."""
+    rng = np.random.default_rng(seed)
+    lim = ToolSpeedLimit(0.45, 2.0, DT)
+    lim.row[:] = rng.normal(size=7) * rng.choice([0.0, 1.0], size=7, p=[0.2, 0.8])
+    lo = -rng.uniform(0.0, 20.0, 7)
+    hi = rng.uniform(0.0, 20.0, 7)
+    a = np.clip(rng.normal(scale=15.0, size=7), lo, hi)
+    bound = float(lim.row @ a) - rng.uniform(0.0, 40.0)
+    ref = TorqueLimitQP(7, speed_row=True)
+    solved = ref.project(a, lo, hi, np.eye(7), np.zeros(7), np.full(7, 1e4), lim.row, bound)
+    a_box = a.copy()
+    met = lim.project_box(a_box, lo, hi, bound)
+    assert np.all(a_box >= lo - 1e-12) and np.all(a_box <= hi + 1e-12)
+    assert met == solved
+    if met:
+        assert lim.row @ a_box <= bound + 1e-9
+        # no feasible point nearer (PIQP's answer, to its tolerance: near a kink its x can differ a bit)
+        assert np.sum((a_box - a) ** 2) <= np.sum((ref.x - a) ** 2) * (1 + 1e-6) + 1e-9
+        np.testing.assert_allclose(a_box, ref.x, atol=1e-2)
+    else:  # infeasible: the box corner that brakes the most
+        np.testing.assert_allclose(a_box, np.where(lim.row > 0, lo, np.where(lim.row < 0, hi, a)))
