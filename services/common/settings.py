@@ -61,9 +61,11 @@ class RobotConfig:
                                  doc="Panda joint acceleration limits [rad/s^2] (datasheet)")
     tcp_speed_max: float = param(0.5, 0.05, 3.0,
                                  doc="bound on the tool-tip speed [m/s] that the system must respect "
-                                     "whatever fails (tests/system/test_faults*, benchmarks/faults.py): "
-                                     "5x the jobs' 0.1 m/s, and the admittance's 20 N / C_d = 0.5 m/s "
-                                     "ceiling; ISO 10218-1's reduced speed is 0.25 m/s")
+                                     "whatever fails or pushes (tests/system/test_faults*, "
+                                     "benchmarks/faults.py): 5x the jobs' 0.1 m/s; the controller holds "
+                                     "it (controller.tcp_speed_share, limits.ToolSpeedLimit) even when an "
+                                     "operator's push would drive the admittance faster (F / C_d); "
+                                     "ISO 10218-1's reduced speed is 0.25 m/s")
     tool: str = param("peg", choices=("peg", "polisher"), doc="tool on the F/T sensor")
     sensor_length: float = param(0.0333, 0.0, 0.1, doc="F/T sensor thickness [m] (ATI mini45: 33.3 mm)")
     sensor_mass: float = param(0.0917, 0.0, 1.0, doc="F/T sensor mass [kg] (ATI mini45)")

@@ -219,6 +219,8 @@ class ControllerNode:
         result = self.ctrl.step(q, dq, tau_ext, wrench_sensor, self.x_d, self.weights, self.f_d,
                                 fresh=fresh, f_env_in_sensor=True)
         model = self.ctrl.model
+        if result.speed_limited:  # the tool-speed bound held the robot back (an operator pushing hard)
+            self.bus.counters.add("speed_limited")
         cmd = torque_message(step, js.stamp.sim_time, result)
         self.pub_torque.put(cmd)
         self.last_cmd = cmd
