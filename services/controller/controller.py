@@ -350,12 +350,12 @@ class QPController:
         pushing a joint toward its limit is resisted. The environment's reaction f_env (the F/T sensor) is
         left out: it stops motion rather than drives it, and fighting it beyond the command's own
         +-ddq_max wedged the peg in its bore (88 of 100 trials instead of 95). Without a push this is
-        exactly eq. 4. If the torque
-        then exceeds +-tau_max, or the tool tip would go faster than the bound of
-        :class:`~services.controller.limits.ToolSpeedLimit`, the nearest acceleration within all of them
-        is found by a small QP (:class:`TorqueLimitQP`); a speed row that cannot be met this period is
-        dropped (the other limits still hold), and only if that fails is tau clipped (the motors' limits
-        always win).
+        exactly eq. 4. If the tool tip would then go faster than the bound of
+        :class:`~services.controller.limits.ToolSpeedLimit`, the nearest acceleration within the bounds and
+        its row is taken (solved exactly); if the torque exceeds +-tau_max, the nearest one within all of
+        them, the torque limits too, by a small QP (:class:`TorqueLimitQP`). A speed row that cannot be
+        met this period is dropped (the other limits still hold); only if that fails is tau clipped (the
+        motors' limits always win).
         """
         m = self.model
         meas = self._meas  # [q; dq], set at the start of the step

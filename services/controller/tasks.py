@@ -127,18 +127,14 @@ class JointPostureTask(Task):
         c -= self.epsilon * (ctx.JtW1J @ b)
 
 
-def nullspace_projector(J: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+NULLSPACE_DAMPING = 1e-6  # added to J J^T (eigenvalues ~1e-2..1 away from singularities)
+
+
+def nullspace_projector(J: np.ndarray) -> np.ndarray:
     """N = I - J^+ J, the orthogonal projector onto the nullspace of J (J^+ = J^T (J J^T + delta I)^-1,
     ``delta`` = NULLSPACE_DAMPING keeps it finite at singularities): J N = 0, N = N^T = N^2."""
-    G = J @ J.T
-    G.flat[:: G.shape[0] + 1] += NULLSPACE_DAMPING
-    P = J.T @ np.linalg.solve(G, J)
-    out = np.empty_like(P) if out is None else out
-    np.subtract(np.eye(P.shape[0]), P, out=out)
-    return out
-
-
-NULLSPACE_DAMPING = 1e-6  # added to J J^T (eigenvalues ~1e-2..1 away from singularities)
+    G = J @ J.T + NULLSPACE_DAMPING * np.eye(J.shape[0])
+    return np.eye(J.shape[1]) - J.T @ np.linalg.solve(G, J)
 
 
 class PostureTask(Task):
@@ -351,10 +347,9 @@ class StackedTasks:
         self._xb_L3, self._xb3 = self._xb_L.reshape(2, 3), self._xb.reshape(2, 3)
         self._Rt_b = np.eye(3)
         self._views = {}
-        self._GJ = np.zeros((6, 6))  # J_L J_L^T, J^+ J and lambda_p N q_d of the posture term
+        self._GJ = np.zeros((6, 6))  # the posture term's J_L J_L^T, lambda_p J^+ J, lambda_p J^+ J qdd_d
         self._GJ_diag = self._GJ.reshape(-1)[::7]
-        self._P7 = np.zeros((n, n))
-        self._t7 = np.zeros(n)
+        self._P7, self._t7 = np.zeros((n, n)), np.zeros(n)
         self.set_weights(np.tile([1.0, 0.0, 0.0], (6, 1)))
 
     def set_weights(self, w_L: np.ndarray) -> None:
