@@ -243,8 +243,8 @@ class ToolSpeedLimit:
     """The tool tip's linear speed held below ``v_lim``, whatever pushes it (an operator's hand can drive
     the admittance of eq. 17 at F / C_d, well past what a person next to the robot should meet).
 
-    With ``a`` the commanded joint acceleration of eq. 4 and ``a_ext`` = B^-1 J^T f_ext the one the
-    measured external wrench adds, the tool tip's next velocity is
+    With ``a`` the commanded joint acceleration of eq. 4 and ``a_ext`` = B^-1 J^T f_ope the one the
+    operator's measured push adds, the tool tip's next velocity is
         v+ = v + dt (J_p (a + a_ext) + (Jdot dq)_p).
     When ||v+|| > v_lim, one linear row bounds its component along u = v+ / ||v+|| (the ball linearized
     where it is crossed):  dt u^T J_p a <= max(v_lim, u^T v - dt a_brake) - u^T (v + dt (J_p a_ext +
@@ -282,7 +282,7 @@ class ToolSpeedLimit:
         return target - float(np.dot(u, self._drift))
 
     def project_box(self, a, lo, hi, bound: float) -> bool:
-        """The nearest a' to ``a`` (within lo..hi) with lo <= a' <= hi and row^T a' <= bound, into ``a``
+        """The nearest a' to ``a`` (itself in the box) with lo <= a' <= hi and row^T a' <= bound, into ``a``
         (the QP of the joint-limit layer without its torque rows, solved exactly): by the KKT conditions
         a' = clip(a - lam row, lo, hi) for the lam >= 0 where row^T a' = bound. phi(lam) = row^T a'(lam)
         is piecewise linear, non-increasing and convex: coordinate i moves at -row_i until it reaches
