@@ -71,6 +71,15 @@ def assert_accounted(bus: Bus, key: str, cls: type, payload: bytes, before: tupl
     assert health.rejected == sum(v for k, v in bus.counters.snapshot().items() if k.startswith("rejected/"))
 
 
+def inject_accounted(data, bus: Bus, key: str, cls: type, valid) -> None:
+    """Draw a bad variant of ``valid`` (:func:`bad_payloads`), hand it to ``bus``'s one subscriber of
+    ``key`` and check it was accounted for (:func:`assert_accounted`)."""
+    _kind, payload = data.draw(bad_payloads(valid))
+    before = counts(bus, key)
+    assert bus.inject(key, payload) == 1
+    assert_accounted(bus, key, cls, payload, before)
+
+
 def _leaves(msg, path=()):
     """(path, field) of every float field, nested messages (stamp, pose) included."""
     for field in msg.DESCRIPTOR.fields:

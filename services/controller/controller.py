@@ -302,6 +302,7 @@ class QPController:
         self.qp_b = qb
         ok_b = qb.solve()
         # --- torque, eq. 4-7 -------------------------------------------------------------------------
+        np.subtract(VL[4], VL[5], out=self._f_ope_L)  # f_ope = f_ext - f_env (eq. 12 and the F/T), in L
         fallback = not (ok_a and ok_b)
         sat = clipped = slow = False
         if fallback:
@@ -312,10 +313,8 @@ class QPController:
             f_star = np.zeros(6)
         else:
             qdd_star, f_star = qa.x, qb.x
-            f_ope, f_ope_L = self._f_ope, self._f_ope_L  # f_ext - f_env (eq. 12 and the F/T), in W
-            np.subtract(VL[4], VL[5], out=f_ope_L)
-            np.dot(self._f_ope_L2, Rt, out=self._f_ope2)
-            tau, sat, clipped, slow = self._torque(qdd_star, f_star, lb, ub, f_ope)
+            np.dot(self._f_ope_L2, Rt, out=self._f_ope2)  # f_ope in W
+            tau, sat, clipped, slow = self._torque(qdd_star, f_star, lb, ub, self._f_ope)
         # --- monitoring ----------------------------------------------------------------------------
         S = st.Sr  # rows: f_adm^L, f_ctc^L; VL rows: e_x, xdot, -, -, f_ext, f_env (L)
         power = float(np.dot(S[1], VL[1]))  # f_ctc^T xdot (rotation invariant: in L)
@@ -327,7 +326,7 @@ class QPController:
         sb = names.get(qb.status) or names.setdefault(qb.status, str(qb.status).split(".")[-1])
         return StepResult(
             tau=tau.copy(), qdd_star=qdd_star.copy(), f_star=f_star.copy(),
-            e_x_L=VL[0].copy(), f_env_L=VL[5].copy(), f_ope_L=np.subtract(VL[4], VL[5]), xdot_L=VL[1].copy(),
+            e_x_L=VL[0].copy(), f_env_L=VL[5].copy(), f_ope_L=self._f_ope_L.copy(), xdot_L=VL[1].copy(),
             weights_L=w_L.copy(), f_d_L=fd_L.copy(),
             weights_W_diag=np.dot(st.wT6, self._RRt).reshape(3, 6), f_ctc=fc.f_ctc.copy(),
             power=power, power_violations=self.power_violations,

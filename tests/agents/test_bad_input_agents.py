@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from bad_input import Capture, assert_accounted, bad_payloads, counts, isolated_bus
+from bad_input import Capture, counts, inject_accounted, isolated_bus
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from stack_helpers import REPO
@@ -73,11 +73,9 @@ KEYS = {"agent_obs": (agent_pb2.AgentObservation, Agent.obs),
 def test_bad_samples_are_counted_and_the_agent_answers_on(agent, name, data):
     cls, valid = KEYS[name]
     key = getattr(agent.bus.keys, name)
-    _kind, payload = data.draw(bad_payloads(valid(agent)))
     before = counts(agent.bus, key)
     version = agent.node.actor.version
-    assert agent.bus.inject(key, payload) == 1
-    assert_accounted(agent.bus, key, cls, payload, before)
+    inject_accounted(data, agent.bus, key, cls, valid(agent))
     if name == "policy" and agent.node.actor.version == version:
         assert agent.bus.counters.get(f"rejected/{key}") > before[1], "a policy not taken must be counted"
     for _ in range(STALE_RESYNC - 1):  # after a bogus future step: held, then resynchronized

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from bad_input import Capture, assert_accounted, bad_payloads, counts, isolated_bus
+from bad_input import Capture, counts, inject_accounted, isolated_bus
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -97,10 +97,7 @@ def test_bad_samples_are_counted_and_the_motors_stay_safe(loop, name, data):
     cls, valid = KEYS[name]
     loop.obs_step()  # answers must answer an observation that was sent
     key = loop.bus.keys.agent_out(name.split("/")[1]) if "/" in name else getattr(loop.bus.keys, name)
-    _kind, payload = data.draw(bad_payloads(valid(loop)))
-    before = counts(loop.bus, key)
-    assert loop.bus.inject(key, payload) == 1
-    assert_accounted(loop.bus, key, cls, payload, before)
+    inject_accounted(data, loop.bus, key, cls, valid(loop))
     loop.step()
     loop.step()
 

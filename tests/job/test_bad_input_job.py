@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from bad_input import Capture, assert_accounted, bad_payloads, counts, isolated_bus
+from bad_input import Capture, inject_accounted, isolated_bus
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -70,9 +70,6 @@ KEYS = {"controller_status": (control_pb2.ControllerStatus, Job.status),
 def test_bad_samples_are_counted_and_the_job_answers_on(job, name, data):
     cls, valid = KEYS[name]
     key = getattr(job.bus.keys, name)
-    _kind, payload = data.draw(bad_payloads(valid(job)))
-    before = counts(job.bus, key)
-    assert job.bus.inject(key, payload) == 1
-    assert_accounted(job.bus, key, cls, payload, before)
+    inject_accounted(data, job.bus, key, cls, valid(job))
     job.node.running = True  # a STOP is no bad input: go on
     job.tick()

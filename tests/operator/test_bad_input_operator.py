@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from bad_input import Capture, assert_accounted, bad_payloads, counts, isolated_bus
+from bad_input import Capture, inject_accounted, isolated_bus
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -54,10 +54,7 @@ def op():
 @given(data=st.data())
 def test_bad_status_is_counted_and_the_push_stays_bounded(op, data):
     key = op.bus.keys.controller_status
-    _kind, payload = data.draw(bad_payloads(op.status()))
-    before = counts(op.bus, key)
-    assert op.bus.inject(key, payload) == 1
-    assert_accounted(op.bus, key, control_pb2.ControllerStatus, payload, before)
+    inject_accounted(data, op.bus, key, control_pb2.ControllerStatus, op.status())
     op.tick()
 
 

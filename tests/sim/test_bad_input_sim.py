@@ -9,7 +9,7 @@ import threading
 
 import numpy as np
 import pytest
-from bad_input import Capture, assert_accounted, bad_payloads, counts, isolated_bus
+from bad_input import Capture, counts, inject_accounted, isolated_bus
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -86,10 +86,7 @@ KEYS = {"cmd_torque": (control_pb2.TorqueCommand, OneStep.torque),
 def test_bad_samples_are_counted_and_the_sim_steps_on_within_limits(sim, name, data):
     cls, valid = KEYS[name]
     key = getattr(sim.bus.keys, name)
-    _kind, payload = data.draw(bad_payloads(valid(sim)))
-    before = counts(sim.bus, key)
-    assert sim.bus.inject(key, payload) == 1
-    assert_accounted(sim.bus, key, cls, payload, before)
+    inject_accounted(data, sim.bus, key, cls, valid(sim))
     sim.step()
     sim.step()
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from bad_input import assert_accounted, bad_payloads, counts, isolated_bus
+from bad_input import inject_accounted, isolated_bus
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -47,10 +47,7 @@ def segment(runner, worker: str) -> train_pb2.RolloutSegment:
 def test_bad_segments_are_counted_and_good_ones_still_taken(runner, data):
     bus = runner.bus
     key = bus.keys.rollouts("w0")
-    _kind, payload = data.draw(bad_payloads(segment(runner, "w0")))
-    before = counts(bus, key)
-    assert bus.inject(key, payload) == 1
-    assert_accounted(bus, key, train_pb2.RolloutSegment, payload, before)
+    inject_accounted(data, bus, key, train_pb2.RolloutSegment, segment(runner, "w0"))
     assert not any(k.startswith("errors/") for k in bus.counters.snapshot()), bus.counters.snapshot()
     with runner.cond:
         runner.pending.clear()
