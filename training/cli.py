@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from services.agents import law
-from services.agents.policy import load_checkpoint
+from services.agents.policy import export_path, load_checkpoint
 from services.common.config import load_config
 from training.evaluate import (
     actor_policy,
@@ -100,7 +100,9 @@ def train_main(argv=None) -> int:
     ap.add_argument("--no-select", dest="select", action="store_false",
                     help="keep the last parameters, not the best on validation")
     ap.add_argument("--out", default="runs/train", help="logs, states, figures")
-    ap.add_argument("--export", default=None, help="write the selected policy here (.pt)")
+    ap.add_argument("--export", default=None,
+                    help="write the selected policy here (.pt; its torch-free runtime export, which the "
+                         "agents load, goes next to it as .npz)")
     ap.add_argument("--resume", action="store_true", help="continue from the states in --out")
     ap.add_argument("--fig4", type=int, default=0, help="N repeated runs for Fig. 4 (quick: 5)")
     ap.add_argument("--no-progress", action="store_true")
@@ -179,7 +181,7 @@ def _train_local(cfg, preset, args, out: Path, command: str, make_runner=None) -
     path = Path(args.export) if args.export else out / "policy.pt"
     best.save_policy(path, meta)
     fig5(best.actor, cfg, out / "fig5.png")
-    print(f"selected seed {seed} (validation {score:.1f}); wrote {path}")
+    print(f"selected seed {seed} (validation {score:.1f}); wrote {path} and {export_path(path)}")
     table = heldout_table(cfg, best.actor, args.heldout_n)
     (out / "table.md").write_text(table + "\n")
     print(table)

@@ -17,8 +17,8 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from services.agents.law import DTYPE, OBS_MODES
-from training.pointmass import CRITIC_EXTRA, PointMassBatch
+from services.agents.law import OBS_MODES
+from training.pointmass import CRITIC_EXTRA, DTYPE, PointMassBatch
 
 
 class PointMassEnv(EnvBase):

@@ -6,8 +6,7 @@ from __future__ import annotations
 import torch
 
 from services.agents import law
-from services.agents.law import DTYPE
-from training.pointmass import CONTACT, FREE, OPERATOR, PointMassBatch
+from training.pointmass import CONTACT, DTYPE, FREE, OPERATOR, PointMassBatch
 
 IK_ACTION = (1.0, -1.0, -1.0, -1.0)
 

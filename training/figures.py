@@ -11,7 +11,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from services.agents import law  # noqa: E402
-from services.agents.law import DTYPE  # noqa: E402
+from training.pointmass import DTYPE  # noqa: E402
 
 
 def fig4(histories: list[list[dict]], path, phase: str = "a2c") -> None:

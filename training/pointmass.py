@@ -25,7 +25,8 @@ import numpy as np
 import torch
 
 from services.agents import law
-from services.agents.law import DTYPE
+
+DTYPE = torch.float64   # the environment and the law on it run in float64
 
 FREE, CONTACT, OPERATOR = 0, 1, 2
 N_UNIFORMS = 6          # per segment: type, jump/wall, wall, depth/k, k/hold, sign/hand k

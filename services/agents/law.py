@@ -1,8 +1,11 @@
 """The adaptation law of the A3CQP agents (paper section IV, eq. 26-30), shared with training.
 
-One implementation, in batched ``torch`` float64, serves both the six agents (one axis each,
-batch of one, through :class:`AxisAdapter`) and the training environment (a batch of N point
-masses): what is trained is exactly what runs.  All functions broadcast over leading dimensions.
+One implementation serves both the six agents (one axis each, through :class:`AxisAdapter`, on
+``numpy``: an agent never imports ``torch``, so that a restarted one rejoins in well under a
+second) and the training environment (a batch of N point masses as ``torch`` tensors): what is
+trained is exactly what runs.  Every function takes numpy arrays, Python numbers or torch tensors
+and answers in the same kind (:func:`backend`), in float64, bit-identical in both (tested), and
+broadcasts over leading dimensions.
 
 - :func:`normalize` — eq. 26: ``s̃ = (|e_x|/ē_x, |f_env|/f̄_env, |f_ope|/f̄_ope)`` clipped to [0, 1].
 - :func:`integrate` — eq. 27-29: the action ``a ∈ [-1, 1]⁴`` (clipped) is the rate of
@@ -22,13 +25,82 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from typing import NamedTuple
 
-import torch
+import numpy as np
 
-DTYPE = torch.float64
 OBS_MODES = {"paper": 3, "law": 7}
 ROT_AXES = ("rx", "ry", "rz")
+
+
+class _Numpy:
+    """The array operations of the law on numpy float64 (the agents)."""
+
+    @staticmethod
+    def asarray(x):
+        return np.asarray(x, dtype=np.float64)
+
+    @staticmethod
+    def stack(xs):
+        return np.stack(xs, axis=-1)
+
+    @staticmethod
+    def concat(xs):
+        return np.concatenate(xs, axis=-1)
+
+    where = staticmethod(np.where)
+    exp = staticmethod(np.exp)
+
+    @staticmethod
+    def amax(x):
+        return x.max(axis=-1, keepdims=True)
+
+
+class _Torch:
+    """The same on torch float64 tensors (the batched training environment)."""
+
+    def __init__(self, torch):
+        self.torch = torch
+
+    def asarray(self, x):
+        return self.torch.as_tensor(x, dtype=self.torch.float64)
+
+    def stack(self, xs):
+        return self.torch.stack(xs, dim=-1)
+
+    def concat(self, xs):
+        return self.torch.cat(xs, dim=-1)
+
+    def where(self, cond, a, b):
+        return self.torch.where(cond, a, b)
+
+    def exp(self, x):
+        return self.torch.exp(x)
+
+    def amax(self, x):
+        return self.torch.amax(x, -1, keepdim=True)
+
+
+NUMPY = _Numpy()
+_TORCH: list[_Torch] = []
+
+
+def torch_backend() -> _Torch:
+    """The torch operations (imports torch: for training only)."""
+    if not _TORCH:
+        import torch
+
+        _TORCH.append(_Torch(torch))
+    return _TORCH[0]
+
+
+def backend(*xs):
+    """torch's operations when any argument is a torch tensor, else numpy's (torch never imported)."""
+    torch = sys.modules.get("torch")
+    if torch is not None and any(isinstance(x, torch.Tensor) for x in xs):
+        return torch_backend()
+    return NUMPY
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,64 +159,70 @@ def law_params(cfg, axis: str = "x") -> LawParams:
     )
 
 
-def _t(x) -> torch.Tensor:
-    return torch.as_tensor(x, dtype=DTYPE)
-
-
-def normalize(e_x, f_env, f_ope, p: LawParams) -> torch.Tensor:
+def normalize(e_x, f_env, f_ope, p: LawParams):
     """eq. 26: the normalized state ``s̃ ∈ [0, 1]³`` (last dimension), from signed axis values."""
-    s = torch.stack([_t(e_x).abs() / p.e_max, _t(f_env).abs() / p.f_env_max,
-                     _t(f_ope).abs() / p.f_ope_max], dim=-1)
-    return s.clamp(0.0, 1.0)
+    xp = backend(e_x, f_env, f_ope)
+    s = xp.stack([abs(xp.asarray(e_x)) / p.e_max, abs(xp.asarray(f_env)) / p.f_env_max,
+                  abs(xp.asarray(f_ope)) / p.f_ope_max])
+    return s.clip(0.0, 1.0)
 
 
-def integrate(w_breve, fd, action, p: LawParams) -> tuple[torch.Tensor, torch.Tensor]:
+def integrate(w_breve, fd, action, p: LawParams):
     """eq. 29a-d and eq. 21: one agent tick of the integrators; returns the new ``(w̆, f_d)``."""
-    a = _t(action).clamp(-1.0, 1.0)
+    xp = backend(w_breve, fd, action)
+    a = xp.asarray(action).clip(-1.0, 1.0)
     half = p.sigma_w / 2.0
-    w_breve = (_t(w_breve) + p.sigma_w * p.dt * a[..., :3]).clamp(-half, half)
-    fd = (_t(fd) + p.sigma_f * p.dt * a[..., 3]).clamp(0.0, p.fd_max)
+    w_breve = (xp.asarray(w_breve) + p.sigma_w * p.dt * a[..., :3]).clip(-half, half)
+    fd = (xp.asarray(fd) + p.sigma_f * p.dt * a[..., 3]).clip(0.0, p.fd_max)
     return w_breve, fd
 
 
-def weights(w_breve) -> torch.Tensor:
-    """eq. 29e: the softmax of ``w̆`` (last dimension)."""
-    return torch.softmax(_t(w_breve), dim=-1)
+def weights(w_breve):
+    """eq. 29e: the softmax of ``w̆`` (last dimension), written out so that both backends round alike."""
+    xp = backend(w_breve)
+    w_breve = xp.asarray(w_breve)
+    z = xp.exp(w_breve - xp.amax(w_breve))
+    return z / (z[..., 0:1] + z[..., 1:2] + z[..., 2:3])
 
 
-def reward(s, fd, p: LawParams) -> torch.Tensor:
+def _fd_normalized(fd, p: LawParams):
+    fd = backend(fd).asarray(fd)
+    return fd / p.fd_max if p.fd_max > 0 else 0.0 * fd
+
+
+def reward(s, fd, p: LawParams):
     """eq. 30: ``r = -α1 s̃_e - α2 s̃_ope + α3 s̃_env - α4 f_d/f̄_d`` (all terms in [0, 1])."""
-    s = _t(s)
+    s = backend(s).asarray(s)
     a1, a2, a3, a4 = p.alpha
-    fd_n = _t(fd) / p.fd_max if p.fd_max > 0 else torch.zeros_like(_t(fd))
-    return -a1 * s[..., 0] - a2 * s[..., 2] + a3 * s[..., 1] - a4 * fd_n
+    return -a1 * s[..., 0] - a2 * s[..., 2] + a3 * s[..., 1] - a4 * _fd_normalized(fd, p)
 
 
-def actor_features(s, w_breve, fd, p: LawParams, mode: str = "law") -> torch.Tensor:
+def actor_features(s, w_breve, fd, p: LawParams, mode: str = "law"):
     """The policy input: ``s̃`` ("paper", eq. 26) or ``s̃, w, f_d/f̄_d`` ("law")."""
     if mode not in OBS_MODES:
         raise ValueError(f"obs mode {mode!r} is not one of {sorted(OBS_MODES)}")
-    s = _t(s)
+    xp = backend(s, w_breve, fd)
+    s = xp.asarray(s)
     if mode == "paper":
         return s
-    fd_n = _t(fd) / p.fd_max if p.fd_max > 0 else torch.zeros_like(_t(fd))
-    return torch.cat([s, weights(w_breve), fd_n.unsqueeze(-1)], dim=-1)
+    return xp.concat([s, weights(xp.asarray(w_breve)), _fd_normalized(fd, p)[..., None]])
 
 
-def fig5_rule(s) -> torch.Tensor:
+def fig5_rule(s):
     """The hand-written rule that reads the paper's Fig. 5 (bang-bang), batched: the baseline.
 
     Operator force without contact → raise w2; contact with a small error → raise w3 and f_d;
     otherwise → raise w1 (and release f_d).
     """
-    s = _t(s)
+    xp = backend(s)
+    s = xp.asarray(s)
     e, fe, fo = s[..., 0], s[..., 1], s[..., 2]
-    ik = _t([1.0, -1.0, -1.0, -1.0])
-    ac = _t([-1.0, 1.0, -1.0, -1.0])
-    fc = _t([-1.0, -1.0, 1.0, 1.0])
-    op = ((fo > 0.1) & (fe < 0.3)).unsqueeze(-1)
-    ct = ((fe > 0.05) & (e < 0.5)).unsqueeze(-1)
-    return torch.where(op, ac, torch.where(ct, fc, ik))
+    ik = xp.asarray([1.0, -1.0, -1.0, -1.0])
+    ac = xp.asarray([-1.0, 1.0, -1.0, -1.0])
+    fc = xp.asarray([-1.0, -1.0, 1.0, 1.0])
+    op = ((fo > 0.1) & (fe < 0.3))[..., None]
+    ct = ((fe > 0.05) & (e < 0.5))[..., None]
+    return xp.where(op, ac, xp.where(ct, fc, ik))
 
 
 class AdapterOutput(NamedTuple):
@@ -158,34 +236,37 @@ class AdapterOutput(NamedTuple):
 class AxisAdapter:
     """One agent's law for one local axis: observation → policy → integrators → ``(w, f_d)``.
 
-    ``policy`` is a callable mapping the actor features (a float64 tensor of shape ``[F]``) to an
-    action in [-1, 1]⁴ (e.g. :meth:`services.agents.policy.ActorCritic.act`); ``obs_mode`` is the
-    policy's input mode (taken from the policy when it has an ``obs_mode`` attribute).
+    ``policy`` is a callable mapping the actor features (float64, shape ``[F]``) to an action in
+    [-1, 1]⁴ (e.g. :meth:`services.agents.runtime_policy.RuntimeActor.act`); ``obs_mode`` is the
+    policy's input mode (taken from the policy when it has an ``obs_mode`` attribute).  The state is
+    kept on ``xp`` (:data:`NUMPY`; the torch backend for the training mode, whose sampler and
+    segments are tensors).
     """
 
-    def __init__(self, cfg, axis: str, policy=None, obs_mode: str | None = None):
+    def __init__(self, cfg, axis: str, policy=None, obs_mode: str | None = None, xp=NUMPY):
         self.axis = axis
         self.params = law_params(cfg, axis)
         self.policy = policy
+        self.xp = xp
         self._act = getattr(policy, "act", policy)
         self.obs_mode = obs_mode or getattr(policy, "obs_mode", "law")
         self.reset()
 
     def reset(self) -> None:
-        self.w_breve = _t(self.params.w_breve0).clone()
-        self.fd = _t(self.params.fd0).clone()
-        self.last_s = torch.zeros(3, dtype=DTYPE)
+        self.w_breve = self.xp.asarray(self.params.w_breve0)
+        self.fd = self.xp.asarray(self.params.fd0)
+        self.last_s = self.xp.asarray([0.0, 0.0, 0.0])
 
     @property
-    def weights(self) -> torch.Tensor:
+    def weights(self):
         return weights(self.w_breve)
 
-    def features(self, s) -> torch.Tensor:
+    def features(self, s):
         return actor_features(s, self.w_breve, self.fd, self.params, self.obs_mode)
 
     def apply(self, action) -> AdapterOutput:
         """Integrate one given action (the agent's and the environment's common step)."""
-        a = _t(action).clamp(-1.0, 1.0)
+        a = self.xp.asarray(action).clip(-1.0, 1.0)
         self.w_breve, self.fd = integrate(self.w_breve, self.fd, a, self.params)
         w = weights(self.w_breve)
         return AdapterOutput(float(w[0]), float(w[1]), float(w[2]), float(self.fd),
@@ -196,8 +277,6 @@ class AxisAdapter:
         if self.policy is None:
             raise RuntimeError("AxisAdapter.tick needs a policy")
         e_x, f_env, f_ope = obs
-        s = normalize(e_x, f_env, f_ope, self.params)
+        s = normalize(self.xp.asarray(e_x), f_env, f_ope, self.params)
         self.last_s = s
-        with torch.no_grad():
-            action = self._act(self.features(s))
-        return self.apply(action)
+        return self.apply(self._act(self.features(s)))

@@ -28,6 +28,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from a3cqp.v1 import agent_pb2, train_pb2
 from services.common.bus import Bus
 from services.common.clock import STALE_RESYNC
@@ -65,12 +67,10 @@ class FixedBlend:
 
 def baseline_policy(mode: str):
     """The action function of a rule-based baseline, on the law's features."""
-    import torch
-
     from services.agents.law import fig5_rule
 
     if mode == "ik":
-        action = torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=torch.float64)
+        action = np.array([1.0, -1.0, -1.0, -1.0])
         return lambda _features: action
     return lambda features: fig5_rule(features[..., :3])
 
@@ -186,7 +186,7 @@ class AgentNode:
 
     def _on_policy(self, msg, key) -> None:
         from services.agents.law import AxisAdapter
-        from services.agents.policy import PolicyError
+        from services.agents.policy_format import PolicyError
 
         if self.mode not in LEARNED:
             self.bus.reject(key, f"policy ignored: this agent runs the {self.mode!r} baseline")
@@ -237,27 +237,44 @@ def train_preset_steps(name: str, actor, path: Path) -> int:
     return preset.n_steps
 
 
-def main(args) -> int:
+def load_actor(path: Path, law, axis: str, mode: str):
+    """The policy the agent runs: on numpy (:mod:`services.agents.runtime_policy`: torch is never
+    imported, so that a restarted agent rejoins fast), or the torch actor in training mode, which
+    samples from the trainer's distribution.  Raises PolicyError / FileNotFoundError."""
+    strict = axis in TRANSLATIONAL
+    if mode != "train":
+        from services.agents.runtime_policy import load_runtime_policy
+
+        return load_runtime_policy(path, law, strict)[0]
     import torch
 
+    from services.agents.policy import load_checkpoint
+
+    torch.set_num_threads(1)
+    actor = load_checkpoint(path, law, strict)[0]
+    actor.eval()
+    return actor
+
+
+def main(args) -> int:
     from services.agents.law import law_params
-    from services.agents.policy import PolicyError, load_checkpoint
+    from services.agents.policy_format import PolicyError
 
     if args.mode not in MODES:
         print(f"a3cqp agent: mode {args.mode!r} (${MODE_ENV}) is not one of {MODES}", flush=True)
         return 2
-    torch.set_num_threads(1)
     cfg = load_config(args.config)
     law = law_params(cfg, args.axis)
     path = policy_path(cfg, args.policy)
     try:
-        actor, _critic, _law, _ckpt = load_checkpoint(path, law, strict=args.axis in TRANSLATIONAL)
+        actor = load_actor(path, law, args.axis, args.mode)
     except (PolicyError, FileNotFoundError) as exc:
         print(f"a3cqp agent: cannot use the policy {path}: {exc}", flush=True)
         return 2
-    actor.eval()
     n_steps = 0
     if args.mode == "train":
+        import torch
+
         n_steps = train_preset_steps(args.preset, actor, path)
         if not n_steps:
             return 2

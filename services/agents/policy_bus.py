@@ -1,5 +1,9 @@
 """Policy parameters on the bus (``train/policy``): the trainer publishes, agents and workers load.
 
+Torch-free: ``actor`` is a torch :class:`services.agents.policy.Actor` (trainer, workers) or a
+:class:`services.agents.runtime_policy.RuntimeActor` (agents); both offer ``state_dict`` and
+``with_records``.
+
 The message carries the actor's tensors, its version, the law parameters it was trained with and
 a SHA-256 over names, shapes and values, so that a receiver can refuse a corrupt, mismatched or
 older policy before it ever acts.
@@ -7,13 +11,12 @@ older policy before it ever acts.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import struct
 
 from a3cqp.v1 import train_pb2
 from services.agents.law import LawParams
-from services.agents.policy import PolicyError, check_law, params_from_list, params_to_list
+from services.agents.policy_format import PolicyError, check_law, records_of
 
 
 def tensors_hash(tensors) -> str:
@@ -27,7 +30,7 @@ def tensors_hash(tensors) -> str:
 
 def to_message(actor, version: int, law: LawParams) -> train_pb2.PolicyParameters:
     msg = train_pb2.PolicyParameters(version=int(version))
-    for record in params_to_list(actor):
+    for record in records_of(actor.state_dict()):
         msg.tensors.add(name=record["name"], shape=record["shape"], data=record["values"])
     msg.sha256 = tensors_hash(msg.tensors)
     msg.law.update({k: float(v) for k, v in law.as_dict().items() if isinstance(v, (int, float))})
@@ -49,8 +52,5 @@ def from_message(msg: train_pb2.PolicyParameters, current, expected_law: LawPara
     except (KeyError, TypeError, ValueError) as exc:
         raise PolicyError(f"policy law parameters malformed: {exc}") from exc
     check_law(law, expected_law, strict)
-    actor = copy.deepcopy(current)
-    params_from_list(actor, [{"name": t.name, "shape": list(t.shape), "values": list(t.data)}
-                             for t in msg.tensors])
-    actor.version = int(msg.version)
-    return actor
+    return current.with_records([{"name": t.name, "shape": list(t.shape), "values": list(t.data)}
+                                 for t in msg.tensors], msg.version)

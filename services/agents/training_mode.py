@@ -44,9 +44,9 @@ import torch
 from tensordict import TensorDict
 
 from services.agents import law
-from services.agents.law import DTYPE, AdapterOutput, AxisAdapter
+from services.agents.law import AdapterOutput, AxisAdapter, torch_backend
 from training.distributed import encode_segment, segment_dims
-from training.pointmass import CRITIC_EXTRA
+from training.pointmass import CRITIC_EXTRA, DTYPE
 from training.trainer import actor_module
 
 # The point mass's velocity scale of its privileged critic input (0.5 m/s for ē_x = 0.1 m,
@@ -186,7 +186,7 @@ class TrainingMode:
 
     def __init__(self, cfg, axis: str, actor, n_steps: int):
         self.cfg, self.axis = cfg, axis
-        self.adapter = AxisAdapter(cfg, axis, actor)
+        self.adapter = AxisAdapter(cfg, axis, actor, xp=torch_backend())
         self.dims = segment_dims(self.adapter.obs_mode)
         self.sampler = Sampler(actor)
         self.builder = SegmentBuilder(n_steps)
@@ -200,7 +200,7 @@ class TrainingMode:
         """Hot-swap to the trainer's ``actor`` for ``round_``: the integrators carry on, a fresh
         segment starts; returns the actions of a partial segment dropped."""
         state = (self.adapter.w_breve, self.adapter.fd)
-        self.adapter = AxisAdapter(self.cfg, self.axis, actor)
+        self.adapter = AxisAdapter(self.cfg, self.axis, actor, xp=torch_backend())
         self.adapter.w_breve, self.adapter.fd = state
         self.sampler = Sampler(actor)
         return self.builder.start(actor.version, round_)

@@ -48,7 +48,7 @@ agents:
   sigma_w: 6.0
   sigma_f: 10.0
   alpha: [2.5, 3.0, 2.0, 0.1]
-  policy: training/policies/default.pt
+  policy: training/policies/default.npz
 
 training:
   mass: 10.0

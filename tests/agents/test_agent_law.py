@@ -1,15 +1,16 @@
 """The adaptation law (eq. 26-30): simplex, bounded change per tick, clipping, f_d bounds, and the
-same numbers in the agent's AxisAdapter and in the training environment."""
+same numbers in the agent's AxisAdapter (numpy) and in the training environment (torch)."""
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from services.agents import law
-from services.agents.law import DTYPE, AxisAdapter
+from services.agents.law import AxisAdapter
 from services.common.config import load_config
-from training.pointmass import PointMassBatch
+from training.pointmass import DTYPE, PointMassBatch
 
 torch.set_num_threads(1)
 
@@ -90,8 +91,8 @@ def test_adapter_tick_uses_policy_features(cfg):
     seen = []
 
     def pol(features):
-        seen.append(features.clone())
-        return torch.tensor([1.0, 0.0, 0.0, 0.5], dtype=DTYPE)
+        seen.append(features.copy())
+        return np.array([1.0, 0.0, 0.0, 0.5])
 
     ad = AxisAdapter(cfg, "z", policy=pol, obs_mode="law")
     out = ad.tick((0.2, -5.0, 1.0))
@@ -106,3 +107,21 @@ def test_fig5_rule_corners():
     s = torch.tensor([[0.2, 0.0, 0.8], [0.05, 0.8, 0.0], [0.9, 0.0, 0.0]], dtype=DTYPE)
     a = law.fig5_rule(s)
     assert a[0, 1] > 0 and a[1, 2] > 0 and a[1, 3] > 0 and a[2, 0] > 0
+
+
+def test_numpy_and_torch_backends_agree_bit_for_bit(cfg):
+    """Every function of the law gives the same float64 bits on numpy (agents) and torch (training)."""
+    p = law.law_params(cfg, "x")
+    g = np.random.default_rng(5)
+    e, fe, fo = g.normal(0, 0.1, 500), g.normal(0, 30, 500), g.normal(0, 30, 500)
+    wb, fd, a = g.uniform(-3, 3, (500, 3)), g.uniform(0, 25, 500), g.uniform(-1.5, 1.5, (500, 4))
+    T = lambda x: torch.as_tensor(x, dtype=DTYPE)  # noqa: E731
+    s_np, s_t = law.normalize(e, fe, fo, p), law.normalize(T(e), T(fe), T(fo), p)
+    pairs = [(s_np, s_t), (law.weights(wb), law.weights(T(wb))),
+             (law.reward(s_np, fd, p), law.reward(s_t, T(fd), p)),
+             (law.actor_features(s_np, wb, fd, p), law.actor_features(s_t, T(wb), T(fd), p)),
+             (law.fig5_rule(s_np), law.fig5_rule(s_t))]
+    pairs += list(zip(law.integrate(wb, fd, a, p), law.integrate(T(wb), T(fd), T(a), p), strict=True))
+    for got_np, got_t in pairs:
+        assert isinstance(got_np, np.ndarray) and isinstance(got_t, torch.Tensor)
+        assert np.array_equal(got_np, got_t.numpy())

@@ -1,6 +1,8 @@
-"""Six agents over Zenoh: every observation answered in lockstep, garbage survived, policy swaps."""
+"""Six agents over Zenoh: every observation answered in lockstep, garbage survived, policy swaps;
+the agents run without torch in their processes."""
 
 import threading
+from pathlib import Path
 
 import torch
 from stack_helpers import REPO
@@ -51,6 +53,9 @@ def test_six_agents_answer_every_observation_and_survive_garbage(stack_cfg, rout
 
         bus.watch_alive(on_alive)
         assert all_alive.wait(120), [a.output[-500:] for a in agents]
+        for a in agents:    # the runtime policy is numpy: a restarted agent does not pay torch's import
+            maps = Path(f"/proc/{a.proc.pid}/maps").read_text()
+            assert "libtorch" not in maps and "libc10" not in maps, f"{a.args} loaded torch"
         obs_pub = bus.publisher(bus.keys.agent_obs)
         garbage = [b"\xff\x00\x13", agent_pb2.AgentObservation(e_x=[0.0] * 5).SerializeToString(),
                    observation(5).SerializeToString().replace(b"\x00", b"\xff")]

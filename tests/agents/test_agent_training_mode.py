@@ -22,7 +22,7 @@ from services.common.config import load_config
 from services.common.keys import Keys
 from services.common.stats import Counters
 from training.distributed import decode_segment, segment_dims
-from training.pointmass import CRITIC_EXTRA
+from training.pointmass import CRITIC_EXTRA, DTYPE
 from training.trainer import PRESETS, actor_module
 
 torch.set_num_threads(1)
@@ -60,7 +60,7 @@ def run(tm, ticks, t0=0):
 
 
 def test_sampler_draws_the_trainers_distribution(shipped):
-    features = torch.tensor([0.3, 0.1, 0.0, 0.9, 0.05, 0.05, 0.2], dtype=law.DTYPE)
+    features = torch.tensor([0.3, 0.1, 0.0, 0.9, 0.05, 0.05, 0.2], dtype=DTYPE)
     module = actor_module(shipped)
     for seed in range(3):
         torch.manual_seed(seed)
@@ -68,7 +68,7 @@ def test_sampler_draws_the_trainers_distribution(shipped):
             theirs = module(TensorDict({"observation": features}, []))["action"]
         torch.manual_seed(seed)
         mine = Sampler(shipped)(features)
-        assert mine.dtype == law.DTYPE and torch.equal(mine.float(), theirs.float())
+        assert mine.dtype == DTYPE and torch.equal(mine.float(), theirs.float())
     draws = torch.stack([Sampler(shipped)(features) for _ in range(400)])
     with torch.no_grad():
         loc, scale = shipped(features)
@@ -128,8 +128,8 @@ def test_episode_change_drops_the_partial_segment(cfg, shipped):
     (t, seg), = run(tm, T + 1, 10)
     assert t == 10 + T and (seg.version, seg.round) == (4, 7)
     initial = law.actor_features(law.normalize(*obs_at(10)[:3], tm.adapter.params),
-                                 torch.tensor(tm.adapter.params.w_breve0, dtype=law.DTYPE),
-                                 torch.tensor(tm.adapter.params.fd0, dtype=law.DTYPE), tm.adapter.params)
+                                 torch.tensor(tm.adapter.params.w_breve0, dtype=DTYPE),
+                                 torch.tensor(tm.adapter.params.fd0, dtype=DTYPE), tm.adapter.params)
     assert torch.equal(seg.observation[0], initial), "the new episode's segment starts from the reset law"
 
 
@@ -150,7 +150,7 @@ def test_critic_features_honest_extras(cfg):
     assert CRITIC_EXTRA == 9, "the point mass's privileged critic layout changed: update critic_features"
     p = law.law_params(cfg, "ry")
     s = law.normalize(0.1, 1.0, 0.0, p)
-    c = critic_features(s, torch.zeros(3, dtype=law.DTYPE), torch.tensor(1.0, dtype=law.DTYPE), 0.1, -20.0, p)
+    c = critic_features(s, torch.zeros(3, dtype=DTYPE), torch.tensor(1.0, dtype=DTYPE), 0.1, -20.0, p)
     assert c.shape == (segment_dims("law")[1],)
     assert torch.equal(c[:7], law.actor_features(s, torch.zeros(3), torch.tensor(1.0), p, "law"))
     extra = c[7:]

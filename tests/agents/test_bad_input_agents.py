@@ -14,8 +14,7 @@ from stack_helpers import REPO
 
 from a3cqp.v1 import agent_pb2, train_pb2
 from services.agents.law import law_params
-from services.agents.node import AgentNode
-from services.agents.policy import load_checkpoint
+from services.agents.node import AgentNode, load_actor
 from services.agents.policy_bus import to_message
 from services.common.clock import STALE_RESYNC
 from services.common.config import load_config
@@ -27,7 +26,7 @@ class Agent:
     def __init__(self, cfg):
         self.cfg = cfg
         self.law = law_params(cfg, AXIS)
-        actor = load_checkpoint(REPO / cfg.agents.policy, self.law)[0]
+        actor = load_actor(REPO / cfg.agents.policy, self.law, AXIS, "learned")  # as `a3cqp agent`
         self.bus = isolated_bus(cfg, f"agent-{AXIS}")
         self.node = AgentNode(cfg, self.bus, AXIS, actor, self.law)
         self.out = self.node.pub = Capture()

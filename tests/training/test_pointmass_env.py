@@ -6,11 +6,10 @@ import torch
 from tensordict import TensorDict
 
 from services.agents import law
-from services.agents.law import DTYPE
 from services.common.config import load_config
 from training.env import PointMassEnv, PointMassGym
 from training.evaluate import baseline, evaluate, heldout_seeds
-from training.pointmass import PointMassBatch
+from training.pointmass import DTYPE, PointMassBatch
 
 torch.set_num_threads(1)
 
