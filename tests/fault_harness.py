@@ -243,7 +243,7 @@ def run_fault(stack: LauncherStack, fault: str, timeout: float = 60.0, in_phase:
         t_used = _recovered(stack, fault, t_kill, t_gone, t_back, timeout)
         if t_used is not None:
             res.recover_s = t_used - t_kill
-        _data_lost(stack, fault, t_kill, t_gone, t_back, res)
+        _data_lost(stack, fault, t_kill, t_gone, res)
     else:
         res.notes.append(f"not back within {timeout:.0f} s")
     settle = time.monotonic() + 1.0
@@ -253,12 +253,13 @@ def run_fault(stack: LauncherStack, fault: str, timeout: float = 60.0, in_phase:
     return res
 
 
-def _outage(items, t_kill: float, t_back: float):
-    """The (t, step, flag, ...) transition to True that the kill caused (the last one before the
-    service was back: a realtime sim also brakes now and then for a late command) and the first
-    transition back after it."""
-    ons = [item for item in items if t_kill < item[0] <= t_back and item[2]]
-    on = ons[-1] if ons else None
+def _outage(items, t_gone: float):
+    """The (t, step, flag, ...) transition to True of the fallback the kill caused, and the first
+    transition back after it.  The fallback is the one in force when the old service was gone (a
+    realtime sim may have been braking for a late command already, or brake and release once more
+    for a command still in flight just after the kill), else the first one after that."""
+    before = [item for item in items if item[0] <= t_gone]
+    on = before[-1] if before and before[-1][2] else _first(items, t_gone, lambda item: item[2])
     return on, (_first(items, on[0], lambda item: not item[2]) if on else None)
 
 
@@ -270,8 +271,8 @@ def _recovered(stack: LauncherStack, fault: str, t_kill: float, t_gone: float, t
     watch, tl = stack.watch, stack.watch.timeline
     if fault in ("agent", "agents", "controller"):  # safe weights, then fresh ones; braked, then driven
         items = tl.braking if fault == "controller" else tl.safe
-        watch.wait(lambda _t: _outage(items, t_kill, t_back)[1] is not None, timeout)
-        back = _outage(items, t_kill, t_back)[1]
+        watch.wait(lambda _t: _outage(items, t_gone)[1] is not None, timeout)
+        back = _outage(items, t_gone)[1]
         return back[0] if back else None
     if fault in ("job", "operator"):
         stream = tl.outputs[fault]
@@ -297,7 +298,7 @@ def _through_router(stack: LauncherStack, timeout: float) -> float | None:
     return None
 
 
-def _data_lost(stack: LauncherStack, fault: str, t_kill: float, t_gone: float, t_back: float,
+def _data_lost(stack: LauncherStack, fault: str, t_kill: float, t_gone: float,
                res: FaultResult) -> None:
     tl, dt = stack.watch.timeline, stack.cfg.clock.dt
     if fault in ("agent", "agents", "job", "operator"):
@@ -306,7 +307,7 @@ def _data_lost(stack: LauncherStack, fault: str, t_kill: float, t_gone: float, t
         what = {"job": "targets", "operator": "pushes"}.get(fault, "agent outputs (safe weights)")
         res.lost = f"{missing * dt:.2f} s of {what}" if missing is not None else "?"
     elif fault == "controller":
-        on, off = _outage(tl.braking, t_kill, t_back)
+        on, off = _outage(tl.braking, t_gone)
         if on:  # the first braked step (the state after it carries the flag) after the last command
             res.brake_steps = on[1] - 1 - on[3]
         res.lost = f"{off[1] - on[1]} steps braked" if on and off else "?"
