@@ -1,9 +1,11 @@
 """Soak: the full stack in realtime for ``--minutes`` (default 10), recorder included.
 
 Reports the simulator's late-step fraction, every service's rejected samples, the resident memory
-of each process at the start (after a warm-up) and at the end, and the recorder's drops.
+of each process at the start (after a warm-up) and at the end, and the recorder's drops.  Each
+process runs at the priority ``a3cqp up`` gives it (``cpu_shares`` of ``deploy/compose.yaml`` as a
+nice value; ``--no-priorities``: all at nice 0).
 
-    .venv/bin/python benchmarks/soak.py [--minutes 10] [--warmup 20]
+    .venv/bin/python benchmarks/soak.py [--minutes 10] [--warmup 20] [--no-priorities]
 Targets: late_fraction < 0.001, rss_growth < 0.05 (the largest relative growth of any process),
 dropped == 0.
 """
@@ -22,6 +24,7 @@ from a3cqp.v1 import health_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.keys import AXES
+from services.launcher.compose import load_compose
 
 
 def rss_bytes(pid: int) -> int:
@@ -36,7 +39,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--warmup", type=float, default=20.0, help="seconds before the first sample")
+    parser.add_argument("--no-priorities", action="store_true",
+                        help="start every process at nice 0 instead of deploy/compose.yaml's cpu_shares")
     args = parser.parse_args()
+    priorities = {spec.group: spec.nice for spec in load_compose(profiles=("record",))}
     recording = Path(tempfile.mkdtemp()) / "soak.mcap"
     with router_process() as endpoint:
         cfg = load_config(overrides={"bus": {"router_endpoint": endpoint}})
@@ -48,11 +54,15 @@ def main() -> None:
                     health[msg.service] = msg
 
             bus.subscribe(bus.keys.health("*"), health_pb2.Health, on_health)
-            procs = {"recorder": start_service(["record", str(recording)], endpoint),
-                     "controller": start_service(["controller", "--clock", "realtime"], endpoint)}
-            procs.update({f"agent-{a}": start_service(["agent", "--axis", a], endpoint) for a in AXES})
-            procs["job"] = start_service(["job", "peg-in-hole", "--cycles", "0"], endpoint)
-            procs["sim"] = start_service(["sim", "--scene", "peg_in_hole", "--clock", "realtime"], endpoint)
+            def start(group: str, service_args: list[str]):
+                nice = priorities.get(group, 0) if not args.no_priorities else 0
+                return start_service(service_args, endpoint, wrap=["nice", "-n", str(nice)] if nice else None)
+
+            procs = {"recorder": start("recorder", ["record", str(recording)]),
+                     "controller": start("controller", ["controller", "--clock", "realtime"])}
+            procs.update({f"agent-{a}": start("agents", ["agent", "--axis", a]) for a in AXES})
+            procs["job"] = start("job", ["job", "peg-in-hole", "--cycles", "0"])
+            procs["sim"] = start("sim", ["sim", "--scene", "peg_in_hole", "--clock", "realtime"])
             try:
                 time.sleep(args.warmup)  # a benchmark's warm-up, not a test waiting for an event
                 with lock:
@@ -71,7 +81,7 @@ def main() -> None:
     recorder = end.get("recorder")
     dropped = sum(v for k, v in recorder.counters.items() if k.startswith("dropped/")) if recorder else None
     figures = {
-        "minutes": args.minutes, "sim_steps": steps,
+        "minutes": args.minutes, "sim_steps": steps, "priorities": not args.no_priorities,
         "late_fraction": round(late / max(steps, 1), 5),
         "rejected": sum(rejected.values()),
         "rss_growth": round(max(growth.values()), 4),

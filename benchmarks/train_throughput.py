@@ -4,8 +4,9 @@ Prints, as its last line, one JSON object: ``steps_per_s`` (env steps per second
 default preset, after the warm start), ``env_steps_per_s`` (the batched env alone, random actions),
 ``sb3_steps_per_s`` (Stable-Baselines3 A2C, 4 envs, Table IV, on the Gymnasium wrapper, when
 installed; else null), ``ratio_vs_sb3`` and ``seconds_to_quality`` (wall seconds of the default
-training until the validation return beats the Fig. 5 rule and always-IK on 32 validation scenarios,
-the bar of ``training/policies/README.md``; null when not reached in ``--quality-budget`` s), and
+training, warm start included, until the validation return beats the better of the Fig. 5 rule and
+always-IK on 32 validation scenarios by 2 % (``quality_bar``), the bar of
+``training/policies/README.md``; null when not reached in ``--quality-budget`` s), and
 ``zenoh_steps_per_s`` / ``zenoh_ratio``: A2C rounds with ``--workers`` `a3cqp rollout-worker`
 processes over a loopback router, each with its default environments (the preset's ``num_envs``, as
 ``a3cqp rollout-worker`` starts them: an update sees ``workers`` times the in-process batch), against
@@ -112,22 +113,27 @@ def zenoh_throughput(cfg, workers: int, seconds: float, envs: int = 0):
     return sps
 
 
-def seconds_to_quality(cfg, budget: float):
+QUALITY_MARGIN = 0.02   # "beats": by 2 % of the best baseline's |return|, not a tie within noise
+
+
+def seconds_to_quality(cfg, budget: float) -> tuple[float | None, float, float | None]:
+    """``(seconds, bar, validation return then)``: wall time of the default preset (seed 0, all
+    phases) until its validation return beats the better of the Fig. 5 rule and always-IK by
+    :data:`QUALITY_MARGIN`, checked every 50 iterations (the checks count in the time)."""
     val = validation_seeds(cfg, 32)
-    bar = max(evaluate(cfg, baseline(b), val)["mean"] for b in ("rule", "ik"))
+    best = max(evaluate(cfg, baseline(b), val)["mean"] for b in ("rule", "ik"))
+    bar = best + QUALITY_MARGIN * abs(best)
     tr = Trainer(cfg, PRESETS["default"], seed=0)
     t0 = time.perf_counter()
-    hit = {"t": None}
-
-    def cb(t):
-        if hit["t"] is None and t.iters % 50 == 0 and t.evaluate(val)["mean"] > bar:
-            hit["t"] = time.perf_counter() - t0
     tr.imitate()
     tr.warmup_critic()
-    while hit["t"] is None and time.perf_counter() - t0 < budget:
+    while time.perf_counter() - t0 < budget:
         tr._log(tr._a2c_iter())
-        cb(tr)
-    return hit["t"]
+        if tr.iters % 50 == 0:
+            score = tr.evaluate(val)["mean"]
+            if score > bar:
+                return time.perf_counter() - t0, bar, score
+    return None, bar, None
 
 
 def main(argv=None) -> int:
@@ -149,7 +155,11 @@ def main(argv=None) -> int:
     zsame = zenoh_throughput(cfg, args.workers, args.zenoh_seconds) if args.workers > 0 else None
     sps2 = trainer_throughput(cfg, args.seconds)          # again, after: the machine is shared
     sps = (sps + sps2) / 2
-    stq = seconds_to_quality(cfg, args.quality_budget) if args.quality_budget > 0 else None
+    stq, bar, score = seconds_to_quality(cfg, args.quality_budget) if args.quality_budget > 0 else (None,) * 3
+    if bar is not None:
+        reached = (f"reached in {stq:.1f} s ({score:.1f})" if stq
+                   else f"not reached in {args.quality_budget:.0f} s")
+        print(f"quality bar (validation, best baseline + {QUALITY_MARGIN:.0%}): {bar:.1f}; {reached}")
     print(f"env only: {env_sps:.0f} steps/s; A2C training: {sps:.0f} steps/s (runs {sps2:.0f} and "
           f"{2 * sps - sps2:.0f}); SB3: {sb3}; zenoh x{args.workers}: {zsps} ({pre.num_envs} envs each), "
           f"{zsame} ({max(1, pre.num_envs // max(1, args.workers))} envs each)")
@@ -157,6 +167,7 @@ def main(argv=None) -> int:
                       "sb3_steps_per_s": None if sb3 is None else round(sb3, 1),
                       "ratio_vs_sb3": None if not sb3 else round(sps / sb3, 2),
                       "seconds_to_quality": None if stq is None else round(stq, 1),
+                      "quality_bar": None if bar is None else round(bar, 1),
                       "zenoh_steps_per_s": None if zsps is None else round(zsps, 1),
                       "zenoh_ratio": None if zsps is None else round(zsps / sps, 3),
                       "zenoh_same_batch_steps_per_s": None if zsame is None else round(zsame, 1),

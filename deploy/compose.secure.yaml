@@ -72,6 +72,7 @@ services:
 
   job:
     <<: *service
+    cpu_shares: 512   # as in compose.yaml
     command: ["a3cqp", "job", "${JOB:-peg-in-hole}", "--cycles", "${CYCLES:-0}"]
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
@@ -85,6 +86,7 @@ services:
 
   dashboard:
     <<: *service
+    cpu_shares: 256   # as in compose.yaml
     command: ["a3cqp", "dashboard", "--port", "${DASHBOARD_PORT:-8080}"]
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
@@ -113,6 +115,7 @@ services:
 
   recorder:
     <<: *service
+    cpu_shares: 256   # as in compose.yaml
     command: ["a3cqp", "record", "${RECORDING:-runs/recording.mcap}"]
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"

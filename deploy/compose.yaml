@@ -11,6 +11,10 @@
 # Do not put A3CQP_CONNECT / A3CQP_LISTEN here: `a3cqp up` applies `environment` over its own.
 # No top-level `name:` (Debian's docker-compose 1.29 rejects it): pass `-p a3cqp`.
 #
+# CPU: `cpu_shares` (Compose's relative CPU weight, default 1024) lowers what is not the 1 kHz loop,
+# so that on a loaded machine the simulator, the controller, the router and the agents get the CPU
+# first; `a3cqp up` applies it as the nice value of the same weight ratio (512: nice 3, 256: nice 6).
+#
 # Hosts: x-a3cqp.host puts each service in a host group, for a stack spread over machines
 # (`a3cqp up --hosts robot` on the robot PC, `a3cqp up --hosts edge --connect tcp/<robot-pc>:7447`
 # elsewhere; see the README's "Several machines"). `robot` holds the 1 kHz loop (router, sim,
@@ -72,6 +76,7 @@ services:
 
   job:
     <<: *service
+    cpu_shares: 512
     x-a3cqp: {host: edge}
     command: ["a3cqp", "job", "${JOB:-peg-in-hole}", "--cycles", "${CYCLES:-0}"]
     depends_on: {agents: {condition: service_healthy}}
@@ -81,6 +86,7 @@ services:
 
   dashboard:
     <<: *service
+    cpu_shares: 256
     x-a3cqp: {host: edge}
     command: ["a3cqp", "dashboard", "--port", "${DASHBOARD_PORT:-8080}"]
     depends_on: {router: {condition: service_healthy}}
@@ -91,6 +97,7 @@ services:
 
   recorder:
     <<: *service
+    cpu_shares: 256
     x-a3cqp: {host: edge}
     # RECORD_KEYS: what to record under a3cqp/<robot>/ (default all). Across hosts, see the
     # README ("Several machines"): a subscriber of the 1 kHz keys behind a stalled link stalls them.

@@ -57,7 +57,8 @@ class Preset:
     log_std0: float = -1.0
     bc_iters: int = 300         # imitation warm start (iterations of num_envs x n_steps states)
     bc_lr: float = 3e-3
-    bc_epochs: int = 8          # gradient steps per imitation batch
+    bc_epochs: int = 32         # gradient steps per imitation batch: 8 left the bang-bang rule
+    #                             underfit (validation -123.9 vs the rule's -108.4), 32 reaches it (-108.7)
     critic_warmup_iters: int = 300
 
 

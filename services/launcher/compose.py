@@ -13,10 +13,15 @@ The file keeps to the Compose specification so that Docker Compose reads it too;
 
 ``restart`` (``no`` / ``on-failure`` / ``always``) and ``deploy.restart_policy`` (``delay``,
 ``max_attempts``) give the restart policy; ``depends_on`` (list or long form) the order.
+``cpu_shares`` (Compose's relative CPU weight, 1024 by default) becomes the process's nice value,
+the same weight ratio in Linux's scheduler (:func:`nice_for_shares`): Docker gives the container
+that weight, ``a3cqp up`` starts the process with ``nice``.  Below 1024 only: an unprivileged user
+cannot raise a priority, so the 1 kHz loop keeps the default and the rest yields to it.
 """
 
 from __future__ import annotations
 
+import math
 import re
 import shlex
 from dataclasses import dataclass, field, replace
@@ -48,6 +53,7 @@ class ServiceSpec:
     group: str = ""  # the compose entry it came from (replicas share one)
     hosts: list[str] = field(default_factory=list)  # x-a3cqp.host; empty: not declared
     remote: bool = False  # runs on another host: only waited for (liveliness), never started here
+    nice: int = 0  # from cpu_shares
 
 
 def _duration(value, where: str) -> float:
@@ -96,6 +102,22 @@ def _environment(value, where: str) -> dict[str, str]:
     raise ComposeError(f"{where}: environment must be a mapping or a list of KEY=VALUE")
 
 
+DEFAULT_SHARES = 1024
+NICE_WEIGHT_STEP = 1.25  # Linux CFS: each nice level is a ~1.25x smaller share of the CPU
+MAX_NICE = 19
+
+
+def nice_for_shares(value, where: str) -> int:
+    """The nice value with the weight ratio ``cpu_shares / 1024`` (0 for the default or above)."""
+    if value is None:
+        return 0
+    if isinstance(value, bool) or not isinstance(value, int) or value < 2:
+        raise ComposeError(f"{where}: {value!r} is not a CPU weight (an integer >= 2; default 1024)")
+    if value >= DEFAULT_SHARES:
+        return 0
+    return min(MAX_NICE, round(math.log(DEFAULT_SHARES / value) / math.log(NICE_WEIGHT_STEP)))
+
+
 def _hosts(value, where: str) -> list[str]:
     if value is None:
         return []
@@ -123,6 +145,7 @@ def _expand(name: str, body: dict, base_env: dict[str, str]) -> list[ServiceSpec
     health = body.get("healthcheck") or {}
     replicas = ext.get("replicas") or {}
     hosts = _hosts(ext.get("host"), f"{where}.x-a3cqp.host")
+    nice = nice_for_shares(body.get("cpu_shares"), f"{where}.cpu_shares")
     if len(replicas) > 1:
         raise ComposeError(f"{where}.x-a3cqp.replicas: one variable at most")
     values = [(None, None)]
@@ -153,6 +176,7 @@ def _expand(name: str, body: dict, base_env: dict[str, str]) -> list[ServiceSpec
             profiles=[str(p) for p in body.get("profiles", [])],
             group=name,
             hosts=hosts,
+            nice=nice,
         ))
     return specs
 

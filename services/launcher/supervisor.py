@@ -47,11 +47,12 @@ class Running:
     reader: threading.Thread | None = field(default=None, repr=False)
 
 
-def resolve_command(command: list[str]) -> list[str]:
-    """``a3cqp …`` runs with this interpreter, so the stack uses the environment it was started from."""
+def resolve_command(command: list[str], nice: int = 0) -> list[str]:
+    """``a3cqp …`` runs with this interpreter, so the stack uses the environment it was started from;
+    ``nice`` > 0 starts it through ``nice`` (every thread of the process inherits it)."""
     if command and command[0] == "a3cqp":
-        return [sys.executable, "-m", "services.cli", *command[1:]]
-    return list(command)
+        command = [sys.executable, "-m", "services.cli", *command[1:]]
+    return ["nice", "-n", str(nice), *command] if nice > 0 else list(command)
 
 
 class Supervisor:
@@ -128,8 +129,8 @@ class Supervisor:
         env = {**os.environ, **self.env, **spec.environment, "PYTHONUNBUFFERED": "1"}
         log_file = open(self.log_dir / f"{spec.name}.log", "ab")  # noqa: SIM115 - closed by reader
         running.process = subprocess.Popen(
-            resolve_command(spec.command), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, start_new_session=True)
+            resolve_command(spec.command, spec.nice), env=env, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
         running.started_at = time.monotonic()
         running.status = "starting"
         running.reader = threading.Thread(target=self._pump, args=(running, log_file), daemon=True)

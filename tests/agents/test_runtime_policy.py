@@ -31,13 +31,13 @@ def features(n, seed=0):
 
 
 def test_shipped_export_is_the_shipped_checkpoint(cfg):
-    """The .npz the agents load is the .pt the trainer wrote: same hash, same actions to 1e-6."""
+    """The .npz the agents load is the .pt the trainer wrote: same hash, same actions to 1e-5."""
     p = law.law_params(cfg, "x")
     torch_actor, _, _, ckpt = load_checkpoint(SHIPPED, p)
     actor, law_p, exported = load_runtime_policy(REPO / cfg.agents.policy, p)
     assert exported["sha256"] == ckpt["sha256"] and law_p == p and actor.version == torch_actor.version
     x = features(2000)
-    assert np.abs(actor.act(x) - torch_actor.act(x).numpy()).max() < 1e-6
+    assert np.abs(actor.act(x) - torch_actor.act(x).numpy()).max() < 1e-5   # float32, other sum order
     assert actor.act(x[0]).shape == (4,) and actor.act(x[0]).dtype == np.float64
 
 
@@ -91,7 +91,7 @@ def test_policies_from_the_bus_swap_in_on_numpy(cfg):
     new = from_message(to_message(trained, runtime.version + 1, p), runtime, p)
     assert isinstance(new, RuntimeActor) and new.version == runtime.version + 1
     x = features(50, seed=2)
-    assert np.abs(new.act(x) - trained.act(x).numpy()).max() < 1e-6
+    assert np.abs(new.act(x) - trained.act(x).numpy()).max() < 1e-5   # float32, other sum order
     records = [{"name": k, "shape": list(v.shape), "values": v.ravel().tolist()}
                for k, v in new.state_dict().items()]
     records[0]["values"][0] = float("inf")

@@ -1,6 +1,9 @@
+import sys
+
 import pytest
 
-from services.launcher.compose import ComposeError, load_compose
+from services.launcher.compose import ComposeError, load_compose, nice_for_shares
+from services.launcher.supervisor import resolve_command
 
 
 def test_shipped_compose_expands_and_orders():
@@ -47,3 +50,15 @@ def write(tmp_path, text):
 def test_errors_name_the_field(tmp_path, text, message):
     with pytest.raises(ComposeError, match=message):
         load_compose(write(tmp_path, text))
+
+
+def test_cpu_shares_become_nice_values_with_the_same_weight_ratio(tmp_path):
+    assert [nice_for_shares(v, "w") for v in (None, 1024, 4096, 512, 256, 2)] == [0, 0, 0, 3, 6, 19]
+    specs = {s.name: s for s in load_compose(write(tmp_path, (
+        "services:\n  loop: {command: a3cqp sim}\n  view: {command: a3cqp dashboard, cpu_shares: 256}\n")))}
+    assert (specs["loop"].nice, specs["view"].nice) == (0, 6)
+    assert resolve_command(["a3cqp", "dashboard"], 6)[:4] == ["nice", "-n", "6", sys.executable]
+    assert resolve_command(["a3cqp", "sim"])[0] == sys.executable
+    for bad in ("lots", 1, True, 0.5):
+        with pytest.raises(ComposeError, match=r"services\.view\.cpu_shares"):
+            load_compose(write(tmp_path, f"services:\n  view: {{command: x, cpu_shares: {bad}}}\n"))

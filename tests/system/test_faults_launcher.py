@@ -15,7 +15,16 @@ it again once it is back, and no state was lost meanwhile.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from fault_harness import LauncherStack, markdown_table, recording_gap, run_fault
+
+from services.launcher.compose import load_compose
+
+
+def nice_of(pid: int) -> int:
+    """The nice value of a process (field 19 of /proc/<pid>/stat)."""
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
 
 
 def check(res) -> None:
@@ -35,6 +44,10 @@ def test_peg_in_hole_survives_a_kill_of_each_service_kind(tmp_path):
     faults = ["agent", "operator", "job", "recorder", "dashboard", "router", "controller"]
     with LauncherStack(tmp_path, "peg-in-hole") as stack:
         stack.start()
+        # The launcher applies compose.yaml's cpu_shares: what is not the 1 kHz loop yields to it.
+        shares = {spec.name: spec.nice for spec in load_compose(profiles=("record",))}
+        nice = {name: nice_of(pid) for name, pid in stack.pids().items()}
+        assert nice == {name: shares.get(name, 0) for name in nice} and nice["dashboard"] > 0, nice
         results = []
         for i, fault in enumerate(faults):
             results.append(run_fault(stack, fault, in_phase=i == 0))
