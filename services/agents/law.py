@@ -185,16 +185,17 @@ def weights(w_breve):
     return z / (z[..., 0:1] + z[..., 1:2] + z[..., 2:3])
 
 
-def _fd_normalized(fd, p: LawParams):
-    fd = backend(fd).asarray(fd)
+def _fd_normalized(fd, p: LawParams, xp):
+    fd = xp.asarray(fd)
     return fd / p.fd_max if p.fd_max > 0 else 0.0 * fd
 
 
 def reward(s, fd, p: LawParams):
     """eq. 30: ``r = -α1 s̃_e - α2 s̃_ope + α3 s̃_env - α4 f_d/f̄_d`` (all terms in [0, 1])."""
-    s = backend(s).asarray(s)
+    xp = backend(s, fd)
+    s = xp.asarray(s)
     a1, a2, a3, a4 = p.alpha
-    return -a1 * s[..., 0] - a2 * s[..., 2] + a3 * s[..., 1] - a4 * _fd_normalized(fd, p)
+    return -a1 * s[..., 0] - a2 * s[..., 2] + a3 * s[..., 1] - a4 * _fd_normalized(fd, p, xp)
 
 
 def actor_features(s, w_breve, fd, p: LawParams, mode: str = "law"):
@@ -205,7 +206,7 @@ def actor_features(s, w_breve, fd, p: LawParams, mode: str = "law"):
     s = xp.asarray(s)
     if mode == "paper":
         return s
-    return xp.concat([s, weights(xp.asarray(w_breve)), _fd_normalized(fd, p)[..., None]])
+    return xp.concat([s, weights(xp.asarray(w_breve)), _fd_normalized(fd, p, xp)[..., None]])
 
 
 def fig5_rule(s):

@@ -28,7 +28,6 @@ from services.agents.policy_format import (
     N_ACTIONS,
     PolicyError,
     arrays_from_records,
-    check_law,  # noqa: F401 - re-exported for the trainer's side
     check_shapes,
     read_export,
     records_of,
