@@ -109,6 +109,17 @@ class TypedPublisher:
         self._pub.put(data)
         self._bus.counters.add(self._counter)
 
+    def wait_matched(self, timeout: float) -> bool:
+        """Block until a subscriber matches this key (its route reached this session) or
+        ``timeout`` s; True if one does.  A sample put before that reaches no one: a service that
+        starts after its subscribers (a sim joining a running stack) would lose its first state."""
+        matched = threading.Event()
+        listener = self._pub.declare_matching_listener(lambda status: status.matching and matched.set())
+        try:
+            return self._pub.matching_status.matching or matched.wait(timeout)
+        finally:
+            listener.undeclare()
+
     def undeclare(self) -> None:
         self._pub.undeclare()
 

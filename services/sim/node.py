@@ -28,6 +28,10 @@ from services.common.lifecycle import stop_on_signals
 from services.sim.scenes import SCENES
 
 log = logging.getLogger("a3cqp.sim")
+# How long a starting sim waits for the routes of subscribers already on the bus (a recorder, a
+# controller) before its first state: milliseconds on a LAN; nobody there yet (the launcher starts
+# the sim first) costs this much once.
+FIRST_STATE_WAIT_S = 0.5
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -259,6 +263,7 @@ def main(args) -> int:
     world.reset(args.scene, args.seed)
     with Bus("sim", cfg, announce=False) as bus:
         node = SimNode(cfg, bus, world, args.scene, args.seed, mode)
+        node.pub_joints.wait_matched(FIRST_STATE_WAIT_S)  # the first state is not lost to everyone
         bus.announce()
         log.info("sim: scene %s, seed %d, %s clock, %.0f Hz", args.scene, args.seed, mode, 1 / cfg.clock.dt)
         node.run(stop, args.max_steps)
