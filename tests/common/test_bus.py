@@ -109,3 +109,16 @@ def test_health_is_published_with_counters(cfg):
         msg = next(m for m, _ in inbox.items if m.rejected == 4)
         assert msg.service == "worker" and msg.counters["rejected/some/key"] == 4
         assert msg.loop_p50_us > 0
+
+
+def test_wait_matched_holds_the_first_sample_until_a_subscriber_is_routed(cfg):
+    """A publisher that starts after its subscriber waits for the route, then loses nothing."""
+    with Bus("sub", cfg) as sub_bus:
+        inbox = Inbox()
+        sub_bus.subscribe(sub_bus.keys.joints, state_pb2.JointState, inbox)
+        with Bus("pub", cfg) as pub_bus:
+            assert not pub_bus.publisher(sub_bus.keys.ft).wait_matched(0.2)  # nobody subscribes
+            publisher = pub_bus.publisher(sub_bus.keys.joints)
+            assert publisher.wait_matched(10)
+            publisher.put(joint_state(0))      # the very first sample, sent once
+            assert inbox.wait(1)[0][0].stamp.step == 0
