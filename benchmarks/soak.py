@@ -1,7 +1,9 @@
 """Soak: the full stack in realtime for ``--minutes`` (default 10), recorder included.
 
 Reports the simulator's late-step fraction, every service's rejected samples, the resident memory
-of each process at the start (after a warm-up) and at the end, and the recorder's drops.  Each
+of each process (sampled every 10 s after a warm-up; growth: the median of the last three samples
+over that of the first three, since RSS churns by a few % between two readings) and the recorder's
+drops.  Each
 process runs at the priority ``a3cqp up`` gives it (``cpu_shares`` of ``deploy/compose.yaml`` as a
 nice value; ``--no-priorities``: all at nice 0).
 
@@ -13,6 +15,7 @@ dropped == 0.
 from __future__ import annotations
 
 import argparse
+import statistics
 import tempfile
 import threading
 import time
@@ -35,6 +38,23 @@ def rss_bytes(pid: int) -> int:
     return 0
 
 
+RSS_PERIOD_S = 10.0
+RSS_WINDOW = 3      # samples at each end: a process's RSS churns by a few % from one sample to the next
+
+
+def rss_growth(samples: list[dict[str, int]]) -> dict[str, float]:
+    """Per process: the median RSS of the last :data:`RSS_WINDOW` samples over that of the first
+    ones, minus 1 (two single readings would measure the churn of buffers, not a trend)."""
+    k = max(1, min(RSS_WINDOW, len(samples) // 2))
+    growth = {}
+    for name in samples[0]:
+        first = statistics.median(s[name] for s in samples[:k])
+        last = statistics.median(s[name] for s in samples[-k:])
+        if first:
+            growth[name] = (last - first) / first
+    return growth
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -54,29 +74,34 @@ def main() -> None:
                     health[msg.service] = msg
 
             bus.subscribe(bus.keys.health("*"), health_pb2.Health, on_health)
-            def start(group: str, service_args: list[str]):
+            def launch(group: str, service_args: list[str]):
                 nice = priorities.get(group, 0) if not args.no_priorities else 0
                 return start_service(service_args, endpoint, wrap=["nice", "-n", str(nice)] if nice else None)
 
-            procs = {"recorder": start("recorder", ["record", str(recording)]),
-                     "controller": start("controller", ["controller", "--clock", "realtime"])}
-            procs.update({f"agent-{a}": start("agents", ["agent", "--axis", a]) for a in AXES})
-            procs["job"] = start("job", ["job", "peg-in-hole", "--cycles", "0"])
-            procs["sim"] = start("sim", ["sim", "--scene", "peg_in_hole", "--clock", "realtime"])
+            procs = {"recorder": launch("recorder", ["record", str(recording)]),
+                     "controller": launch("controller", ["controller", "--clock", "realtime"])}
+            procs.update({f"agent-{a}": launch("agents", ["agent", "--axis", a]) for a in AXES})
+            procs["job"] = launch("job", ["job", "peg-in-hole", "--cycles", "0"])
+            procs["sim"] = launch("sim", ["sim", "--scene", "peg_in_hole", "--clock", "realtime"])
             try:
                 time.sleep(args.warmup)  # a benchmark's warm-up, not a test waiting for an event
                 with lock:
                     start = {name: msg for name, msg in health.items()}
-                rss0 = {name: rss_bytes(p.pid) for name, p in procs.items()}
-                time.sleep(args.minutes * 60)
+                samples = []    # RSS of every process every RSS_PERIOD_S (a benchmark's clock)
+                t_end = time.monotonic() + args.minutes * 60
+                while True:
+                    samples.append({name: rss_bytes(p.pid) for name, p in procs.items()})
+                    if time.monotonic() >= t_end:
+                        break
+                    time.sleep(min(RSS_PERIOD_S, max(0.0, t_end - time.monotonic())))
                 with lock:
                     end = {name: msg for name, msg in health.items()}
-                rss1 = {name: rss_bytes(p.pid) for name, p in procs.items()}
             finally:
                 stop_services(list(procs.values()))
     steps = end["sim"].stamp.step - start["sim"].stamp.step
     late = end["sim"].late - start["sim"].late
-    growth = {name: (rss1[name] - rss0[name]) / rss0[name] for name in rss0 if rss0[name]}
+    growth = rss_growth(samples)
+    rss1 = samples[-1]
     rejected = {name: end[name].rejected - start.get(name, end[name]).rejected for name in end}
     recorder = end.get("recorder")
     dropped = sum(v for k, v in recorder.counters.items() if k.startswith("dropped/")) if recorder else None
@@ -87,6 +112,8 @@ def main() -> None:
         "rss_growth": round(max(growth.values()), 4),
         "rss_growth_by_process": {k: round(v, 4) for k, v in growth.items()},
         "rss_mb_end": {k: round(v / 2**20, 1) for k, v in rss1.items()},
+        "rss_mb_range": {k: [round(min(s[k] for s in samples) / 2**20, 1),
+                             round(max(s[k] for s in samples) / 2**20, 1)] for k in rss1},
         "dropped": dropped,
         "targets": {"late_fraction": 0.001, "rss_growth": 0.05, "dropped": 0},
     }
