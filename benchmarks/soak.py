@@ -1,13 +1,20 @@
 """Soak: the full stack in realtime for ``--minutes`` (default 10), recorder included.
 
-Reports the simulator's late-step fraction, every service's rejected samples, the resident memory
-of each process (sampled every 10 s after a warm-up; growth: the median of the last three samples
-over that of the first three, since RSS churns by a few % between two readings) and the recorder's
-drops.  Each
-process runs at the priority ``a3cqp up`` gives it (``cpu_shares`` of ``deploy/compose.yaml`` as a
-nice value; ``--no-priorities``: all at nice 0).
+Reports the simulator's late-step fraction, every service's rejected samples, the recorder's drops,
+the CPU each process used (in % of one core, and the whole stack's share of the machine) and the
+resident memory of each process, sampled every 5 s after a warm-up.
 
-    .venv/bin/python benchmarks/soak.py [--minutes 10] [--warmup 20] [--no-priorities]
+Memory growth is the trend of those samples over the run (a Theil-Sen line: the median slope of all
+pairs of samples, times the run's length, over the median RSS), not the difference of two
+readings.  In realtime the recorder's RSS swings by ~20 MB as its writer falls behind and catches
+up (its queue's ``backlog``, also reported) and the job's jumps by ~12 MB for a few seconds now
+and then: two single readings would measure where each swing happened to be, a leak shows as a
+trend.  The medians of the first and last three samples are reported beside it.
+
+Each process runs at the priority ``a3cqp up`` gives it (``cpu_shares`` of ``deploy/compose.yaml``
+as a nice value; ``--no-priorities``: all at nice 0).
+
+    .venv/bin/python benchmarks/soak.py [--minutes 10] [--warmup 30] [--no-priorities]
 Targets: late_fraction < 0.001, rss_growth < 0.05 (the largest relative growth of any process),
 dropped == 0.
 """
@@ -15,12 +22,14 @@ dropped == 0.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import tempfile
 import threading
 import time
 from pathlib import Path
 
+import numpy as np
 from _common import report, router_process, start_service, stop_services
 
 from a3cqp.v1 import health_pb2
@@ -38,27 +47,81 @@ def rss_bytes(pid: int) -> int:
     return 0
 
 
-RSS_PERIOD_S = 10.0
-RSS_WINDOW = 3      # samples at each end: a process's RSS churns by a few % from one sample to the next
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far, from /proc/<pid>/stat."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def rss_growth(samples: list[dict[str, int]]) -> dict[str, float]:
-    """Per process: the median RSS of the last :data:`RSS_WINDOW` samples over that of the first
-    ones, minus 1 (two single readings would measure the churn of buffers, not a trend)."""
-    k = max(1, min(RSS_WINDOW, len(samples) // 2))
-    growth = {}
-    for name in samples[0]:
-        first = statistics.median(s[name] for s in samples[:k])
-        last = statistics.median(s[name] for s in samples[-k:])
-        if first:
-            growth[name] = (last - first) / first
-    return growth
+SAMPLE_PERIOD_S = 5.0
+END_WINDOW = 3      # samples at each end for the start and end medians
+
+
+def trend_growth(times: list[float], values: list[float]) -> float:
+    """Relative growth over the run of the Theil-Sen line through ``(times, values)``: the median
+    of the slopes between all pairs of samples, times the time spanned, over the median value.
+    A swing up and down (a queue filling and draining) moves it little; a steady climb does."""
+    t, v = np.asarray(times, float), np.asarray(values, float)
+    i, j = np.triu_indices(len(t), k=1)
+    keep = t[j] > t[i]
+    if not keep.any():
+        return 0.0
+    slope = float(np.median((v[j] - v[i])[keep] / (t[j] - t[i])[keep]))
+    return slope * (t[-1] - t[0]) / float(np.median(v))
+
+
+def end_medians(samples: list[dict[str, int]], name: str) -> tuple[float, float]:
+    """The median of the first and of the last :data:`END_WINDOW` samples of one process."""
+    k = max(1, min(END_WINDOW, len(samples) // 2))
+    return (statistics.median(s[name] for s in samples[:k]),
+            statistics.median(s[name] for s in samples[-k:]))
+
+
+def sample_run(procs: dict, health: dict, lock: threading.Lock, minutes: float) -> list[dict]:
+    """Every :data:`SAMPLE_PERIOD_S` (a benchmark's clock) until ``minutes`` have passed: the time,
+    each process's RSS and CPU seconds, and the recorder's backlog from its latest health."""
+    samples = []
+    t0 = time.monotonic()
+    t_end = t0 + minutes * 60
+    while True:
+        with lock:
+            recorder = health.get("recorder")
+        samples.append({"t": time.monotonic() - t0,
+                        "rss": {name: rss_bytes(p.pid) for name, p in procs.items()},
+                        "cpu": {name: cpu_seconds(p.pid) for name, p in procs.items()},
+                        "backlog": recorder.levels.get("backlog", 0.0) if recorder else 0.0})
+        if time.monotonic() >= t_end:
+            return samples
+        time.sleep(min(SAMPLE_PERIOD_S, max(0.0, t_end - time.monotonic())))
+
+
+def memory_figures(samples: list[dict]) -> dict:
+    rss = [s["rss"] for s in samples]
+    times = [s["t"] for s in samples]
+    names = list(rss[0])
+    growth = {name: trend_growth(times, [r[name] for r in rss]) for name in names}
+    mb = 2 ** -20
+    return {
+        "rss_growth": round(max(growth.values()), 4),
+        "rss_growth_by_process": {k: round(v, 4) for k, v in growth.items()},
+        "rss_mb_start_end": {k: [round(v * mb, 1) for v in end_medians(rss, k)] for k in names},
+        "rss_mb_range": {k: [round(min(r[k] for r in rss) * mb, 1), round(max(r[k] for r in rss) * mb, 1)]
+                         for k in names},
+        "recorder_backlog_max": int(max(s["backlog"] for s in samples)),
+    }
+
+
+def cpu_figures(samples: list[dict]) -> dict:
+    span = samples[-1]["t"] - samples[0]["t"]
+    percent = {k: 100 * (samples[-1]["cpu"][k] - samples[0]["cpu"][k]) / span for k in samples[0]["cpu"]}
+    return {"cpu_percent_by_process": {k: round(v, 1) for k, v in percent.items()},
+            "cpu_share_of_machine": round(sum(percent.values()) / (100 * os.cpu_count()), 3)}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
-    parser.add_argument("--warmup", type=float, default=20.0, help="seconds before the first sample")
+    parser.add_argument("--warmup", type=float, default=30.0, help="seconds before the first sample")
     parser.add_argument("--no-priorities", action="store_true",
                         help="start every process at nice 0 instead of deploy/compose.yaml's cpu_shares")
     args = parser.parse_args()
@@ -74,6 +137,7 @@ def main() -> None:
                     health[msg.service] = msg
 
             bus.subscribe(bus.keys.health("*"), health_pb2.Health, on_health)
+
             def launch(group: str, service_args: list[str]):
                 nice = priorities.get(group, 0) if not args.no_priorities else 0
                 return start_service(service_args, endpoint, wrap=["nice", "-n", str(nice)] if nice else None)
@@ -86,38 +150,26 @@ def main() -> None:
             try:
                 time.sleep(args.warmup)  # a benchmark's warm-up, not a test waiting for an event
                 with lock:
-                    start = {name: msg for name, msg in health.items()}
-                samples = []    # RSS of every process every RSS_PERIOD_S (a benchmark's clock)
-                t_end = time.monotonic() + args.minutes * 60
-                while True:
-                    samples.append({name: rss_bytes(p.pid) for name, p in procs.items()})
-                    if time.monotonic() >= t_end:
-                        break
-                    time.sleep(min(RSS_PERIOD_S, max(0.0, t_end - time.monotonic())))
+                    start = dict(health)
+                samples = sample_run(procs, health, lock, args.minutes)
                 with lock:
-                    end = {name: msg for name, msg in health.items()}
+                    end = dict(health)
             finally:
                 stop_services(list(procs.values()))
     steps = end["sim"].stamp.step - start["sim"].stamp.step
     late = end["sim"].late - start["sim"].late
-    growth = rss_growth(samples)
-    rss1 = samples[-1]
     rejected = {name: end[name].rejected - start.get(name, end[name]).rejected for name in end}
     recorder = end.get("recorder")
     dropped = sum(v for k, v in recorder.counters.items() if k.startswith("dropped/")) if recorder else None
-    figures = {
+    report({
         "minutes": args.minutes, "sim_steps": steps, "priorities": not args.no_priorities,
         "late_fraction": round(late / max(steps, 1), 5),
         "rejected": sum(rejected.values()),
-        "rss_growth": round(max(growth.values()), 4),
-        "rss_growth_by_process": {k: round(v, 4) for k, v in growth.items()},
-        "rss_mb_end": {k: round(v / 2**20, 1) for k, v in rss1.items()},
-        "rss_mb_range": {k: [round(min(s[k] for s in samples) / 2**20, 1),
-                             round(max(s[k] for s in samples) / 2**20, 1)] for k in rss1},
+        **memory_figures(samples),
+        **cpu_figures(samples),
         "dropped": dropped,
         "targets": {"late_fraction": 0.001, "rss_growth": 0.05, "dropped": 0},
-    }
-    report(figures)
+    })
 
 
 if __name__ == "__main__":

@@ -144,6 +144,7 @@ class Bus:
         self._closing = threading.Event()
         self._entities: list = []
         self._handlers: list = []  # (key expression, handle(key, payload)) for :meth:`inject`
+        self._levels: dict[str, Callable[[], float]] = {}
         self.session = zenoh.open(zenoh_config(cfg.bus, mode=mode, connect=connect, listen=listen))
         self._token = None
         if announce:
@@ -257,6 +258,11 @@ class Bus:
     def set_step(self, step: int, sim_time: float) -> None:
         self.step, self.sim_time = step, sim_time
 
+    def level(self, name: str, read: Callable[[], float]) -> None:
+        """Report ``read()`` as ``levels[name]`` in every health message: a current value (a
+        queue's backlog), where the counters only go up."""
+        self._levels[name] = read
+
     def health_message(self) -> health_pb2.Health:
         counts = self.counters.snapshot()
         p50, p99 = self.loop.percentiles_us()
@@ -271,6 +277,7 @@ class Bus:
             rate_hz=self.loop.count / uptime if uptime > 0 else 0.0)
         msg.stamp.step, msg.stamp.sim_time, msg.stamp.wall_time = self.step, self.sim_time, time.time()
         msg.counters.update(counts)
+        msg.levels.update({name: float(read()) for name, read in self._levels.items()})
         return msg
 
     def _health_loop(self) -> None:

@@ -4,7 +4,9 @@ The Zenoh callback only appends ``(key, payload, wall clock)`` to a bounded queu
 decodes each payload (to read its stamp and check it), writes it and closes a zstd chunk at least
 every ``recorder.flush_period_s`` (so a SIGKILL loses at most that much).  A sample that finds the
 queue full is a *drop*: counted per key (``dropped/<key>``), printed in the summary and published
-in ``health/recorder``, like ``recorded/<key>`` and ``bytes/<key>``.
+in ``health/recorder``, like ``recorded/<key>`` and ``bytes/<key>``; the health's levels give the
+samples waiting now (``backlog``) and the most that ever waited (``backlog_peak``): a writer that
+falls behind (a machine short of CPU) shows there, and in the recorder's memory, before it drops.
 
 Times: ``publish_time`` is the wall clock at reception; ``log_time`` is the simulation time of the
 message's stamp, in ns.  The simulation time restarts at 0 on each reset of the simulator, so the
@@ -114,6 +116,7 @@ class Recorder:
         self._file = None
         self.error: BaseException | None = None
         self.started_wall = 0.0
+        self.backlog_peak = 0  # the most samples ever waiting for the writer
 
     # -- lifetime ----------------------------------------------------------------------------
     def start(self) -> Recorder:
@@ -130,6 +133,8 @@ class Recorder:
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
         self.started_wall = time.time()
+        self.bus.level("backlog", self._queue.qsize)
+        self.bus.level("backlog_peak", lambda: self.backlog_peak)
         for expr in self.key_exprs:
             self._subs.append(self.bus.subscribe_raw(expr, self._on_sample))
         return self
@@ -157,6 +162,9 @@ class Recorder:
     def _on_sample(self, key: str, payload: bytes) -> None:
         try:
             self._queue.put_nowait((key, payload, time.time_ns()))
+            waiting = len(self._queue.queue)  # no lock: a deque's length, read under the GIL
+            if waiting > self.backlog_peak:
+                self.backlog_peak = waiting
         except queue.Full:
             with self._lock:
                 self.stats.setdefault(key, ChannelStats()).dropped += 1

@@ -100,6 +100,9 @@ def test_health_is_published_with_counters(cfg):
         worker.counters.add("rejected/some/key", 4)
         worker.counters.add("late", 2)
         worker.loop.record(50e-6)
+        backlog = [0]
+        worker.level("backlog", lambda: backlog[0])
+        backlog[0] = 17
 
         def has_counts():
             return any(m.rejected == 4 and m.late == 2 for m, _ in inbox.items)
@@ -109,6 +112,7 @@ def test_health_is_published_with_counters(cfg):
         msg = next(m for m, _ in inbox.items if m.rejected == 4)
         assert msg.service == "worker" and msg.counters["rejected/some/key"] == 4
         assert msg.loop_p50_us > 0
+        assert msg.levels["backlog"] == 17  # read when the message is made, not when registered
 
 
 def test_wait_matched_holds_the_first_sample_until_a_subscriber_is_routed(cfg):

@@ -23,10 +23,13 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 class FakeBus:
-    """What the Recorder uses of a Bus: keys, counters, subscribe_raw."""
+    """What the Recorder uses of a Bus: keys, counters, levels, subscribe_raw."""
 
     def __init__(self):
-        self.keys, self.counters, self.callback = Keys("panda"), Counters(), None
+        self.keys, self.counters, self.callback, self.levels = Keys("panda"), Counters(), None, {}
+
+    def level(self, name, read):
+        self.levels[name] = read
 
     def subscribe_raw(self, key, callback):
         self.callback = callback
@@ -120,6 +123,18 @@ def test_full_queue_counts_drops(tmp_path):
         bus.callback(bus.keys.joints, _joints(k))
     assert rec.stats["a3cqp/panda/state/joints"].dropped == 7
     assert bus.counters.get("dropped/a3cqp/panda/state/joints") == 7
+
+
+def test_backlog_levels_show_a_writer_falling_behind(tmp_path):
+    bus = FakeBus()
+    rec = Recorder(bus, str(tmp_path / "x.mcap"), load_config().recorder).start()
+    with rec._lock:  # the writer thread blocks on its first message's stats: the queue fills
+        for k in range(50):
+            bus.callback(bus.keys.joints, _joints(k))
+        assert bus.levels["backlog_peak"]() >= 49
+        assert bus.levels["backlog"]() >= 49
+    rec.close()
+    assert bus.levels["backlog"]() == 0 and bus.levels["backlog_peak"]() >= 49
 
 
 def test_schedule_keeps_relative_timing():

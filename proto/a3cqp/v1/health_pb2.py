@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from a3cqp.v1 import common_pb2 as a3cqp_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x15\x61\x33\x63qp/v1/health.proto\x12\x08\x61\x33\x63qp.v1\x1a\x15\x61\x33\x63qp/v1/common.proto\"\xbb\x02\n\x06Health\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\x0f\n\x07service\x18\x02 \x01(\t\x12\x10\n\x08received\x18\x03 \x01(\x04\x12\x10\n\x08rejected\x18\x04 \x01(\x04\x12\x0c\n\x04late\x18\x05 \x01(\x04\x12\x11\n\tpublished\x18\x06 \x01(\x04\x12\x13\n\x0bloop_p50_us\x18\x07 \x01(\x01\x12\x13\n\x0bloop_p99_us\x18\x08 \x01(\x01\x12\x0f\n\x07rate_hz\x18\t \x01(\x01\x12\x30\n\x08\x63ounters\x18\n \x03(\x0b\x32\x1e.a3cqp.v1.Health.CountersEntry\x12\x0b\n\x03pid\x18\x0b \x01(\r\x12\x10\n\x08uptime_s\x18\x0c \x01(\x01\x1a/\n\rCountersEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x04:\x02\x38\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x15\x61\x33\x63qp/v1/health.proto\x12\x08\x61\x33\x63qp.v1\x1a\x15\x61\x33\x63qp/v1/common.proto\"\x98\x03\n\x06Health\x12\x1e\n\x05stamp\x18\x01 \x01(\x0b\x32\x0f.a3cqp.v1.Stamp\x12\x0f\n\x07service\x18\x02 \x01(\t\x12\x10\n\x08received\x18\x03 \x01(\x04\x12\x10\n\x08rejected\x18\x04 \x01(\x04\x12\x0c\n\x04late\x18\x05 \x01(\x04\x12\x11\n\tpublished\x18\x06 \x01(\x04\x12\x13\n\x0bloop_p50_us\x18\x07 \x01(\x01\x12\x13\n\x0bloop_p99_us\x18\x08 \x01(\x01\x12\x0f\n\x07rate_hz\x18\t \x01(\x01\x12\x30\n\x08\x63ounters\x18\n \x03(\x0b\x32\x1e.a3cqp.v1.Health.CountersEntry\x12\x0b\n\x03pid\x18\x0b \x01(\r\x12\x10\n\x08uptime_s\x18\x0c \x01(\x01\x12,\n\x06levels\x18\r \x03(\x0b\x32\x1c.a3cqp.v1.Health.LevelsEntry\x1a/\n\rCountersEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x04:\x02\x38\x01\x1a-\n\x0bLevelsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,8 +34,12 @@ if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_HEALTH_COUNTERSENTRY']._loaded_options = None
   _globals['_HEALTH_COUNTERSENTRY']._serialized_options = b'8\001'
+  _globals['_HEALTH_LEVELSENTRY']._loaded_options = None
+  _globals['_HEALTH_LEVELSENTRY']._serialized_options = b'8\001'
   _globals['_HEALTH']._serialized_start=59
-  _globals['_HEALTH']._serialized_end=374
-  _globals['_HEALTH_COUNTERSENTRY']._serialized_start=327
-  _globals['_HEALTH_COUNTERSENTRY']._serialized_end=374
+  _globals['_HEALTH']._serialized_end=467
+  _globals['_HEALTH_COUNTERSENTRY']._serialized_start=373
+  _globals['_HEALTH_COUNTERSENTRY']._serialized_end=420
+  _globals['_HEALTH_LEVELSENTRY']._serialized_start=422
+  _globals['_HEALTH_LEVELSENTRY']._serialized_end=467
 # @@protoc_insertion_point(module_scope)
