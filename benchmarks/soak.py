@@ -14,7 +14,12 @@ trend.  The medians of the first and last three samples are reported beside it.
 Each process runs at the priority ``a3cqp up`` gives it (``cpu_shares`` of ``deploy/compose.yaml``
 as a nice value; ``--no-priorities``: all at nice 0).
 
-    .venv/bin/python benchmarks/soak.py [--minutes 10] [--warmup 30] [--no-priorities]
+    .venv/bin/python benchmarks/soak.py [--minutes 10] [--warmup 120] [--no-priorities] [--out runs/soak]
+
+``--out`` writes every sample (``samples.csv``) and a plot of each process's RSS over time
+(``rss.png``).  The warm-up is long because the recorder's RSS climbs for its first ~2 minutes
+while the allocator's pools fill (measured in process: flat at 108-112 MB from 110 s to 360 s, with
+3-6 MB traced by Python throughout), and a trend started inside that climb would report it.
 Targets: late_fraction < 0.001, rss_growth < 0.05 (the largest relative growth of any process),
 dropped == 0.
 """
@@ -102,8 +107,8 @@ def memory_figures(samples: list[dict]) -> dict:
     growth = {name: trend_growth(times, [r[name] for r in rss]) for name in names}
     mb = 2 ** -20
     return {
-        "rss_growth": round(max(growth.values()), 4),
-        "rss_growth_by_process": {k: round(v, 4) for k, v in growth.items()},
+        "rss_growth": round(float(max(growth.values())), 4),
+        "rss_growth_by_process": {k: round(float(v), 4) for k, v in growth.items()},
         "rss_mb_start_end": {k: [round(v * mb, 1) for v in end_medians(rss, k)] for k in names},
         "rss_mb_range": {k: [round(min(r[k] for r in rss) * mb, 1), round(max(r[k] for r in rss) * mb, 1)]
                          for k in names},
@@ -118,10 +123,35 @@ def cpu_figures(samples: list[dict]) -> dict:
             "cpu_share_of_machine": round(sum(percent.values()) / (100 * os.cpu_count()), 3)}
 
 
+def write_samples(samples: list[dict], out: Path) -> None:
+    """``samples.csv`` (time, then RSS in MB and CPU seconds per process) and ``rss.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(samples[0]["rss"])
+    lines = [",".join(["t_s", *(f"rss_mb_{n}" for n in names), *(f"cpu_s_{n}" for n in names), "backlog"])]
+    lines += [",".join([f"{s['t']:.1f}", *(f"{s['rss'][n] / 2**20:.2f}" for n in names),
+                        *(f"{s['cpu'][n]:.2f}" for n in names), f"{s['backlog']:.0f}"]) for s in samples]
+    (out / "samples.csv").write_text("\n".join(lines) + "\n")
+    fig, ax = plt.subplots(figsize=(9, 5))
+    t = [s["t"] / 60 for s in samples]
+    for n in names:
+        ax.plot(t, [s["rss"][n] / 2**20 for s in samples], label=n)
+    ax.set(xlabel="minutes after the warm-up", ylabel="RSS [MB]", title="soak: resident memory per process")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out / "rss.png", dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
-    parser.add_argument("--warmup", type=float, default=30.0, help="seconds before the first sample")
+    parser.add_argument("--warmup", type=float, default=120.0, help="seconds before the first sample")
+    parser.add_argument("--out", type=Path, help="folder for samples.csv and rss.png")
     parser.add_argument("--no-priorities", action="store_true",
                         help="start every process at nice 0 instead of deploy/compose.yaml's cpu_shares")
     args = parser.parse_args()
@@ -156,6 +186,8 @@ def main() -> None:
                     end = dict(health)
             finally:
                 stop_services(list(procs.values()))
+    if args.out:
+        write_samples(samples, args.out)
     steps = end["sim"].stamp.step - start["sim"].stamp.step
     late = end["sim"].late - start["sim"].late
     rejected = {name: end[name].rejected - start.get(name, end[name]).rejected for name in end}
