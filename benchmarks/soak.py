@@ -6,10 +6,12 @@ resident memory of each process, sampled every 5 s after a warm-up.
 
 Memory growth is the trend of those samples over the run (a Theil-Sen line: the median slope of all
 pairs of samples, times the run's length, over the median RSS), not the difference of two
-readings.  In realtime the recorder's RSS swings by ~20 MB as its writer falls behind and catches
-up (its queue's ``backlog``, also reported) and the job's jumps by ~12 MB for a few seconds now
-and then: two single readings would measure where each swing happened to be, a leak shows as a
-trend.  The medians of the first and last three samples are reported beside it.
+readings.  In realtime the recorder's RSS swings by 10-20 MB from one sample to the next and the
+job's jumps by ~10 MB for a few seconds now and then: two single readings would measure where each
+swing happened to be, a leak shows as a trend.  The medians of the first and last three samples
+are reported beside it.  The same trend is taken of what each service's health says its allocators
+hold (``memory/malloc_mb``: glibc's bytes in use; ``memory/py_blocks``: Python's blocks), which a
+leak raises and the allocator's churn does not (``malloc_growth``, ``py_blocks_growth``).
 
 Each process runs at the priority ``a3cqp up`` gives it (``cpu_shares`` of ``deploy/compose.yaml``
 as a nice value; ``--no-priorities``: all at nice 0).
@@ -41,15 +43,8 @@ from a3cqp.v1 import health_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.keys import AXES
+from services.common.memory import rss_bytes
 from services.launcher.compose import load_compose
-
-
-def rss_bytes(pid: int) -> int:
-    """Resident set size of a process from /proc (Linux)."""
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) * 1024
-    return 0
 
 
 def cpu_seconds(pid: int) -> float:
@@ -72,7 +67,7 @@ def trend_growth(times: list[float], values: list[float]) -> float:
     if not keep.any():
         return 0.0
     slope = float(np.median((v[j] - v[i])[keep] / (t[j] - t[i])[keep]))
-    return slope * (t[-1] - t[0]) / float(np.median(v))
+    return float(slope * (t[-1] - t[0]) / np.median(v))
 
 
 def end_medians(samples: list[dict[str, int]], name: str) -> tuple[float, float]:
@@ -91,13 +86,22 @@ def sample_run(procs: dict, health: dict, lock: threading.Lock, minutes: float) 
     while True:
         with lock:
             recorder = health.get("recorder")
+            levels = {name: dict(health[name].levels) for name in procs if name in health}
         samples.append({"t": time.monotonic() - t0,
                         "rss": {name: rss_bytes(p.pid) for name, p in procs.items()},
                         "cpu": {name: cpu_seconds(p.pid) for name, p in procs.items()},
+                        "levels": levels,
                         "backlog": recorder.levels.get("backlog", 0.0) if recorder else 0.0})
         if time.monotonic() >= t_end:
             return samples
         time.sleep(min(SAMPLE_PERIOD_S, max(0.0, t_end - time.monotonic())))
+
+
+def level_growth(samples: list[dict], level: str) -> dict[str, float]:
+    """The trend growth of one health level, per service that reported it in every sample."""
+    names = [n for n in samples[0]["rss"] if all(level in s["levels"].get(n, {}) for s in samples)]
+    times = [s["t"] for s in samples]
+    return {n: round(trend_growth(times, [s["levels"][n][level] for s in samples]), 4) for n in names}
 
 
 def memory_figures(samples: list[dict]) -> dict:
@@ -109,6 +113,8 @@ def memory_figures(samples: list[dict]) -> dict:
     return {
         "rss_growth": round(float(max(growth.values())), 4),
         "rss_growth_by_process": {k: round(float(v), 4) for k, v in growth.items()},
+        "malloc_growth": level_growth(samples, "memory/malloc_mb"),
+        "py_blocks_growth": level_growth(samples, "memory/py_blocks"),
         "rss_mb_start_end": {k: [round(v * mb, 1) for v in end_medians(rss, k)] for k in names},
         "rss_mb_range": {k: [round(min(r[k] for r in rss) * mb, 1), round(max(r[k] for r in rss) * mb, 1)]
                          for k in names},

@@ -23,6 +23,7 @@ from google.protobuf.message import Message
 from a3cqp.v1 import health_pb2
 from services.common import codec
 from services.common.keys import Keys
+from services.common.memory import memory_levels
 from services.common.stats import Counters, LoopTimer
 
 log = logging.getLogger("a3cqp.bus")
@@ -277,6 +278,7 @@ class Bus:
             rate_hz=self.loop.count / uptime if uptime > 0 else 0.0)
         msg.stamp.step, msg.stamp.sim_time, msg.stamp.wall_time = self.step, self.sim_time, time.time()
         msg.counters.update(counts)
+        msg.levels.update(memory_levels())
         msg.levels.update({name: float(read()) for name, read in self._levels.items()})
         return msg
 

@@ -113,6 +113,7 @@ def test_health_is_published_with_counters(cfg):
         assert msg.service == "worker" and msg.counters["rejected/some/key"] == 4
         assert msg.loop_p50_us > 0
         assert msg.levels["backlog"] == 17  # read when the message is made, not when registered
+        assert msg.levels["memory/rss_mb"] > 10 and msg.levels["memory/py_blocks"] > 0
 
 
 def test_wait_matched_holds_the_first_sample_until_a_subscriber_is_routed(cfg):
