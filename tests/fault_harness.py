@@ -336,26 +336,31 @@ def realtime_controller_fault(tmp: Path) -> FaultResult:
 
 
 def recording_gap(stack: LauncherStack, results: list[FaultResult]) -> None:
-    """After the stack stopped: what the recorder's kill cost, from the two files it wrote (the
-    one it was killed in, read up to its last complete chunk, and the one it restarted with)."""
+    """After the stack stopped: what the recorder's kill cost, from the files it wrote (the one it
+    was killed in, read up to its last complete chunk, and the one it restarted with; a recorder
+    that split its file on the way wrote more, with no gap at a split): the largest gap between one
+    file's last joint state and the next one's first."""
     from a3cqp.v1 import state_pb2
     from services.recorder.mcapio import ReadResult, RecordingError, iter_records
 
     res = next((r for r in results if r.job == stack.job and r.fault == "recorder"), None)
     if res is None:
         return
+    stem = stack.recording.stem
+    parts = sorted(stack.recording.parent.glob(f"{stem}.*.mcap"), key=lambda p: int(p.suffixes[-2][1:]))
     steps = []
-    for path in (stack.recording, stack.recording.with_suffix(".1.mcap")):
+    for path in (stack.recording, *parts):
         try:
             joints = [state_pb2.JointState.FromString(m.data).stamp.step
                       for m in iter_records(path, ReadResult()) if m.topic.endswith("/state/joints")]
         except RecordingError as exc:
             res.lost = f"unreadable: {exc}"
             return
-        steps.append(joints)
-    before, after = steps
-    if before and after:
-        res.lost = f"{(after[0] - before[-1]) * stack.cfg.clock.dt:.2f} s of sim time not recorded"
+        if joints:
+            steps.append(joints)
+    gaps = [after[0] - before[-1] for before, after in zip(steps, steps[1:], strict=False)]
+    if gaps:
+        res.lost = f"{max(gaps) * stack.cfg.clock.dt:.2f} s of sim time not recorded"
 
 
 def markdown_table(results: list[FaultResult]) -> str:

@@ -14,6 +14,12 @@ class RecorderConfig:
     flush_period_s: float = param(1.0, 0.05, 1.0,
                                   doc="at most this long between chunk flushes: a SIGKILL or a power "
                                       "loss loses at most this much of the recording (issue: 1 s)")
+    split_period_s: float = param(300.0, 0.0, 86400.0,
+                                  doc="start a new file (NAME.1.mcap, NAME.2.mcap, ...) this often; 0: "
+                                      "one file.  MCAP keeps each chunk's index in memory until its "
+                                      "file is closed (~1.3 kB a chunk, two a second at full-stack "
+                                      "rate: ~9 MB an hour); 5 min bounds that to < 1 MB and makes "
+                                      "files of ~120 MB, which a viewer opens at once")
     queue_size: int = param(1_000_000, 1000, 100_000_000,
                             doc="samples buffered between the Zenoh callback and the writer thread "
                                 "(~200 s of the full stack); a sample arriving on a full queue is "

@@ -2,7 +2,10 @@
 
 The Zenoh callback only appends ``(key, payload, wall clock)`` to a bounded queue; a writer thread
 decodes each payload (to read its stamp and check it), writes it and closes a zstd chunk at least
-every ``recorder.flush_period_s`` (so a SIGKILL loses at most that much).  A sample that finds the
+every ``recorder.flush_period_s`` (so a SIGKILL loses at most that much).  Every
+``recorder.split_period_s`` it closes the file and goes on in ``NAME.1.mcap``, ``NAME.2.mcap``, ...:
+an MCAP writer keeps the index of every chunk in memory until its file is closed, so one endless
+file would grow the recorder without bound.  A sample that finds the
 queue full is a *drop*: counted per key (``dropped/<key>``), printed in the summary and published
 in ``health/recorder``, like ``recorded/<key>`` and ``bytes/<key>``; the health's levels give the
 samples waiting now (``backlog``) and the most that ever waited (``backlog_peak``): a writer that
@@ -36,6 +39,7 @@ from services.recorder.mcapio import MESSAGE_ENCODING, SCHEMA_ENCODING, message_
 log = logging.getLogger("a3cqp.recorder")
 
 _STOP = object()
+_SPLIT = object()
 EPOCH_GAP_NS = 1_000_000  # between the end of an episode and the start of the next one
 MAX_SIM_TIME_S = 1e8       # ~3 years of simulation: a larger stamp is corrupt
 
@@ -114,22 +118,14 @@ class Recorder:
         self._thread: threading.Thread | None = None
         self._writer = None
         self._file = None
+        self.paths: list[str] = []  # the files written, in order (more than one after a split)
         self.error: BaseException | None = None
         self.started_wall = 0.0
         self.backlog_peak = 0  # the most samples ever waiting for the writer
 
     # -- lifetime ----------------------------------------------------------------------------
     def start(self) -> Recorder:
-        from mcap.writer import CompressionType, Writer
-
-        directory = os.path.dirname(os.path.abspath(self.path))
-        os.makedirs(directory, exist_ok=True)
-        compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                       "none": CompressionType.NONE}[self.rcfg.compression]
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=self.rcfg.chunk_size, compression=compression)
-        self._writer.start(profile="", library="a3cqp recorder")
-        self._file.flush()
+        self._open(self.path)
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
         self.started_wall = time.time()
@@ -138,6 +134,12 @@ class Recorder:
         for expr in self.key_exprs:
             self._subs.append(self.bus.subscribe_raw(expr, self._on_sample))
         return self
+
+    def split(self) -> None:
+        """Close the current file (with its summary) and go on in the next one, ``NAME.1.mcap``,
+        ``NAME.2.mcap``, ...: the samples received before this call are in the current file, the
+        ones after in the next."""
+        self._queue.put(_SPLIT)
 
     def close(self) -> None:
         """Stop receiving, write what is queued, close the file with its summary."""
@@ -152,11 +154,35 @@ class Recorder:
             self._thread.join()
             self._thread = None
         if self._writer is not None:
-            self._writer.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
-            self._writer = None
+            self._finish()
+
+    # -- files -------------------------------------------------------------------------------
+    def _open(self, path: str) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                       "none": CompressionType.NONE}[self.rcfg.compression]
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in _finish()
+        self._writer = Writer(self._file, chunk_size=self.rcfg.chunk_size, compression=compression)
+        self._writer.start(profile="", library="a3cqp recorder")
+        self._file.flush()
+        self._schemas.clear()
+        for ch in self._channels.values():  # registered again, in this file, on their next message
+            ch.channel_id = -1
+        self.paths.append(path)
+
+    def _finish(self) -> None:
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        self._writer = None
+
+    def _split_now(self) -> None:
+        self._finish()
+        self._open(fresh_path(self.path))
+        log.info("recorder: went on in %s", self.paths[-1])
 
     # -- the Zenoh side: never blocks ----------------------------------------------------------
     def _on_sample(self, key: str, payload: bytes) -> None:
@@ -172,17 +198,25 @@ class Recorder:
 
     # -- the writer thread ---------------------------------------------------------------------
     def _run(self) -> None:
-        period = self.rcfg.flush_period_s
+        period, split_period = self.rcfg.flush_period_s, self.rcfg.split_period_s
         next_flush = time.monotonic() + period
+        next_split = time.monotonic() + split_period if split_period > 0 else float("inf")
         dirty = False
         try:
             while True:
+                if time.monotonic() >= next_split:
+                    next_split += split_period
+                    self._split_now()
+                    dirty = False
                 try:
                     item = self._queue.get(timeout=max(next_flush - time.monotonic(), 0.001))
                 except queue.Empty:
                     item = None
                 if item is _STOP:
                     break
+                if item is _SPLIT:
+                    self._split_now()
+                    dirty, item = False, None
                 if item is not None:
                     dirty |= self._write(*item)
                 if time.monotonic() >= next_flush:
@@ -195,19 +229,21 @@ class Recorder:
             log.exception("recorder: writer thread failed")
 
     def _channel(self, key: str) -> _Channel | None:
+        """The key's channel, registered in the current file (its log clock and sequence carry
+        on from file to file)."""
         ch = self._channels.get(key)
-        if ch is not None:
-            return ch
-        cls = message_class(key)
-        if cls is None:
-            return None
-        name = cls.DESCRIPTOR.full_name
-        schema_id = self._schemas.get(name)
-        if schema_id is None:
-            schema_id = self._writer.register_schema(name, SCHEMA_ENCODING, schema_data(cls))
-            self._schemas[name] = schema_id
-        channel_id = self._writer.register_channel(key, MESSAGE_ENCODING, schema_id)
-        ch = self._channels[key] = _Channel(channel_id, cls)
+        if ch is None:
+            cls = message_class(key)
+            if cls is None:
+                return None
+            ch = self._channels[key] = _Channel(-1, cls)
+        if ch.channel_id < 0:
+            name = ch.cls.DESCRIPTOR.full_name
+            schema_id = self._schemas.get(name)
+            if schema_id is None:
+                schema_id = self._writer.register_schema(name, SCHEMA_ENCODING, schema_data(ch.cls))
+                self._schemas[name] = schema_id
+            ch.channel_id = self._writer.register_channel(key, MESSAGE_ENCODING, schema_id)
         return ch
 
     def _write(self, key: str, payload: bytes, wall_ns: int) -> bool:
@@ -297,7 +333,7 @@ def main(args) -> int:
         recorder.close()
         n, b, d = recorder.totals()
         print(recorder.summary(), flush=True)
-        print(f"a3cqp record: closed {output}: {n} messages, {b} bytes, {d} dropped, "
+        print(f"a3cqp record: closed {', '.join(recorder.paths)}: {n} messages, {b} bytes, {d} dropped, "
               f"{time.time() - recorder.started_wall:.1f} s", flush=True)
     if recorder.error is not None:
         print(f"a3cqp record: writer failed: {recorder.error!r}", file=sys.stderr)

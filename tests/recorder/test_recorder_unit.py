@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -112,6 +113,46 @@ def test_log_time_continues_across_resets(small_file):
     assert per_topic["a3cqp/panda/health/sim"] == sorted(per_topic["a3cqp/panda/health/sim"])
     for times in per_topic.values():
         assert times == sorted(times)
+
+
+def _joint_steps(path) -> list[tuple[int, int]]:
+    """(stamp step, log_time) of every joint state in a file, in file order."""
+    return [(state_pb2.JointState.FromString(m.data).stamp.step, m.log_time) for m in iter_records(path)
+            if m.topic == "a3cqp/panda/state/joints"]
+
+
+def test_split_goes_on_in_the_next_file(tmp_path):
+    bus = FakeBus()
+    path = tmp_path / "run.mcap"
+    rec = Recorder(bus, str(path), load_config().recorder).start()
+    for k in range(500):
+        bus.callback(bus.keys.joints, _joints(k))
+    rec.split()
+    for k in range(500, 1200):
+        bus.callback(bus.keys.joints, _joints(k))
+    rec.close()
+    assert rec.paths == [str(path), str(tmp_path / "run.1.mcap")]
+    first, second = (_joint_steps(p) for p in rec.paths)
+    assert [s for s, _ in first] == list(range(500)) and [s for s, _ in second] == list(range(500, 1200))
+    assert second[0][1] > first[-1][1]  # the log clock carries on from one file to the next
+    with open(rec.paths[1], "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary.statistics.message_count == 700 and len(summary.channels) == 1
+
+
+def test_split_period_bounds_each_file(tmp_path):
+    rcfg = dataclasses.replace(load_config().recorder, split_period_s=0.2)
+    bus = FakeBus()
+    rec = Recorder(bus, str(tmp_path / "run.mcap"), rcfg).start()
+    k = 0
+    deadline = time.monotonic() + 20
+    while len(rec.paths) < 3 and time.monotonic() < deadline:  # messages go on until two splits
+        bus.callback(bus.keys.joints, _joints(k))
+        k += 1
+    rec.close()
+    assert len(rec.paths) >= 3
+    steps = [s for p in rec.paths for s, _ in _joint_steps(p)]
+    assert steps == list(range(k))  # nothing lost or doubled at the seams
 
 
 def test_full_queue_counts_drops(tmp_path):
