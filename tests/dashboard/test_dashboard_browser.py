@@ -12,6 +12,7 @@ import io
 import json
 import re
 import threading
+import time
 import urllib.request
 
 import numpy as np
@@ -106,13 +107,17 @@ def test_dashboard_in_chromium(stack, tmp_path):
         for label in ("Local axis", "Health", "Controls"):
             assert label in browser.eval(TEXT)
         browser.wait_js(f"{TEXT}.includes('t [s]')", 10)
-        png = browser.screenshot()
+        deadline = time.monotonic() + 30
+        while True:  # the robot's meshes may still be streaming in: screenshot until drawn or timeout
+            png = browser.screenshot()
+            img = image(png)
+            h, w, _ = img.shape
+            view = img[:, : int(w * 0.7)]                   # the 3D viewport (the panel is on the right)
+            background = np.median(view.reshape(-1, 3), axis=0)
+            differs = np.abs(view - background).sum(axis=2) > 30
+            if differs.mean() > 0.05 or time.monotonic() > deadline:
+                break
         (tmp_path / "dashboard.png").write_bytes(png)
-        img = image(png)
-        h, w, _ = img.shape
-        view = img[:, : int(w * 0.7)]                       # the 3D viewport (the panel is on the right)
-        background = np.median(view.reshape(-1, 3), axis=0)
-        differs = np.abs(view - background).sum(axis=2) > 30
         assert differs.mean() > 0.05, f"3D view nearly blank: {differs.mean():.3f} of it differs"
         assert len(np.unique(view.reshape(-1, 3), axis=0)) > 200, "3D view has too few colours"
         panel = img[:, int(w * 0.7):]
