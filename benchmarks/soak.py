@@ -60,7 +60,7 @@ END_WINDOW = 3      # samples at each end for the start and end medians
 def trend_growth(times: list[float], values: list[float]) -> float:
     """Relative growth over the run of the Theil-Sen line through ``(times, values)``: the median
     of the slopes between all pairs of samples, times the time spanned, over the median value.
-    A swing up and down (a queue filling and draining) moves it little; a steady climb does."""
+    A swing up and down (an allocator's churn) moves it little; a steady climb does."""
     t, v = np.asarray(times, float), np.asarray(values, float)
     i, j = np.triu_indices(len(t), k=1)
     keep = t[j] > t[i]

@@ -1,9 +1,9 @@
 """What a process holds in memory, for its health levels and the soak benchmark (Linux).
 
-RSS alone is a poor leak detector: it counts the pages the allocator keeps after a burst (the
-recorder's queue filling and draining moves it by ~10 MB), so health also reports what the C
-allocator has handed out (``malloc_mb``, glibc's ``mallinfo2``) and how many blocks Python's own
-allocator holds (``py_blocks``).  A leak raises those; churn does not.
+RSS alone is a poor leak detector: it counts the pages the allocators keep after a burst (the
+recorder's RSS swings by 10-20 MB between two readings in realtime, its heap flat), so health also
+reports what the C allocator has handed out (``malloc_mb``, glibc's ``mallinfo2``) and how many
+blocks Python's own allocator holds (``py_blocks``).  A leak raises those; churn does not.
 """
 
 from __future__ import annotations
