@@ -79,22 +79,25 @@ def end_medians(samples: list[dict[str, int]], name: str) -> tuple[float, float]
 
 def sample_run(procs: dict, health: dict, lock: threading.Lock, minutes: float) -> list[dict]:
     """Every :data:`SAMPLE_PERIOD_S` (a benchmark's clock) until ``minutes`` have passed: the time,
-    each process's RSS and CPU seconds, and the recorder's backlog from its latest health."""
+    each process's RSS and CPU seconds, and the levels of its latest health (memory, backlog)."""
     samples = []
     t0 = time.monotonic()
     t_end = t0 + minutes * 60
     while True:
         with lock:
-            recorder = health.get("recorder")
             levels = {name: dict(health[name].levels) for name in procs if name in health}
         samples.append({"t": time.monotonic() - t0,
                         "rss": {name: rss_bytes(p.pid) for name, p in procs.items()},
                         "cpu": {name: cpu_seconds(p.pid) for name, p in procs.items()},
-                        "levels": levels,
-                        "backlog": recorder.levels.get("backlog", 0.0) if recorder else 0.0})
+                        "levels": levels})
         if time.monotonic() >= t_end:
             return samples
         time.sleep(min(SAMPLE_PERIOD_S, max(0.0, t_end - time.monotonic())))
+
+
+def backlog(sample: dict) -> float:
+    """The recorder's queue backlog in one sample (0 before its first health)."""
+    return sample["levels"].get("recorder", {}).get("backlog", 0.0)
 
 
 def level_growth(samples: list[dict], level: str) -> dict[str, float]:
@@ -118,7 +121,7 @@ def memory_figures(samples: list[dict]) -> dict:
         "rss_mb_start_end": {k: [round(v * mb, 1) for v in end_medians(rss, k)] for k in names},
         "rss_mb_range": {k: [round(min(r[k] for r in rss) * mb, 1), round(max(r[k] for r in rss) * mb, 1)]
                          for k in names},
-        "recorder_backlog_max": int(max(s["backlog"] for s in samples)),
+        "recorder_backlog_max": int(max(backlog(s) for s in samples)),
     }
 
 
@@ -140,7 +143,7 @@ def write_samples(samples: list[dict], out: Path) -> None:
     names = list(samples[0]["rss"])
     lines = [",".join(["t_s", *(f"rss_mb_{n}" for n in names), *(f"cpu_s_{n}" for n in names), "backlog"])]
     lines += [",".join([f"{s['t']:.1f}", *(f"{s['rss'][n] / 2**20:.2f}" for n in names),
-                        *(f"{s['cpu'][n]:.2f}" for n in names), f"{s['backlog']:.0f}"]) for s in samples]
+                        *(f"{s['cpu'][n]:.2f}" for n in names), f"{backlog(s):.0f}"]) for s in samples]
     (out / "samples.csv").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(9, 5))
     t = [s["t"] / 60 for s in samples]
