@@ -36,11 +36,20 @@ class ControllerConfig:
                                       "(tasks.PostureTask): the eps J^T w1 J of eq. 1 vanishes in the "
                                       "nullspace of J; N keeps it out of the tool's directions, so it "
                                       "holds whatever the weights (>> tikhonov_qdd)")
+    law_off_is_off: bool = param(True,
+                                 doc="a weight at or below the agents' law's off level (eq. 29 at its "
+                                     "integrator bounds: 0.00247 for sigma_w = 6, the paper's 'complete "
+                                     "deactivation') is exactly 0, the row renormalized "
+                                     "(weights.task_activation); False: the softmax as sent. Measured "
+                                     "(benchmarks/blend.py): without it the IK task at w1 = 0.00247 "
+                                     "pulls a hand-guided tool back by Lambda_d w1 K_p e")
     tikhonov_qdd: float = param(1e-7, 1e-12, 1e-2,
-                                doc="Tikhonov term on qdd (QP 24a): keeps the Hessian PD when w1 = 0, "
-                                    "then qdd* = 0 (paper: 'the optimization variable ... set to null')")
+                                doc="Tikhonov term on qdd (QP 24a): keeps the Hessian PD at "
+                                    "singularities; the weights' own regularization (tasks."
+                                    "IdleAxisAcceleration) is what sets an axis's share to zero")
     tikhonov_f: float = param(1e-6, 1e-12, 1e-2,
-                              doc="Tikhonov term on f (QP 24b): f* = 0 on axes where w2 = w3 = 0")
+                              doc="Tikhonov term on f (QP 24b); tasks.IdleAxisWrench pulls f* to 0 with "
+                                  "w1, so f* = w2 f_adm + w3 f_ctc per axis (to 1 + tikhonov_f)")
     # --- torque law, eq. 4-7 -----------------------------------------------------------------
     cp: float = param(100.0, 0.0, 2500.0,
                       doc="c_p of eq. 5 [1/s^2]: same bandwidth as the IK task, corrects the drift of "

@@ -28,6 +28,8 @@ from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
 from services.controller.tasks import (
     AdmittanceTask,
     ContactForceTask,
+    IdleAxisAcceleration,
+    IdleAxisWrench,
     IKTask,
     JointPostureTask,
     PostureTask,
@@ -35,7 +37,14 @@ from services.controller.tasks import (
     TaskContext,
     Tikhonov,
 )
-from services.controller.weights import SAFE_WEIGHTS_L, WeightBlender, sanitize_fd, sanitize_weights
+from services.controller.weights import (
+    SAFE_WEIGHTS_L,
+    WeightBlender,
+    law_off_level,
+    sanitize_fd,
+    sanitize_weights,
+    task_activation,
+)
 
 _sum = np.add.reduce  # ndarray.sum without its Python wrapper
 
@@ -94,8 +103,8 @@ class QPController:
         self.posture = PostureTask(self.jc, c.posture_weight)
         self.ac = AdmittanceTask(c.lambda_d_lin, c.lambda_d_rot, c.cd_lin, c.cd_rot, c.ac_form)
         self.fc = ContactForceTask(c.contact_force, c.fd_default_sign, c.mu if c.fc_friction_aware else None)
-        self.tasks_a = [self.ik, self.jc, self.posture, Tikhonov(c.tikhonov_qdd, n)]
-        self.tasks_b = [self.ac, self.fc, Tikhonov(c.tikhonov_f, 6)]
+        self.tasks_a = [self.ik, self.jc, IdleAxisAcceleration(), self.posture, Tikhonov(c.tikhonov_qdd, n)]
+        self.tasks_b = [self.ac, self.fc, IdleAxisWrench(), Tikhonov(c.tikhonov_f, 6)]
         # the hot path: the same terms fused (the task objects stay the reference and hold the targets)
         self.stack = StackedTasks(*self.tasks_a, *self.tasks_b, n=n)
         m.xdot_out = self.stack.Vr[1]  # the model writes xdot = J dq straight into the stack's row
@@ -117,6 +126,7 @@ class QPController:
         for qp in (self.qp_a, self.qp_b_free):  # their bounds change only through set_bounds
             qp.track_bounds = True
         self.blender = WeightBlender(self.dt, c.safe_blend_tau)
+        self.off_level = law_off_level(cfg.agents.sigma_w) if c.law_off_is_off else 0.0
         self.fd_max = np.asarray(c.fd_max, dtype=float)
         self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
         # state of eq. 6-7 (reference for the current instant), counters
@@ -250,6 +260,8 @@ class QPController:
             if weights_L is not self._last_w or f_d_L is not self._last_fd:  # a new agent output
                 self._last_w, self._last_fd = weights_L, f_d_L
                 self._w_clean, nw = sanitize_weights(weights_L, SAFE_WEIGHTS_L)
+                if self.off_level:
+                    self._w_clean = task_activation(self._w_clean, self.off_level)
                 self._fd_clean, nf = sanitize_fd(f_d_L if f_d_L is not None else np.zeros(6), self.fd_max)
                 self.rejected += nw + nf
             weights_L, f_d_L = self._w_clean, self._fd_clean

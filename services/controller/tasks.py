@@ -1,9 +1,24 @@
 """Cost terms of QP 24 (paper section III-C), in the style of Pink: a task says its Jacobian A, its
 target b and its weight W; the base class turns that into the QP terms of 1/2 ||A x - b||^2_W:
     H += A^T W A,   c -= A^T W b.
-QP 24a (x = qdd): :class:`IKTask` (eq. 10-11), :class:`JointPostureTask` (JC, eq. 23), :class:`PostureTask`
-and :class:`Tikhonov` (design section 2). QP 24b (x = f): :class:`AdmittanceTask` (AC, eq. 18),
-:class:`ContactForceTask` (FC, eq. 20-21), :class:`Tikhonov`.
+QP 24a (x = qdd): :class:`IKTask` (eq. 10-11), :class:`JointPostureTask` (JC, eq. 23), :class:`PostureTask`,
+:class:`IdleAxisAcceleration` and :class:`Tikhonov`. QP 24b (x = f): :class:`AdmittanceTask` (AC, eq. 18),
+:class:`ContactForceTask` (FC, eq. 20-21), :class:`IdleAxisWrench`, :class:`Tikhonov`.
+
+The blend (paper III-A, "the optimization variable not associated with any active task is set to null").
+Per local axis, each QP also pulls its own variable toward zero with the weight of the tasks that act
+through the *other* QP: the Cartesian acceleration J qdd with w2 + w3 in 24a, the wrench f with w1 in 24b.
+Each axis's minimizer is then exactly the weighted mean of its targets, with the weights summing to 1:
+    (J qdd*)_i = w1_i (xdd_d - Jdot dq)_i,      f*_i = w2_i f_adm,i + w3_i f_ctc,i      (in L),
+so each task's effect is its weight, whatever its scale, instead of IK winning 24a at any w1 > 0
+against a 1e-7 Tikhonov term. With eq. 4 and Lambda = (J B^-1 J^T)^-1, one local axis closes as
+    Lambda xdd = f_ext + w1 Lambda (K_p e_x - K_v xdot) + w2 (Lambda/Lambda_d - 1) f_ext
+                 - w2 (Lambda/Lambda_d) C_d xdot + w3 f_ctc                              (cf. eq. 35),
+which is eq. 10-11 for w1 = 1, eq. 17 for w2 = 1 and a pure contact force for w3 = 1. With the weights
+held, V = 1/2 xdot^T Lambda xdot + 1/2 w1 e^T Lambda K_p e has dV/dt = -w1 xdot^T Lambda K_v xdot
+- w2 xdot^T Lambda Lambda_d^-1 C_d xdot + xdot^T (f_ext-terms) + w3 f_ctc^T xdot: every task term is a
+spring, a damper or the contact force, so the condition of Theorem 4 (f_ctc^T xdot <= 0) still
+suffices; eq. 5's feedback J^T w1 J (...) is scaled by w1 as before.
 
 All tasks read a :class:`TaskContext` filled once per step (model terms, world weights of eq. 8,
 measured wrenches), so quantities shared by several tasks (J^T w1 J) are computed once.
@@ -157,6 +172,31 @@ class PostureTask(Task):
         return self.base_weight * nullspace_projector(ctx.model.J)
 
 
+class IdleAxisAcceleration(Task):
+    """QP 24a: ||J qdd||^2_{w2 + w3}: on the axes AC and FC own, the QP adds no Cartesian acceleration of
+    its own (the wrench f* of QP 24b drives them; f_adm already cancels Jdot dq). Target 0, weight
+    J^T (w2 + w3) J in W (eq. 8 rotates the diagonal)."""
+
+    def jacobian(self, ctx):
+        return ctx.model.J
+
+    def target(self, ctx):
+        return np.zeros(6)
+
+    def weight(self, ctx):
+        return ctx.w[1] + ctx.w[2]
+
+
+class IdleAxisWrench(Task):
+    """QP 24b: ||f||^2_{w1}: on the axes IK owns, no wrench (the acceleration of QP 24a drives them)."""
+
+    def target(self, ctx):
+        return np.zeros(6)
+
+    def weight(self, ctx):
+        return ctx.w[0]
+
+
 class Tikhonov(Task):
     """lambda ||x||^2: keeps the Hessians of both QPs positive definite when all tasks of an axis are off
     (paper III-A: 'the resulting QP Hessians are regularized'), so that variable goes to 0."""
@@ -287,19 +327,24 @@ class StackedTasks:
     the same H and c as summing the tasks' :meth:`Task.add_to` (up to rounding; tests/controller/test_qp.py),
     in ~25 numpy calls instead of ~80. Everything is done in L, where the weights of eq. 8 are diagonal:
     with D = blockdiag(R, R) and J_L = D^T J,
-      24a: H = (1 + eps) J_L^T diag(w1^L) J_L + lambda_p N + t_a I,   N = I - J^+ J (= I - J_L^+ J_L),
+      24a: H = J_L^T diag(w1^L + w2^L + w3^L + eps w1^L) J_L + lambda_p N + t_a I
+             = J^T J + eps J^T w1 J + lambda_p N + t_a I   (each row of weights sums to 1; J_L^T J_L = J^T J),
+           N = I - J^+ J (= I - J_L^+ J_L),
            c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p N qdd_d  (b^L = D^T b, IK task);
-      24b: H = D diag(w2^L + w3^L + t_b) D^T,  c = -D (w2^L * D^T f_adm + w3^L * f_ctc^L).
+      24b: H = D diag(w1^L + w2^L + w3^L + t_b) D^T = (1 + t_b) I,
+           c = -D (w2^L * D^T f_adm + w3^L * f_ctc^L).
+    (IK, JC, IdleAxisAcceleration, posture, Tikhonov in 24a; AC, FC, IdleAxisWrench, Tikhonov in 24b.)
     K_p, K_v, Lambda_d, C_d are scalars per 3-block, so they commute with D. The rows of ``V`` are the
     step's 6-vectors in W (``VL`` the same in L): 0 e_x, 1 xdot, 2 Jdot qdot, 3 J_L qdd_d (L only; 0 in W),
     4 f_ext, 5 f_env. ``ik.e_x``, ``fc.f_ctc_L``/``fc.f_ctc`` become views of these buffers."""
 
-    def __init__(self, ik: IKTask, jc: JointPostureTask, posture: PostureTask, tik_a: Tikhonov,
-                 ac: AdmittanceTask, fc: ContactForceTask, tik_b: Tikhonov, n: int = 7):
+    def __init__(self, ik: IKTask, jc: JointPostureTask, idle_a: IdleAxisAcceleration, posture: PostureTask,
+                 tik_a: Tikhonov, ac: AdmittanceTask, fc: ContactForceTask, idle_b: IdleAxisWrench,
+                 tik_b: Tikhonov, n: int = 7):
         self.ik, self.jc, self.posture, self.ac, self.fc = ik, jc, posture, ac, fc
         self.n = n
         self.eps, self.t_a, self.t_b = jc.epsilon, tik_a._w, tik_b._w
-        self._one_eps = np.array(1.0 + self.eps)  # 0-d
+        self._eps0 = np.array(self.eps)  # 0-d
         self.V = np.zeros((6, 6))
         self.VL = np.zeros((6, 6))
         self._V3, self._VL3 = self.V.reshape(12, 3), self.VL.reshape(12, 3)
@@ -361,7 +406,7 @@ class StackedTasks:
         self.neg_G3_pw = -pw * self._G3
         self.s_a = pw + self.t_a
         self._s_a0 = np.array(self.s_a)  # 0-d (the hot path adds it to the diagonal of H)
-        self.d_b3 = (w_L[:, 1] + w_L[:, 2] + self.t_b).reshape(2, 1, 3)
+        self.d_b3 = (w_L[:, 0] + w_L[:, 1] + w_L[:, 2] + self.t_b).reshape(2, 1, 3)  # IdleAxisWrench: + w1
         self.neg_inv_d_b = -1.0 / self.d_b3.reshape(6)  # QP 24b's closed form (wrench_minimizer)
         self.neg_w23 = -w_L[:, 1:].T.copy()  # (2, 6): -w2^L, -w3^L
         self.w1_max = float(self.w1.max())
@@ -394,7 +439,9 @@ class StackedTasks:
         """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (eq. 5) as a by-product."""
         np.multiply(self._w1_JL, self._JL2, out=self.WJ)
         np.dot(self._JL2T, self.WJ, out=JtW1J)
-        np.multiply(JtW1J, self._one_eps, out=H)
+        np.dot(self._JL2T, self._JL2, out=H)  # J^T (w1 + w2 + w3) J: IK and IdleAxisAcceleration
+        np.multiply(JtW1J, self._eps0, out=self._P7)
+        H += self._P7  # JC: eps J^T w1 J
         d = self._view(H, "diag")
         d += self._s_a0
         np.matmul(self._K_ik, self._VL_ik, out=self._nb3)

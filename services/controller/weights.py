@@ -14,6 +14,27 @@ TASK_NAMES = ("IK", "AC", "FC")
 SAFE_WEIGHTS_L = np.tile(np.array([1.0, 0.0, 0.0]), (6, 1))
 
 
+def law_off_level(sigma_w: float) -> float:
+    """The weight the agents' law (eq. 29) gives a task that is fully off while another is fully on:
+    the softmax of w̆ = (-σ_w/2, σ_w/2, -σ_w/2) at its integrator bounds, e^-σ_w / (1 + 2 e^-σ_w)
+    (0.00247 for the paper's σ_w = 6). The paper calls this level "complete deactivation"."""
+    z = float(np.exp(-sigma_w))
+    return z / (1.0 + 2.0 * z)
+
+
+def task_activation(weights, off_level: float):
+    """The law's weights as the tasks' activations: ``max(w - off_level, 0)`` renormalized per axis.
+
+    The law's softmax never reaches 0: a task it has switched off keeps ``off_level`` (see
+    :func:`law_off_level`), and an IK task at 0.00247 x K_p still pulls an admittance-guided tool back
+    by Lambda_d 0.00247 K_p e (1.3 N at 12 cm). This map makes the law's "off" exactly off and keeps
+    everything else: each row stays on the simplex (its sum is >= 1/3 - off_level > 0 before the
+    renormalization), the map is continuous (the weights stay C0, paper III-A), and a blend such as
+    (0.5, 0.5, 0) is unchanged to 0.5 %. Works on numpy arrays and torch tensors alike (last axis)."""
+    a = (weights - off_level * (1.0 + 1e-9)).clip(min=0.0)  # "at the off level" up to rounding
+    return a / (a[..., 0:1] + a[..., 1:2] + a[..., 2:3])
+
+
 def rotate_diag_weight(R: np.ndarray, w_diag_L: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Eq. 8: w = D diag(w^L) D^T with D = blockdiag(R, R) (eq. 3), R = W_R_L = W_R_E.
 
