@@ -1,7 +1,8 @@
 """Configuration of training: the point-mass model (eq. 35), its scenarios and the A2C presets.
 
-Table I (QP gains) is lost from the paper's text; the point-mass gains are our choices, each
-justified.  The reward weights and the law's bounds are in the ``agents`` section (shared).
+The point mass responds like one axis of the deployed controller: its gains K_p, K_v, Λ_d, C_d are
+the controller's (``controller`` section); only its mass Λ is its own.  The reward weights and
+the law's bounds are in the ``agents`` section (shared).
 """
 
 from __future__ import annotations
@@ -11,13 +12,17 @@ from services.common.config import param, section
 
 @section("training")
 class TrainingConfig:
-    # eq. 35 point mass
-    mass: float = param(10.0, 0.1, 100.0, doc="Λ [kg] of eq. 35 (paper: 10)")
-    kp: float = param(200.0, 1.0, 5000.0, doc="K_p [1/s²]: Λ K_p = 2000 N/m, a stiff Panda impedance")
-    kv: float = param(28.28, 0.0, 500.0, doc="K_v [1/s]: 2 √K_p, critically damped IK (eq. 10-11)")
-    lambda_d: float = param(2.0, 0.01, 100.0, doc="Λ_d [kg]: light virtual mass, hand guidance is easy")
-    c_d: float = param(40.0, 0.0, 1000.0, doc="C_d [N s/m]: firm but light virtual damping")
-    # scenarios (DESIGN section 7 probe notes)
+    # eq. 35 point mass: one local axis of the controller, whose gains it reads (controller section)
+    mass: float = param(3.6, 0.1, 100.0,
+                        doc="Λ [kg] of eq. 35 (paper: 10): the Panda's translational Cartesian mass at "
+                            "robot.q_ready (services.controller.model.RobotModel), 3 / tr(J_t B^-1 J_t^T) = "
+                            "3.57 kg, the harmonic mean of the masses felt along any three orthogonal axes "
+                            "(tool x, y, z: 3.32, 3.24, 4.35 kg; world x, y, z: 3.74, 2.92, 4.35 kg). "
+                            "The QP fixes J qdd and f per axis, so a force f along an axis accelerates it "
+                            "by (J B^-1 J^T)_ii f: 1 / (J B^-1 J^T)_ii is the mass the axis responds with "
+                            "(IK spring Λ K_p, AC gain Λ/Λ_d). The paper's 10 kg would make the IK spring "
+                            "almost 3x too stiff and Λ/Λ_d - 1 = +1 instead of -0.28")
+    # scenarios
     episode_s: float = param(10.0, 0.1, 600.0, doc="episode length [s]: 4 segments of 2.5 s")
     segments: int = param(4, 1, 100, doc="segments per episode, each free / contact / operator")
     p_free: float = param(1 / 3, 0.0, 1.0, doc="probability of a free-motion segment")
@@ -27,7 +32,8 @@ class TrainingConfig:
     contact_wall: list[float] = param([0.03, 0.10], 0.0, 10.0, doc="contact: wall ahead [m]")
     contact_depth: list[float] = param([0.003, 0.010], 0.0, 1.0, doc="contact: x_d behind the wall [m]")
     wall_k: list[float] = param([2000.0, 8000.0], 1.0, 1e6, doc="wall stiffness [N/m]")
-    wall_c: float = param(150.0, 0.0, 1e4, doc="wall damping while penetrated [N s/m]: ζ ≈ 0.3 at 5000 N/m")
+    wall_c: float = param(150.0, 0.0, 1e4,
+                          doc="wall damping while penetrated [N s/m]: ζ ≈ 0.56 at 5000 N/m on Λ = 3.6 kg")
     hand_d: list[float] = param([0.03, 0.08], 0.0, 1.0, doc="operator pulls this far [m]")
     hand_hold: list[float] = param([1.0, 1.8], 0.0, 100.0, doc="operator holds for [s], then releases")
     hand_k: list[float] = param([1500.0, 3000.0], 1.0, 1e6, doc="hand grip stiffness [N/m]: a firm grip")

@@ -1,15 +1,25 @@
 """The 1-DoF point mass of eq. 35 with its scenarios, batched in torch (no loop per environment).
 
-``Λ ẍ = f_ext + w1 Λ (K_p e_x - K_v ẋ) + w2 (Λ/Λ_d - 1) f_ext - w2 C_d ẋ + w3 f_d``,
-``f_ext = f_env + f_ope``, ``ẍ_pd = 0``; physics at ``clock.dt`` (1 kHz, semi-implicit Euler),
-``clock.agent_decimation`` sub-steps per agent step (100 Hz) with the weights held.
+It is one local axis of the deployed controller (QP 24 with eq. 4; the per-axis closed loop in the
+docstring of :mod:`services.controller.tasks`), with the controller's own gains:
+
+``Λ ẍ = f_ext + w1 Λ (K_p e_x - K_v ẋ) + w2 (Λ/Λ_d - 1) f_ext - w2 (Λ/Λ_d) C_d ẋ + w3 f_d``,
+
+``K_p`` = ``controller.kp``, ``K_v = 2 √K_p`` (eq. 10-11), ``Λ_d`` = ``controller.lambda_d_lin``,
+``C_d`` = ``controller.cd_lin`` (eq. 17), ``Λ`` = ``training.mass`` (the Panda's translational
+Cartesian mass), ``w`` = the law's softmax (eq. 29e) through
+:func:`services.controller.weights.task_activation` when ``controller.law_off_is_off`` (as the
+controller applies it), ``f_ext = f_env + f_ope``, ``ẍ_pd = 0``.  Eq. 35 as printed is this loop with
+``C_d ẋ`` for ``(Λ/Λ_d) C_d ẋ`` (equal when ``Λ = Λ_d``).  Physics at ``clock.dt`` (1 kHz,
+semi-implicit Euler), ``clock.agent_decimation`` sub-steps per agent step (100 Hz) with the weights
+held.
 
 Geometry: the only wall is on the +x side; ``f_env = -k (x - x_w) - c ẋ`` while penetrated (the
 reaction pushes back, ≤ 0) and ``f_d`` presses towards +x, against the sensed reaction (the sign
 convention of :mod:`services.agents.law`).  The operator is a hand spring-damper
 ``f_ope = k_h (x_h - x) + c_h (ẋ_h - ẋ)`` whose position ramps ``d`` away from the grab point.
 
-Scenarios (DESIGN section 7): an episode is ``segments`` segments; at the start of each, the type
+Scenarios: an episode is ``segments`` segments; at the start of each, the type
 is drawn (free / contact / operator) and set up from the *current* state:
 - free: ``x_d`` jumps by ±``free_jump``; the wall moves to ``free_wall`` beyond ``x_d``;
 - contact: the wall is ``contact_wall`` ahead, ``x_d`` is ``contact_depth`` behind it;
@@ -25,6 +35,7 @@ import numpy as np
 import torch
 
 from services.agents import law
+from services.controller.weights import law_off_level, task_activation
 
 DTYPE = torch.float64   # the environment and the law on it run in float64
 
@@ -47,6 +58,10 @@ class PointMassBatch:
         self.tc = cfg.training
         self.p = law.law_params(cfg, "x")
         self.dt = cfg.clock.dt
+        c = cfg.controller              # the deployed controller's gains: one source of truth
+        self.kp, self.kv = c.kp, 2.0 * float(np.sqrt(c.kp))
+        self.lambda_d, self.c_d = c.lambda_d_lin, c.cd_lin
+        self.off_level = law_off_level(self.p.sigma_w) if c.law_off_is_off else None
         self.substeps = cfg.clock.agent_decimation
         self.seg_len = max(1, round(self.tc.episode_s / self.tc.segments / self.p.dt))
         self.horizon = self.seg_len * self.tc.segments
@@ -125,23 +140,28 @@ class PointMassBatch:
         return f_env, f_ope
 
     # ------------------------------------------------------------------ dynamics
+    def activation(self, w):
+        """The law's softmax weights as the controller applies them (``weights.task_activation``)."""
+        return w if self.off_level is None else task_activation(w, self.off_level)
+
     def step(self, action):
         """One agent step: law (eq. 29), ``substeps`` of eq. 35, observation, reward (eq. 30).
 
         Returns ``(reward [N], done: bool)``; all environments end their episode together.
         """
         self.w_breve, self.fd = law.integrate(self.w_breve, self.fd, action, self.p)
-        w = law.weights(self.w_breve)
+        w = self.activation(law.weights(self.w_breve))
         w1, w2, w3 = w[:, 0], w[:, 1], w[:, 2]
-        tc, m = self.tc, self.tc.mass
+        m, kp, kv = self.tc.mass, self.kp, self.kv
+        ratio, c_d = m / self.lambda_d, self.c_d
         x, v = self.x, self.v
         tau0 = (self.t - self.seg_t0) * self.p.dt
         for j in range(self.substeps):
             tau = tau0 + j * self.dt
             f_env, f_ope = self._forces(x, v, tau)
             f_ext = f_env + f_ope
-            u = (w1 * m * (tc.kp * (self.xd - x) - tc.kv * v) + w2 * (m / tc.lambda_d - 1.0) * f_ext
-                 - w2 * tc.c_d * v + w3 * self.fd)
+            u = (w1 * m * (kp * (self.xd - x) - kv * v) + w2 * (ratio - 1.0) * f_ext
+                 - w2 * ratio * c_d * v + w3 * self.fd)
             v = v + self.dt * (f_ext + u) / m
             x = x + self.dt * v
         self.x, self.v = x, v

@@ -51,11 +51,7 @@ agents:
   policy: training/policies/default.npz
 
 training:
-  mass: 10.0
-  kp: 200.0
-  kv: 28.28
-  lambda_d: 2.0
-  c_d: 40.0
+  mass: 3.6          # eq. 35's Lambda: the Panda's Cartesian mass at q_ready (gains: controller)
 
 sim:
   table_height: 0.0

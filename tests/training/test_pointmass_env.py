@@ -7,6 +7,7 @@ from tensordict import TensorDict
 
 from services.agents import law
 from services.common.config import load_config
+from services.controller.weights import law_off_level, task_activation
 from training.env import PointMassEnv, PointMassGym
 from training.evaluate import baseline, evaluate, heldout_seeds
 from training.pointmass import DTYPE, PointMassBatch
@@ -51,14 +52,26 @@ def _still(cfg, x0=0.0, xd=0.0, xw=1.0, kw=5000.0, wb=(0.0, 0.0, 0.0), fd=0.0):
     return c
 
 
+def _gains(cfg):
+    """Λ, K_p, K_v, Λ_d, C_d of the point mass: its mass, the controller's gains."""
+    c = cfg.controller
+    return cfg.training.mass, c.kp, 2 * c.kp ** 0.5, c.lambda_d_lin, c.cd_lin
+
+
+def _activation(cfg, w_breve):
+    """The weights the point mass applies: the law's softmax through the controller's activation."""
+    return task_activation(law.weights(w_breve), law_off_level(cfg.agents.sigma_w))[0].tolist()
+
+
 def _hand_integrate(cfg, w, fd, xd, x, f_const, steps):
-    """eq. 35 in plain Python floats, free space, constant external force."""
-    tc, dt, m = cfg.training, cfg.clock.dt, cfg.training.mass
+    """The per-axis loop of eq. 35 in plain Python floats, free space, constant external force."""
+    dt = cfg.clock.dt
+    m, kp, kv, lam_d, c_d = _gains(cfg)
     v = 0.0
     for _ in range(steps):
         f = f_const
-        u = (w[0] * m * (tc.kp * (xd - x) - tc.kv * v) + w[1] * (m / tc.lambda_d - 1) * f
-             - w[1] * tc.c_d * v + w[2] * fd)
+        u = (w[0] * m * (kp * (xd - x) - kv * v) + w[1] * (m / lam_d - 1) * f
+             - w[1] * (m / lam_d) * c_d * v + w[2] * fd)
         v += dt * (f + u) / m
         x += dt * v
     return x, v
@@ -71,7 +84,7 @@ def test_ik_only_converges(cfg):
     c = _still(cfg, x0=0.0, xd=0.05, wb=(3.0, -3.0, -3.0))
     for _ in range(200):
         c.step(HOLD)
-    w = law.weights(c.w_breve)[0].tolist()
+    w = _activation(cfg, c.w_breve)
     x_ref, _ = _hand_integrate(cfg, w, 0.0, 0.05, 0.0, 0.0, 2000)
     assert abs(float(c.x[0]) - x_ref) < 1e-12
     assert abs(float(c.x[0]) - 0.05) < 1e-3 and abs(float(c.v[0])) < 1e-2
@@ -83,12 +96,14 @@ def test_ac_only_complies_with_constant_force(cfg):
     c._forces = lambda x, v, tau: (torch.zeros_like(x), torch.full_like(x, f))
     for _ in range(100):
         c.step(HOLD)
-    w = law.weights(c.w_breve)[0].tolist()
+    w = _activation(cfg, c.w_breve)
     x_ref, v_ref = _hand_integrate(cfg, w, 0.0, 0.0, 0.0, f, 1000)
     assert abs(float(c.x[0]) - x_ref) < 1e-12
-    tc = cfg.training
-    v_term = f * (1 + w[1] * (tc.mass / tc.lambda_d - 1)) / (w[1] * tc.c_d)   # w1 spring ≈ 0
-    assert v_ref == pytest.approx(v_term, rel=0.1) and float(c.x[0]) > 0.3
+    m, _, _, lam_d, c_d = _gains(cfg)
+    assert w == [0.0, 1.0, 0.0]                                     # the law's off level is off
+    v_term = f * (1 + w[1] * (m / lam_d - 1)) / (w[1] * (m / lam_d) * c_d)   # = f / C_d
+    assert v_term == pytest.approx(f / c_d, rel=1e-12)
+    assert v_ref == pytest.approx(v_term, rel=0.01) and float(c.x[0]) > 0.8 * v_term   # 1 s of push
     ik = _still(cfg, wb=(3.0, -3.0, -3.0))
     ik._forces = c._forces
     for _ in range(100):
@@ -101,11 +116,11 @@ def test_fc_only_presses_with_fd(cfg):
     c = _still(cfg, xw=xw, kw=kw, wb=(-3.0, -3.0, 3.0), fd=fd)
     for _ in range(300):
         c.step(HOLD)
-    w = law.weights(c.w_breve)[0].tolist()
+    w = _activation(cfg, c.w_breve)
     x = float(c.x[0])
-    tc = cfg.training
-    gain = 1 + w[1] * (tc.mass / tc.lambda_d - 1)                      # static balance of eq. 35
-    expected = (w[2] * fd - w[0] * tc.mass * tc.kp * x) / gain
+    m, kp, _, lam_d, _ = _gains(cfg)
+    gain = 1 + w[1] * (m / lam_d - 1)                                  # static balance of eq. 35
+    expected = (w[2] * fd - w[0] * m * kp * x) / gain
     assert float(-c.f_env[0]) == pytest.approx(expected, rel=1e-3)
     assert float(-c.f_env[0]) == pytest.approx(fd, rel=0.05) and x > xw
 
