@@ -73,16 +73,18 @@ class ServiceProcess:
         return self.proc.returncode
 
 
-def start_stack(services, endpoint: str, job: list[str], scene: str, extra: tuple = ()) -> list:
-    """Controller, six agents, the job and ``extra`` services, each ready, then the sim last (so
-    that the lockstep run starts with everyone listening). Returns the processes."""
+def start_stack(services, endpoint: str, job: list[str] | None, scene: str, extra: tuple = ()) -> list:
+    """Controller, six agents, the job (``None``: no job, the controller holds the first pose) and
+    ``extra`` services, each ready, then the sim last (so that the lockstep run starts with everyone
+    listening). Returns the processes."""
     from services.common.keys import AXES
 
     ready_line = {"controller": "controller: lockstep", "agent": "policy", "job": "waiting for",
                   "operator": "operator: scenario"}
     procs = [services.start(["controller"], endpoint)]
     procs += [services.start(["agent", "--axis", axis], endpoint) for axis in AXES]
-    procs.append(services.start(["job", *job], endpoint))
+    if job is not None:
+        procs.append(services.start(["job", *job], endpoint))
     procs += [services.start(list(args), endpoint) for args in extra]
     for proc in procs:
         proc.wait_for_line(ready_line[proc.args[0]], timeout=120)

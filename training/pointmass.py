@@ -8,7 +8,7 @@ docstring of :mod:`services.controller.tasks`), with the controller's own gains:
 ``K_p`` = ``controller.kp``, ``K_v = 2 √K_p`` (eq. 10-11), ``Λ_d`` = ``controller.lambda_d_lin``,
 ``C_d`` = ``controller.cd_lin`` (eq. 17), ``Λ`` = ``training.mass`` (the Panda's translational
 Cartesian mass), ``w`` = the law's softmax (eq. 29e) through
-:func:`services.controller.weights.task_activation` when ``controller.law_off_is_off`` (as the
+:func:`services.controller.weights.task_activation` at ``controller.task_off_share`` (as the
 controller applies it), ``f_ext = f_env + f_ope``, ``ẍ_pd = 0``.  Eq. 35 as printed is this loop with
 ``C_d ẋ`` for ``(Λ/Λ_d) C_d ẋ`` (equal when ``Λ = Λ_d``).  Physics at ``clock.dt`` (1 kHz,
 semi-implicit Euler), ``clock.agent_decimation`` sub-steps per agent step (100 Hz) with the weights
@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from services.agents import law
-from services.controller.weights import law_off_level, task_activation
+from services.controller.weights import activation_level, task_activation
 
 DTYPE = torch.float64   # the environment and the law on it run in float64
 
@@ -61,7 +61,7 @@ class PointMassBatch:
         c = cfg.controller              # the deployed controller's gains: one source of truth
         self.kp, self.kv = c.kp, 2.0 * float(np.sqrt(c.kp))
         self.lambda_d, self.c_d = c.lambda_d_lin, c.cd_lin
-        self.off_level = law_off_level(self.p.sigma_w) if c.law_off_is_off else None
+        self.off_level = activation_level(cfg) or None  # the controller's task_activation level
         self.substeps = cfg.clock.agent_decimation
         self.seg_len = max(1, round(self.tc.episode_s / self.tc.segments / self.p.dt))
         self.horizon = self.seg_len * self.tc.segments

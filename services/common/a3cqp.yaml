@@ -26,7 +26,6 @@ controller:
   epsilon: 0.001     # JC weight relative to IK (eq. 1)
   posture_weight: 0.0001
   tikhonov_qdd: 1.0e-7
-  tikhonov_f: 1.0e-6
   cp: 100.0          # eq. 5
   cv: 20.0
   lambda_d_lin: 5.0  # AC, eq. 17-18

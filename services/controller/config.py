@@ -36,20 +36,19 @@ class ControllerConfig:
                                       "(tasks.PostureTask): the eps J^T w1 J of eq. 1 vanishes in the "
                                       "nullspace of J; N keeps it out of the tool's directions, so it "
                                       "holds whatever the weights (>> tikhonov_qdd)")
-    law_off_is_off: bool = param(True,
-                                 doc="a weight at or below the agents' law's off level (eq. 29 at its "
-                                     "integrator bounds: 0.00247 for sigma_w = 6, the paper's 'complete "
-                                     "deactivation') is exactly 0, the row renormalized "
-                                     "(weights.task_activation); False: the softmax as sent. Measured "
-                                     "(benchmarks/blend.py): without it the IK task at w1 = 0.00247 "
-                                     "pulls a hand-guided tool back by Lambda_d w1 K_p e")
+    task_off_share: float = param(0.1, 0.0, 0.3,
+                                  doc="a task's weight at or below this share of its axis is off (0), the "
+                                      "rest renormalized (weights.task_activation; never below the agents' "
+                                      "law's own off level, 0.00247 for sigma_w = 6, which the paper calls "
+                                      "'complete deactivation'). The IK target K_p e at a few cm of error "
+                                      "is 10-30x the admittance's F / Lambda_d, so a 5-10 % share of IK "
+                                      "still decides the axis: measured on the stack (benchmarks/blend.py), "
+                                      "at the law's own level a 15 N push moved the tool at 0.13-0.66 F/C_d "
+                                      "once w2 >= 0.9; 0 = the softmax as sent")
     tikhonov_qdd: float = param(1e-7, 1e-12, 1e-2,
                                 doc="Tikhonov term on qdd (QP 24a): keeps the Hessian PD at "
                                     "singularities; the weights' own regularization (tasks."
                                     "IdleAxisAcceleration) is what sets an axis's share to zero")
-    tikhonov_f: float = param(1e-6, 1e-12, 1e-2,
-                              doc="Tikhonov term on f (QP 24b); tasks.IdleAxisWrench pulls f* to 0 with "
-                                  "w1, so f* = w2 f_adm + w3 f_ctc per axis (to 1 + tikhonov_f)")
     # --- torque law, eq. 4-7 -----------------------------------------------------------------
     cp: float = param(100.0, 0.0, 2500.0,
                       doc="c_p of eq. 5 [1/s^2]: same bandwidth as the IK task, corrects the drift of "

@@ -40,7 +40,7 @@ from services.controller.tasks import (
 from services.controller.weights import (
     SAFE_WEIGHTS_L,
     WeightBlender,
-    law_off_level,
+    activation_level,
     sanitize_fd,
     sanitize_weights,
     task_activation,
@@ -104,7 +104,7 @@ class QPController:
         self.ac = AdmittanceTask(c.lambda_d_lin, c.lambda_d_rot, c.cd_lin, c.cd_rot, c.ac_form)
         self.fc = ContactForceTask(c.contact_force, c.fd_default_sign, c.mu if c.fc_friction_aware else None)
         self.tasks_a = [self.ik, self.jc, IdleAxisAcceleration(), self.posture, Tikhonov(c.tikhonov_qdd, n)]
-        self.tasks_b = [self.ac, self.fc, IdleAxisWrench(), Tikhonov(c.tikhonov_f, 6)]
+        self.tasks_b = [self.ac, self.fc, IdleAxisWrench()]  # sum of weights 1: H = Lambda^-2, PD
         # the hot path: the same terms fused (the task objects stay the reference and hold the targets)
         self.stack = StackedTasks(*self.tasks_a, *self.tasks_b, n=n)
         m.xdot_out = self.stack.Vr[1]  # the model writes xdot = J dq straight into the stack's row
@@ -126,7 +126,7 @@ class QPController:
         for qp in (self.qp_a, self.qp_b_free):  # their bounds change only through set_bounds
             qp.track_bounds = True
         self.blender = WeightBlender(self.dt, c.safe_blend_tau)
-        self.off_level = law_off_level(cfg.agents.sigma_w) if c.law_off_is_off else 0.0
+        self.off_level = activation_level(cfg)
         self.fd_max = np.asarray(c.fd_max, dtype=float)
         self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
         # state of eq. 6-7 (reference for the current instant), counters
@@ -149,6 +149,8 @@ class QPController:
         self._phi_gam = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt]])  # ref <- [phi gam] [ref; qdd*]
         self._qdd = np.zeros(n)
         self._err = np.zeros((2, n))
+        self._err_x, self._err_xL = np.zeros((2, 6)), np.zeros((2, 6))  # J err in W, in L
+        self._err_x3, self._err_xL3 = self._err_x.reshape(4, 3), self._err_xL.reshape(4, 3)
         self._ref_next = np.zeros((2, n))
         self._tmp7 = np.zeros(n)
         self._a = np.zeros(n)
@@ -303,7 +305,7 @@ class QPController:
         # --- QP 24b --------------------------------------------------------------------------------
         # FC first: the contact state it finds decides whether the friction cone (eq. 9) is imposed
         qb = self.qp_b_free
-        st.assemble_b(qb.H, R, m.Lam, fd_L, Rt)  # H into the free QP, copied if the cone
+        st.assemble_b(qb.H, R, m.Lam, m.Lam_inv, fd_L, Rt)  # H into the free QP, copied if the cone
         fc = self.fc
         if c.friction_cone and fc.in_contact[2] and fc.sign[2] != 0.0:
             qb = self.qp_b_cone
@@ -349,6 +351,24 @@ class QPController:
             dominant=st.dominant.copy(), rejected=self.rejected,
             torque_saturated=sat, accel_clipped=clipped, speed_limited=slow)
 
+    def _reanchor_off_ik(self, err: np.ndarray) -> None:
+        """Keep in ``err`` = [q* - q; dq* - dq] (rows) only what eq. 5 corrects: the IK share of the error.
+
+        Eq. 6-7 integrate qdd*, whose Cartesian acceleration is w1 (xdd_d - Jdot dq) per local axis: on the
+        axes AC and FC own, q* stays behind the motion the wrench f* drives, and eq. 5 would pull the tool
+        back there (a hand-guided tool slowed to 0.8 F / C_d). So err <- J^+ D diag(w1^L) D^T J err, with
+        J^+ = B^-1 J^T Lambda the dynamically consistent inverse of J (eq. 12): the reference is
+        re-anchored to the measured state along the other axes, in proportion to their share, and in the
+        nullspace of J, where eq. 5's weight J^T w1 J is zero anyway (left in, the clamp below would turn
+        a nullspace drift into a Cartesian pull). Where w1 = 1, eq. 5's feedback is unchanged."""
+        m, st = self.model, self.stack
+        C = self._err_x  # rows (J err)^T, then in L, scaled, back in W
+        np.dot(err, m.J.T, out=C)
+        np.dot(self._err_x3, m.R, out=self._err_xL3)
+        self._err_xL *= st.w1_row
+        np.dot(self._err_xL3, m.Rt, out=self._err_x3)
+        np.dot(C, m.JTpinv, out=err)
+
     def _torque(self, qdd_star, f_star, lb, ub, f_ope) -> tuple[np.ndarray, bool, bool, bool]:
         """Eq. 4: tau = B (qdd* + qdd_pd) + J^T f* + h + g;
         eq. 5: qdd_pd = J^T w1 J (c_v (dq* - dq) + c_p (q* - q)).
@@ -375,12 +395,12 @@ class QPController:
             self._have_ref = True
         err = self._err  # [q* - q; dq* - dq], clamped to +-qstar_max_dev (x10 for velocity)
         np.subtract(self.ref, meas, out=err)
+        self._reanchor_off_ik(err)
         np.maximum(err, self._neg_dev, out=err)
         np.minimum(err, self._dev, out=err)
         np.add(meas, err, out=self.ref)
         qdd, tmp = self._qdd, self._tmp7
-        np.dot(self._gains, err, out=tmp)
-        np.dot(self.ctx.JtW1J, tmp, out=qdd)  # eq. 5: J^T w1 J (c_p (q*-q) + c_v (dq*-dq))
+        np.dot(self._gains, err, out=qdd)  # eq. 5: J^+ w1 J (c_p (q*-q) + c_v (dq*-dq)), err re-anchored
         qdd += qdd_star
         np.dot(m.BinvJT, f_star, out=tmp)
         qdd += tmp

@@ -63,6 +63,7 @@ class RobotModel:
         self._rhs = np.zeros((6, 6 + n), order="F")  # [I | J B^-1]: one solve gives Lambda and J^{T+}
         self._rhs[:, :6] = np.eye(6)
         self._lam_inv = np.zeros((6, 6))
+        self.Lam_inv = self._lam_inv  # Lambda^-1 = J B^-1 J^T (+ lambda_damping I)
         self.sensor_to_local = self._sensor_map()
         self.q = np.zeros(n)
         self.dq = np.zeros(n)
@@ -127,7 +128,7 @@ class RobotModel:
         self.BinvJT = BinvJT
         JBinv = BinvJT.T
         self._rhs[:, 6:] = JBinv
-        Lam_inv = self._lam_inv
+        Lam_inv = self.Lam_inv = self._lam_inv  # the same buffer every update
         np.dot(J, BinvJT, out=Lam_inv)
         Lam_inv += self._eye6
         info = 1

@@ -8,12 +8,18 @@ QP 24a (x = qdd): :class:`IKTask` (eq. 10-11), :class:`JointPostureTask` (JC, eq
 The blend (paper III-A, "the optimization variable not associated with any active task is set to null").
 Per local axis, each QP also pulls its own variable toward zero with the weight of the tasks that act
 through the *other* QP: the Cartesian acceleration J qdd with w2 + w3 in 24a, the wrench f with w1 in 24b.
-Each axis's minimizer is then exactly the weighted mean of its targets, with the weights summing to 1:
-    (J qdd*)_i = w1_i (xdd_d - Jdot dq)_i,      f*_i = w2_i f_adm,i + w3_i f_ctc,i      (in L),
-so each task's effect is its weight, whatever its scale, instead of IK winning 24a at any w1 > 0
-against a 1e-7 Tikhonov term. With eq. 4 and Lambda = (J B^-1 J^T)^-1, one local axis closes as
+The wrench tasks of 24b are weighted in the acceleration their wrench gives the tool, Lambda^-1 f
+(Lambda = (J B^-1 J^T)^-1 of eq. 12), not in f itself: Lambda couples translation and rotation at the
+tcp, so a wrench blended per axis would leak across axes (a push on link 7 with translation in AC and
+rotation in IK moved the tool at 1.9 F / C_d). Each axis's minimizer is then exactly the weighted mean
+of its targets, with the weights summing to 1:
+    (J qdd*)_i = w1_i (xdd_d - Jdot dq)_i,
+    (Lambda^-1 f*)_i = w2_i (Lambda^-1 f_adm)_i + w3_i (Lambda^-1 f_ctc)_i
+(in L), so each task's effect is its weight, whatever its scale, instead of IK winning 24a at any w1 > 0
+against a 1e-7 Tikhonov term. With eq. 4, one local axis closes as
     Lambda xdd = f_ext + w1 Lambda (K_p e_x - K_v xdot) + w2 (Lambda/Lambda_d - 1) f_ext
                  - w2 (Lambda/Lambda_d) C_d xdot + w3 f_ctc                              (cf. eq. 35),
+(Lambda read as the axis's 1 / (Lambda^-1)_ii, f_ext through Lambda^-1 where the axis is not in AC),
 which is eq. 10-11 for w1 = 1, eq. 17 for w2 = 1 and a pure contact force for w3 = 1. With the weights
 held, V = 1/2 xdot^T Lambda xdot + 1/2 w1 e^T Lambda K_p e has dV/dt = -w1 xdot^T Lambda K_v xdot
 - w2 xdot^T Lambda Lambda_d^-1 C_d xdot + xdot^T (f_ext-terms) + w3 f_ctc^T xdot: every task term is a
@@ -187,10 +193,25 @@ class IdleAxisAcceleration(Task):
         return ctx.w[1] + ctx.w[2]
 
 
-class IdleAxisWrench(Task):
-    """QP 24b: ||f||^2_{w1}: on the axes IK owns, no wrench (the acceleration of QP 24a drives them)."""
+class WrenchTask(Task):
+    """A task of QP 24b, weighted in the acceleration its wrench gives the tool:
+    ||Lambda^-1 (f - f_target)||^2_W (Lambda^-1 = J B^-1 J^T, eq. 12). Subclasses give ``wrench``."""
+
+    def wrench(self, ctx) -> np.ndarray:
+        raise NotImplementedError
+
+    def jacobian(self, ctx):
+        return ctx.model.Lam_inv
 
     def target(self, ctx):
+        return ctx.model.Lam_inv @ self.wrench(ctx)
+
+
+class IdleAxisWrench(WrenchTask):
+    """QP 24b: ||Lambda^-1 f||^2_{w1}: on the axes IK owns, no wrench (the acceleration of QP 24a drives
+    them)."""
+
+    def wrench(self, ctx):
         return np.zeros(6)
 
     def weight(self, ctx):
@@ -215,8 +236,9 @@ class Tikhonov(Task):
         H.flat[:: H.shape[0] + 1] += self._w
 
 
-class AdmittanceTask(Task):
-    """AC task of eq. 1/24b: ||f - f_adm||^2_{w2}. Target so that the closed loop is eq. 17,
+class AdmittanceTask(WrenchTask):
+    """AC task of eq. 1/24b: ||f - f_adm||^2_{w2} (in the metric of :class:`WrenchTask`). Target so that the
+    closed loop is eq. 17,
     Lambda_d xdd + C_d xdot = f_ext:
       'consistent': f_adm = Lambda (Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq) - f_ext
       'printed'   : f_adm = (Lambda Lambda_d^-1 - I) f_ext - (C_d J + Lambda Jdot) dq        (eq. 18)
@@ -229,7 +251,7 @@ class AdmittanceTask(Task):
         self.form = form
         self.f_adm = np.zeros(6)
 
-    def target(self, ctx):
+    def wrench(self, ctx):
         m = ctx.model
         if self.form == "consistent":
             u = self.lambda_d_inv * (ctx.f_ext - self.cd * m.xdot) - m.Jdqd
@@ -244,8 +266,8 @@ class AdmittanceTask(Task):
         return ctx.w[1]
 
 
-class ContactForceTask(Task):
-    """FC task of eq. 1/24b: ||f - f_ctc||^2_{w3};
+class ContactForceTask(WrenchTask):
+    """FC task of eq. 1/24b: ||f - f_ctc||^2_{w3} (in the metric of :class:`WrenchTask`);
     eq. 20: f_ctc = D (s * f_d^L), f_d^L in [0, bar f_d] (eq. 21).
 
     SIGN CONVENTION (the one place): f_d^L >= 0 is a magnitude per local axis; the direction s_i = +-1 is
@@ -271,7 +293,7 @@ class ContactForceTask(Task):
     def reset(self) -> None:
         self.sign[:] = self.default_sign
 
-    def target(self, ctx):
+    def wrench(self, ctx):
         """f_ctc as computed by :meth:`update` this step (the controller calls update first: the contact
         state it finds also decides whether the friction cone is imposed)."""
         return self.f_ctc
@@ -331,19 +353,20 @@ class StackedTasks:
              = J^T J + eps J^T w1 J + lambda_p N + t_a I   (each row of weights sums to 1; J_L^T J_L = J^T J),
            N = I - J^+ J (= I - J_L^+ J_L),
            c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p N qdd_d  (b^L = D^T b, IK task);
-      24b: H = D diag(w1^L + w2^L + w3^L + t_b) D^T = (1 + t_b) I,
-           c = -D (w2^L * D^T f_adm + w3^L * f_ctc^L).
-    (IK, JC, IdleAxisAcceleration, posture, Tikhonov in 24a; AC, FC, IdleAxisWrench, Tikhonov in 24b.)
+      24b: H = Lambda^-1 D diag(w1^L + w2^L + w3^L) D^T Lambda^-1 = Lambda^-2,
+           c = -Lambda^-1 D (w2^L * D^T Lambda^-1 f_adm + w3^L * D^T Lambda^-1 f_ctc)
+    (IK, JC, IdleAxisAcceleration, posture, Tikhonov in 24a; AC, FC, IdleAxisWrench in 24b, all weighted in
+    Lambda^-1 f: see the module docstring).
     K_p, K_v, Lambda_d, C_d are scalars per 3-block, so they commute with D. The rows of ``V`` are the
     step's 6-vectors in W (``VL`` the same in L): 0 e_x, 1 xdot, 2 Jdot qdot, 3 J_L qdd_d (L only; 0 in W),
     4 f_ext, 5 f_env. ``ik.e_x``, ``fc.f_ctc_L``/``fc.f_ctc`` become views of these buffers."""
 
     def __init__(self, ik: IKTask, jc: JointPostureTask, idle_a: IdleAxisAcceleration, posture: PostureTask,
                  tik_a: Tikhonov, ac: AdmittanceTask, fc: ContactForceTask, idle_b: IdleAxisWrench,
-                 tik_b: Tikhonov, n: int = 7):
+                 n: int = 7):
         self.ik, self.jc, self.posture, self.ac, self.fc = ik, jc, posture, ac, fc
         self.n = n
-        self.eps, self.t_a, self.t_b = jc.epsilon, tik_a._w, tik_b._w
+        self.eps, self.t_a = jc.epsilon, tik_a._w
         self._eps0 = np.array(self.eps)  # 0-d
         self.V = np.zeros((6, 6))
         self.VL = np.zeros((6, 6))
@@ -376,21 +399,22 @@ class StackedTasks:
         self.meas3[2] = jc.q_d
         self._G3 = np.array([-jc.kq, -jc.kdq, jc.kq])
         # QP 24b in L: S rows 0 f_adm^L, 1 f_ctc^L, 2 c_b^L; W rows 0 f_ctc, 1 c_b (back to W in one product)
-        self.S = np.zeros((3, 6))
-        self._P, self._Q3 = self.S[0:2], self.S[1:3].reshape(4, 3)
+        self.S = np.zeros((2, 6))
         self._fadm_L3 = self.S[0].reshape(2, 3)
-        self._fadm3 = ac.f_adm.reshape(2, 3)
         fc.f_ctc_L = self.S[1]
-        self.W = np.zeros((2, 6))
-        self._W3 = self.W.reshape(4, 3)
-        fc.f_ctc = self.W[0]
-        self.c_b = self.W[1]
+        self._fctc_L3 = self.S[1].reshape(2, 3)
+        self._F2 = np.zeros((2, 6))  # rows f_adm, f_ctc in W
+        ac.f_adm = self._F2[0]
+        fc.f_ctc = self._F2[1]
+        self._fadm3, self._fctc3 = ac.f_adm.reshape(2, 3), fc.f_ctc.reshape(2, 3)
+        self._A2, self._A2_L = np.zeros((2, 6)), np.zeros((2, 6))  # Lambda^-1 f_adm, Lambda^-1 f_ctc (W, L)
+        self._A2_3, self._A2_L3 = self._A2.reshape(4, 3), self._A2_L.reshape(4, 3)
+        self._na_L, self._na = np.zeros(6), np.zeros(6)  # -a^L, -a
+        self._na_L3, self._na3 = self._na_L.reshape(2, 3), self._na.reshape(2, 3)
+        self.c_b = np.zeros(6)
         self._T2 = np.zeros((2, 6))
         self._T2r, self.Sr = list(self._T2), list(self.S)
-        self._RD = np.zeros((2, 3, 3))
-        self._xb_L, self._xb = np.zeros(6), np.zeros(6)
-        self._xb_L3, self._xb3 = self._xb_L.reshape(2, 3), self._xb.reshape(2, 3)
-        self._Rt_b = np.eye(3)
+        self._Lam_b = np.eye(6)
         self._views = {}
         self._GJ = np.zeros((6, 6))  # the posture term's J_L J_L^T, lambda_p J^+ J, lambda_p J^+ J qdd_d
         self._GJ_diag = self._GJ.reshape(-1)[::7]
@@ -406,10 +430,9 @@ class StackedTasks:
         self.neg_G3_pw = -pw * self._G3
         self.s_a = pw + self.t_a
         self._s_a0 = np.array(self.s_a)  # 0-d (the hot path adds it to the diagonal of H)
-        self.d_b3 = (w_L[:, 0] + w_L[:, 1] + w_L[:, 2] + self.t_b).reshape(2, 1, 3)  # IdleAxisWrench: + w1
-        self.neg_inv_d_b = -1.0 / self.d_b3.reshape(6)  # QP 24b's closed form (wrench_minimizer)
         self.neg_w23 = -w_L[:, 1:].T.copy()  # (2, 6): -w2^L, -w3^L
         self.w1_max = float(self.w1.max())
+        self.w1_row = w_L[:, 0].copy()  # (6) the IK share per local axis (eq. 5's re-anchoring)
         self.dominant = np.argmax(w_L, axis=1)
         self.wT3 = w_L.T.reshape(3, 2, 3).copy()  # (task, block, axis): weights_W_diag in one product
         self.wT6 = self.wT3.reshape(6, 3)  # the same as rows (task, block)
@@ -461,10 +484,12 @@ class StackedTasks:
         np.dot(P, self.jc.qdd_d, out=self._t7)
         c += self._t7
 
-    def assemble_b(self, H: np.ndarray, R: np.ndarray, Lam: np.ndarray, f_d_L: np.ndarray,
-                   Rt: np.ndarray | None = None) -> None:
+    def assemble_b(self, H: np.ndarray, R: np.ndarray, Lam: np.ndarray, Lam_inv: np.ndarray,
+                   f_d_L: np.ndarray, Rt: np.ndarray | None = None) -> None:
         """H and c_b (= ``self.c_b``) of QP 24b, f_adm (AC) and f_ctc (FC, eq. 20) in W and L
-        (``Rt``: R.T if the caller has it)."""
+        (``Rt``: R.T if the caller has it). The tasks are weighted in the acceleration their wrench gives
+        the tool, Lambda^-1 f (see the class docstring): H = Lambda^-2, c = -Lambda^-1 D a^L with
+        a^L = w2^L * (D^T Lambda^-1 f_adm) + w3^L * (D^T Lambda^-1 f_ctc)."""
         Rt = R.T if Rt is None else Rt
         ac = self.ac
         np.matmul(self._K_ac[ac.form], self._V_ac, out=self._u3)
@@ -477,17 +502,18 @@ class StackedTasks:
             ac.f_adm -= self._g
         np.dot(self._fadm3, R, out=self._fadm_L3)  # f_adm^L
         self.fc.update_local(self.VLr[5], f_d_L)  # f_ctc^L into S[1]
-        np.multiply(self.neg_w23, self._P, out=self._T2)
-        np.add(self._T2r[0], self._T2r[1], out=self.Sr[2])
-        np.dot(self._Q3, Rt, out=self._W3)  # f_ctc, c_b in W
-        np.multiply(R, self.d_b3, out=self._RD)  # R diag(d) per block
-        np.matmul(self._RD, Rt, out=self._view(H, "blocks"))
-        self._Rt_b = Rt
+        np.dot(self._fctc_L3, Rt, out=self._fctc3)  # f_ctc = D f_ctc^L
+        np.dot(self._F2, Lam_inv, out=self._A2)  # rows (Lambda^-1 f_adm)^T, (Lambda^-1 f_ctc)^T (symmetric)
+        np.dot(self._A2_3, R, out=self._A2_L3)  # ... in L
+        np.multiply(self.neg_w23, self._A2_L, out=self._T2)
+        np.add(self._T2r[0], self._T2r[1], out=self._na_L)  # -a^L
+        np.dot(self._na_L3, Rt, out=self._na3)  # -a = -D a^L
+        np.dot(Lam_inv, self._na, out=self.c_b)
+        np.dot(Lam_inv, Lam_inv, out=H)
+        self._Lam_b = Lam
 
     def wrench_minimizer(self, out: np.ndarray) -> None:
         """The unconstrained minimizer -H^-1 c of QP 24b (after :meth:`assemble_b`) into ``out`` (6), in
-        closed form: H = D diag(d) D^T and c = D c^L, so x = D (-c^L / d) (no factorization)."""
-        if out is not self._xb:
-            self._xb, self._xb3 = out, out.reshape(2, 3)
-        np.multiply(self.Sr[2], self.neg_inv_d_b, out=self._xb_L)
-        np.dot(self._xb_L3, self._Rt_b, out=self._xb3)  # rows (R x^L_b)^T = x^L_b^T R^T
+        closed form: H = Lambda^-2 and c = -Lambda^-1 a, so x = Lambda a (no factorization)."""
+        np.dot(self._Lam_b, self._na, out=out)
+        np.negative(out, out=out)

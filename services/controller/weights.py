@@ -22,15 +22,24 @@ def law_off_level(sigma_w: float) -> float:
     return z / (1.0 + 2.0 * z)
 
 
+def activation_level(cfg) -> float:
+    """The share below which a task is off (``controller.task_off_share``, never below the law's own off
+    level; 0 when the share is 0: the law's softmax as sent). One value for the controller and the
+    training model."""
+    share = cfg.controller.task_off_share
+    return max(share, law_off_level(cfg.agents.sigma_w)) if share > 0 else 0.0
+
+
 def task_activation(weights, off_level: float):
     """The law's weights as the tasks' activations: ``max(w - off_level, 0)`` renormalized per axis.
 
-    The law's softmax never reaches 0: a task it has switched off keeps ``off_level`` (see
-    :func:`law_off_level`), and an IK task at 0.00247 x K_p still pulls an admittance-guided tool back
-    by Lambda_d 0.00247 K_p e (1.3 N at 12 cm). This map makes the law's "off" exactly off and keeps
-    everything else: each row stays on the simplex (its sum is >= 1/3 - off_level > 0 before the
-    renormalization), the map is continuous (the weights stay C0, paper III-A), and a blend such as
-    (0.5, 0.5, 0) is unchanged to 0.5 %. Works on numpy arrays and torch tensors alike (last axis)."""
+    The law's softmax never reaches 0: a task it has switched off keeps 0.00247 (see
+    :func:`law_off_level`), and an IK task at that share still pulls an admittance-guided tool back by
+    Lambda_d w1 K_p e (1.3 N at 12 cm); during a transition, at w2 = 0.9, w1 ~ 0.08 of K_p e outweighs the
+    admittance. This map makes a share at or below ``off_level`` (:func:`activation_level`) exactly off
+    and keeps the rest in proportion: each row stays on the simplex (its sum is >= 1/3 - off_level > 0
+    before the renormalization), the map is continuous (the weights stay C0, paper III-A), and a blend
+    such as (0.5, 0.5, 0) is unchanged. Works on numpy arrays and torch tensors alike (last axis)."""
     a = (weights - off_level * (1.0 + 1e-9)).clip(min=0.0)  # "at the off level" up to rounding
     return a / (a[..., 0:1] + a[..., 1:2] + a[..., 2:3])
 

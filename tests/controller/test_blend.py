@@ -62,9 +62,9 @@ def test_task_activation_switches_off_exactly_and_keeps_the_simplex():
 @pytest.mark.parametrize("off_is_off", [True, False])
 def test_each_task_contributes_its_weight_on_every_axis(off_is_off, rng):
     """One step with random law weights, a pose error, a measured push and a contact: per local axis
-    f* = w2 f_adm + w3 f_ctc and (J qdd*) = w1 (xdd_d - Jdot dq), with w the weights the controller used
-    (the law's, activated or not)."""
-    cfg, ctl = _controller(law_off_is_off=off_is_off, friction_cone=False)
+    (Lambda^-1 f*) = w2 (Lambda^-1 f_adm) + w3 (Lambda^-1 f_ctc) and (J qdd*) = w1 (xdd_d - Jdot dq), with w
+    the weights the controller used (the law's, activated or not)."""
+    cfg, ctl = _controller(task_off_share=0.1 if off_is_off else 0.0, friction_cone=False)
     m = ctl.model
     q = np.array(cfg.robot.q_ready) + rng.uniform(-0.05, 0.05, 7)
     dq = rng.uniform(-0.1, 0.1, 7)
@@ -76,21 +76,27 @@ def test_each_task_contributes_its_weight_on_every_axis(off_is_off, rng):
     tau_ext = m.J.T @ np.array([1.0, -1.0, 3.5, 0.05, 0.0, -0.05])  # f_ext: the contact plus a push
     r = ctl.step(q, dq, tau_ext, f_env, x_d, w, fd)
     assert not r.fallback
-    used = task_activation(w, law_off_level(6.0)) if off_is_off else w
+    used = task_activation(w, 0.1) if off_is_off else w
     np.testing.assert_allclose(r.weights_L, used, atol=1e-12)
-    st, R = ctl.stack, m.R
-    f_adm_L, f_ctc_L = st.S[0], st.S[1]
-    f_star_L = np.concatenate((R.T @ r.f_star[:3], R.T @ r.f_star[3:]))
-    expect = (used[:, 1] * f_adm_L + used[:, 2] * f_ctc_L) / (1 + cfg.controller.tikhonov_f)
-    assert np.abs(expect).max() > 1.0  # a non-trivial wrench, within the bounds
-    assert (np.abs(expect) < np.asarray(cfg.controller.f_max)).all()
-    np.testing.assert_allclose(f_star_L, expect, atol=1e-6)
+    R = m.R
+
+    def local(v):
+        return np.concatenate((R.T @ v[:3], R.T @ v[3:]))
+
+    # QP 24b, weighted in the acceleration a wrench gives the tool (Lambda^-1 f): per local axis the
+    # wrench's acceleration is the weighted mean of the AC and FC ones
+    Li = m.Lam_inv
+    f_adm, f_ctc = ctl.ac.f_adm, ctl.fc.f_ctc
+    expect = used[:, 1] * local(Li @ f_adm) + used[:, 2] * local(Li @ f_ctc)
+    assert np.abs(m.Lam @ expect).max() > 1.0  # a non-trivial wrench, within the bounds
+    assert (np.abs(ctl.fc.f_ctc) < np.asarray(cfg.controller.f_max)).all()
+    np.testing.assert_allclose(local(Li @ r.f_star), expect, atol=1e-6 * np.abs(expect).max())
     # QP 24a: the Cartesian acceleration the QP asks for is w1 times the IK target (the JC term of weight
     # eps and the nullspace posture term only bias it by ~eps)
     kp = ctl.ik.kp
     xdd_d = kp * r.e_x_L - 2 * np.sqrt(kp) * r.xdot_L
-    b_L = xdd_d - np.concatenate((R.T @ m.Jdqd[:3], R.T @ m.Jdqd[3:]))
-    Jqdd_L = np.concatenate((R.T @ (m.J @ r.qdd_star)[:3], R.T @ (m.J @ r.qdd_star)[3:]))
+    b_L = xdd_d - local(m.Jdqd)
+    Jqdd_L = local(m.J @ r.qdd_star)
     np.testing.assert_allclose(Jqdd_L, used[:, 0] * b_L, atol=2e-3 * np.abs(b_L).max())
 
 
@@ -119,7 +125,7 @@ def test_admittance_with_the_laws_weights_follows_the_hand_at_f_over_cd():
 def test_without_the_off_level_the_residual_ik_spring_slows_the_hand():
     """The regularization alone already gives AC the axis, but the law's 0.00247 of IK still pulls back
     by Lambda_d w1 K_p e: the speed falls as the tool leaves x_d (the activation removes it)."""
-    cfg, v, d = _push_speed(AC_LAW, law_off_is_off=False)
+    cfg, v, d = _push_speed(AC_LAW, task_off_share=0.0)
     v_ss = 6.0 / cfg.controller.cd_lin
     assert 0.7 * v_ss < v[500] < 1.05 * v_ss
     assert v[-1] < v[500]
@@ -140,13 +146,13 @@ def test_a_half_half_blend_responds_between_the_pure_tasks():
     assert abs(v_bl[-1]) < 1e-3  # half IK still holds a position
 
 
-def _press(weights_row, f_d=10.0, steps=2000):
+def _press(weights_row, f_d=10.0, depth=0.002, steps=2000):
     """The law's ``weights_row`` on the local tool axis z (IK elsewhere) against a spring-damper table
     under the tool (k = 5000 N/m, c = 100 N s/m): the sensed reaction along W z over the run."""
     cfg, ctl = _controller()
     plant = PinPlant(cfg.robot, cfg.robot.q_ready)
     p0, R0 = tcp_pose(ctl, plant.q)
-    z_table, k, c = p0[2] + 0.002, 5000.0, 100.0  # the tool starts 2 mm into the table: in contact
+    z_table, k, c = p0[2] + depth, 5000.0, 100.0  # the tool starts ``depth`` into the table: in contact
     w = _table({2: weights_row})
     fd = np.zeros(6)
     fd[2] = f_d
@@ -176,7 +182,7 @@ def test_force_control_with_the_laws_weights_regulates_f_d():
 
 
 def test_a_half_half_ik_fc_blend_presses_between():
-    ik = _press(IK_LAW)[-500:].mean()
-    fc = _press(FC_LAW)[-500:].mean()
-    bl = _press(np.array([0.5, 0.0, 0.5]))[-500:].mean()
-    assert min(ik, fc) < bl < max(ik, fc), (ik, bl, fc)
+    """x_d 1 mm inside the table: IK holds it there (k 1 mm = 5 N), FC presses f_d = 20 N."""
+    ik, fc, bl = (_press(w, f_d=20.0, depth=0.001)[-500:].mean()
+                  for w in (IK_LAW, FC_LAW, np.array([0.5, 0.0, 0.5])))
+    assert ik + 1.0 < bl < fc - 1.0, (ik, bl, fc)

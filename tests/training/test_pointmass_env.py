@@ -7,7 +7,6 @@ from tensordict import TensorDict
 
 from services.agents import law
 from services.common.config import load_config
-from services.controller.weights import law_off_level, task_activation
 from training.env import PointMassEnv, PointMassGym
 from training.evaluate import baseline, evaluate, heldout_seeds
 from training.pointmass import DTYPE, PointMassBatch
@@ -58,9 +57,9 @@ def _gains(cfg):
     return cfg.training.mass, c.kp, 2 * c.kp ** 0.5, c.lambda_d_lin, c.cd_lin
 
 
-def _activation(cfg, w_breve):
-    """The weights the point mass applies: the law's softmax through the controller's activation."""
-    return task_activation(law.weights(w_breve), law_off_level(cfg.agents.sigma_w))[0].tolist()
+def _activation(c, w_breve):
+    """The weights point mass ``c`` applies: the law's softmax through the controller's activation."""
+    return c.activation(law.weights(w_breve))[0].tolist()
 
 
 def _hand_integrate(cfg, w, fd, xd, x, f_const, steps):
@@ -84,7 +83,7 @@ def test_ik_only_converges(cfg):
     c = _still(cfg, x0=0.0, xd=0.05, wb=(3.0, -3.0, -3.0))
     for _ in range(200):
         c.step(HOLD)
-    w = _activation(cfg, c.w_breve)
+    w = _activation(c, c.w_breve)
     x_ref, _ = _hand_integrate(cfg, w, 0.0, 0.05, 0.0, 0.0, 2000)
     assert abs(float(c.x[0]) - x_ref) < 1e-12
     assert abs(float(c.x[0]) - 0.05) < 1e-3 and abs(float(c.v[0])) < 1e-2
@@ -96,7 +95,7 @@ def test_ac_only_complies_with_constant_force(cfg):
     c._forces = lambda x, v, tau: (torch.zeros_like(x), torch.full_like(x, f))
     for _ in range(100):
         c.step(HOLD)
-    w = _activation(cfg, c.w_breve)
+    w = _activation(c, c.w_breve)
     x_ref, v_ref = _hand_integrate(cfg, w, 0.0, 0.0, 0.0, f, 1000)
     assert abs(float(c.x[0]) - x_ref) < 1e-12
     m, _, _, lam_d, c_d = _gains(cfg)
@@ -116,7 +115,7 @@ def test_fc_only_presses_with_fd(cfg):
     c = _still(cfg, xw=xw, kw=kw, wb=(-3.0, -3.0, 3.0), fd=fd)
     for _ in range(300):
         c.step(HOLD)
-    w = _activation(cfg, c.w_breve)
+    w = _activation(c, c.w_breve)
     x = float(c.x[0])
     m, kp, _, lam_d, _ = _gains(cfg)
     gain = 1 + w[1] * (m / lam_d - 1)                                  # static balance of eq. 35
