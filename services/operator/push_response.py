@@ -36,7 +36,7 @@ class PushFigures:
     local_axis: str  # the tool's local axis most aligned with the push
     switch_s: float  # onset -> the agent of that axis outputs w2 >= W2_SWITCHED [s] (nan: never)
     reference_speed: float  # min(|F| / C_d, tool-speed bound) [m/s]
-    speed_ratio_min: float  # tool speed along the push / reference, from switch + settle to the end (nan: none)
+    speed_ratio_min: float  # tool speed along the push / reference, switch + settle to the end (nan: none)
     speed_ratio_max: float  # ... from the switch to the end
     speed_ratio_median: float  # ... from the switch to the end
     end_speed_ratio: float  # ... over the push's last window
@@ -99,3 +99,59 @@ def scenario_segments(pushes: list[Push]) -> dict:
         segments.append({"kind": "constant", "start_s": p.start_s, "duration_s": p.duration_s,
                          "wrench": wrench})
     return {"name": "pushes", "segments": segments}
+
+
+class PushRecorder:
+    """Subscribes a :class:`~services.common.bus.Bus` to what :func:`push_figures` reads (status at
+    100 Hz, the translational agents' outputs, the operator's pushes) until sim time ``end_s``."""
+
+    def __init__(self, bus, end_s: float):
+        import threading
+
+        from a3cqp.v1 import agent_pb2, control_pb2
+
+        self.end_s = end_s
+        self.times: list[float] = []
+        self.positions: list[list[float]] = []
+        self.quats: list[list[float]] = []
+        self.pushes: list[tuple[float, list[float]]] = []
+        self.w2: dict[str, list] = {axis: [] for axis in AXES[:3]}
+        self.done = threading.Event()
+        bus.subscribe(bus.keys.controller_status, control_pb2.ControllerStatus, self._on_status)
+        for axis in AXES[:3]:
+            bus.subscribe(bus.keys.agent_out(axis), agent_pb2.AgentOutput, self._on_agent)
+        bus.subscribe(bus.keys.operator_wrench, control_pb2.OperatorWrench, self._on_push)
+
+    def _on_status(self, msg, _key) -> None:
+        if msg.stamp.step % 10 or len(msg.pose.position) != 3:
+            return
+        self.times.append(msg.stamp.sim_time)
+        self.positions.append(list(msg.pose.position))
+        self.quats.append(list(msg.pose.quaternion))
+        if msg.stamp.sim_time >= self.end_s:
+            self.done.set()
+
+    def _on_agent(self, msg, _key) -> None:
+        if msg.axis in self.w2:
+            self.w2[msg.axis].append((msg.stamp.sim_time, msg.w2))
+
+    def _on_push(self, msg, _key) -> None:
+        if any(msg.wrench):
+            self.pushes.append((msg.stamp.sim_time, list(msg.wrench)))
+
+    def figures(self, cfg, planned: list[Push]) -> list[PushFigures]:
+        """The figures of each planned push, its onset read from the operator's first sample of it."""
+        import pinocchio as pin
+
+        c = cfg.controller
+        bound = c.tcp_speed_share * cfg.robot.tcp_speed_max
+        t = np.array(self.times)
+        out = []
+        for p in planned:
+            onset = min(ts for ts, w in self.pushes if w[p.axis] * p.force > 0)
+            x, y, z, w = self.quats[min(int(np.searchsorted(t, onset)), len(t) - 1)]
+            R = pin.Quaternion(w, x, y, z).toRotationMatrix()
+            # eq. 17 itself needs a few Lambda_d / C_d to reach F / C_d from the speed the switch found
+            out.append(push_figures(Push(p.axis, p.force, onset, p.duration_s), t, self.positions, R, self.w2,
+                                    c.cd_lin, bound, settle_s=3 * c.lambda_d_lin / c.cd_lin))
+        return out
