@@ -114,6 +114,7 @@ class PushRecorder:
         self.times: list[float] = []
         self.positions: list[list[float]] = []
         self.quats: list[list[float]] = []
+        self.f_ope: list[float] = []  # |f_ope| translational, as the controller measures it [N]
         self.pushes: list[tuple[float, list[float]]] = []
         self.w2: dict[str, list] = {axis: [] for axis in AXES[:3]}
         self.done = threading.Event()
@@ -128,6 +129,7 @@ class PushRecorder:
         self.times.append(msg.stamp.sim_time)
         self.positions.append(list(msg.pose.position))
         self.quats.append(list(msg.pose.quaternion))
+        self.f_ope.append(float(np.linalg.norm(msg.f_ope_local[:3])) if len(msg.f_ope_local) == 6 else 0.0)
         if msg.stamp.sim_time >= self.end_s:
             self.done.set()
 
@@ -147,8 +149,13 @@ class PushRecorder:
         bound = c.tcp_speed_share * cfg.robot.tcp_speed_max
         t = np.array(self.times)
         out = []
+        f_ope = np.array(self.f_ope)
         for p in planned:
-            onset = min(ts for ts, w in self.pushes if w[p.axis] * p.force > 0)
+            # the onset is when the controller measures the push (the operator is outside lockstep: its
+            # wrench reaches the sim some steps after the sim time it was computed for)
+            sent = min(ts for ts, w in self.pushes if w[p.axis] * p.force > 0)
+            felt = np.flatnonzero((t >= sent) & (f_ope > 0.5 * abs(p.force)))
+            onset = float(t[felt[0]]) if felt.size else sent
             x, y, z, w = self.quats[min(int(np.searchsorted(t, onset)), len(t) - 1)]
             R = pin.Quaternion(w, x, y, z).toRotationMatrix()
             # eq. 17 itself needs a few Lambda_d / C_d to reach F / C_d from the speed the switch found
