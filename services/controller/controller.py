@@ -359,8 +359,8 @@ class QPController:
         back there (a hand-guided tool slowed to 0.8 F / C_d). So err <- J^+ D diag(w1^L) D^T J err, with
         J^+ = B^-1 J^T Lambda the dynamically consistent inverse of J (eq. 12): the reference is
         re-anchored to the measured state along the other axes, in proportion to their share, and in the
-        nullspace of J, where eq. 5's weight J^T w1 J is zero anyway (left in, the clamp below would turn
-        a nullspace drift into a Cartesian pull). Where w1 = 1, eq. 5's feedback is unchanged."""
+        nullspace of J, where eq. 5's weight w1 J is zero anyway (left in, the clamp below would turn a
+        nullspace drift into a Cartesian pull). Where w1 = 1 on every axis, only the metric changes."""
         m, st = self.model, self.stack
         C = self._err_x  # rows (J err)^T, then in L, scaled, back in W
         np.dot(err, m.J.T, out=C)
@@ -371,7 +371,9 @@ class QPController:
 
     def _torque(self, qdd_star, f_star, lb, ub, f_ope) -> tuple[np.ndarray, bool, bool, bool]:
         """Eq. 4: tau = B (qdd* + qdd_pd) + J^T f* + h + g;
-        eq. 5: qdd_pd = J^T w1 J (c_v (dq* - dq) + c_p (q* - q)).
+        eq. 5: qdd_pd = J^+ w1 J (c_v (dq* - dq) + c_p (q* - q)), J^+ = B^-1 J^T Lambda in place of the
+        printed J^T (whose Cartesian effect J J^T w1 J couples a rotation held by IK into a translation in
+        AC; see :meth:`_reanchor_off_ik`, which leaves exactly that error in ``err``).
 
         Eq. 6-7 integrate qdd*: here (q*, dq*) is the reference for the current instant, and after use it is
         advanced by qdd* to the next instant (eq. 6-7 with the index of the sample they describe).
