@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import subprocess
 import sys
 import tempfile
@@ -84,12 +85,16 @@ def main() -> None:
         pushes = guidance(Path(tmp))
         rows = polishing(args.polish_trials, Path(tmp)) if args.polish_trials else []
     figures = {}
+
+    def rounded(v: float):
+        return None if math.isnan(v) else round(v, 3)  # JSON has no NaN: no settled window -> null
+
     for fig in pushes:
         name = f"push_{abs(fig.push.force):g}N_{'xyz'[fig.push.axis]}"
-        figures[f"{name}_switch_s"] = round(fig.switch_s, 3)
-        figures[f"{name}_speed_ratio_settled_min"] = round(fig.speed_ratio_min, 3)
-        figures[f"{name}_speed_ratio_end"] = round(fig.end_speed_ratio, 3)
-        figures[f"{name}_displacement_ratio"] = round(fig.displacement_ratio, 3)
+        figures[f"{name}_switch_s"] = rounded(fig.switch_s)
+        figures[f"{name}_speed_ratio_settled_min"] = rounded(fig.speed_ratio_min)
+        figures[f"{name}_speed_ratio_end"] = rounded(fig.end_speed_ratio)
+        figures[f"{name}_displacement_ratio"] = rounded(fig.displacement_ratio)
     figures["push_displacement_ratio"] = figures["push_6N_y_displacement_ratio"]
     if rows:
         rms = [float(r["force_rms_error_n"]) for r in rows]
