@@ -65,7 +65,7 @@ def router_process():
 
 
 def report(figures: dict) -> None:
-    """Print the figures, then one JSON object as the last line (design section 6)."""
+    """Print the figures, then one JSON object as the last line (docs/benchmarks.md)."""
     for key, value in figures.items():
         print(f"{key:>28}: {value}")
     print(json.dumps(figures))

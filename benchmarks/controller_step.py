@@ -5,7 +5,7 @@ The robot state follows a closed loop on a Pinocchio plant (pin.aba) toward targ
 ``QPController.step`` is timed (``p50_us``, ``p99_us``), and separately the messages the controller node
 makes of its result, built and encoded as in node.py (``cmd/torque`` + ``controller/status``:
 ``encode_p50_us``; step + encode: ``with_encode_p50_us``, ``with_encode_p99_us``); the plant is not.
-Prints the figures; the LAST line is one JSON object (design section 6; target p99 <= 150 us, p50 <= 80 us).
+Prints the figures; the LAST line is one JSON object (docs/benchmarks.md; target p99 <= 150 us, p50 <= 80 us).
 """
 
 from __future__ import annotations

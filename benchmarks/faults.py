@@ -1,4 +1,4 @@
-"""Fault injection on the whole stack, every service on both jobs (issue 10).
+"""Fault injection on the whole stack, every service on both jobs.
 
 For each job (peg-in-hole, polishing) one stack runs under ``a3cqp up`` (deploy/compose.yaml with
 the recorder, the dashboard and the operator's scenario looped); in its busy phase (insertion,

@@ -6,7 +6,7 @@ as fast as Zenoh takes them, through a router, to a :class:`~services.recorder.r
 in this process (the same code as ``a3cqp record``: Zenoh callback -> queue -> writer thread ->
 zstd chunks).  ``msgs_per_s`` is the number of messages written divided by the time from the first
 reception to the last write; ``dropped`` counts what the recorder lost.  The full stack's rate is
-its messages per simulated second (from the key table) times 3 (design target: >= 3x real time).
+its messages per simulated second (from the key table) times 3 (target: >= 3x real time).
 
     .venv/bin/python benchmarks/recorder.py [--steps 10000]
 Target: 0 dropped at the full-stack rate.

@@ -3,7 +3,7 @@
 Free space: the arm at q_ready under gravity compensation (empty scene).  Peg contact: the peg pushed
 to the bottom of the bore (it touches the walls and the bottom), then held there by a constant torque.
 Prints the figures and, as the last line, one JSON object (us_per_step, us_per_step_peg_contact).
-Targets (DESIGN.md section 6): <= 30 us free, <= 120 us in contact.
+Targets: docs/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 # The secured stack: deploy/compose.yaml with Zenoh user/password authentication and access control
-# on the router (issue 10). Every service runs as a Zenoh *client* (A3CQP_MODE=client), so that all
+# on the router. Every service runs as a Zenoh *client* (A3CQP_MODE=client), so that all
 # traffic goes through the router and its ACL: peers would link directly and bypass it.
 #
 #   python deploy/secure/secure_config.py --out runs/secure       # fresh passwords, never committed

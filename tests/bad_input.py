@@ -1,4 +1,4 @@
-"""Bad input for the services' handlers (issue 10), shared by the ``tests/<service>/test_bad_input*``
+"""Bad input for the services' handlers, shared by the ``tests/<service>/test_bad_input*``
 files (import as ``from bad_input import …``).
 
 :func:`bad_payloads` draws, from one valid message of a key, what a broken or hostile publisher

@@ -1,4 +1,4 @@
-"""Fault injection on the whole stack as ``a3cqp up`` runs it (issue 10), shared by
+"""Fault injection on the whole stack as ``a3cqp up`` runs it, shared by
 ``tests/system/test_faults_launcher.py`` (a representative subset, asserted) and
 ``benchmarks/faults.py`` (every service on both jobs, as a table).
 

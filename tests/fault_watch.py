@@ -1,4 +1,4 @@
-"""A probe on the bus for fault injection (issue 10): it watches the whole stack and keeps, per
+"""A probe on the bus for fault injection: it watches the whole stack and keeps, per
 *window* (one fault each), the worst joint position overshoot, joint speed, torque and tool-tip
 speed, the smoothness of the weights while the safe weights ramp in, and the timeline of every
 service (liveliness, outputs, job events) that the fault runner reads its figures from.

@@ -4,7 +4,7 @@ Presets:
 - ``paper`` — Table IV as printed: 4 envs, n = 4, RMSProp (λ_α = 0.99, λ_ε, λ_η = 4.25e-6),
   gradient clip λ_ζ, entropy λ_β, value λ_v = 0.5, γ = 0.99, n-step returns (GAE λ = 1), one shared
   network on the 3 inputs of eq. 26.  Kept for reference: it learns nothing measurable here.
-- ``default`` — what learns (DESIGN section 7): actor on eq. 26 + the agent's own law state, a
+- ``default`` — what learns (docs/training.md): actor on eq. 26 + the agent's own law state, a
   privileged critic, a warm start by imitating the Fig. 5 rule (DAgger-style labels), a critic
   warm-up on the frozen actor, then A2C fine-tuning (Adam, GAE 0.95, normalized advantages, reward
   scale 0.1) with selection of the best of ``--seeds`` on validation scenarios (never the held-out ones).

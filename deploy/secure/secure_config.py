@@ -9,7 +9,7 @@ from a test) to write, with fresh random passwords:
 - ``secure.env``: ``VAR=value`` lines for ``a3cqp up -f deploy/compose.secure.yaml --set ...``
   (one ``A3CQP_PASSWORD_<ROLE>`` per role).
 
-No secret is committed: every file is generated. The ACL (design section 3, issue 10):
+No secret is committed: every file is generated. The ACL:
 
 - ``default_permission: deny``; every subject lists explicit ``usernames`` (a subject without
   attributes matches every session and voids the per-user policies, so there is none here);

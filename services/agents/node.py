@@ -9,7 +9,7 @@ does: it resets the integrators.
 A policy on ``train/policy`` is validated and swapped in between two ticks; a bad one is refused,
 counted and logged.
 
-``--mode train`` (issues #5, #6; default of ``--mode``: ``$A3CQP_AGENT_MODE``, so that
+``--mode train`` (fine-tuning on the full system; default of ``--mode``: ``$A3CQP_AGENT_MODE``, so that
 ``a3cqp up --set A3CQP_AGENT_MODE=train`` starts all six so): the learned policy, *sampled*, and the
 transitions published as segments of the ``--preset``'s ``n_steps`` on
 ``train/rollouts/agent-<axis>`` for ``a3cqp train --rollouts zenoh`` (:mod:`services.agents.training_mode`).

@@ -2,7 +2,7 @@
 
 An agent only ever evaluates the actor's deterministic action ``tanh(head(trunk(features)))``
 (:class:`services.agents.policy.Actor`: a tanh MLP); importing torch for that costs a restarted
-agent 1-10 s (2 busy cores) of its 2 s to rejoin (issue #10).  :class:`RuntimeActor` computes the
+agent 1-10 s (2 busy cores) of its 2 s to rejoin.  :class:`RuntimeActor` computes the
 same network in float32 as torch does (equal to float32 rounding, 1e-5, tested) from the runtime export
 (:func:`services.agents.policy_format.write_export`, the ``.npz`` written next to each ``.pt``),
 validated like a checkpoint (format, hash, finite values, law, shapes).  A ``.pt`` is accepted

@@ -1,6 +1,6 @@
 """Training mode of a live agent (``a3cqp agent --axis X --mode train``): sample, act, record.
 
-Issues #5 and #6: at run time an agent acts with the mean of its policy; in training mode it
+At run time an agent acts with the mean of its policy; in training mode it
 *samples* its action from the trainer's distribution, acts with it through the shared law and
 publishes its transitions as ``RolloutSegment`` s on ``train/rollouts/agent-<axis>``, so that the
 policy trained on the point mass (eq. 35) can be fine-tuned with A2C on the full 3-D system
@@ -12,7 +12,7 @@ One 100 Hz tick ``t`` (:meth:`TrainingMode.tick`), in the order of the point-mas
    integrators before this tick's action) and critic features ``c_t`` (:func:`critic_features`);
 2. the pending transition ``t-1`` gets its eq. 30 reward ``r_{t-1} = law.reward(s̃_t, f_d,t)``: an
    action is scored on the state it led to, as in :meth:`training.pointmass.PointMassBatch.step`
-   (on the 3-D system the controller applies an answer one agent period later, DESIGN section 3,
+   (on the 3-D system the controller applies an answer one agent period later (lockstep),
    so ``s̃_t`` shows little of ``a_{t-1}`` yet: that delay is left to the returns, nothing shifted);
 3. ``a_t ~ π(·|o_t)`` (:class:`Sampler`), integrated by eq. 27-29 (:meth:`AxisAdapter.apply`, which
    clips to [-1, 1]; the segment keeps the raw draw, as a TorchRL rollout does).

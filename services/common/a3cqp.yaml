@@ -12,7 +12,7 @@ bus:
   multicast_scouting: false
 
 robot:
-  tcp_speed_max: 0.5  # [m/s] the tool tip never goes faster, whatever service fails (issue 10)
+  tcp_speed_max: 0.5  # [m/s] the tool tip never goes faster, whatever service fails
 
 clock:
   mode: lockstep

@@ -1,4 +1,4 @@
-"""The system's two clocks (design section 3) and a fixed-rate loop with deadline accounting.
+"""The system's two clocks (README, "Architecture") and a fixed-rate loop with deadline accounting.
 
 ``lockstep``: the simulation step ``k`` is the time; the simulator advances only when the torque
 for step ``k`` has arrived.  ``realtime``: the simulator is paced by the wall clock with

@@ -1,4 +1,4 @@
-"""The one table of key expressions of the system (design section 3).
+"""The one table of key expressions of the system (the README prints it).
 
 Every key lives under ``a3cqp/<robot>/``; :class:`Keys` builds them for one robot, and
 :data:`KEY_TABLE` documents each one (who publishes it, who reads it, at which rate, with

@@ -1,4 +1,4 @@
-"""The lockstep answer protocol (design section 3), without the bus.
+"""The lockstep answer protocol (README, "Two clocks"), without the bus.
 
 Every ``decimation`` steps the controller sends an observation (``agent/obs``, and the status the
 job reads).  Each answering source (the six agents, the job) replies with the step it answers; the

@@ -21,7 +21,7 @@ class ControllerConfig:
                           "a raw step in service")
     ktheta: float = param(100.0, 1.0, 2500.0,
                           doc="IK rotational stiffness k_theta [1/s^2]: same bandwidth as k_p")
-    # --- JC task, eq. 23, and the regularizers of design section 2 ----------------------------
+    # --- JC task, eq. 23, and the regularizers (docs/controller.md) ----------------------------
     kq: float = param(25.0, 0.0, 400.0,
                       doc="JC posture gain k_q [1/s^2]: omega = 5 rad/s, half the IK bandwidth, so the "
                           "nullspace settles in ~1.2 s without exciting the Cartesian task")

@@ -4,7 +4,7 @@
   acceleration limits by the invariance (viability) method of Del Prete, RA-L 2018 (paper ref. [26]).
 - :class:`WrenchLimit`: the box bounds of QP 24b (paper: +-20 N, +-5 N m).
 - :class:`FrictionCone`: the linearized friction cone U(mu) f <= 0 of eq. 9, in the local contact frame.
-- :class:`ToolSpeedLimit`: the bound on the tool tip's speed (``robot.tcp_speed_max``, issue 10) as one
+- :class:`ToolSpeedLimit`: the bound on the tool tip's speed (``robot.tcp_speed_max``) as one
   row on the commanded acceleration of the joint-limit layer (eq. 4).
 """
 

@@ -1,4 +1,4 @@
-"""``a3cqp controller``: the QP controller as a process on the bus (design section 3).
+"""``a3cqp controller``: the QP controller as a process on the bus.
 
 For each step ``k`` it needs ``state/joints`` and ``state/ft`` of ``k``; every 10th step it publishes
 ``agent/obs`` and, in ``lockstep``, applies the agents' answers to observation ``k`` from step
@@ -7,7 +7,7 @@ not answered yet.  In ``realtime`` it uses whatever answers have arrived.  Answe
 ``clock.agent_stale_steps`` are stale: the controller blends in the safe weights.  It then publishes
 ``cmd/torque`` for ``k`` and ``controller/status``.
 
-Bad input (issue 10) is refused and counted: an answer to no observation it sent; an agent output
+Bad input is refused and counted: an answer to no observation it sent; an agent output
 off the simplex, with ``f_d`` beyond ``controller.fd_max`` or on another axis's key, and a job target
 farther than ``controller.target_max_distance`` from the tool (these still answer their observation:
 lockstep does not wait, the value is not used); a state older than the last one computed, unless

@@ -159,13 +159,13 @@ def nullspace_projector(J: np.ndarray) -> np.ndarray:
 
 
 class PostureTask(Task):
-    """Nullspace posture term lambda_p ||qdd - qdd_d||^2_N, N = I - J^+ J (design section 2): eps J^T w1 J of
+    """Nullspace posture term lambda_p ||qdd - qdd_d||^2_N, N = I - J^+ J: eps J^T w1 J of
     eq. 1 vanishes in the nullspace of J, where the 7-DoF arm moves freely; this term makes the JC reference
     (its posture spring and its damping) act there, and only there (J N = 0: it never moves the tool).
-    Deviation from the design note's "identity-weighted": an identity weight acts on the tool's directions
+    Not identity-weighted: an identity weight acts on the tool's directions
     too, so it had to be scaled by mean(w1) to leave AC and FC alone, and with every axis in AC or FC
     (w1 = 0) the nullspace then had no control at all: a sustained push made the arm whirl in it with the
-    joints at their speed limits (the polishing fault of issue 10). Projected, it needs no scaling."""
+    joints at their speed limits (seen in polishing). Projected, it needs no scaling."""
 
     def __init__(self, joint_task: JointPostureTask, weight: float):
         self.joint_task = joint_task

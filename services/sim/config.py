@@ -35,15 +35,15 @@ class PhysicsConfig:
                                      "explicit-Euler stable (d dt / I = 0.1 on the 0.1 kg m^2 wrist)")
     friction: float = param(0.5, 0.0, 2.0,
                             doc="Coulomb friction of the tool against the hole block (steel ~0.5; "
-                                "the design's stall rule K e_xy < mu F uses 0.5)")
-    tool_sides: int = param(32, 8, 128, doc="sides of the convex-hull prism of the tool (design probe: 32)")
+                                "the stall rule K e_xy < mu F of docs/simulation.md uses 0.5)")
+    tool_sides: int = param(32, 8, 128, doc="sides of the convex-hull prism of the tool (docs/simulation.md)")
 
 
 @dataclasses.dataclass(frozen=True)
 class PegHoleConfig:
     hole_diameter: float = param(0.0205, 0.005, 0.06, doc="bore Ø [m] (paper: 20.5 mm)")
     hole_depth: float = param(0.030, 0.025, 0.1, doc="bore depth [m] (issue: at least 25 mm)")
-    ring_boxes: int = param(16, 8, 64, doc="static boxes of the bore wall (design probe: N = 16 works; "
+    ring_boxes: int = param(16, 8, 64, doc="static boxes of the bore wall (docs/simulation.md: N = 16 works; "
                                            "one compound keeps only 16 children)")
     ring_thickness: float = param(0.030, 0.005, 0.1, doc="radial thickness of the ring boxes [m]")
     plate_thickness: float = param(0.010, 0.002, 0.05, doc="base plate under the ring [m]")

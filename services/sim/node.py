@@ -1,4 +1,4 @@
-"""``a3cqp sim``: the simulator as a process on the bus (design section 3).
+"""``a3cqp sim``: the simulator as a process on the bus.
 
 Each step ``k``: publish ``state/ft`` then ``state/joints`` for ``k``; take the torque answering ``k``
 (``lockstep``: wait for it; ``realtime``: whatever arrived by the next wall-clock tick, the previous

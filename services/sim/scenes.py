@@ -1,6 +1,6 @@
 """Static scene objects and the tool's collision body, built in one PyBullet client.
 
-Constructions follow the design's peg-in-hole probe (DESIGN.md section 7): the bore is a ring of
+Constructions follow measured probes of PyBullet at 1 kHz (docs/simulation.md): the bore is a ring of
 N separate static box bodies on a static base plate (a concave mesh jitters and is slow, a compound
 keeps only 16 children); the tool is a convex-hull prism with a 1e-4 m margin (a cylinder primitive
 gives unreliable flat-end contact), as the collision of the URDF's ``tool`` link, shrunk by the 1 mm

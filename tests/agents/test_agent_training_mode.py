@@ -1,4 +1,4 @@
-"""Training mode of the agents (issues #5, #6): the trainer's sampling distribution, segments in the
+"""Training mode of the agents (full-system fine-tuning): the trainer's sampling distribution, segments in the
 trainer's format with eq. 30 rewards, version and round bookkeeping, episode and policy boundaries,
 and the node's handling of the trainer's policies (on a stand-in bus, no Zenoh)."""
 

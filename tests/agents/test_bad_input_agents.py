@@ -1,4 +1,4 @@
-"""Bad input on every key an agent subscribes to (``agent/obs``, ``train/policy``; issue 10), in
+"""Bad input on every key an agent subscribes to (``agent/obs``, ``train/policy``), in
 process: the node's real handlers on an isolated bus.  Every sample is received or rejected (and
 counted in health), the agent answers the next good observation, with weights on the simplex and
 ``f_d`` within its bound, and a refused policy leaves the one in use."""

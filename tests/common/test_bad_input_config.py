@@ -1,4 +1,4 @@
-"""Configuration files with errors (issue 10): whatever value sits in whatever field of
+"""Configuration files with errors: whatever value sits in whatever field of
 ``a3cqp.yaml``, the file loads or :class:`ConfigError` names the field; every list keeps its
 length; a damaged file is a clear error, never a traceback."""
 

@@ -1,4 +1,4 @@
-"""Bad input on every key the controller subscribes to (issue 10), in process: the node's real
+"""Bad input on every key the controller subscribes to, in process: the node's real
 handlers on an isolated bus.  Whatever arrives, each sample is received or rejected (and counted in
 health), the loop goes on with the next good state, and what reaches the motors stays within the
 torque limits with the weights on the simplex."""

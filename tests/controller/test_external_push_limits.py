@@ -1,4 +1,4 @@
-"""An operator who pushes hard (issue 10: "the robot never exceeds its joint limits ... or a bounded
+"""An operator who pushes hard ("the robot never exceeds its joint limits ... or a bounded
 end-effector speed"): the joint-limit layer bounds the robot's *actual* acceleration, the external
 torque's included, and holds the tool tip below ``robot.tcp_speed_max`` even when the admittance alone
 would let a push of F drive it at F / C_d. Pinocchio plant, 1 kHz, the push as tau_ext = J^T F."""

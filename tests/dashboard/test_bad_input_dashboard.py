@@ -1,4 +1,4 @@
-"""Bad input on every key the dashboard subscribes to (issue 10), in process: the real Dashboard on a
+"""Bad input on every key the dashboard subscribes to, in process: the real Dashboard on a
 Viser server on a free port, its bus isolated.  ``state/joints`` and ``controller/status`` are kept
 raw and decoded by the render tick; the slow keys are decoded by the bus.  Every sample is used or
 rejected (and counted in health), and neither the render tick nor the slow tick ever fails."""

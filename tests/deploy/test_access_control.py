@@ -1,4 +1,4 @@
-"""The secured profile (issue 10): a real router with user/password authentication and the ACL of
+"""The secured profile: a real router with user/password authentication and the ACL of
 deploy/secure on a free loopback port; services and probes are Zenoh clients with per-role
 credentials."""
 

@@ -1,4 +1,4 @@
-"""Bad input on every key the job subscribes to (``controller/status``, ``job/control``; issue 10),
+"""Bad input on every key the job subscribes to (``controller/status``, ``job/control``),
 in process: the node's real handlers on an isolated bus.  Every sample is received or rejected (and
 counted in health) and the job answers the next good status with a finite target and a unit
 quaternion; every failure it reports says why."""

@@ -1,4 +1,4 @@
-"""A polishing job (re)started with the tool already on the plate (issue 10: the job process was
+"""A polishing job (re)started with the tool already on the plate (the job process was
 killed mid-polish and restarted): it polishes on right there instead of first approaching 3 cm
 above, which the agents, seeing the contact, would never let the tool do."""
 

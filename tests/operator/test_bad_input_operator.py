@@ -1,4 +1,4 @@
-"""Bad input for the operator (issue 10): its one key, ``controller/status``, in process (every sample
+"""Bad input for the operator: its one key, ``controller/status``, in process (every sample
 received or rejected and counted, the next good status answered with a bounded push), and
 scenario files of any shape (a :class:`ScenarioError` naming the field, never another exception)."""
 

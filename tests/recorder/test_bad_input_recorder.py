@@ -1,4 +1,4 @@
-"""Bad input for the recorder (issue 10): it takes every key raw (``a3cqp/<robot>/**``).  Whatever
+"""Bad input for the recorder: it takes every key raw (``a3cqp/<robot>/**``).  Whatever
 comes, on known keys or unknown ones, each sample is recorded, refused (undecodable: counted
 ``rejected/<key>``) or set aside (outside the key table: ``unknown/<key>``), and the file closes
 and reads back with the standard MCAP reader, every message decoding with its schema."""

@@ -1,4 +1,4 @@
-"""Bad input on every key the simulator subscribes to (issue 10), in process: the node's real
+"""Bad input on every key the simulator subscribes to, in process: the node's real
 handlers on an isolated bus, its real main loop one step at a time.  Every sample is received or
 rejected (and counted in health), the sim steps on, the torque it applies stays within the limits
 and the operator's wrench within ``sim.operator_max_force``."""

@@ -1,4 +1,4 @@
-"""A flood of bad samples over Zenoh against the running lockstep stack (issue 10): on every key
+"""A flood of bad samples over Zenoh against the running lockstep stack: on every key
 the sim, the controller, the agents and the job subscribe to, ten times the key's nominal rate of
 payloads that fail validation (garbage, truncated, wrong lengths, NaN, out of range) for two
 seconds.  No service dies or stalls (the sim steps on, the job keeps planning), every bad sample

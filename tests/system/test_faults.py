@@ -1,4 +1,4 @@
-"""Fault injection on the whole stack (issue 10): SIGKILL services in the middle of a run."""
+"""Fault injection on the whole stack: SIGKILL services in the middle of a run."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Fault injection on the stack as ``a3cqp up`` runs it (issue 10): a representative subset of
+"""Fault injection on the stack as ``a3cqp up`` runs it: a representative subset of
 ``benchmarks/faults.py`` (which kills every service on both jobs and prints the table): each
 service kind killed once, all on one peg-in-hole stack (its bring-up is most of the time).
 

@@ -1,4 +1,4 @@
-"""Fine-tuning on the full system over Zenoh (issues #5, #6): six live agents in training mode
+"""Fine-tuning on the full system over Zenoh: six live agents in training mode
 (`a3cqp agent --mode train`), driven in lockstep by this test standing in for the controller, feed
 a :class:`ZenohTrainer` with ``workers=6`` (the runner of `a3cqp train --rollouts zenoh`): A2C rounds
 complete on the agents' segments (their eq. 30 rewards are the update's), nothing is dropped, and

@@ -1,4 +1,4 @@
-"""Bad input for the trainer of ``a3cqp train --rollouts zenoh`` (issue 10): its key,
+"""Bad input for the trainer of ``a3cqp train --rollouts zenoh``: its key,
 ``train/rollouts/<worker>``, in process on an isolated bus.  Every segment is taken for the round or
 refused (by the codec or the trainer's own checks) and counted in health; the trainer still takes
 a good segment afterwards."""
