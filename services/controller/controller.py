@@ -3,9 +3,9 @@
 ``QPController(cfg).step(q, dq, tau_ext, f_env, x_d, weights_L, f_d_L)`` does, in order:
 model update (model.py) -> input sanitizing -> weights, safe blend, eq. 8 (weights.py) -> tasks (tasks.py)
 -> QP 24a and 24b (qp.py) with the limits (limits.py) -> torque law eq. 4-7 (+ torque limits).
-Hot path: the task terms are built by ``tasks.StackedTasks`` (the same H, c as the task classes' add_to, in
-L where eq. 8 is diagonal, in a few large products); ``self.ctx`` keeps the target (p_d, R_d), J^T w1 J
-and mean(w1); its world weights ``w`` and wrenches are not filled on the hot path.
+Hot path: the task terms are built by ``stacked_tasks.StackedTasks`` (the same H, c as the task classes'
+add_to, in L where eq. 8 is diagonal, in a few large products); ``self.ctx`` keeps the target (p_d, R_d),
+J^T w1 J and mean(w1); its world weights ``w`` and wrenches are not filled on the hot path.
 
 Units: SI (rad, rad/s, m, N, N m). Frames: W = robot base/world; L = origin of W, axes of the tcp frame.
 Wrenches [f; m] and twists [v; w] in W are taken at the tcp point with W axes (LOCAL_WORLD_ALIGNED).
@@ -25,6 +25,7 @@ import pinocchio as pin
 from services.controller.limits import FrictionCone, JointAccelerationLimit, ToolSpeedLimit, WrenchLimit
 from services.controller.model import RobotModel, quat_xyzw_to_rot, sensor_wrench_to_world
 from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
+from services.controller.stacked_tasks import StackedTasks
 from services.controller.tasks import (
     AdmittanceTask,
     ContactForceTask,
@@ -33,7 +34,6 @@ from services.controller.tasks import (
     IKTask,
     JointPostureTask,
     PostureTask,
-    StackedTasks,
     TaskContext,
     Tikhonov,
 )

@@ -1,0 +1,199 @@
+"""The tasks of QP 24a and 24b fused for the 1 kHz path (:class:`StackedTasks`): the same H and c as the
+task classes of :mod:`services.controller.tasks` summed (their docstrings hold the math), in a few large
+products done in the local frame L."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.controller.tasks import (
+    NULLSPACE_DAMPING,
+    AdmittanceTask,
+    ContactForceTask,
+    IdleAxisAcceleration,
+    IdleAxisWrench,
+    IKTask,
+    JointPostureTask,
+    PostureTask,
+    Tikhonov,
+)
+
+try:  # LAPACK's Cholesky solve (the posture term's J^+ J)
+    from scipy.linalg.lapack import dposv as _dposv
+except ImportError:  # pragma: no cover - scipy is optional
+    _dposv = None
+
+
+class StackedTasks:
+    """The tasks of QP 24a (IK, JC, posture, Tikhonov) and QP 24b (AC, FC, Tikhonov) as a few large products:
+    the same H and c as summing the tasks' :meth:`Task.add_to` (up to rounding; tests/controller/test_qp.py),
+    in ~25 numpy calls instead of ~80. Everything is done in L, where the weights of eq. 8 are diagonal:
+    with D = blockdiag(R, R) and J_L = D^T J,
+      24a: H = J_L^T diag(w1^L + w2^L + w3^L + eps w1^L) J_L + lambda_p N + t_a I
+             = J^T J + eps J^T w1 J + lambda_p N + t_a I   (each row of weights sums to 1; J_L^T J_L = J^T J),
+           N = I - J^+ J (= I - J_L^+ J_L),
+           c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p N qdd_d  (b^L = D^T b, IK task);
+      24b: H = Lambda^-1 D diag(w1^L + w2^L + w3^L) D^T Lambda^-1 = Lambda^-2,
+           c = -Lambda^-1 D (w2^L * D^T Lambda^-1 f_adm + w3^L * D^T Lambda^-1 f_ctc)
+    (IK, JC, IdleAxisAcceleration, posture, Tikhonov in 24a; AC, FC, IdleAxisWrench in 24b, all weighted in
+    Lambda^-1 f: see the module docstring).
+    K_p, K_v, Lambda_d, C_d are scalars per 3-block, so they commute with D. The rows of ``V`` are the
+    step's 6-vectors in W (``VL`` the same in L): 0 e_x, 1 xdot, 2 Jdot qdot, 3 J_L qdd_d (L only; 0 in W),
+    4 f_ext, 5 f_env. ``ik.e_x``, ``fc.f_ctc_L``/``fc.f_ctc`` become views of these buffers."""
+
+    def __init__(self, ik: IKTask, jc: JointPostureTask, idle_a: IdleAxisAcceleration, posture: PostureTask,
+                 tik_a: Tikhonov, ac: AdmittanceTask, fc: ContactForceTask, idle_b: IdleAxisWrench,
+                 n: int = 7):
+        self.ik, self.jc, self.posture, self.ac, self.fc = ik, jc, posture, ac, fc
+        self.n = n
+        self.eps, self.t_a = jc.epsilon, tik_a._w
+        self._eps0 = np.array(self.eps)  # 0-d
+        self.V = np.zeros((6, 6))
+        self.VL = np.zeros((6, 6))
+        self._V3, self._VL3 = self.V.reshape(12, 3), self.VL.reshape(12, 3)
+        self.Vr, self.VLr = list(self.V), list(self.VL)  # row views, made once (a view costs a call)
+        ik.e_x = self.V[0]
+        # IK target, -b^L - eps J_L qdd_d from VL rows 0-3 (per block: one row of coefficients)
+        self._VL_ik = self.VL[0:4].reshape(4, 2, 3).transpose(1, 0, 2)  # (block, row, axis)
+        self._K_ik = np.array([[[-ik.kp[3 * b], ik.kv[3 * b], 1.0, -self.eps]] for b in (0, 1)])
+        # AC: u from V rows 1-4 (W); f_adm = Lambda u - g
+        self._V_ac = self.V[1:5].reshape(4, 2, 3).transpose(1, 0, 2)
+        li, cd = ac.lambda_d_inv, ac.cd
+        self._K_ac = {  # consistent: u = Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq, g = f_ext
+            "consistent": np.array([[[-li[3 * b] * cd[3 * b], -1.0, 0.0, li[3 * b]]] for b in (0, 1)]),
+            # printed eq. 18: u = Lambda_d^-1 f_ext - Jdot dq, g = f_ext + C_d xdot
+            "printed": np.array([[[0.0, -1.0, 0.0, li[3 * b]]] for b in (0, 1)])}
+        self._u = np.zeros(6)
+        self._u3 = self._u.reshape(2, 1, 3)
+        self._g = np.zeros(6)
+        self._nb = np.zeros(n + 6)  # [-b^L - eps J_L qdd_d; -lambda_p mean(w1) qdd_d]
+        self._nb3 = self._nb[:6].reshape(2, 1, 3)
+        self._Z = np.zeros((6 + n, n))  # [diag(w1^L) J_L; I]: c_a = Z^T nb in one product
+        self._Z[6:] = np.eye(n)
+        self.WJ = self._Z[:6]
+        self.JL = np.zeros((2, 3, n))
+        self._JL2 = self.JL.reshape(6, n)
+        self._JL2T, self._ZT = self._JL2.T, self._Z.T  # views, made once
+        # [q; dq; q_d] -> qdd_d of eq. 23 in one product
+        self.meas3 = np.zeros((3, n))
+        self.meas3[2] = jc.q_d
+        self._G3 = np.array([-jc.kq, -jc.kdq, jc.kq])
+        # QP 24b in L: S rows 0 f_adm^L, 1 f_ctc^L, 2 c_b^L; W rows 0 f_ctc, 1 c_b (back to W in one product)
+        self.S = np.zeros((2, 6))
+        self._fadm_L3 = self.S[0].reshape(2, 3)
+        fc.f_ctc_L = self.S[1]
+        self._fctc_L3 = self.S[1].reshape(2, 3)
+        self._F2 = np.zeros((2, 6))  # rows f_adm, f_ctc in W
+        ac.f_adm = self._F2[0]
+        fc.f_ctc = self._F2[1]
+        self._fadm3, self._fctc3 = ac.f_adm.reshape(2, 3), fc.f_ctc.reshape(2, 3)
+        self._A2, self._A2_L = np.zeros((2, 6)), np.zeros((2, 6))  # Lambda^-1 f_adm, Lambda^-1 f_ctc (W, L)
+        self._A2_3, self._A2_L3 = self._A2.reshape(4, 3), self._A2_L.reshape(4, 3)
+        self._na_L, self._na = np.zeros(6), np.zeros(6)  # -a^L, -a
+        self._na_L3, self._na3 = self._na_L.reshape(2, 3), self._na.reshape(2, 3)
+        self.c_b = np.zeros(6)
+        self._T2 = np.zeros((2, 6))
+        self._T2r, self.Sr = list(self._T2), list(self.S)
+        self._Lam_b = np.eye(6)
+        self._views = {}
+        self._GJ = np.zeros((6, 6))  # the posture term's J_L J_L^T, lambda_p J^+ J, lambda_p J^+ J qdd_d
+        self._GJ_diag = self._GJ.reshape(-1)[::7]
+        self._P7, self._t7 = np.zeros((n, n)), np.zeros(n)
+        self.set_weights(np.tile([1.0, 0.0, 0.0], (6, 1)))
+
+    def set_weights(self, w_L: np.ndarray) -> None:
+        """The parts that change only with the local weights (6x3) (every agent output, or during a blend)."""
+        self.w1 = w_L[:, 0].reshape(6, 1).copy()
+        self._w1_JL = np.repeat(self.w1, self.n, axis=1)  # w1 per row of J_L, full shape: no broadcasting
+        self.w1_mean = float(self.w1.sum()) / 6.0  # tr(w1)/6 of eq. 8 (the trace is rotation invariant)
+        pw = self.posture.base_weight  # the identity part of lambda_p N = lambda_p (I - J^+ J)
+        self.neg_G3_pw = -pw * self._G3
+        self.s_a = pw + self.t_a
+        self._s_a0 = np.array(self.s_a)  # 0-d (the hot path adds it to the diagonal of H)
+        self.neg_w23 = -w_L[:, 1:].T.copy()  # (2, 6): -w2^L, -w3^L
+        self.w1_max = float(self.w1.max())
+        self.w1_row = w_L[:, 0].copy()  # (6) the IK share per local axis (eq. 5's re-anchoring)
+        self.dominant = np.argmax(w_L, axis=1)
+        self.wT3 = w_L.T.reshape(3, 2, 3).copy()  # (task, block, axis): weights_W_diag in one product
+        self.wT6 = self.wT3.reshape(6, 3)  # the same as rows (task, block)
+
+    def _view(self, H: np.ndarray, kind: str) -> np.ndarray:
+        """Cached writeable view of a C-ordered H: 'blocks' = its two diagonal 3x3 blocks (2, 3, 3) (6x6),
+        'diag' = its diagonal (one cached per kind: the controller passes the same H every step)."""
+        v = self._views.get(kind)
+        if v is None or v[0] is not H:
+            if kind == "diag":
+                view = H.reshape(-1)[:: H.shape[0] + 1]
+            else:
+                s = H.strides
+                view = np.lib.stride_tricks.as_strided(H, shape=(2, 3, 3), strides=(3 * (s[0] + s[1]),) + s)
+            v = self._views[kind] = (H, view)
+        return v[1]
+
+    def rotate_in(self, R: np.ndarray, J: np.ndarray, Rt: np.ndarray | None = None) -> None:
+        """VL = D^T V (rows), J_L = D^T J; row 3 of VL then gets J_L qdd_d (meas3 must be set).
+        ``Rt``: R.T if the caller has it (a view made once)."""
+        np.dot(self._V3, R, out=self._VL3)  # rows v^T R = (R^T v)^T (np.dot: less overhead than matmul)
+        np.matmul(R.T if Rt is None else Rt, J.reshape(2, 3, self.n), out=self.JL)
+        np.dot(self._G3, self.meas3, out=self.jc.qdd_d)  # eq. 23: k_q (q_d - q) - 2 sqrt(k_q) dq
+        np.dot(self._JL2, self.jc.qdd_d, out=self.VLr[3])
+
+    def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray) -> None:
+        """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (eq. 5) as a by-product."""
+        np.multiply(self._w1_JL, self._JL2, out=self.WJ)
+        np.dot(self._JL2T, self.WJ, out=JtW1J)
+        np.dot(self._JL2T, self._JL2, out=H)  # J^T (w1 + w2 + w3) J: IK and IdleAxisAcceleration
+        np.multiply(JtW1J, self._eps0, out=self._P7)
+        H += self._P7  # JC: eps J^T w1 J
+        d = self._view(H, "diag")
+        d += self._s_a0
+        np.matmul(self._K_ik, self._VL_ik, out=self._nb3)
+        np.dot(self.neg_G3_pw, self.meas3, out=self._nb[6:])
+        np.dot(self._ZT, self._nb, out=c)
+        # the posture term's -lambda_p J^+ J part (the identity part is in s_a and nb above)
+        JL, G = self._JL2, self._GJ
+        np.dot(JL, self._JL2T, out=G)
+        self._GJ_diag += NULLSPACE_DAMPING
+        X, info = (None, 1) if _dposv is None else _dposv(G, JL)[1:]  # G symmetric: C order is fine
+        if info != 0:
+            X = np.linalg.solve(G, JL)
+        P = self._P7
+        np.dot(self._JL2T, X, out=P)
+        np.multiply(P, self.posture.base_weight, out=P)
+        H -= P
+        np.dot(P, self.jc.qdd_d, out=self._t7)
+        c += self._t7
+
+    def assemble_b(self, H: np.ndarray, R: np.ndarray, Lam: np.ndarray, Lam_inv: np.ndarray,
+                   f_d_L: np.ndarray, Rt: np.ndarray | None = None) -> None:
+        """H and c_b (= ``self.c_b``) of QP 24b, f_adm (AC) and f_ctc (FC, eq. 20) in W and L
+        (``Rt``: R.T if the caller has it). The tasks are weighted in the acceleration their wrench gives
+        the tool, Lambda^-1 f (see the class docstring): H = Lambda^-2, c = -Lambda^-1 D a^L with
+        a^L = w2^L * (D^T Lambda^-1 f_adm) + w3^L * (D^T Lambda^-1 f_ctc)."""
+        Rt = R.T if Rt is None else Rt
+        ac = self.ac
+        np.matmul(self._K_ac[ac.form], self._V_ac, out=self._u3)
+        np.dot(Lam, self._u, out=ac.f_adm)
+        if ac.form == "consistent":
+            ac.f_adm -= self.Vr[4]
+        else:
+            np.multiply(ac.cd, self.Vr[1], out=self._g)
+            self._g += self.Vr[4]
+            ac.f_adm -= self._g
+        np.dot(self._fadm3, R, out=self._fadm_L3)  # f_adm^L
+        self.fc.update_local(self.VLr[5], f_d_L)  # f_ctc^L into S[1]
+        np.dot(self._fctc_L3, Rt, out=self._fctc3)  # f_ctc = D f_ctc^L
+        np.dot(self._F2, Lam_inv, out=self._A2)  # rows (Lambda^-1 f_adm)^T, (Lambda^-1 f_ctc)^T (symmetric)
+        np.dot(self._A2_3, R, out=self._A2_L3)  # ... in L
+        np.multiply(self.neg_w23, self._A2_L, out=self._T2)
+        np.add(self._T2r[0], self._T2r[1], out=self._na_L)  # -a^L
+        np.dot(self._na_L3, Rt, out=self._na3)  # -a = -D a^L
+        np.dot(Lam_inv, self._na, out=self.c_b)
+        np.dot(Lam_inv, Lam_inv, out=H)
+        self._Lam_b = Lam
+
+    def wrench_minimizer(self, out: np.ndarray) -> None:
+        """The unconstrained minimizer -H^-1 c of QP 24b (after :meth:`assemble_b`) into ``out`` (6), in
+        closed form: H = Lambda^-2 and c = -Lambda^-1 a, so x = Lambda a (no factorization)."""
+        np.dot(self._Lam_b, self._na, out=out)
+        np.negative(out, out=out)
