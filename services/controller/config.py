@@ -57,9 +57,6 @@ class ControllerConfig:
     qstar_max_dev: float = param(0.05, 0.0, 1.0,
                                  doc="|q* - q| is clamped to this [rad] (and |dq* - dq| to 10x it per "
                                      "second) so a stale q* never builds a large feedback torque")
-    qstar_reset_w1: float = param(0.05, 0.0, 1.0,
-                                  doc="q*, dq* re-anchored to the measured state when max(w1^L) is below "
-                                      "this: eq. 5 is scaled by w1, the integrated q* is meaningless there")
     # --- AC task, eq. 17-18 ------------------------------------------------------------------
     lambda_d_lin: float = param(5.0, 0.1, 100.0,
                                 doc="Lambda_d translational [kg]: a light hand-guided feel, near the "

@@ -392,7 +392,7 @@ class QPController:
         """
         m = self.model
         meas = self._meas  # [q; dq], set at the start of the step
-        if not self._have_ref or self.stack.w1_max < self.cfg.qstar_reset_w1:
+        if not self._have_ref:
             self.ref[:] = meas
             self._have_ref = True
         err = self._err  # [q* - q; dq* - dq], clamped to +-qstar_max_dev (x10 for velocity)

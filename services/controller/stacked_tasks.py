@@ -25,7 +25,7 @@ except ImportError:  # pragma: no cover - scipy is optional
 
 
 class StackedTasks:
-    """The tasks of QP 24a (IK, JC, posture, Tikhonov) and QP 24b (AC, FC, Tikhonov) as a few large products:
+    """The tasks of QP 24a (IK, JC, idle axes, posture, Tikhonov) and QP 24b (AC, FC, idle axes) fused:
     the same H and c as summing the tasks' :meth:`Task.add_to` (up to rounding; tests/controller/test_qp.py),
     in ~25 numpy calls instead of ~80. Everything is done in L, where the weights of eq. 8 are diagonal:
     with D = blockdiag(R, R) and J_L = D^T J,
@@ -35,8 +35,7 @@ class StackedTasks:
            c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p N qdd_d  (b^L = D^T b, IK task);
       24b: H = Lambda^-1 D diag(w1^L + w2^L + w3^L) D^T Lambda^-1 = Lambda^-2,
            c = -Lambda^-1 D (w2^L * D^T Lambda^-1 f_adm + w3^L * D^T Lambda^-1 f_ctc)
-    (IK, JC, IdleAxisAcceleration, posture, Tikhonov in 24a; AC, FC, IdleAxisWrench in 24b, all weighted in
-    Lambda^-1 f: see the module docstring).
+    (24b weighted in Lambda^-1 f: see the docstring of :mod:`services.controller.tasks`).
     K_p, K_v, Lambda_d, C_d are scalars per 3-block, so they commute with D. The rows of ``V`` are the
     step's 6-vectors in W (``VL`` the same in L): 0 e_x, 1 xdot, 2 Jdot qdot, 3 J_L qdd_d (L only; 0 in W),
     4 f_ext, 5 f_env. ``ik.e_x``, ``fc.f_ctc_L``/``fc.f_ctc`` become views of these buffers."""
@@ -78,7 +77,7 @@ class StackedTasks:
         self.meas3 = np.zeros((3, n))
         self.meas3[2] = jc.q_d
         self._G3 = np.array([-jc.kq, -jc.kdq, jc.kq])
-        # QP 24b in L: S rows 0 f_adm^L, 1 f_ctc^L, 2 c_b^L; W rows 0 f_ctc, 1 c_b (back to W in one product)
+        # QP 24b: S rows f_adm^L, f_ctc^L; F2 rows f_adm, f_ctc (W); A2 their accelerations Lambda^-1 f
         self.S = np.zeros((2, 6))
         self._fadm_L3 = self.S[0].reshape(2, 3)
         fc.f_ctc_L = self.S[1]
@@ -111,23 +110,17 @@ class StackedTasks:
         self.s_a = pw + self.t_a
         self._s_a0 = np.array(self.s_a)  # 0-d (the hot path adds it to the diagonal of H)
         self.neg_w23 = -w_L[:, 1:].T.copy()  # (2, 6): -w2^L, -w3^L
-        self.w1_max = float(self.w1.max())
         self.w1_row = w_L[:, 0].copy()  # (6) the IK share per local axis (eq. 5's re-anchoring)
         self.dominant = np.argmax(w_L, axis=1)
         self.wT3 = w_L.T.reshape(3, 2, 3).copy()  # (task, block, axis): weights_W_diag in one product
         self.wT6 = self.wT3.reshape(6, 3)  # the same as rows (task, block)
 
     def _view(self, H: np.ndarray, kind: str) -> np.ndarray:
-        """Cached writeable view of a C-ordered H: 'blocks' = its two diagonal 3x3 blocks (2, 3, 3) (6x6),
-        'diag' = its diagonal (one cached per kind: the controller passes the same H every step)."""
+        """Cached writeable view of the diagonal of a square H (``kind`` "diag"; the controller passes the
+        same H every step)."""
         v = self._views.get(kind)
         if v is None or v[0] is not H:
-            if kind == "diag":
-                view = H.reshape(-1)[:: H.shape[0] + 1]
-            else:
-                s = H.strides
-                view = np.lib.stride_tricks.as_strided(H, shape=(2, 3, 3), strides=(3 * (s[0] + s[1]),) + s)
-            v = self._views[kind] = (H, view)
+            v = self._views[kind] = (H, H.reshape(-1)[:: H.shape[0] + 1])
         return v[1]
 
     def rotate_in(self, R: np.ndarray, J: np.ndarray, Rt: np.ndarray | None = None) -> None:
@@ -139,7 +132,7 @@ class StackedTasks:
         np.dot(self._JL2, self.jc.qdd_d, out=self.VLr[3])
 
     def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray) -> None:
-        """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (eq. 5) as a by-product."""
+        """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (the JC weight) as a by-product."""
         np.multiply(self._w1_JL, self._JL2, out=self.WJ)
         np.dot(self._JL2T, self.WJ, out=JtW1J)
         np.dot(self._JL2T, self._JL2, out=H)  # J^T (w1 + w2 + w3) J: IK and IdleAxisAcceleration

@@ -46,7 +46,7 @@ class TaskContext:
         self.model = model  # RobotModel, already updated
         self.w = np.zeros((3, 6, 6))  # w1, w2, w3 of eq. 8
         self.w1_mean = 1.0  # tr(w1)/6: rotation invariant share of IK
-        self.JtW1J = np.zeros((n, n))  # J^T w1 J (eq. 5, 24a)
+        self.JtW1J = np.zeros((n, n))  # J^T w1 J (the JC weight of 24a)
         self.p_d = np.zeros(3)
         self.R_d = np.eye(3)
         self.f_ext = np.zeros(6)

@@ -12,9 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 
 import numpy as np
+import pinocchio as pin
 
+from a3cqp.v1 import agent_pb2, control_pb2
 from services.common.keys import AXES
 
 W2_SWITCHED = 0.9  # the pushed axis counts as switched to AC from this agent weight on
@@ -106,10 +109,6 @@ class PushRecorder:
     100 Hz, the translational agents' outputs, the operator's pushes) until sim time ``end_s``."""
 
     def __init__(self, bus, end_s: float):
-        import threading
-
-        from a3cqp.v1 import agent_pb2, control_pb2
-
         self.end_s = end_s
         self.times: list[float] = []
         self.positions: list[list[float]] = []
@@ -142,9 +141,7 @@ class PushRecorder:
             self.pushes.append((msg.stamp.sim_time, list(msg.wrench)))
 
     def figures(self, cfg, planned: list[Push]) -> list[PushFigures]:
-        """The figures of each planned push, its onset read from the operator's first sample of it."""
-        import pinocchio as pin
-
+        """The figures of each planned push, its onset read from the force the controller measures."""
         c = cfg.controller
         bound = c.tcp_speed_share * cfg.robot.tcp_speed_max
         t = np.array(self.times)
