@@ -155,6 +155,7 @@ class QPController:
         self._tmp7 = np.zeros(n)
         self._a = np.zeros(n)
         self._a_ext = np.zeros(n)
+        self._tau_rest = np.zeros(n)  # tau_ext - J^T f_ext
         self._a_box = np.zeros(n)  # the clipped command before the speed row
         self._f_ope, self._f_ope_L = np.zeros(6), np.zeros(6)
         self._f_ope2, self._f_ope_L2 = self._f_ope.reshape(2, 3), self._f_ope_L.reshape(2, 3)
@@ -377,8 +378,9 @@ class QPController:
 
         Eq. 6-7 integrate qdd*: here (q*, dq*) is the reference for the current instant, and after use it is
         advanced by qdd* to the next instant (eq. 6-7 with the index of the sample they describe).
-        Joint-limit layer: the robot's acceleration is the commanded one plus a_ext = B^-1 J^T f_ope, what
-        the operator's measured push (f_ope = f_ext - f_env, in W) adds; the commanded total
+        Joint-limit layer: the robot's acceleration is the commanded one plus
+        a_ext = B^-1 (J^T f_ope + tau_ext - J^T f_ext), what the operator's measured push adds (f_ope =
+        f_ext - f_env in W, and what of tau_ext no tcp wrench explains); the commanded total
         qdd* + qdd_pd + B^-1 J^T f* is clipped so that their sum stays within the Del Prete bounds: a hand
         pushing a joint toward its limit is resisted. The environment's reaction f_env (the F/T sensor) is
         left out: it stops motion rather than drives it, and fighting it beyond the command's own
@@ -408,6 +410,11 @@ class QPController:
         qdd += tmp
         a, a_ext, lo, hi = self._a, self._a_ext, self._lo, self._hi
         np.dot(m.BinvJT, f_ope, out=a_ext)
+        # ... plus what of tau_ext no wrench at the tcp explains (near a singularity J^T loses directions:
+        # f_ext = J^{T+} tau_ext then misses up to several N of a hard push)
+        np.dot(m.J.T, self.stack.Vr[4], out=self._tau_rest)
+        np.subtract(self._in_tau_ext, self._tau_rest, out=self._tau_rest)
+        a_ext += m.solve_inertia(self._tau_rest)
         np.subtract(lb, a_ext, out=lo)  # bounds on the commanded part: lb <= a + a_ext <= ub
         np.subtract(ub, a_ext, out=hi)
         np.maximum(qdd, lo, out=a)

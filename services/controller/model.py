@@ -141,6 +141,14 @@ class RobotModel:
             self.Lam = np.linalg.pinv(Lam_inv)
             self.JTpinv = self.Lam @ JBinv
 
+    def solve_inertia(self, v: np.ndarray) -> np.ndarray:
+        """B^-1 v at the last update (a Cholesky solve, no explicit inverse)."""
+        if _dposv is not None:
+            _, x, info = _dposv(self.B, v)
+            if info == 0:
+                return x
+        return np.linalg.solve(self.B, v)
+
     @property
     def Binv(self) -> np.ndarray:
         """B^-1 at the last update (not on the hot path: the controller uses B^-1 J^T)."""
