@@ -95,6 +95,14 @@ class ControllerConfig:
                                           "pressing peg is no contact of the x-y axes, which keep IK "
                                           "guiding the peg to the hole (paper VI-B-1); True: the raw "
                                           "f_env^L (status always has it)")
+    fc_ki: float = param(10.0, 0.0, 100.0,
+                         doc="[1/s] integral gain of the contact-force loop of FC (tasks.ContactForceTask: "
+                             "f_ctc = f_d + k_i int w3 (f_d - |f_env|), within +-f_d; 0 = eq. 20 open loop). "
+                             "Measured in polishing at f_d = 20 N (in process, shipped policy): open loop "
+                             "2.74 N RMS error, mean -1.67 N (the IK axes' pull against plate friction "
+                             "reaches the normal through Lambda); 10/s: 1.44 N (30/s: 0.86 N). The loop "
+                             "with a contact of damping c is stable for k_i < c / Lambda (33/s at c = 100 "
+                             "N s/m, Lambda 3 kg: at 30/s a stiff table rang): 10/s keeps a 3x margin")
     fd_default_sign: list[float] = param([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], -1.0, 1.0,
                                          doc="pressing direction per L axis before any contact was sensed: "
                                              "along the tool axis (+z of the tcp), nothing elsewhere")

@@ -110,6 +110,7 @@ class StackedTasks:
         self.s_a = pw + self.t_a
         self._s_a0 = np.array(self.s_a)  # 0-d (the hot path adds it to the diagonal of H)
         self.neg_w23 = -w_L[:, 1:].T.copy()  # (2, 6): -w2^L, -w3^L
+        self.fc.share[:] = w_L[:, 2]
         self.w1_row = w_L[:, 0].copy()  # (6) the IK share per local axis (eq. 5's re-anchoring)
         self.dominant = np.argmax(w_L, axis=1)
         self.wT3 = w_L.T.reshape(3, 2, 3).copy()  # (task, block, axis): weights_W_diag in one product

@@ -274,9 +274,15 @@ class ContactForceTask(WrenchTask):
     normal (z) reaction, |f_env^L_t| <= mu |f_env^L_z|, is friction: s_t = 0 there (nothing to press).
     """
 
-    def __init__(self, contact_force: float, default_sign, mu: float | None = None):
+    def __init__(self, contact_force: float, default_sign, mu: float | None = None, ki: float = 0.0,
+                 dt: float = 1e-3):
         self.contact_force = float(contact_force)
         self.mu = mu
+        self.ki_dt = float(ki) * float(dt)
+        self.share = np.zeros(6)  # w3^L, set with the weights: the correction integrates at FC's share
+        self.correction = np.zeros(6)  # the integral of (f_d - |f_env|) per local axis [N, N m]
+        self._err = np.zeros(6)
+        self._on = np.zeros(6, dtype=bool)
         self.default_sign = np.asarray(default_sign, dtype=float).copy()
         self.sign = self.default_sign.copy()
         self.f_ctc_L = np.zeros(6)
@@ -287,6 +293,7 @@ class ContactForceTask(WrenchTask):
 
     def reset(self) -> None:
         self.sign[:] = self.default_sign
+        self.correction[:] = 0.0
 
     def wrench(self, ctx):
         """f_ctc as computed by :meth:`update` this step (the controller calls update first: the contact
@@ -294,7 +301,8 @@ class ContactForceTask(WrenchTask):
         return self.f_ctc
 
     def update_local(self, f_env_L: np.ndarray, f_d_L: np.ndarray) -> np.ndarray:
-        """Contact state, pressing directions and f_ctc^L = s * f_d^L (eq. 20 in L) for this step."""
+        """Contact state, pressing directions and f_ctc^L = s * (f_d^L + correction) (eq. 20 in L, with the
+        force loop of :meth:`_integrate` when ``ki`` is set) for this step."""
         ic = self.in_contact
         np.greater(np.abs(f_env_L, out=self._abs), self._threshold, out=ic)
         if np.count_nonzero(ic):
@@ -302,8 +310,29 @@ class ContactForceTask(WrenchTask):
             if self.mu is not None:
                 for t in tangential_friction(f_env_L, self.mu, self.contact_force):
                     self.sign[t] = 0.0
-        np.multiply(self.sign, f_d_L, out=self.f_ctc_L)
+        if self.ki_dt:
+            self._integrate(f_d_L)
+            np.add(f_d_L, self.correction, out=self._err)
+            np.multiply(self.sign, self._err, out=self.f_ctc_L)
+        else:
+            np.multiply(self.sign, f_d_L, out=self.f_ctc_L)
         return self.f_ctc_L
+
+    def _integrate(self, f_d_L: np.ndarray) -> None:
+        """The force loop: on each axis in contact with f_d > 0, correction += k_i dt w3 (f_d - |f_env|),
+        held within +-f_d (the pressing force stays in [0, 2 f_d]); 0 out of contact. The model terms the
+        open-loop f_ctc = f_d leaves out (the IK axes' pull against friction through Lambda, the
+        arm's own friction) otherwise show as a steady offset of the contact force."""
+        on, err, corr = self._on, self._err, self.correction
+        np.greater(f_d_L, 0.0, out=on)
+        on &= self.in_contact
+        np.subtract(f_d_L, self._abs, out=err)  # self._abs = |f_env^L| of this step
+        err *= self.share
+        err *= self.ki_dt
+        np.add(corr, err, out=corr, where=on)
+        corr[~on] = 0.0
+        np.minimum(corr, f_d_L, out=corr)
+        np.maximum(corr, -f_d_L, out=corr)
 
     def update(self, ctx) -> np.ndarray:
         """Contact state, pressing directions and f_ctc of eq. 20 for this step."""

@@ -146,10 +146,12 @@ def test_a_half_half_blend_responds_between_the_pure_tasks():
     assert abs(v_bl[-1]) < 1e-3  # half IK still holds a position
 
 
-def _press(weights_row, f_d=10.0, depth=0.002, steps=2000):
+def _press(weights_row, f_d=10.0, depth=0.002, steps=2000, bias_W=None, **over):
     """The law's ``weights_row`` on the local tool axis z (IK elsewhere) against a spring-damper table
-    under the tool (k = 5000 N/m, c = 100 N s/m): the sensed reaction along W z over the run."""
-    cfg, ctl = _controller()
+    under the tool (k = 5000 N/m, c = 100 N s/m): the sensed reaction along W z over the run. ``bias_W``:
+    a wrench at the tcp that acts on the plant but that no sensor sees (unmodelled friction, a model
+    error)."""
+    cfg, ctl = _controller(**over)
     plant = PinPlant(cfg.robot, cfg.robot.q_ready)
     p0, R0 = tcp_pose(ctl, plant.q)
     z_table, k, c = p0[2] + depth, 5000.0, 100.0  # the tool starts ``depth`` into the table: in contact
@@ -168,7 +170,7 @@ def _press(weights_row, f_d=10.0, depth=0.002, steps=2000):
             f_env[2] = max(0.0, k * (z_table - z) - c * vz)
         tau_ext = J.T @ f_env
         r = ctl.step(plant.q, plant.dq, tau_ext, f_env, x_d, w, fd)
-        plant.step(r.tau, tau_ext)
+        plant.step(r.tau, tau_ext if bias_W is None else tau_ext + J.T @ bias_W)
         forces.append(f_env[2])
     assert not r.fallback
     return np.array(forces)
@@ -179,6 +181,16 @@ def test_force_control_with_the_laws_weights_regulates_f_d():
     inside the table here, so IK alone would press with about Lambda K_p 2 mm)."""
     late = _press(FC_LAW)[-500:]
     assert np.abs(late / 10.0 - 1.0).max() < 0.03, (late.min(), late.max())
+
+
+def test_the_force_loop_holds_f_d_against_what_the_model_leaves_out():
+    """A 3 N push down on the tool that no sensor measures: open loop (eq. 20 alone) the plate feels
+    f_d + 3 N; the force loop of FC brings it back to f_d."""
+    bias = np.array([0.0, 0.0, -3.0, 0.0, 0.0, 0.0])
+    open_loop = _press(FC_LAW, bias_W=bias, fc_ki=0.0)[-500:]
+    closed = _press(FC_LAW, bias_W=bias)[-500:]
+    assert abs(open_loop.mean() - 13.0) < 0.5, open_loop.mean()
+    assert np.abs(closed / 10.0 - 1.0).max() < 0.03, (closed.min(), closed.max())
 
 
 def test_a_half_half_ik_fc_blend_presses_between():
