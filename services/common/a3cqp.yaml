@@ -31,7 +31,7 @@ controller:
   lambda_d_lin: 5.0  # AC, eq. 17-18
   lambda_d_rot: 0.2
   cd_lin: 40.0
-  cd_rot: 2.0
+  cd_rot: 10.0
   ac_form: consistent
   fd_max: [20.0, 20.0, 20.0, 5.0, 5.0, 5.0]
   f_max: [20.0, 20.0, 20.0, 5.0, 5.0, 5.0]

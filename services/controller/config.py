@@ -66,8 +66,12 @@ class ControllerConfig:
     cd_lin: float = param(40.0, 1.0, 500.0,
                           doc="C_d translational [N s/m]: 20 N (the wrench limit) -> 0.5 m/s, tau = "
                               "Lambda_d/C_d = 0.125 s")
-    cd_rot: float = param(2.0, 0.01, 50.0,
-                          doc="C_d rotational [N m s/rad]: 5 N m -> 2.5 rad/s max, tau = 0.1 s")
+    cd_rot: float = param(10.0, 0.01, 50.0,
+                          doc="C_d rotational [N m s/rad]: 5 N m -> 0.5 rad/s. A hand on link 7, ~0.1-0.2 m "
+                              "above the tcp, guiding the tool sideways also applies r x F there: at 2 the "
+                              "rotational agents' AC turned that into > 1 rad/s and tilted a pressing "
+                              "polisher 68 deg in 1.5 s, which then plunged off the plate at the release (in "
+                              "process, relocate scenario); at 10 it stays within 1 deg, 1.8 N force error")
     ac_form: str = param("consistent", choices=("consistent", "printed"),
                          doc="'printed' = eq. 18 as printed (-(C_d J + Lambda Jdot) dq), whose closed loop "
                              "is Lambda xdd = Lambda Lambda_d^-1 f_ext - C_d xd; 'consistent' = "
@@ -97,7 +101,8 @@ class ControllerConfig:
                                           "f_env^L (status always has it)")
     fc_ki: float = param(10.0, 0.0, 100.0,
                          doc="[1/s] integral gain of the contact-force loop of FC (tasks.ContactForceTask: "
-                             "f_ctc = f_d + k_i int w3 (f_d - |f_env|), within +-f_d; 0 = eq. 20 open loop). "
+                             "f_ctc = f_d + k_i int (f_d - |f_env|) where FC owns the axis, within +-f_d; "
+                             "0 = eq. 20 open loop). "
                              "Measured in polishing at f_d = 20 N (in process, shipped policy): open loop "
                              "2.74 N RMS error, mean -1.67 N (the IK axes' pull against plate friction "
                              "reaches the normal through Lambda); 10/s: 1.44 N (30/s: 0.86 N). The loop "

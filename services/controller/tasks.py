@@ -279,7 +279,7 @@ class ContactForceTask(WrenchTask):
         self.contact_force = float(contact_force)
         self.mu = mu
         self.ki_dt = float(ki) * float(dt)
-        self.share = np.zeros(6)  # w3^L, set with the weights: the correction integrates at FC's share
+        self.share = np.zeros(6)  # w3^L, set with the weights: the loop runs where FC owns the axis
         self.correction = np.zeros(6)  # the integral of (f_d - |f_env|) per local axis [N, N m]
         self._err = np.zeros(6)
         self._on = np.zeros(6, dtype=bool)
@@ -319,18 +319,20 @@ class ContactForceTask(WrenchTask):
         return self.f_ctc_L
 
     def _integrate(self, f_d_L: np.ndarray) -> None:
-        """The force loop: on each axis in contact with f_d > 0, correction += k_i dt w3 (f_d - |f_env|),
-        held within +-f_d (the pressing force stays in [0, 2 f_d]); 0 out of contact. The model terms the
-        open-loop f_ctc = f_d leaves out (the IK axes' pull against friction through Lambda, the
-        arm's own friction) otherwise show as a steady offset of the contact force."""
+        """The force loop: on each axis FC owns alone (w3 = 1), in contact, with f_d > 0,
+        correction += k_i dt (f_d - |f_env|), held within +-f_d (the pressing force stays in [0, 2 f_d]);
+        elsewhere the correction leaks back to 0 at the same rate (a blend keeps its in-between force; an
+        integral there would drive any w3 > 0 to f_d). The model terms the open-loop f_ctc = f_d leaves
+        out (the IK axes' pull against friction through Lambda, the arm's own friction) otherwise show as
+        a steady offset of the contact force."""
         on, err, corr = self._on, self._err, self.correction
-        np.greater(f_d_L, 0.0, out=on)
+        np.greater_equal(self.share, 1.0, out=on)
         on &= self.in_contact
+        on &= f_d_L > 0.0
         np.subtract(f_d_L, self._abs, out=err)  # self._abs = |f_env^L| of this step
-        err *= self.share
+        np.copyto(err, -corr, where=~on)
         err *= self.ki_dt
-        np.add(corr, err, out=corr, where=on)
-        corr[~on] = 0.0
+        corr += err
         np.minimum(corr, f_d_L, out=corr)
         np.maximum(corr, -f_d_L, out=corr)
 
