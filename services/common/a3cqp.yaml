@@ -34,7 +34,7 @@ controller:
   cd_rot: 10.0
   ac_form: consistent
   fd_max: [20.0, 20.0, 20.0, 5.0, 5.0, 5.0]
-  f_max: [20.0, 20.0, 20.0, 5.0, 5.0, 5.0]
+  f_max: [100.0, 100.0, 100.0, 25.0, 25.0, 25.0]  # a sanity bound: FC bounds the contact force
   mu: 0.5
   contact_force: 2.0
   safe_blend_tau: 0.5
@@ -79,3 +79,11 @@ dashboard:
   window_s: 20.0        # rolling plot window [s of sim time]
   force_scale: 0.01     # arrow length per newton [m/N]
   push_max: 40.0        # push sliders / drag handle limit [N]
+  login: auto           # controls need the access token when served beyond loopback
+
+security:
+  dir: runs/secure      # `a3cqp secure init` writes here (0700, never committed)
+  auth: tls             # mutual TLS; `password`: user/password fallback (unencrypted)
+  robots: [panda]       # one identity per process and robot
+  router_hosts: [localhost, 127.0.0.1, "::1"]  # in the router's certificate
+  cert_days: 365

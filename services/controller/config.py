@@ -80,8 +80,16 @@ class ControllerConfig:
     # --- FC task, eq. 20-21, and QP 24b bounds (eq. 9) ---------------------------------------
     fd_max: list[float] = param([20.0, 20.0, 20.0, 5.0, 5.0, 5.0], 0.0, 100.0,
                                 doc="bar f_d^L of eq. 21 [N, N m]: the wrench limits")
-    f_max: list[float] = param([20.0, 20.0, 20.0, 5.0, 5.0, 5.0], 0.0, 100.0,
-                               doc="|f| bounds of QP 24b [N, N m] (paper: +-20 N / +-5 N m)")
+    f_max: list[float] = param([100.0, 100.0, 100.0, 25.0, 25.0, 25.0], 0.0, 500.0,
+                               doc="|f| bounds of QP 24b [N, N m], a sanity bound on the commanded wrench. "
+                                   "The contact force is bounded by FC itself (f_d <= fd_max, the force "
+                                   "loop within 2 f_d) and the hand-guided motion by the tool-speed bound. "
+                                   "f* is the wrench that gives the tool the tasks' acceleration (24b is "
+                                   "weighted in Lambda^-1 f): pressing f_ctc along the tool axis takes "
+                                   "(Lambda_L)_zz (Lambda_L^-1)_zz >= 1 times f_ctc there, plus lateral "
+                                   "terms. With the paper's +-20 N / +-5 N m (its f_d bound), polishing at "
+                                   "f_d = 20 N saturated f*, the force loop wound up and the plate felt "
+                                   "16-22 N (2.2 N RMS over the circles); 0.01 N RMS with this bound")
     mu: float = param(0.5, 0.0, 2.0, doc="friction coefficient of the linearized cone U(mu) f <= 0 (eq. 9)")
     friction_cone: bool = param(True, doc="impose eq. 9 while in contact (|f_env^L_z| > contact_force)")
     contact_force: float = param(2.0, 0.0, 50.0,

@@ -88,6 +88,10 @@ class StackedTasks:
         self._fadm3, self._fctc3 = ac.f_adm.reshape(2, 3), fc.f_ctc.reshape(2, 3)
         self._A2, self._A2_L = np.zeros((2, 6)), np.zeros((2, 6))  # Lambda^-1 f_adm, Lambda^-1 f_ctc (W, L)
         self._A2_3, self._A2_L3 = self._A2.reshape(4, 3), self._A2_L.reshape(4, 3)
+        self._A2_Lr1 = self._A2_L[1]
+        # FC's decoupling (_decouple_contact)
+        self._t6, self._t6L, self._t6W = np.zeros(6), np.zeros(6), np.zeros(6)
+        self._Lb, self._LbR, self._dLi = np.zeros((2, 3, 3)), np.zeros((2, 3, 3)), np.zeros((2, 3))
         self._na_L, self._na = np.zeros(6), np.zeros(6)  # -a^L, -a
         self._na_L3, self._na3 = self._na_L.reshape(2, 3), self._na.reshape(2, 3)
         self.c_b = np.zeros(6)
@@ -179,12 +183,30 @@ class StackedTasks:
         np.dot(self._fctc_L3, Rt, out=self._fctc3)  # f_ctc = D f_ctc^L
         np.dot(self._F2, Lam_inv, out=self._A2)  # rows (Lambda^-1 f_adm)^T, (Lambda^-1 f_ctc)^T (symmetric)
         np.dot(self._A2_3, R, out=self._A2_L3)  # ... in L
+        self._decouple_contact(R, Rt, Lam_inv)
         np.multiply(self.neg_w23, self._A2_L, out=self._T2)
         np.add(self._T2r[0], self._T2r[1], out=self._na_L)  # -a^L
         np.dot(self._na_L3, Rt, out=self._na3)  # -a = -D a^L
         np.dot(Lam_inv, self._na, out=self.c_b)
         np.dot(Lam_inv, Lam_inv, out=H)
         self._Lam_b = Lam
+
+    def _decouple_contact(self, R: np.ndarray, Rt: np.ndarray, Lam_inv: np.ndarray) -> None:
+        """FC's acceleration target without the rest of the contact wrench (ContactForceTask.target):
+        row 1 of A2_L -= D^T Lambda^-1 f_env - diag(Lambda_L^-1) f_env^L."""
+        f_env_L = self.VLr[5]  # (V[5], f_env in W, is not filled when the F/T reading maps straight to L)
+        np.dot(f_env_L.reshape(2, 3), Rt, out=self._t6W.reshape(2, 3))  # f_env = D f_env^L
+        np.dot(Lam_inv, self._t6W, out=self._t6)
+        np.dot(self._t6.reshape(2, 3), R, out=self._t6L.reshape(2, 3))  # D^T Lambda^-1 f_env
+        blocks = self._Lb
+        blocks[0] = Lam_inv[:3, :3]
+        blocks[1] = Lam_inv[3:, 3:]
+        np.matmul(blocks, R, out=self._LbR)  # A_bb R
+        np.multiply(self._LbR, R, out=self._LbR)
+        np.sum(self._LbR, axis=1, out=self._dLi)  # diag(R^T A_bb R) per block, (2, 3)
+        np.multiply(self._dLi.reshape(6), f_env_L, out=self._t6)
+        self._t6 -= self._t6L
+        self._A2_Lr1 += self._t6
 
     def wrench_minimizer(self, out: np.ndarray) -> None:
         """The unconstrained minimizer -H^-1 c of QP 24b (after :meth:`assemble_b`) into ``out`` (6), in

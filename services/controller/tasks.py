@@ -300,6 +300,23 @@ class ContactForceTask(WrenchTask):
         state it finds also decides whether the friction cone is imposed)."""
         return self.f_ctc
 
+    def target(self, ctx):
+        """The acceleration FC asks of each axis, decoupled from the rest of the contact wrench:
+        Lambda^-1 (f_ctc - f_env) + D diag(Lambda_L^-1) f_env^L (Lambda_L^-1 = D^T Lambda^-1 D).
+        In contact the pressed axis cannot accelerate, so its normal force balances everything that
+        would accelerate it; Lambda^-1's off-diagonal terms let the tangential reaction (the friction
+        of a sliding disc, ~10 N rotating with each circle) and the contact moments push on it too.
+        Cancelling those terms leaves f_env^L_i = -f_ctc^L_i on an axis FC owns alone; the axis's own
+        reaction (Lambda_L^-1)_ii f_env^L_i stays, since that is the force FC regulates."""
+        m = ctx.model
+        target = m.Lam_inv @ (self.f_ctc - ctx.f_env)
+        R = m.R
+        for b in (0, 1):
+            block = m.Lam_inv[3 * b:3 * b + 3, 3 * b:3 * b + 3]
+            own = np.einsum("ik,ij,jk->k", R, block, R) * ctx.f_env_L[3 * b:3 * b + 3]  # diag(R^T A R)
+            target[3 * b:3 * b + 3] += R @ own
+        return target
+
     def update_local(self, f_env_L: np.ndarray, f_d_L: np.ndarray) -> np.ndarray:
         """Contact state, pressing directions and f_ctc^L = s * (f_d^L + correction) (eq. 20 in L, with the
         force loop of :meth:`_integrate` when ``ki`` is set) for this step."""

@@ -36,6 +36,13 @@ class PolishJobConfig:
     circle_radius: float = param(0.03, 0.0, 0.1, doc="radius of the polishing circles [m]")
     circle_period_s: float = param(4.0, 0.5, 60.0, doc="one circle takes this long [s]")
     circles: int = param(2, 1, 100, doc="circles per zone before the job ends the zone")
+    contact_force: float = param(2.0, 0.1, 50.0, doc="sensed |f_env| along the tool axis above this [N] = "
+                                                   "the tool presses on the plate")
+    settle_s: float = param(1.0, 0.0, 10.0,
+                            doc="the circles start once the tool has pressed this long [s]: the agents "
+                                "need ~1 s to hand z from IK to FC (sigma_w = 6), and circles started "
+                                "0.3 s after the touch ran at 9 N RMS from f_d for 0.5 s while IK's "
+                                "share still pressed x_d into the plate")
     guide_force: float = param(5.0, 0.5, 50.0, doc="|f_ope| above this [N] = the operator guides the tool")
     release_s: float = param(0.5, 0.05, 10.0, doc="|f_ope| below guide_force this long = released [s]")
     hold_s: float = param(1.0, 0.0, 30.0, doc="after a release, hold the taught pose this long [s]")

@@ -1,7 +1,8 @@
 """The collaborative polishing job (paper section VI-B-2) as a pure state machine.
 
-approach (above the zone) -> contact (x_d below the plate top: FC takes over along z) -> polish
-(circles around the zone centre) ; whenever the operator pushes the tool (|f_ope| above
+approach (above the zone) -> contact (x_d below the plate top: FC takes over along z; the circles
+wait until the tool has pressed for ``settle_s``) -> polish (circles around the zone centre);
+whenever the operator pushes the tool (|f_ope| above
 ``guide_force``) -> guided (x_d follows the tool: admittance) -> on release, hold the taught pose
 (IK) -> contact again at the new zone -> polish there.  ``circles`` circles end a zone (a cycle).
 """
@@ -30,6 +31,7 @@ class PolishingJob:
         self.segment = None
         self.phase_t0 = 0.0
         self.quiet_since = None
+        self.pressed_since = None
         self.taught = None
 
     def _above(self) -> np.ndarray:
@@ -43,8 +45,15 @@ class PolishingJob:
         self.segment = Segment(start, goal, speed, t) if goal is not None else None
         events.append(Event("phase", phase, **event))
 
-    def update(self, t: float, tcp, f_ope_norm: float = 0.0) -> JobState:
+    def update(self, t: float, tcp, f_ope_norm: float = 0.0, f_env_normal: float = 0.0) -> JobState:
+        """One tick: the tool tip ``tcp``, the operator's force |f_ope| and the sensed contact force
+        along the tool axis |f_env^L_z| [N]."""
         tcp = np.asarray(tcp, dtype=float)
+        pressing = f_env_normal > self.pcfg.contact_force
+        if not pressing:
+            self.pressed_since = None
+        elif self.pressed_since is None:
+            self.pressed_since = t
         events: list[Event] = []
         c, pc = self.cfg, self.pcfg
         if self.phase is None and tcp[2] < self.plate[2] + pc.approach_height / 2:
@@ -59,7 +68,8 @@ class PolishingJob:
             self.quiet_since = None
         if self.phase == "approach" and reached and np.linalg.norm(tcp - self._above()) < c.arrive_tolerance:
             self._enter("contact", t, self._pressed(), pc.contact_depth / 0.5 + 0.01, self._above(), events)
-        elif self.phase == "contact" and reached:
+        elif self.phase == "contact" and reached and self.pressed_since is not None \
+                and t - self.pressed_since >= pc.settle_s:
             self._enter("polish", t, None, c.speed, tcp, events)
         elif self.phase == "guided":
             self.quiet_since = (self.quiet_since or t) if not guiding else None

@@ -84,10 +84,14 @@ def test_each_task_contributes_its_weight_on_every_axis(off_is_off, rng):
         return np.concatenate((R.T @ v[:3], R.T @ v[3:]))
 
     # QP 24b, weighted in the acceleration a wrench gives the tool (Lambda^-1 f): per local axis the
-    # wrench's acceleration is the weighted mean of the AC and FC ones
+    # wrench's acceleration is the weighted mean of the AC and FC ones; FC's is decoupled from the other
+    # axes' contact reaction (only the axis's own (Lambda_L^-1)_ii f_env^L_i stays)
     Li = m.Lam_inv
+    D = np.kron(np.eye(2), R)
+    Li_L = D.T @ Li @ D
     f_adm, f_ctc = ctl.ac.f_adm, ctl.fc.f_ctc
-    expect = used[:, 1] * local(Li @ f_adm) + used[:, 2] * local(Li @ f_ctc)
+    fc_target = local(Li @ (f_ctc - f_env)) + np.diag(Li_L) * local(f_env)
+    expect = used[:, 1] * local(Li @ f_adm) + used[:, 2] * fc_target
     assert np.abs(m.Lam @ expect).max() > 1.0  # a non-trivial wrench, within the bounds
     assert (np.abs(ctl.fc.f_ctc) < np.asarray(cfg.controller.f_max)).all()
     np.testing.assert_allclose(local(Li @ r.f_star), expect, atol=1e-6 * np.abs(expect).max())
@@ -146,11 +150,11 @@ def test_a_half_half_blend_responds_between_the_pure_tasks():
     assert abs(v_bl[-1]) < 1e-3  # half IK still holds a position
 
 
-def _press(weights_row, f_d=10.0, depth=0.002, steps=2000, bias_W=None, **over):
+def _press(weights_row, f_d=10.0, depth=0.002, steps=2000, bias_W=None, shear=0.0, **over):
     """The law's ``weights_row`` on the local tool axis z (IK elsewhere) against a spring-damper table
     under the tool (k = 5000 N/m, c = 100 N s/m): the sensed reaction along W z over the run. ``bias_W``:
     a wrench at the tcp that acts on the plant but that no sensor sees (unmodelled friction, a model
-    error)."""
+    error); ``shear``: a tangential reaction along W x while in contact (sensed, like a disc's friction)."""
     cfg, ctl = _controller(**over)
     plant = PinPlant(cfg.robot, cfg.robot.q_ready)
     p0, R0 = tcp_pose(ctl, plant.q)
@@ -168,6 +172,7 @@ def _press(weights_row, f_d=10.0, depth=0.002, steps=2000, bias_W=None, **over):
         f_env = np.zeros(6)
         if z < z_table:
             f_env[2] = max(0.0, k * (z_table - z) - c * vz)
+            f_env[0] = shear
         tau_ext = J.T @ f_env
         r = ctl.step(plant.q, plant.dq, tau_ext, f_env, x_d, w, fd)
         plant.step(r.tau, tau_ext if bias_W is None else tau_ext + J.T @ bias_W)
@@ -191,6 +196,23 @@ def test_the_force_loop_holds_f_d_against_what_the_model_leaves_out():
     closed = _press(FC_LAW, bias_W=bias)[-500:]
     assert abs(open_loop.mean() - 13.0) < 0.5, open_loop.mean()
     assert np.abs(closed / 10.0 - 1.0).max() < 0.03, (closed.min(), closed.max())
+
+
+def test_fc_presses_the_largest_f_d():
+    """f_d at its bound (20 N): the wrench f* that presses it (Lambda D a^L, whose component along the
+    tool axis is (Lambda_L)_zz (Lambda_L^-1)_zz >= 1 times the contact force, plus lateral terms) stays
+    inside the wrench bounds of QP 24b, and the loop has room to correct."""
+    f_d = load_config().controller.fd_max[2]
+    late = _press(FC_LAW, f_d=f_d)[-500:]
+    assert np.abs(late / f_d - 1.0).max() < 0.03, (late.min(), late.max())
+
+
+def test_fc_is_decoupled_from_the_sensed_tangential_reaction():
+    """Open loop (no force loop): an 8 N tangential reaction (a sliding disc's friction) pushes on the
+    pressed axis through Lambda^-1's off-diagonal terms, ~0.3 N per N at this pose; FC's target cancels
+    that, so the normal force stays f_d."""
+    open_loop = _press(FC_LAW, shear=8.0, fc_ki=0.0)[-500:]
+    assert abs(open_loop.mean() - 10.0) < 0.2, open_loop.mean()
 
 
 def test_a_half_half_ik_fc_blend_presses_between():

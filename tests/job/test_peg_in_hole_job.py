@@ -84,7 +84,8 @@ def test_polishing_operator_relocation():
     push = False
     for k in range(4000):
         t = k * dt
-        state = job.update(t, tcp, f_ope_norm=20.0 if push else 0.0)
+        pressing = 20.0 if tcp[2] <= job.plate[2] else 0.0  # the sensed contact force
+        state = job.update(t, tcp, f_ope_norm=20.0 if push else 0.0, f_env_normal=pressing)
         if not phases or phases[-1] != state.phase:
             phases.append(state.phase)
         if state.phase == "polish" and job.relocations == 0 and t - job.phase_t0 > 0.3:

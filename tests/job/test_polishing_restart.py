@@ -10,8 +10,10 @@ from services.job.node import make_job, nominal_fixture
 
 def run(job, tcp, steps=1500, dt=0.01):
     phases = []
+    plate_top = job.plate[2]
     for k in range(steps):
-        state = job.update(k * dt, tcp)
+        pressing = 20.0 if tcp[2] <= plate_top else 0.0  # the sensed contact force of a pressing tool
+        state = job.update(k * dt, tcp, 0.0, pressing)
         if not phases or phases[-1] != state.phase:
             phases.append(state.phase)
         tcp = tcp + 0.8 * (np.asarray(state.target) - tcp)
