@@ -1,16 +1,19 @@
-# The secured stack: deploy/compose.yaml with Zenoh user/password authentication and access control
-# on the router. Every service runs as a Zenoh *client* (A3CQP_MODE=client), so that all
-# traffic goes through the router and its ACL: peers would link directly and bypass it.
+# The secured stack: deploy/compose.yaml with one identity per process, mutual TLS to the router
+# and the router's access control (docs/security.md). Every service runs as a Zenoh *client*
+# (A3CQP_MODE=client), so that all traffic goes through the router and its rules: peers would
+# link directly and bypass them.
 #
-#   python deploy/secure/secure_config.py --out runs/secure       # fresh passwords, never committed
-#   set -a; . runs/secure/secure.env; set +a                       # A3CQP_PASSWORD_<ROLE>, SECURE_DIR
-#   A3CQP_MODE=client A3CQP_USER=a3cqp-monitor A3CQP_PASSWORD=$A3CQP_PASSWORD_MONITOR \
-#     a3cqp up -f deploy/compose.secure.yaml --set SECURE_DIR=$SECURE_DIR \
-#       --set A3CQP_PASSWORD_SIM=$A3CQP_PASSWORD_SIM ...   (one --set per role, see secure.env)
+#   a3cqp secure init                                   # CA + identities + router config in runs/secure
+#   A3CQP_IDENTITY=runs/secure/panda/monitor \
+#     a3cqp up -f deploy/compose.secure.yaml --router tls/127.0.0.1:7447
 #
-# The launcher's own session and the `a3cqp alive` health checks use the monitor role (may watch,
-# may not publish). Known limit: `--set` variables reach every service's environment, so each
-# service can read the other roles' passwords; a per-service secret file is not implemented yet.
+# Each service gets only the *path* of its own identity folder (A3CQP_IDENTITY): its key (or its
+# password, `a3cqp secure init --auth password`, with --router tcp/...) stays in a 0600 file that
+# the service reads itself; no secret is in any environment or command line. The launcher's own
+# session and the `a3cqp alive` checks use the monitor identity (watches, publishes nothing); the
+# launcher never hands its identity to a service. With several robots on one router, run one
+# stack per robot (--set ROBOT=ur5 and `a3cqp secure init --robot panda --robot ur5`).
+# For `a3cqp up` (services as processes of one user); not set up for Docker.
 
 x-service: &service
   image: a3cqp:latest
@@ -21,9 +24,8 @@ x-service: &service
 services:
   router:
     <<: *service
-    command: ["a3cqp", "router", "--access", "${SECURE_DIR:-runs/secure}/access.json"]
+    command: ["a3cqp", "router", "--access", "${SECURE_DIR:-runs/secure}/router/access.json"]
     environment: {A3CQP_ROBOT: "${ROBOT:-panda}"}
-    ports: ["7447:7447"]
     healthcheck:
       test: ["CMD", "a3cqp", "alive", "router"]
       start_period: 20s
@@ -34,8 +36,7 @@ services:
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
       A3CQP_MODE: client
-      A3CQP_USER: a3cqp-sim
-      A3CQP_PASSWORD: "${A3CQP_PASSWORD_SIM}"
+      A3CQP_IDENTITY: "${SECURE_DIR:-runs/secure}/${ROBOT:-panda}/sim"
     depends_on: {router: {condition: service_healthy}}
     healthcheck:
       test: ["CMD", "a3cqp", "alive", "sim"]
@@ -47,8 +48,7 @@ services:
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
       A3CQP_MODE: client
-      A3CQP_USER: a3cqp-controller
-      A3CQP_PASSWORD: "${A3CQP_PASSWORD_CONTROLLER}"
+      A3CQP_IDENTITY: "${SECURE_DIR:-runs/secure}/${ROBOT:-panda}/controller"
     depends_on: {sim: {condition: service_healthy}}
     healthcheck:
       test: ["CMD", "a3cqp", "alive", "controller"]
@@ -60,8 +60,7 @@ services:
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
       A3CQP_MODE: client
-      A3CQP_USER: a3cqp-agents
-      A3CQP_PASSWORD: "${A3CQP_PASSWORD_AGENTS}"
+      A3CQP_IDENTITY: "${SECURE_DIR:-runs/secure}/${ROBOT:-panda}/agent-${AXIS}"
     depends_on: {controller: {condition: service_healthy}}
     x-a3cqp:
       replicas: {AXIS: [x, y, z, rx, ry, rz]}
@@ -77,8 +76,7 @@ services:
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
       A3CQP_MODE: client
-      A3CQP_USER: a3cqp-job
-      A3CQP_PASSWORD: "${A3CQP_PASSWORD_JOB}"
+      A3CQP_IDENTITY: "${SECURE_DIR:-runs/secure}/${ROBOT:-panda}/job"
     depends_on: {agents: {condition: service_healthy}}
     healthcheck:
       test: ["CMD", "a3cqp", "alive", "job"]
@@ -87,14 +85,15 @@ services:
   dashboard:
     <<: *service
     cpu_shares: 256   # as in compose.yaml
-    command: ["a3cqp", "dashboard", "--port", "${DASHBOARD_PORT:-8080}"]
+    # Beyond loopback (--set DASHBOARD_HOST=0.0.0.0) the controls need the token in
+    # ${SECURE_DIR}/<robot>/dashboard/dashboard-token; without it the page is read-only.
+    command: ["a3cqp", "dashboard", "--port", "${DASHBOARD_PORT:-8080}",
+              "--host", "${DASHBOARD_HOST:-127.0.0.1}"]
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
       A3CQP_MODE: client
-      A3CQP_USER: a3cqp-dashboard
-      A3CQP_PASSWORD: "${A3CQP_PASSWORD_DASHBOARD}"
+      A3CQP_IDENTITY: "${SECURE_DIR:-runs/secure}/${ROBOT:-panda}/dashboard"
     depends_on: {router: {condition: service_healthy}}
-    ports: ["8080:8080"]
     healthcheck:
       test: ["CMD", "a3cqp", "alive", "dashboard"]
       start_period: 60s
@@ -105,8 +104,7 @@ services:
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
       A3CQP_MODE: client
-      A3CQP_USER: a3cqp-operator
-      A3CQP_PASSWORD: "${A3CQP_PASSWORD_OPERATOR}"
+      A3CQP_IDENTITY: "${SECURE_DIR:-runs/secure}/${ROBOT:-panda}/operator"
     depends_on: {sim: {condition: service_healthy}}
     profiles: [operator]
     healthcheck:
@@ -116,12 +114,12 @@ services:
   recorder:
     <<: *service
     cpu_shares: 256   # as in compose.yaml
+    # records a3cqp/<robot>/** but truth/*, which only evaluation may read
     command: ["a3cqp", "record", "${RECORDING:-runs/recording.mcap}"]
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
       A3CQP_MODE: client
-      A3CQP_USER: a3cqp-recorder
-      A3CQP_PASSWORD: "${A3CQP_PASSWORD_RECORDER}"
+      A3CQP_IDENTITY: "${SECURE_DIR:-runs/secure}/${ROBOT:-panda}/recorder"
     depends_on: {router: {condition: service_healthy}}
     profiles: [record]
     healthcheck:

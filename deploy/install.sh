@@ -31,7 +31,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install --quiet -e ".[test]"
   touch "$stamp"
 fi
-.venv/bin/python -c "import zenoh, pinocchio, piqp, pybullet, torch, torchrl, viser, mcap" 2>/dev/null \
+.venv/bin/python -c "import zenoh, pinocchio, piqp, pybullet, torch, torchrl, viser, mcap, cryptography" 2>/dev/null \
   || { echo "install: the environment does not import; remove .venv and retry" >&2; exit 1; }
 
 if [ "$with_test" = 1 ] && ! command -v chromium >/dev/null 2>&1; then

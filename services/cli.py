@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "logs": ("services.launcher.cli", "print the log of one service of a running stack"),
     "router": ("services.common.router_cli", "run a Zenoh router (from the eclipse-zenoh package)"),
     "alive": ("services.common.router_cli", "exit 0 when a service's liveliness token is on the bus"),
+    "secure": ("services.security.setup", "the secured profile: CA, one identity per process, ACL"),
     "sim": ("services.sim.node", "the PyBullet simulator of the Panda (1 kHz)"),
     "controller": ("services.controller.node", "the weighted QP controller (1 kHz)"),
     "agent": ("services.agents.node", "one per-axis adaptation agent (100 Hz)"),

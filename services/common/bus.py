@@ -25,6 +25,7 @@ from services.common import codec
 from services.common.keys import Keys
 from services.common.memory import memory_levels
 from services.common.stats import Counters, LoopTimer
+from services.security.client import identity_from_env, transport_config
 
 log = logging.getLogger("a3cqp.bus")
 
@@ -32,8 +33,6 @@ ENV_CONNECT = "A3CQP_CONNECT"   # comma-separated endpoints, overrides bus.conne
 ENV_LISTEN = "A3CQP_LISTEN"     # comma-separated endpoints, overrides bus.listen
 ENV_MODE = "A3CQP_MODE"         # peer | client | router
 ENV_ROBOT = "A3CQP_ROBOT"
-ENV_USER = "A3CQP_USER"         # credentials for a secured router (deploy/secure)
-ENV_PASSWORD = "A3CQP_PASSWORD"
 
 
 def env_list(name: str) -> list[str] | None:
@@ -48,7 +47,9 @@ def zenoh_config(bus_cfg, *, mode: str | None = None, connect: list[str] | None 
     """A Zenoh config from the ``bus`` section, the environment and explicit arguments.
 
     Defaults are safe for a lab network: multicast scouting off, peers listen on loopback only
-    and connect to the router at ``bus.router_endpoint``.
+    and connect to the router at ``bus.router_endpoint``.  With ``$A3CQP_IDENTITY`` (the secured
+    profile, :mod:`services.security`) the session authenticates with that identity's own
+    certificate or password, read from its private folder.
     """
     mode = mode or os.environ.get(ENV_MODE) or bus_cfg.mode
     if connect is None:
@@ -66,9 +67,9 @@ def zenoh_config(bus_cfg, *, mode: str | None = None, connect: list[str] | None 
         "listen": {"endpoints": listen},
         "scouting": {"multicast": {"enabled": bool(bus_cfg.multicast_scouting)}},
     }
-    user, password = os.environ.get(ENV_USER), os.environ.get(ENV_PASSWORD)
-    if user and password and mode != "router":
-        conf["transport"] = {"auth": {"usrpwd": {"user": user, "password": password}}}
+    identity = identity_from_env()  # the secured profile: this process's own credentials
+    if identity is not None and mode != "router":
+        conf["transport"] = transport_config(identity)
     return zenoh.Config.from_json5(json.dumps(conf))
 
 

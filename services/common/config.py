@@ -146,7 +146,7 @@ def _register_known_sections() -> None:
     for module in ("services.common.settings", "services.sim.config", "services.controller.config",
                    "services.agents.config", "training.config", "services.job.config",
                    "services.operator.config", "services.dashboard.config",
-                   "services.recorder.config"):
+                   "services.recorder.config", "services.security.config"):
         try:
             importlib.import_module(module)
         except ModuleNotFoundError as exc:

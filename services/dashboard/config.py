@@ -25,3 +25,7 @@ class DashboardConfig:
                                  doc="duration of each handle wrench: re-sent while dragging, so the "
                                      "push ends by itself if the dashboard dies mid-drag")
     recordings_dir: str = param("runs/recordings", doc="where record start writes its MCAP files")
+    login: str = param("auto", choices=("auto", "always"),
+                       doc="auto: the controls need the access token whenever the page is served "
+                           "beyond loopback (--host other than 127.0.0.1); always: on loopback too. "
+                           "Without the token a client sees the bus read-only")

@@ -22,10 +22,12 @@ from services.common import codec
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.lifecycle import stop_on_signals
+from services.dashboard.login import Login
 from services.dashboard.panels import Panels
 from services.dashboard.scene3d import Scene3D
 from services.dashboard.state import History, LiveState
 from services.dashboard.subproc import ChildCommand
+from services.security.client import identity_from_env
 
 log = logging.getLogger("a3cqp.dashboard")
 
@@ -40,8 +42,10 @@ def _stamp(msg, step: int, sim_time: float) -> None:
 
 
 class Dashboard:
-    def __init__(self, cfg, bus: Bus, server, config_path: str | None = None):
+    def __init__(self, cfg, bus: Bus, server, config_path: str | None = None,
+                 login: Login | None = None):
         self.cfg, self.bus, self.server = cfg, bus, server
+        self.login = login or Login(None)
         self.dcfg = cfg.dashboard
         self.config_path = config_path
         self.state = LiveState()
@@ -71,18 +75,29 @@ class Dashboard:
 
     # -- controls (Viser thread pool) -------------------------------------------------------------
     def _wire_controls(self) -> None:
+        """Every control acts only for a client that may use it (:class:`Login`)."""
         p = self.panels
-        p.btn_start.on_click(lambda _e: self.job_command(job_pb2.JobControl.START))
-        p.btn_stop.on_click(lambda _e: self.job_command(job_pb2.JobControl.STOP))
-        p.btn_reset_job.on_click(lambda _e: self.job_command(job_pb2.JobControl.RESET))
-        p.btn_reset_sim.on_click(lambda _e: self.reset_sim(p.scene.value, int(p.seed.value)))
-        p.btn_push.on_click(lambda _e: self.push((p.fx.value, p.fy.value, p.fz.value), p.duration.value))
-        p.btn_release.on_click(lambda _e: self.push((0.0, 0.0, 0.0), 0.0))
-        p.handle_on.on_update(lambda _e: self._toggle_handle(p.handle_on.value))
-        p.btn_rec.on_click(lambda _e: self.start_recording(p.rec_file.value))
-        p.btn_rec_stop.on_click(lambda _e: p.say(self.recorder.stop()))
-        p.btn_replay.on_click(lambda _e: self.start_replay(p.rec_file.value))
-        p.btn_replay_stop.on_click(lambda _e: p.say(self.replayer.stop()))
+        self.login.attach(self.server)
+        controls = (
+            (p.btn_start.on_click, lambda _e: self.job_command(job_pb2.JobControl.START)),
+            (p.btn_stop.on_click, lambda _e: self.job_command(job_pb2.JobControl.STOP)),
+            (p.btn_reset_job.on_click, lambda _e: self.job_command(job_pb2.JobControl.RESET)),
+            (p.btn_reset_sim.on_click, lambda _e: self.reset_sim(p.scene.value, int(p.seed.value))),
+            (p.btn_push.on_click,
+             lambda _e: self.push((p.fx.value, p.fy.value, p.fz.value), p.duration.value)),
+            (p.btn_release.on_click, lambda _e: self.push((0.0, 0.0, 0.0), 0.0)),
+            (p.handle_on.on_update, lambda _e: self._toggle_handle(p.handle_on.value)),
+            (p.btn_rec.on_click, lambda _e: self.start_recording(p.rec_file.value)),
+            (p.btn_rec_stop.on_click, lambda _e: p.say(self.recorder.stop())),
+            (p.btn_replay.on_click, lambda _e: self.start_replay(p.rec_file.value)),
+            (p.btn_replay_stop.on_click, lambda _e: p.say(self.replayer.stop())),
+        )
+        for register, action in controls:
+            register(self.login.guard(action, self._refused))
+
+    def _refused(self) -> None:
+        self.panels.say("🔒 controls locked: log in with the access token (Login panel) first; "
+                        "nothing was sent.")
 
     def _refuse_unless(self, service: str, what: str) -> bool:
         if self.state.is_alive(service):
@@ -132,6 +147,9 @@ class Dashboard:
 
         @self._handle.on_update
         def _(event) -> None:
+            if not self.login.allowed(event.client_id):
+                self._refused()
+                return
             pos = np.asarray(event.target.position, dtype=float)
             if event.phase == "start":
                 self._drag_anchor = pos
@@ -251,13 +269,17 @@ def main(args) -> int:
     import viser
 
     cfg = load_config(args.config)
+    login, fresh_token = Login.for_host(args.host, cfg.dashboard.login, identity_from_env())
     stop = stop_on_signals()
     with Bus("dashboard", cfg, announce=False) as bus:
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
         try:
-            dash = Dashboard(cfg, bus, server, config_path=args.config)
+            dash = Dashboard(cfg, bus, server, config_path=args.config, login=login)
             bus.announce()
-            print(f"dashboard: serving on http://{args.host}:{server.get_port()}", flush=True)
+            print(f"dashboard: serving on http://{args.host}:{server.get_port()}"
+                  + ("; controls need the access token" if login.required else ""), flush=True)
+            if fresh_token is not None:
+                print(f"dashboard: access token (this run only): {fresh_token}", flush=True)
             dash.run(stop)
             dash.close()
         finally:

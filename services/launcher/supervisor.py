@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.launcher.compose import ServiceSpec
+from services.security.client import ENV_IDENTITY
 
 COLOURS = ("\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[91m", "\033[92m", "\033[93m")
 RESET = "\033[0m"
@@ -126,8 +127,12 @@ class Supervisor:
     # -- processes ------------------------------------------------------------------------
     def start(self, running: Running) -> None:
         spec = running.spec
-        env = {**os.environ, **self.env, **spec.environment, "PYTHONUNBUFFERED": "1"}
-        log_file = open(self.log_dir / f"{spec.name}.log", "ab")  # noqa: SIM115 - closed by reader
+        # A service's identity (secured profile) comes from its own entry only, never from the
+        # launcher's environment (the launcher's own identity) or --set.
+        inherited = {k: v for k, v in {**os.environ, **self.env}.items() if k != ENV_IDENTITY}
+        env = {**inherited, **spec.environment, "PYTHONUNBUFFERED": "1"}
+        log_file = os.fdopen(os.open(self.log_dir / f"{spec.name}.log",  # private: a log may hold
+                                     os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600), "ab")  # a token
         running.process = subprocess.Popen(
             resolve_command(spec.command, spec.nice), env=env, stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
