@@ -67,6 +67,8 @@ def zenoh_config(bus_cfg, *, mode: str | None = None, connect: list[str] | None 
         "listen": {"endpoints": listen},
         "scouting": {"multicast": {"enabled": bool(bus_cfg.multicast_scouting)}},
     }
+    if mode == "client":
+        conf["connect"]["timeout_ms"] = round(bus_cfg.client_connect_timeout_s * 1000)
     identity = identity_from_env()  # the secured profile: this process's own credentials
     if identity is not None and mode != "router":
         conf["transport"] = transport_config(identity)

@@ -18,6 +18,10 @@ class BusConfig:
                                       doc="a peer retries its connect endpoints (the router) at least "
                                           "this often (Zenoh's default backs off to 4 s): after a router "
                                           "restart everyone is reachable through it again within this")
+    client_connect_timeout_s: float = param(10.0, 0.0, 600.0,
+                                            doc="a client (the secured profile's mode) waits this long "
+                                                "for its router at start instead of failing at once: "
+                                                "`a3cqp up` opens its own session while the router starts")
 
 
 @section("clock")
