@@ -4,11 +4,15 @@ and real Zenoh client sessions, each with one identity of that profile.
 
 The profile holds two robots (panda, ur5) and two identities that exist for the probes only
 (``querier``, ``server``): the one may query and receive replies, the other may serve a queryable
-and reply, so that a refused queryable is told apart from a refused query."""
+and reply, so that a refused queryable is told apart from a refused query.
+
+With ``A3CQP_PROBE_WITHOUT_ACL=1`` the same router runs without its access control (TLS only):
+every probe of a rule then fails, showing what it catches."""
 
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 import zenoh
@@ -22,6 +26,7 @@ from services.security.files import make_private_dir, read_private, write_privat
 from services.security.setup import write_profile
 
 ROBOTS = ("panda", "ur5")
+BASELINE_VAR = "A3CQP_PROBE_WITHOUT_ACL"  # set: the router runs without its rules (probes then fail)
 PROBE_QUERY_KEYS = ["a3cqp/panda/**"]
 
 
@@ -57,6 +62,8 @@ def profile(tmp_path_factory):
         acl["rules"] += rules
         acl["subjects"].append({"id": name, "cert_common_names": [name]})
         acl["policies"].append({"id": name, "rules": [r["id"] for r in rules], "subjects": [name]})
+    if os.environ.get(BASELINE_VAR):  # the "before" column: the same probes, no access control
+        del access["access_control"]
     access_path.unlink()
     write_private(access_path, json.dumps(access))
     return out
