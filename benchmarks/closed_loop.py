@@ -5,6 +5,12 @@ real-time factor is simulated seconds per wall second, read from the simulator's
 on the 1 kHz keys).  Realtime: ``--realtime-seconds`` (default 60) paced at 1 kHz; the late-step
 fraction is the simulator's ``late`` counter over its steps.
 
+``--secure`` adds the lockstep run on the secured profile (`a3cqp secure init`: every process a
+Zenoh client of the router, over mutual TLS, with its own identity and the router's access
+control) beside the plain one (peers) and plain clients (the same routing through the router,
+without TLS and rules), alternated ``--repeats`` times; the ratios are medians of side-by-side
+ratios to the plain run.
+
 ``--hosts netns`` adds the lockstep run across hosts made of Linux network namespaces
 (tests/netns_helpers.py, root): the router in h1, sim + controller (and this measurement) in h2,
 the six agents + job in h3, each leaf behind its own veth pair to the router's namespace. Local
@@ -13,6 +19,7 @@ side-by-side ratios netns / local.
 
     .venv/bin/python benchmarks/closed_loop.py [--sim-seconds 10] [--realtime-seconds 60]
     .venv/bin/python benchmarks/closed_loop.py --hosts netns --skip-realtime [--repeats 2]
+    .venv/bin/python benchmarks/closed_loop.py --secure --skip-realtime [--repeats 2]
 Targets: realtime_factor >= 3 (lockstep), late_fraction < 0.001 (realtime).
 """
 
@@ -25,8 +32,10 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 from _common import REPO, report, router_process, start_service, stop_services
 
@@ -35,17 +44,26 @@ sys.path.insert(0, str(REPO / "tests"))
 from netns_helpers import Hosts, netns_unavailable  # noqa: E402
 
 from a3cqp.v1 import health_pb2  # noqa: E402
-from services.common.bus import ENV_CONNECT, ENV_LISTEN, Bus, env_list  # noqa: E402
+from services.common.bus import ENV_CONNECT, ENV_LISTEN, ENV_MODE, Bus, env_list  # noqa: E402
 from services.common.config import load_config  # noqa: E402
 from services.common.keys import AXES  # noqa: E402
+from services.common.net import free_tcp_port  # noqa: E402
+from services.security.client import ENV_IDENTITY  # noqa: E402
+from services.security.setup import write_profile  # noqa: E402
 
 EDGE = ("agent", "job")  # what runs on the edge host in --hosts netns
 
 
-def run(endpoint: str, clock: str, seconds: float, wall_limit: float, edge_ns: str | None = None) -> dict:
-    """One run; with ``edge_ns`` the agents and the job start in that namespace (host h3)."""
+def _service_name(args: list[str]) -> str:
+    return f"agent-{args[2]}" if args[0] == "agent" else args[0]
+
+
+def run(endpoint: str, clock: str, seconds: float, wall_limit: float, edge_ns: str | None = None,
+        service_env=None) -> dict:
+    """One run; with ``edge_ns`` the agents and the job start in that namespace (host h3);
+    ``service_env(name)`` adds to each service's environment (the secured profile's identity)."""
     cfg = load_config(overrides={"bus": {"router_endpoint": endpoint}})
-    bus = Bus("bench-closed-loop", cfg, health=False)
+    bus = Bus("bench-closed-loop", cfg, health=False, announce=False)
     alive, healths = set(), []
     ready = threading.Event()
     cond = threading.Condition()
@@ -62,6 +80,8 @@ def run(endpoint: str, clock: str, seconds: float, wall_limit: float, edge_ns: s
             cond.notify_all()
 
     def launch(args: list[str]):
+        if service_env is not None:
+            return start_service(args, endpoint, env=service_env(_service_name(args)))
         if edge_ns is None or args[0] not in EDGE:
             return start_service(args, endpoint)
         edge_env = {ENV_CONNECT: Hosts.router_endpoint("h3"), ENV_LISTEN: f"tcp/{Hosts.address('h3')}:0"}
@@ -147,6 +167,57 @@ def compare_hosts(args) -> dict:
             "ratio_netns_vs_local": round(statistics.median(ratios), 3)}
 
 
+@contextlib.contextmanager
+def secure_router(profile):
+    """A router of the secured profile in ``profile`` on a free loopback TLS port; yields it."""
+    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    proc = start_service(["router", "--access", str(profile / "router" / "access.json"),
+                          "--listen", endpoint], endpoint)
+    try:
+        yield endpoint
+    finally:
+        stop_services([proc])
+
+
+@contextlib.contextmanager
+def _environment(values: dict[str, str]):
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
+
+
+def compare_secure(args) -> dict:
+    """Lockstep plain (peers), plain clients and secured clients, side by side."""
+    rtf = {"plain": [], "client": [], "secure": []}
+    with tempfile.TemporaryDirectory(prefix="a3cqp-secure-") as tmp:
+        profile = Path(tmp) / "secure"
+        write_profile(profile, ["panda"], "tls", days=1)
+        ident = lambda name: {ENV_MODE: "client", ENV_IDENTITY: str(profile / "panda" / name)}  # noqa: E731
+        client = {ENV_MODE: "client"}
+        for _ in range(args.repeats):
+            with router_process() as endpoint:
+                rtf["plain"].append(lockstep_figures(run(endpoint, "lockstep", args.sim_seconds, 600)))
+            with router_process() as endpoint, _environment(client):
+                rtf["client"].append(lockstep_figures(run(endpoint, "lockstep", args.sim_seconds, 600,
+                                                          service_env=lambda _n: dict(client))))
+            with secure_router(profile) as endpoint, _environment(ident("monitor")):
+                # the router answers once it listens: a client waits bus.client_connect_timeout_s
+                rtf["secure"].append(lockstep_figures(run(endpoint, "lockstep", args.sim_seconds, 600,
+                                                          service_env=ident)))
+    median = lambda runs: statistics.median(r["realtime_factor"] for r in runs)  # noqa: E731
+    ratio = lambda name: statistics.median(  # noqa: E731
+        s["realtime_factor"] / p["realtime_factor"] for s, p in zip(rtf[name], rtf["plain"], strict=True))
+    return {"realtime_factor_plain": median(rtf["plain"]), "realtime_factor_client": median(rtf["client"]),
+            "realtime_factor_secure": median(rtf["secure"]),
+            "ratio_client_vs_plain": round(ratio("client"), 3),
+            "ratio_secure_vs_plain": round(ratio("secure"), 3),
+            "secure_runs_complete": all(r["lockstep_complete"] for r in rtf["secure"])}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sim-seconds", type=float, default=10.0)
@@ -155,7 +226,10 @@ def main() -> None:
     parser.add_argument("--hosts", choices=("local", "netns"), default="local",
                         help="netns: also the lockstep run with the agents + job on another "
                              "(network namespace) host, side by side with the local one (root)")
-    parser.add_argument("--repeats", type=int, default=2, help="with --hosts netns: local/netns pairs")
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="with --hosts netns: local/netns pairs; with --secure: plain/secured sets")
+    parser.add_argument("--secure", action="store_true",
+                        help="also the lockstep run on the secured profile (mutual TLS, access control)")
     parser.add_argument("--edge-ns", help=argparse.SUPPRESS)  # internal: the run inside h2
     args = parser.parse_args()
     if args.edge_ns:
@@ -165,6 +239,8 @@ def main() -> None:
     figures = {}
     if args.hosts == "netns":
         figures.update(compare_hosts(args))
+    elif args.secure:
+        figures.update(compare_secure(args))
     else:
         with router_process() as endpoint:
             figures.update(lockstep_figures(run(endpoint, "lockstep", args.sim_seconds, wall_limit=600)))
