@@ -25,7 +25,7 @@ from services.common import codec
 from services.common.keys import Keys
 from services.common.memory import memory_levels
 from services.common.stats import Counters, LoopTimer
-from services.security.client import identity_from_env, transport_config
+from services.security.client import ENV_IDENTITY, IdentityError, identity_from_env, transport_config
 
 log = logging.getLogger("a3cqp.bus")
 
@@ -51,7 +51,11 @@ def zenoh_config(bus_cfg, *, mode: str | None = None, connect: list[str] | None 
     profile, :mod:`services.security`) the session authenticates with that identity's own
     certificate or password, read from its private folder.
     """
-    mode = mode or os.environ.get(ENV_MODE) or bus_cfg.mode
+    identity = identity_from_env()  # the secured profile: this process's own credentials
+    mode = mode or os.environ.get(ENV_MODE) or ("client" if identity is not None else bus_cfg.mode)
+    if identity is not None and mode == "peer":  # a peer links to peers, past the router's rules
+        raise IdentityError(f"{ENV_IDENTITY} is set: run as a Zenoh client ({ENV_MODE}=client), "
+                            "not as a peer")
     if connect is None:
         connect = env_list(ENV_CONNECT) or list(bus_cfg.connect) or (
             [] if mode == "router" else [bus_cfg.router_endpoint])
@@ -69,7 +73,6 @@ def zenoh_config(bus_cfg, *, mode: str | None = None, connect: list[str] | None 
     }
     if mode == "client":
         conf["connect"]["timeout_ms"] = round(bus_cfg.client_connect_timeout_s * 1000)
-    identity = identity_from_env()  # the secured profile: this process's own credentials
     if identity is not None and mode != "router":
         conf["transport"] = transport_config(identity)
     return zenoh.Config.from_json5(json.dumps(conf))

@@ -123,3 +123,18 @@ def test_a_secured_stack_hands_no_secret_to_its_processes(tmp_path):
     finally:
         launcher.stop(timeout=30)
     shutil.rmtree(profile)
+
+
+def test_an_identity_runs_as_a_client_never_as_a_peer(tmp_path, monkeypatch):
+    """A peer would link to other peers directly, past the router's rules."""
+    from services.common.bus import ENV_MODE, zenoh_config
+    from services.common.config import load_config
+
+    write_profile(tmp_path / "p", ["panda"], "tls", days=1)
+    monkeypatch.setenv(ENV_IDENTITY, str(tmp_path / "p" / "panda" / "job"))
+    monkeypatch.delenv(ENV_MODE, raising=False)
+    bus_cfg = load_config().bus
+    assert json.loads(str(zenoh_config(bus_cfg).get_json("mode"))) == "client"
+    monkeypatch.setenv(ENV_MODE, "peer")
+    with pytest.raises(IdentityError, match="client"):
+        zenoh_config(bus_cfg)
