@@ -3,10 +3,11 @@
 It is one local axis of the deployed controller (QP 24 with eq. 4; the per-axis closed loop in the
 docstring of :mod:`services.controller.tasks`), with the controller's own gains:
 
-``Λ ẍ = f_ext + w1 Λ (K_p e_x - K_v ẋ) + w2 (Λ/Λ_d - 1) f_ext - w2 (Λ/Λ_d) C_d ẋ + w3 f_d``,
+``Λ ẍ = f_ext + w1 Λ (K_p e_x - K_v ẋ) + w2 (Λ/Λ_d - 1) f_ext - w2 (Λ/Λ_d) C_d ẋ + w3 (f_d - c_f ẋ)``,
 
 ``K_p`` = ``controller.kp``, ``K_v = 2 √K_p`` (eq. 10-11), ``Λ_d`` = ``controller.lambda_d_lin``,
-``C_d`` = ``controller.cd_lin`` (eq. 17), ``Λ`` = ``training.mass`` (the Panda's translational
+``C_d`` = ``controller.cd_lin`` (eq. 17), ``c_f`` = ``controller.fc_damping_lin`` (FC's damping),
+``Λ`` = ``training.mass`` (the Panda's translational
 Cartesian mass), ``w`` = the law's softmax (eq. 29e) through
 :func:`services.controller.weights.task_activation` at ``controller.task_off_share`` (as the
 controller applies it), ``f_ext = f_env + f_ope``, ``ẍ_pd = 0``.  Eq. 35 as printed is this loop with
@@ -61,6 +62,7 @@ class PointMassBatch:
         c = cfg.controller              # the deployed controller's gains: one source of truth
         self.kp, self.kv = c.kp, 2.0 * float(np.sqrt(c.kp))
         self.lambda_d, self.c_d = c.lambda_d_lin, c.cd_lin
+        self.c_f = c.fc_damping_lin
         self.off_level = activation_level(cfg) or None  # the controller's task_activation level
         self.substeps = cfg.clock.agent_decimation
         self.seg_len = max(1, round(self.tc.episode_s / self.tc.segments / self.p.dt))
@@ -161,7 +163,7 @@ class PointMassBatch:
             f_env, f_ope = self._forces(x, v, tau)
             f_ext = f_env + f_ope
             u = (w1 * m * (kp * (self.xd - x) - kv * v) + w2 * (ratio - 1.0) * f_ext
-                 - w2 * ratio * c_d * v + w3 * self.fd)
+                 - w2 * ratio * c_d * v + w3 * (self.fd - self.c_f * v))
             v = v + self.dt * (f_ext + u) / m
             x = x + self.dt * v
         self.x, self.v = x, v

@@ -107,13 +107,19 @@ class ControllerConfig:
                                           "pressing peg is no contact of the x-y axes, which keep IK "
                                           "guiding the peg to the hole (paper VI-B-1); True: the raw "
                                           "f_env^L (status always has it)")
+    fc_damping_lin: float = param(800.0, 0.0, 5000.0,
+                                  doc="c_f translational [N s/m] of FC (tasks.ContactForceTask: f_ctc = s f_d "
+                                      "- c_f xdot): FC passive, in free motion along a pressed axis the tool "
+                                      "moves at f_d / c_f (35 mm/s at the peg's 7 N). Without it a peg freed "
+                                      "from the rim slid into the bore under 7 N at 0.12 m/s and hit the "
+                                      "wall's step at 118 N; 100-400 all remove that. 0 in steady contact")
+    fc_damping_rot: float = param(0.0, 0.0, 100.0,
+                                  doc="c_f rotational [N m s/rad] of FC: the jobs never press a moment")
     fc_ki: float = param(10.0, 0.0, 100.0,
                          doc="[1/s] integral gain of the contact-force loop of FC (tasks.ContactForceTask: "
                              "f_ctc = f_d + k_i int (f_d - |f_env|) where FC owns the axis, within +-f_d; "
-                             "0 = eq. 20 open loop). "
-                             "Measured in polishing at f_d = 20 N (in process, shipped policy): open loop "
-                             "2.74 N RMS error, mean -1.67 N (the IK axes' pull against plate friction "
-                             "reaches the normal through Lambda); 10/s: 1.44 N (30/s: 0.86 N). The loop "
+                             "0 = eq. 20 open loop). Polishing at f_d = 20 N with a relocation (in process, "
+                             "shipped policy): open loop 0.18 N RMS over the circles, 10/s 0.04 N. The loop "
                              "with a contact of damping c is stable for k_i < c / Lambda (33/s at c = 100 "
                              "N s/m, Lambda 3 kg: at 30/s a stiff table rang): 10/s keeps a 3x margin")
     fd_default_sign: list[float] = param([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], -1.0, 1.0,

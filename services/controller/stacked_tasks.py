@@ -179,7 +179,7 @@ class StackedTasks:
             self._g += self.Vr[4]
             ac.f_adm -= self._g
         np.dot(self._fadm3, R, out=self._fadm_L3)  # f_adm^L
-        self.fc.update_local(self.VLr[5], f_d_L)  # f_ctc^L into S[1]
+        self.fc.update_local(self.VLr[5], f_d_L, self.VLr[1])  # f_ctc^L into S[1]
         np.dot(self._fctc_L3, Rt, out=self._fctc3)  # f_ctc = D f_ctc^L
         np.dot(self._F2, Lam_inv, out=self._A2)  # rows (Lambda^-1 f_adm)^T, (Lambda^-1 f_ctc)^T (symmetric)
         np.dot(self._A2_3, R, out=self._A2_L3)  # ... in L

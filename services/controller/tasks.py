@@ -15,16 +15,17 @@ rotation in IK moved the tool at 1.9 F / C_d). Each axis's minimizer is then exa
 of its targets, with the weights summing to 1:
     (J qdd*)_i = w1_i (xdd_d - Jdot dq)_i,
     (Lambda^-1 f*)_i = w2_i (Lambda^-1 f_adm)_i + w3_i (Lambda^-1 f_ctc)_i
-(in L), so each task's effect is its weight, whatever its scale, instead of IK winning 24a at any w1 > 0
+(in L; FC's term is decoupled from the rest of the contact wrench, :meth:`ContactForceTask.target`),
+so each task's effect is its weight, whatever its scale, instead of IK winning 24a at any w1 > 0
 against a 1e-7 Tikhonov term. With eq. 4, one local axis closes as
     Lambda xdd = f_ext + w1 Lambda (K_p e_x - K_v xdot) + w2 (Lambda/Lambda_d - 1) f_ext
-                 - w2 (Lambda/Lambda_d) C_d xdot + w3 f_ctc                              (cf. eq. 35),
+                 - w2 (Lambda/Lambda_d) C_d xdot + w3 (s f_d - c_f xdot)                 (cf. eq. 35),
 (Lambda read as the axis's 1 / (Lambda^-1)_ii, f_ext through Lambda^-1 where the axis is not in AC),
-which is eq. 10-11 for w1 = 1, eq. 17 for w2 = 1 and a pure contact force for w3 = 1. With the weights
-held, V = 1/2 xdot^T Lambda xdot + 1/2 w1 e^T Lambda K_p e has dV/dt = -w1 xdot^T Lambda K_v xdot
+which is eq. 10-11 for w1 = 1, eq. 17 for w2 = 1 and a damped contact force for w3 = 1. With the
+weights held, V = 1/2 xdot^T Lambda xdot + 1/2 w1 e^T Lambda K_p e has dV/dt = -w1 xdot^T Lambda K_v xdot
 - w2 xdot^T Lambda Lambda_d^-1 C_d xdot + xdot^T (f_ext-terms) + w3 f_ctc^T xdot: every task term is a
 spring, a damper or the contact force, so the condition of Theorem 4 (f_ctc^T xdot <= 0) still
-suffices; eq. 5's feedback (J^+ w1 J (...), see ``QPController._torque``) is scaled by w1.
+suffices, and FC's damping c_f makes its own term -c_f xdot^2 where s f_d is not pushing; eq. 5's feedback (J^+ w1 J (...), see ``QPController._torque``) is scaled by w1.
 
 All tasks read a :class:`TaskContext` filled once per step (model terms, world weights of eq. 8,
 measured wrenches), so quantities shared by several tasks (J^T w1 J) are computed once.
@@ -268,15 +269,22 @@ class ContactForceTask(WrenchTask):
     SIGN CONVENTION (the one place): f_d^L >= 0 is a magnitude per local axis; the direction s_i = +-1 is
     chosen so that f_ctc presses AGAINST the sensed contact, i.e. opposite to the measured environment
     reaction: s_i = -sign(f_env^L_i) whenever |f_env^L_i| > contact_force; otherwise s_i keeps its last value
-    (initially ``default_sign``, +1 along the tool axis z: the tool presses forward). f_env is the wrench the
-    environment exerts on the tool, so a tool pressing along +z feels f_env^L_z < 0 and keeps s_z = +1.
+    (initially ``default_sign``). f_env is the wrench the environment exerts on the tool, so a tool pressing
+    along +z feels f_env^L_z < 0 and keeps s_z = +1. An axis with a nonzero ``default_sign`` (the tool
+    axis z: the tool presses forward) keeps it: a reaction pulling the tool forward along it is the bore
+    wall's friction on a peg that moves back, or a snag, not a surface to press; following it turned FC
+    into a pull that threw a half-inserted peg 37 mm out of the bore, and IK then drove it back onto the
+    rim at 0.4 m/s (a 2 kN impact).
     With ``mu`` set (friction-aware), a tangential reaction on x or y inside the friction cone of the
     normal (z) reaction, |f_env^L_t| <= mu |f_env^L_z|, is friction: s_t = 0 there (nothing to press).
     """
 
     def __init__(self, contact_force: float, default_sign, mu: float | None = None, ki: float = 0.0,
-                 dt: float = 1e-3):
+                 dt: float = 1e-3, damping=None):
         self.contact_force = float(contact_force)
+        self.damping = np.zeros(6) if damping is None else np.asarray(damping, dtype=float).copy()
+        self._damped = bool(self.damping.any())
+        self._drag = np.zeros(6)
         self.mu = mu
         self.ki_dt = float(ki) * float(dt)
         self.share = np.zeros(6)  # w3^L, set with the weights: the loop runs where FC owns the axis
@@ -285,6 +293,8 @@ class ContactForceTask(WrenchTask):
         self._on = np.zeros(6, dtype=bool)
         self.default_sign = np.asarray(default_sign, dtype=float).copy()
         self.sign = self.default_sign.copy()
+        self._follows_contact = self.default_sign == 0.0  # the axes whose direction the contact sets
+        self._flip = np.zeros(6, dtype=bool)
         self.f_ctc_L = np.zeros(6)
         self.f_ctc = np.zeros(6)
         self.in_contact = np.zeros(6, dtype=bool)
@@ -317,13 +327,17 @@ class ContactForceTask(WrenchTask):
             target[3 * b:3 * b + 3] += R @ own
         return target
 
-    def update_local(self, f_env_L: np.ndarray, f_d_L: np.ndarray) -> np.ndarray:
-        """Contact state, pressing directions and f_ctc^L = s * (f_d^L + correction) (eq. 20 in L, with the
-        force loop of :meth:`_integrate` when ``ki`` is set) for this step."""
+    def update_local(self, f_env_L: np.ndarray, f_d_L: np.ndarray, xdot_L: np.ndarray) -> np.ndarray:
+        """Contact state, pressing directions and f_ctc^L = s * (f_d^L + correction) - |s| c_f xdot^L (eq. 20
+        in L, with the force loop of :meth:`_integrate` when ``ki`` is set and the damping of ``damping``)
+        for this step. The damping makes FC passive (Theorem 4 asks f_ctc^T xdot <= 0): in free motion
+        along a pressed axis the tool approaches at f_d / c_f instead of accelerating under f_d, and it
+        vanishes in steady contact, where xdot = 0."""
         ic = self.in_contact
         np.greater(np.abs(f_env_L, out=self._abs), self._threshold, out=ic)
         if np.count_nonzero(ic):
-            np.copyto(self.sign, -np.sign(f_env_L), where=ic)
+            np.logical_and(ic, self._follows_contact, out=self._flip)
+            np.copyto(self.sign, -np.sign(f_env_L), where=self._flip)
             if self.mu is not None:
                 for t in tangential_friction(f_env_L, self.mu, self.contact_force):
                     self.sign[t] = 0.0
@@ -333,6 +347,10 @@ class ContactForceTask(WrenchTask):
             np.multiply(self.sign, self._err, out=self.f_ctc_L)
         else:
             np.multiply(self.sign, f_d_L, out=self.f_ctc_L)
+        if self._damped:  # only along the axes FC presses (a drag elsewhere reaches them through Lambda^-1)
+            np.multiply(self.damping, xdot_L, out=self._drag)
+            self._drag *= np.abs(self.sign)
+            self.f_ctc_L -= self._drag
         return self.f_ctc_L
 
     def _integrate(self, f_d_L: np.ndarray) -> None:
@@ -355,8 +373,9 @@ class ContactForceTask(WrenchTask):
 
     def update(self, ctx) -> np.ndarray:
         """Contact state, pressing directions and f_ctc of eq. 20 for this step."""
-        self.update_local(ctx.f_env_L, ctx.f_d_L)
         R = ctx.model.R
+        xdot = ctx.model.xdot
+        self.update_local(ctx.f_env_L, ctx.f_d_L, np.concatenate((R.T @ xdot[:3], R.T @ xdot[3:])))
         self.f_ctc[:3] = R @ self.f_ctc_L[:3]
         self.f_ctc[3:] = R @ self.f_ctc_L[3:]
         return self.f_ctc

@@ -11,6 +11,7 @@ past its sim-time limit).  Lanes run side by side when the machine allows.
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 import time
 from pathlib import Path
@@ -109,6 +110,7 @@ class Lane:
         self.events: list[job_pb2.JobEvent] = []
         self.truth: list[state_pb2.Truth] = []
         self.status: list[tuple] = []
+        self.contact_force: list[tuple[int, float]] = []  # (episode, |f_env| [N]) of every status
         keys = self.bus.keys
         self.pub_job = self.bus.publisher(keys.job_control)
         self.pub_sim = self.bus.publisher(keys.sim_control)
@@ -137,6 +139,9 @@ class Lane:
             self.truth.append(msg)
 
     def _on_status(self, msg, _key) -> None:
+        if len(msg.f_env_local) == 6:  # the contact force of every control step (1 kHz)
+            with self.cond:
+                self.contact_force.append((msg.episode, math.hypot(*msg.f_env_local[:3])))
         if msg.stamp.step % 10:
             return
         sample = (msg.episode, msg.stamp.sim_time, np.array(msg.weights_local), np.array(msg.f_d),
@@ -169,6 +174,7 @@ class Lane:
                 raise LaunchError(f"{self.robot}: the job did not acknowledge job/control")
             self.status = [s for s in self.status if s[0] >= episode]
             self.truth = [t for t in self.truth if t.episode >= episode]
+            self.contact_force = [f for f in self.contact_force if f[0] >= episode]
         reset = control_pb2.SimControl(command=control_pb2.SimControl.RESET, scene=self.scene, seed=spec.seed)
         if self.job == "peg-in-hole":
             reset.hole_offset.extend(spec.offset)
@@ -191,9 +197,10 @@ class Lane:
             status = [s for s in self.status if s[0] == episode]
             truth = [t for t in self.truth if t.episode == episode]
             events = [e for e in self.events if e.episode == episode]
+            peaks = contact_peaks([f for e, f in self.contact_force if e == episode])
         if self.job == "polishing":
-            return polish_row(spec, outcome, status, truth, events)
-        return trial_row(spec, outcome, status, truth)
+            return {**polish_row(spec, outcome, status, truth, events), **peaks}
+        return {**trial_row(spec, outcome, status, truth), **peaks}
 
 
 def _ends_trial(job: str, event) -> bool:
@@ -202,6 +209,19 @@ def _ends_trial(job: str, event) -> bool:
     if job == "polishing":  # the zone polished after the relocation, then the job is done
         return event.kind == job_pb2.JobEvent.PHASE and event.phase == "done"
     return event.kind == job_pb2.JobEvent.SUCCESS
+
+
+def contact_peaks(forces: list[float], window: int = 10) -> dict:
+    """The largest sensed contact force of a trial at every control step, and of its mean over
+    ``window`` steps (10 ms). PyBullet's contacts are rigid: a tool that stops within one step at
+    speed v feels about Lambda v / dt for that step (3.6 kg at 35 mm/s: 126 N), which a real arm's
+    joint and tool compliance spreads over milliseconds; the 10 ms mean is the force that lasts."""
+    f = np.asarray(forces, dtype=float)
+    if f.size == 0:
+        return {"peak_contact_force_n": 0.0, "peak_contact_force_10ms_n": 0.0}
+    mean = np.convolve(f, np.ones(window) / window, mode="valid") if f.size >= window else f
+    return {"peak_contact_force_n": round(float(f.max()), 3),
+            "peak_contact_force_10ms_n": round(float(mean.max()), 3)}
 
 
 def polish_row(spec: TrialSpec, outcome, status: list, truth: list, events: list) -> dict:
@@ -217,7 +237,6 @@ def polish_row(spec: TrialSpec, outcome, status: list, truth: list, events: list
         "time_in_contact": round(len(contact) / len(polishing), 3) if polishing else 0.0,
         "relocations": sum(1 for e in events if e.kind == job_pb2.JobEvent.PHASE and e.phase == "hold"),
         "operator_effort_n": round(float(np.mean(guided)), 3) if guided else 0.0,
-        "peak_contact_force_n": round(max((float(np.linalg.norm(s[5][:3])) for s in status), default=0.0), 3),
         "power_violations": int(status[-1][8] - status[0][8]) if status else 0,
         "reason": outcome.reason,
         "_series": status, "_truth": truth,
@@ -227,7 +246,6 @@ def polish_row(spec: TrialSpec, outcome, status: list, truth: list, events: list
 def trial_row(spec: TrialSpec, outcome, status: list, truth: list) -> dict:
     success = outcome.kind == job_pb2.JobEvent.SUCCESS
     touch = next((t for t in truth if t.in_contact or t.insertion_depth_m > 0), None)
-    f_env = np.array([np.linalg.norm(s[5][:3]) for s in status]) if status else np.zeros(1)
     f_ope = np.array([np.linalg.norm(s[6][:3]) for s in status]) if status else np.zeros(1)
     violations = (status[-1][8] - status[0][8]) if status else 0
     return {
@@ -240,7 +258,6 @@ def trial_row(spec: TrialSpec, outcome, status: list, truth: list) -> dict:
         "approach_tolerance_mm": round(spec.tolerance * 1e3, 3),
         "approach_error_mm": round(float(np.hypot(*spec.approach_error[:2])) * 1e3, 3),
         "approach_tilt_deg": round(float(np.degrees(np.hypot(*spec.approach_error[2:]))), 3),
-        "peak_contact_force_n": round(float(f_env.max()), 3),
         "operator_effort_n": round(float(f_ope.mean()), 3),
         "power_violations": int(violations),
         "reason": outcome.reason,

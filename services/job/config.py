@@ -26,7 +26,11 @@ class PegJobConfig:
                                            "of 4-6 deg jammed the peg on the rim")
     success_depth: float = param(0.020, 0.002, 0.08, doc="tip this deep below the mouth = inserted [m]")
     retract_height: float = param(0.05, 0.0, 0.3, doc="tip above the mouth after a success [m]")
-    insert_speed: float = param(0.02, 0.001, 0.5, doc="descent speed of x_d during insertion [m/s]")
+    insert_speed: float = param(0.01, 0.001, 0.5,
+                                doc="descent speed of x_d during insertion [m/s], constant (a guarded "
+                                    "move): the peg meets the rim at this speed, and in a rigid contact "
+                                    "the impact scales with it (12 trials: 0.02 m/s min-jerk 80-170 N at "
+                                    "1 kHz, 0.02 constant 78-101 N, 0.01 constant 42-48 N)")
     insert_timeout_s: float = param(20.0, 1.0, 600.0, doc="insertion phase longer than this = failure")
 
 

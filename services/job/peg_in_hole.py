@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.job.trajectory import Segment
+from services.job.trajectory import Segment, linear, min_jerk
 
 
 @dataclass
@@ -52,9 +52,10 @@ class PegInHoleJob:
         self.segment = None
         self.phase_t0 = 0.0
 
-    def _enter(self, phase: str, t: float, goal, speed: float, start, events: list, **event) -> None:
+    def _enter(self, phase: str, t: float, goal, speed: float, start, events: list, profile=min_jerk,
+               **event) -> None:
         self.phase, self.phase_t0 = phase, t
-        self.segment = Segment(start, goal, speed, t) if goal is not None else None
+        self.segment = Segment(start, goal, speed, t, profile=profile) if goal is not None else None
         events.append(Event("phase", phase, **event))
 
     def update(self, t: float, tcp) -> JobState:
@@ -69,7 +70,8 @@ class PegInHoleJob:
             self._enter("approach", t, self.approach, c.speed, self.home, events)
         elif self.phase == "approach" and np.linalg.norm(tcp - self.approach) < self.tolerance:
             # Lenient: the switch comes while still moving, so the peg usually lands on the rim.
-            self._enter("insert", t, self.bottom, pc.insert_speed, tcp, events)
+            # at a constant speed: the peg meets the rim at insert_speed, not min-jerk's 1.9x peak
+            self._enter("insert", t, self.bottom, pc.insert_speed, tcp, events, profile=linear)
         elif self.phase == "insert":
             if self.depth(tcp) >= pc.success_depth:
                 events.append(Event("success", "insert", duration_s=elapsed))

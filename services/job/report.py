@@ -12,12 +12,13 @@ PHASE_COLOURS = {1: "tab:blue", 2: "tab:green", 3: "tab:red"}  # IK blue, AC gre
 CSV_FIELDS = ("trial", "seed", "success", "insertion_time_s", "translation_misalignment_mm",
               "rotation_misalignment_deg", "hole_dx_mm", "hole_dy_mm", "hole_tilt_deg",
               "approach_tolerance_mm", "approach_error_mm", "approach_tilt_deg", "peak_contact_force_n",
-              "operator_effort_n", "power_violations",
+              "peak_contact_force_10ms_n", "operator_effort_n", "power_violations",
               "reason")
 
 
 POLISH_FIELDS = ("trial", "seed", "success", "force_rms_error_n", "time_in_contact", "relocations",
-                 "operator_effort_n", "peak_contact_force_n", "power_violations", "reason")
+                 "operator_effort_n", "peak_contact_force_n", "peak_contact_force_10ms_n", "power_violations",
+                 "reason")
 
 
 def write_csv(rows: list[dict], path: Path, fields: tuple = CSV_FIELDS) -> None:
@@ -47,6 +48,7 @@ def summary(rows: list[dict]) -> dict:
         "max_translation_mm": float(np.nanmax([r["translation_misalignment_mm"] for r in rows] or [0])),
         "operator_effort_n": float(np.mean([r["operator_effort_n"] for r in rows])) if rows else 0.0,
         "peak_contact_force_n": float(np.max([r["peak_contact_force_n"] for r in rows])) if rows else 0.0,
+        "peak_contact_force_10ms_n": max((r["peak_contact_force_10ms_n"] for r in rows), default=0.0),
         "power_violations": int(sum(r["power_violations"] for r in rows)),
     }
 
@@ -76,12 +78,13 @@ def polishing_table(rows: list[dict], controller: str) -> str:
         f"# Polishing results ({controller})",
         "",
         "| Trials | Completed | Force RMS error in contact [N] | Time in contact | Relocations followed "
-        "| Operator effort mean |f_ope| guided [N] | Peak contact force [N] |",
+        "| Operator effort mean |f_ope| guided [N] | Peak contact force, 1 kHz / 10 ms mean [N] |",
         "|---|---|---|---|---|---|---|",
         f"| {len(rows)} | {len(ok)} | {_mean_sd([r['force_rms_error_n'] for r in rows])} "
         f"| {_mean_sd([r['time_in_contact'] for r in rows])} | {sum(r['relocations'] for r in rows)} "
         f"| {_mean_sd([r['operator_effort_n'] for r in rows])} "
-        f"| {max((r['peak_contact_force_n'] for r in rows), default=0.0):.1f} |",
+        f"| {max((r['peak_contact_force_n'] for r in rows), default=0.0):.1f} "
+        f"/ {max((r['peak_contact_force_10ms_n'] for r in rows), default=0.0):.1f} |",
         "",
     ])
 
@@ -89,13 +92,14 @@ def polishing_table(rows: list[dict], controller: str) -> str:
 def comparison(results: dict[str, list[dict]]) -> str:
     lines = ["# Controllers compared on the same trials", "",
              "| controller | success | median insertion [s] | operator effort mean |f_ope| [N] "
-             "| peak contact force [N] | stability-power violations |",
+             "| peak contact force, 1 kHz / 10 ms mean [N] | stability-power violations |",
              "|---|---|---|---|---|---|"]
     for name, rows in results.items():
         s = summary(rows)
         lines.append(f"| {name} | {s['successes']}/{s['attempts']} ({100 * s['success_rate']:.0f} %) "
                      f"| {s['median_insertion_s']:.2f} | {s['operator_effort_n']:.2f} "
-                     f"| {s['peak_contact_force_n']:.1f} | {s['power_violations']} |")
+                     f"| {s['peak_contact_force_n']:.1f} / {s['peak_contact_force_10ms_n']:.1f} "
+                     f"| {s['power_violations']} |")
     return "\n".join(lines) + "\n"
 
 

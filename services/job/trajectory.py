@@ -12,17 +12,24 @@ def min_jerk(s: float) -> float:
     return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
-class Segment:
-    """A straight line from ``start`` to ``goal`` at an average ``speed``."""
+def linear(s: float) -> float:
+    """A constant speed on [0, 1] (a guarded move: the speed at an unknown contact is the set one)."""
+    return min(max(s, 0.0), 1.0)
 
-    def __init__(self, start, goal, speed: float, t0: float, min_duration: float = 0.2):
+
+class Segment:
+    """A straight line from ``start`` to ``goal`` at an average ``speed``, along ``profile``
+    (:func:`min_jerk`: the peak speed is 1.875 times the average, mid-way)."""
+
+    def __init__(self, start, goal, speed: float, t0: float, min_duration: float = 0.2, profile=min_jerk):
         self.start = np.asarray(start, dtype=float)
         self.goal = np.asarray(goal, dtype=float)
         self.t0 = t0
+        self.profile = profile
         self.duration = max(float(np.linalg.norm(self.goal - self.start)) / speed, min_duration)
 
     def at(self, t: float) -> np.ndarray:
-        return self.start + (self.goal - self.start) * min_jerk((t - self.t0) / self.duration)
+        return self.start + (self.goal - self.start) * self.profile((t - self.t0) / self.duration)
 
     def done(self, t: float) -> bool:
         return t - self.t0 >= self.duration

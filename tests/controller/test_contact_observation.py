@@ -26,6 +26,6 @@ def test_a_wall_beyond_the_cone_or_without_pressing_stays_a_contact():
 def test_fc_presses_no_tangential_axis_where_the_agents_see_friction():
     fc = ContactForceTask(CONTACT, [0, 0, 1, 0, 0, 0], mu=MU)
     f = np.array([-8.0, 12.0, -20.0, 0, 0, 0])            # x: friction; y: 12 N > 10 N, a wall
-    f_ctc = fc.update_local(f, np.full(6, 5.0))
+    f_ctc = fc.update_local(f, np.full(6, 5.0), np.zeros(6))
     assert f_ctc[0] == 0.0 and f_ctc[1] == -5.0 and f_ctc[2] == 5.0
     assert observed_f_env(f, MU, CONTACT)[0] == 0.0 and observed_f_env(f, MU, CONTACT)[1] == 12.0

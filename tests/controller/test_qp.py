@@ -92,6 +92,9 @@ def test_contact_force_sign_convention(cfg):
     ctx.f_env_L[:] = 0.0  # contact lost: directions kept
     fc.update(ctx)
     np.testing.assert_allclose(fc.f_ctc_L, [5, -5, 5, 0, 0, 0])
+    ctx.f_env_L[:] = [0.0, 0.0, 3.0, 0.0, 0.0, 0.0]  # pulled forward along the tool axis (wall friction)
+    fc.update(ctx)
+    np.testing.assert_allclose(fc.f_ctc_L, [5, -5, 5, 0, 0, 0])  # the tool still presses forward
 
 
 def test_non_finite_state_never_reaches_the_qps(cfg):

@@ -8,7 +8,7 @@ import numpy as np
 from a3cqp.v1 import job_pb2
 from services.common.config import load_config
 from services.job import report
-from services.job.campaign import TrialSpec, draw_trials, fixture_pose, polish_row
+from services.job.campaign import TrialSpec, contact_peaks, draw_trials, fixture_pose, polish_row
 
 
 def rows(n=6):
@@ -18,7 +18,8 @@ def rows(n=6):
         out.append({"trial": i, "seed": i, "success": int(ok),
                     "insertion_time_s": 2.0 + 0.1 * i if ok else math.nan,
                     "translation_misalignment_mm": 5.0 + i, "rotation_misalignment_deg": 1.0 + 0.1 * i,
-                    "peak_contact_force_n": 10.0 + i, "operator_effort_n": 0.5, "power_violations": i,
+                    "peak_contact_force_n": 10.0 + i, "peak_contact_force_10ms_n": 8.0 + i,
+                    "operator_effort_n": 0.5, "power_violations": i,
                     "reason": "" if ok else "insertion timeout", "_series": [], "_truth": []})
     return out
 
@@ -59,6 +60,16 @@ def test_polishing_row_metrics():
         + [sample("guided", 0.0, 0.0, 12.0)] * 2
     events = [job_pb2.JobEvent(kind=job_pb2.JobEvent.PHASE, phase="hold")]
     row = polish_row(spec, job_pb2.JobEvent(kind=job_pb2.JobEvent.PHASE, phase="done"), status, [], events)
+    row.update(contact_peaks([10.0] * 20))
     assert row["force_rms_error_n"] == 2.0 and row["time_in_contact"] == 0.5
     assert row["relocations"] == 1 and row["operator_effort_n"] == 12.0 and row["success"] == 1
     assert "| 1 | 1 | 2.00 ± 0.00 |" in report.polishing_table([row], "adaptive")
+
+
+def test_contact_peaks_at_every_step_and_over_10_ms():
+    """A one-step impulse (a rigid contact's) shows at 1 kHz, and as a tenth of it over 10 ms."""
+    forces = [20.0] * 30 + [120.0] + [20.0] * 30
+    peaks = contact_peaks(forces)
+    assert peaks["peak_contact_force_n"] == 120.0
+    assert peaks["peak_contact_force_10ms_n"] == 30.0
+    assert contact_peaks([])["peak_contact_force_n"] == 0.0
