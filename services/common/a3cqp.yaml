@@ -28,7 +28,7 @@ controller:
   tikhonov_qdd: 1.0e-7
   cp: 100.0          # eq. 5
   cv: 20.0
-  lambda_d_lin: 5.0  # AC, eq. 17-18
+  lambda_d_lin: 2.0  # AC, eq. 17-18
   lambda_d_rot: 0.2
   cd_lin: 40.0
   cd_rot: 10.0

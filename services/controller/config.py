@@ -58,14 +58,16 @@ class ControllerConfig:
                                  doc="|q* - q| is clamped to this [rad] (and |dq* - dq| to 10x it per "
                                      "second) so a stale q* never builds a large feedback torque")
     # --- AC task, eq. 17-18 ------------------------------------------------------------------
-    lambda_d_lin: float = param(5.0, 0.1, 100.0,
-                                doc="Lambda_d translational [kg]: a light hand-guided feel, near the "
-                                    "Panda's own Cartesian mass (3-6 kg) so Lambda Lambda_d^-1 stays ~1")
+    lambda_d_lin: float = param(2.0, 0.1, 100.0,
+                                doc="Lambda_d translational [kg]: a light hand-guided feel. Eq. 17's time "
+                                    "constant Lambda_d / C_d is the lag between the agents handing an axis "
+                                    "to AC and the tool reaching F / C_d: with 5 kg (0.125 s) a 15 N push "
+                                    "had 0.48 F / C_d when w2 reached 0.9; 2 kg (0.05 s): 0.77")
     lambda_d_rot: float = param(0.2, 0.001, 10.0,
                                 doc="Lambda_d rotational [kg m^2]: ~Panda's rotational Cartesian inertia")
     cd_lin: float = param(40.0, 1.0, 500.0,
-                          doc="C_d translational [N s/m]: 20 N (the wrench limit) -> 0.5 m/s, tau = "
-                              "Lambda_d/C_d = 0.125 s")
+                          doc="C_d translational [N s/m]: 20 N -> 0.5 m/s (the tool-speed bound), tau "
+                              "= Lambda_d/C_d = 0.05 s")
     cd_rot: float = param(10.0, 0.01, 50.0,
                           doc="C_d rotational [N m s/rad]: 5 N m -> 0.5 rad/s. A hand on link 7, ~0.1-0.2 m "
                               "above the tcp, guiding the tool sideways also applies r x F there: at 2 the "
@@ -107,12 +109,15 @@ class ControllerConfig:
                                           "pressing peg is no contact of the x-y axes, which keep IK "
                                           "guiding the peg to the hole (paper VI-B-1); True: the raw "
                                           "f_env^L (status always has it)")
-    fc_damping_lin: float = param(800.0, 0.0, 5000.0,
-                                  doc="c_f translational [N s/m] of FC (tasks.ContactForceTask: f_ctc = s f_d "
-                                      "- c_f xdot): FC passive, in free motion along a pressed axis the tool "
-                                      "moves at f_d / c_f (35 mm/s at the peg's 7 N). Without it a peg freed "
-                                      "from the rim slid into the bore under 7 N at 0.12 m/s and hit the "
-                                      "wall's step at 118 N; 100-400 all remove that. 0 in steady contact")
+    fc_damping_lin: float = param(400.0, 0.0, 5000.0,
+                                  doc="c_f translational [N s/m] of FC (tasks.ContactForceTask: f_ctc = "
+                                      "s f_d - c_f xdot along pressed axes): FC passive, in free motion "
+                                      "along a pressed axis the tool moves at f_d / c_f (17 mm/s at the "
+                                      "peg's 7 N) instead of accelerating under f_d; 0 in steady contact. "
+                                      "Without it a peg freed from the rim slid into the bore at 0.12 m/s "
+                                      "and hit the wall at 118 N. Pressing 20 N on a 5 kN/m table "
+                                      "(tests/controller/test_blend.py) rings from 800 on (600: +-0.05 N): "
+                                      "400 keeps 2x")
     fc_damping_rot: float = param(0.0, 0.0, 100.0,
                                   doc="c_f rotational [N m s/rad] of FC: the jobs never press a moment")
     fc_ki: float = param(10.0, 0.0, 100.0,

@@ -25,7 +25,8 @@ which is eq. 10-11 for w1 = 1, eq. 17 for w2 = 1 and a damped contact force for 
 weights held, V = 1/2 xdot^T Lambda xdot + 1/2 w1 e^T Lambda K_p e has dV/dt = -w1 xdot^T Lambda K_v xdot
 - w2 xdot^T Lambda Lambda_d^-1 C_d xdot + xdot^T (f_ext-terms) + w3 f_ctc^T xdot: every task term is a
 spring, a damper or the contact force, so the condition of Theorem 4 (f_ctc^T xdot <= 0) still
-suffices, and FC's damping c_f makes its own term -c_f xdot^2 where s f_d is not pushing; eq. 5's feedback (J^+ w1 J (...), see ``QPController._torque``) is scaled by w1.
+suffices (FC's damping adds -c_f xdot^2 to it); eq. 5's feedback (J^+ w1 J (...), see
+``QPController._torque``) is scaled by w1.
 
 All tasks read a :class:`TaskContext` filled once per step (model terms, world weights of eq. 8,
 measured wrenches), so quantities shared by several tasks (J^T w1 J) are computed once.

@@ -24,6 +24,13 @@ class PegJobConfig:
                                            "in FC the z error stays, and a tilt of the peg turns it into a "
                                            "sideways IK push in the tool frame (eq. 8); with 40 mm, tilts "
                                            "of 4-6 deg jammed the peg on the rim")
+    insert_align_depth: float = param(0.005, 0.0, 0.05,
+                                      doc="x_d reaches the bore's axis this far below the nominal mouth, "
+                                          "then goes straight down it [m]. A diagonal to the bottom held "
+                                          "x_d 1.2 mm off the axis with the peg 19 mm deep: IK pressed it "
+                                          "into the wall and it wedged at 220 N; at the mouth itself the "
+                                          "diagonal corrects the approach error before the peg reaches "
+                                          "the rim, which it then never touches")
     success_depth: float = param(0.020, 0.002, 0.08, doc="tip this deep below the mouth = inserted [m]")
     retract_height: float = param(0.05, 0.0, 0.3, doc="tip above the mouth after a success [m]")
     insert_speed: float = param(0.01, 0.001, 0.5,

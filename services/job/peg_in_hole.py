@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.job.trajectory import Segment, linear, min_jerk
+from services.job.trajectory import Polyline, Segment, linear, min_jerk
 
 
 @dataclass
@@ -70,8 +70,11 @@ class PegInHoleJob:
             self._enter("approach", t, self.approach, c.speed, self.home, events)
         elif self.phase == "approach" and np.linalg.norm(tcp - self.approach) < self.tolerance:
             # Lenient: the switch comes while still moving, so the peg usually lands on the rim.
-            # at a constant speed: the peg meets the rim at insert_speed, not min-jerk's 1.9x peak
-            self._enter("insert", t, self.bottom, pc.insert_speed, tcp, events, profile=linear)
+            self._enter("insert", t, None, pc.insert_speed, tcp, events)
+            # at a constant speed (the peg meets the rim at insert_speed, not min-jerk's 1.9x peak),
+            # diagonally to the bore's axis just inside the mouth, then straight down it
+            aligned = self.mouth - pc.insert_align_depth * self.axis
+            self.segment = Polyline([tcp, aligned, self.bottom], pc.insert_speed, t, profile=linear)
         elif self.phase == "insert":
             if self.depth(tcp) >= pc.success_depth:
                 events.append(Event("success", "insert", duration_s=elapsed))

@@ -35,6 +35,24 @@ class Segment:
         return t - self.t0 >= self.duration
 
 
+class Polyline:
+    """Segments one after the other through ``points`` at an average ``speed`` (each along ``profile``)."""
+
+    def __init__(self, points, speed: float, t0: float, profile=min_jerk):
+        self.segments = []
+        for start, goal in zip(points[:-1], points[1:], strict=True):
+            seg = Segment(start, goal, speed, t0, min_duration=1e-3, profile=profile)
+            self.segments.append(seg)
+            t0 += seg.duration
+
+    def at(self, t: float) -> np.ndarray:
+        seg = next((s for s in self.segments if not s.done(t)), self.segments[-1])
+        return seg.at(t)
+
+    def done(self, t: float) -> bool:
+        return self.segments[-1].done(t)
+
+
 def quat_multiply(a, b) -> np.ndarray:
     """Hamilton product of two xyzw quaternions."""
     ax, ay, az, aw = a

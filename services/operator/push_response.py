@@ -39,7 +39,7 @@ class PushFigures:
     local_axis: str  # the tool's local axis most aligned with the push
     switch_s: float  # onset -> the agent of that axis outputs w2 >= W2_SWITCHED [s] (nan: never)
     reference_speed: float  # min(|F| / C_d, tool-speed bound) [m/s]
-    speed_ratio_min: float  # tool speed along the push / reference, switch + settle to the end (nan: none)
+    speed_ratio_min: float  # tool speed along the push / reference, switch + settle_s to the end (nan: none)
     speed_ratio_max: float  # ... from the switch to the end
     speed_ratio_median: float  # ... from the switch to the end
     end_speed_ratio: float  # ... over the push's last window
@@ -155,7 +155,7 @@ class PushRecorder:
             onset = float(t[felt[0]]) if felt.size else sent
             x, y, z, w = self.quats[min(int(np.searchsorted(t, onset)), len(t) - 1)]
             R = pin.Quaternion(w, x, y, z).toRotationMatrix()
-            # eq. 17 itself needs a few Lambda_d / C_d to reach F / C_d from the speed the switch found
+            # the speed band holds from the switch itself (no settling allowance)
             out.append(push_figures(Push(p.axis, p.force, onset, p.duration_s), t, self.positions, R, self.w2,
-                                    c.cd_lin, bound, settle_s=3 * c.lambda_d_lin / c.cd_lin))
+                                    c.cd_lin, bound, settle_s=0.0))
         return out

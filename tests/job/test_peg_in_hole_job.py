@@ -5,7 +5,7 @@ import pytest
 
 from services.common.config import load_config
 from services.job.node import make_job, nominal_fixture
-from services.job.trajectory import Segment, min_jerk, quat_multiply, quat_rotate
+from services.job.trajectory import Polyline, Segment, linear, min_jerk, quat_multiply, quat_rotate
 
 HOME = np.array([0.307, 0.0, 0.457])
 
@@ -102,6 +102,12 @@ def test_polishing_operator_relocation():
     assert phases[-2:] == ["polish", "done"]
     assert job.relocations == 1
     assert job.zone[0] > job.plate[0] + 0.04  # polishing resumed where the operator left the tool
+
+
+def test_polyline_runs_its_segments_one_after_the_other():
+    path = Polyline([[0, 0, 0], [0.1, 0, 0], [0.1, 0, -0.1]], speed=0.1, t0=0.0, profile=linear)
+    assert np.allclose(path.at(0.5), [0.05, 0, 0]) and np.allclose(path.at(1.5), [0.1, 0, -0.05])
+    assert not path.done(1.9) and path.done(2.0) and np.allclose(path.at(5.0), [0.1, 0, -0.1])
 
 
 def test_trajectory_helpers():

@@ -29,8 +29,5 @@ def test_the_tool_follows_the_hand_at_f_over_cd(stack_cfg, router, services, tmp
     for fig in report:
         assert fig.switch_s <= 1.0, fig  # the agents hand the pushed axis to AC within 1 s
         assert fig.speed_ratio_max <= 1.25, fig  # never faster than eq. 17 (or the tool-speed bound)
-    six = report[0]  # 6 N for 1.5 s: settled at F / C_d, and >= 40 % of F T / C_d travelled
-    assert 0.75 <= six.speed_ratio_min, six
-    assert six.displacement_ratio >= 0.4, six
-    for fig in report[1:]:  # 15 N for 1 s: the switch takes 0.7 s, the push ends 0.3 s later
-        assert fig.end_speed_ratio >= 0.6, fig
+        assert 0.75 <= fig.speed_ratio_min, fig  # within 25 % of F / C_d from the switch to the end
+    assert report[0].displacement_ratio >= 0.4, report[0]  # 6 N for 1.5 s: >= 40 % of F T / C_d
