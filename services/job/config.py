@@ -47,6 +47,12 @@ class PolishJobConfig:
     circle_radius: float = param(0.03, 0.0, 0.1, doc="radius of the polishing circles [m]")
     circle_period_s: float = param(4.0, 0.5, 60.0, doc="one circle takes this long [s]")
     circles: int = param(2, 1, 100, doc="circles per zone before the job ends the zone")
+    touch_height: float = param(0.005, 0.0, 0.05, doc="the guarded descent starts this far above the "
+                                                      "plate top [m]")
+    touch_speed: float = param(0.01, 0.001, 0.2,
+                               doc="constant speed of x_d from touch_height down to the pressed pose [m/s]: "
+                                   "in a rigid contact the touch-down impact scales with it (a min-jerk "
+                                   "descent met the plate at ~0.05 m/s: 156 N for one step)")
     contact_force: float = param(2.0, 0.1, 50.0, doc="sensed |f_env| along the tool axis above this [N] = "
                                                    "the tool presses on the plate")
     settle_s: float = param(1.0, 0.0, 10.0,

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from services.job.peg_in_hole import Event, JobState
-from services.job.trajectory import Segment
+from services.job.trajectory import Polyline, Segment, linear, min_jerk
 
 
 class PolishingJob:
@@ -45,6 +45,19 @@ class PolishingJob:
         self.segment = Segment(start, goal, speed, t) if goal is not None else None
         events.append(Event("phase", phase, **event))
 
+    def _press_down(self, t, start, events, **event) -> None:
+        """The contact phase: x_d at the job's speed to ``touch_height`` above the plate, then at a
+        constant ``touch_speed`` to the pressed pose (a guarded move: the disc meets the plate at that
+        speed)."""
+        pc = self.pcfg
+        near = np.array([*self.zone, self.plate[2] + pc.touch_height])
+        start = np.asarray(start, dtype=float)
+        points = [start, near, self._pressed()] if start[2] > near[2] else [start, self._pressed()]
+        speeds = [self.cfg.speed, pc.touch_speed][-(len(points) - 1):]
+        profiles = [min_jerk, linear][-(len(points) - 1):]
+        self._enter("contact", t, None, pc.touch_speed, start, events, **event)
+        self.segment = Polyline(points, speeds, t, profile=profiles)
+
     def update(self, t: float, tcp, f_ope_norm: float = 0.0, f_env_normal: float = 0.0) -> JobState:
         """One tick: the tool tip ``tcp``, the operator's force |f_ope| and the sensed contact force
         along the tool axis |f_env^L_z| [N]."""
@@ -58,7 +71,7 @@ class PolishingJob:
         c, pc = self.cfg, self.pcfg
         if self.phase is None and tcp[2] < self.plate[2] + pc.approach_height / 2:
             self.zone = tcp[:2].copy()  # (re)started with the tool on the plate: polish on right there
-            self._enter("contact", t, self._pressed(), 0.02, tcp, events, reason="started on the plate")
+            self._press_down(t, tcp, events, reason="started on the plate")
         elif self.phase is None:
             self._enter("approach", t, self._above(), c.speed, tcp, events)
         reached = self.segment is not None and self.segment.done(t)
@@ -67,7 +80,7 @@ class PolishingJob:
             self._enter("guided", t, None, c.speed, tcp, events)
             self.quiet_since = None
         if self.phase == "approach" and reached and np.linalg.norm(tcp - self._above()) < c.arrive_tolerance:
-            self._enter("contact", t, self._pressed(), pc.contact_depth / 0.5 + 0.01, self._above(), events)
+            self._press_down(t, self._above(), events)
         elif self.phase == "contact" and reached and self.pressed_since is not None \
                 and t - self.pressed_since >= pc.settle_s:
             self._enter("polish", t, None, c.speed, tcp, events)
@@ -79,7 +92,7 @@ class PolishingJob:
                 self.relocations += 1
                 self._enter("hold", t, None, c.speed, tcp, events, reason="taught")
         elif self.phase == "hold" and t - self.phase_t0 >= pc.hold_s:
-            self._enter("contact", t, self._pressed(), 0.02, self.taught, events)
+            self._press_down(t, self.taught, events)
         elif self.phase == "polish" and t - self.phase_t0 >= pc.circles * pc.circle_period_s:
             self.cycle += 1
             events.append(Event("success", "polish", duration_s=t - self.phase_t0))

@@ -36,12 +36,16 @@ class Segment:
 
 
 class Polyline:
-    """Segments one after the other through ``points`` at an average ``speed`` (each along ``profile``)."""
+    """Segments one after the other through ``points`` at an average ``speed`` along ``profile``, each
+    one value for all legs or one per leg."""
 
-    def __init__(self, points, speed: float, t0: float, profile=min_jerk):
+    def __init__(self, points, speed, t0: float, profile=min_jerk):
+        legs = len(points) - 1
+        speeds = list(speed) if np.ndim(speed) else [speed] * legs
+        profiles = list(profile) if isinstance(profile, (list, tuple)) else [profile] * legs
         self.segments = []
-        for start, goal in zip(points[:-1], points[1:], strict=True):
-            seg = Segment(start, goal, speed, t0, min_duration=1e-3, profile=profile)
+        for start, goal, v, shape in zip(points[:-1], points[1:], speeds, profiles, strict=True):
+            seg = Segment(start, goal, v, t0, min_duration=1e-3, profile=shape)
             self.segments.append(seg)
             t0 += seg.duration
 
