@@ -36,15 +36,16 @@ class ControllerConfig:
                                       "(tasks.PostureTask): the eps J^T w1 J of eq. 1 vanishes in the "
                                       "nullspace of J; N keeps it out of the tool's directions, so it "
                                       "holds whatever the weights (>> tikhonov_qdd)")
-    task_off_share: float = param(0.1, 0.0, 0.3,
+    task_off_share: float = param(0.2, 0.0, 0.3,
                                   doc="a task's weight at or below this share of its axis is off (0), the "
                                       "rest renormalized (weights.task_activation; never below the agents' "
                                       "law's own off level, 0.00247 for sigma_w = 6, which the paper calls "
                                       "'complete deactivation'). The IK target K_p e at a few cm of error "
-                                      "is 10-30x the admittance's F / Lambda_d, so a 5-10 % share of IK "
-                                      "still decides the axis: measured on the stack (benchmarks/blend.py), "
-                                      "at the law's own level a 15 N push moved the tool at 0.13-0.66 F/C_d "
-                                      "once w2 >= 0.9; 0 = the softmax as sent")
+                                      "is 4-12x the admittance's F / Lambda_d, so a 10-20 % share of IK "
+                                      "still decides the axis. Measured (in process, shipped policy, 15 N "
+                                      "push): at the law's own level the tool moved at 0.13-0.66 F/C_d once "
+                                      "w2 >= 0.9; 0.1: 0.77 F/C_d at the switch, 0.58 of F T / C_d over a "
+                                      "6 N push of 1.5 s; 0.2: 0.93 and 0.60. 0 = the softmax as sent")
     tikhonov_qdd: float = param(1e-7, 1e-12, 1e-2,
                                 doc="Tikhonov term on qdd (QP 24a): keeps the Hessian PD at "
                                     "singularities; the weights' own regularization (tasks."

@@ -25,8 +25,8 @@ from services.launcher.compose import ServiceSpec
 from services.launcher.supervisor import LaunchError, Supervisor
 
 CONTROLLERS = ("adaptive", "ik", "blend", "rule")
-# job -> (scene, extra services): polishing runs with the operator relocating the tool once.
-JOB_SETUPS = {"peg-in-hole": ("peg_in_hole", ()), "polishing": ("polishing", (("operator", "relocate"),))}
+# job -> (scene, extra services): polishing runs with the operator relocating the tool three times.
+JOB_SETUPS = {"peg-in-hole": ("peg_in_hole", ()), "polishing": ("polishing", (("operator", "relocate3"),))}
 AGENT_MODE = {"adaptive": "learned", "ik": "ik", "blend": "blend", "rule": "rule"}
 
 
@@ -37,6 +37,7 @@ class TrialSpec:
     offset: tuple[float, float, float, float, float]  # hole dx dy dz [m], tilt_x tilt_y [rad]
     tolerance: float                                 # approach tolerance [m]
     approach_error: tuple[float, float, float, float]  # taught approach error dx dy [m], tilts [rad]
+    zone: tuple[float, float] = (0.0, 0.0)  # polishing: the first zone's centre from the plate's [m]
 
 
 def draw_trials(n: int, seed: int, eval_cfg) -> list[TrialSpec]:
@@ -59,7 +60,9 @@ def draw_trials(n: int, seed: int, eval_cfg) -> list[TrialSpec]:
                  error_tilt * np.cos(error_ta), error_tilt * np.sin(error_ta))
         trials.append(TrialSpec(i, seed * 1000 + i, tuple(float(v) for v in offset), float(tolerance),
                                 tuple(float(v) for v in error)))
-    return trials
+    zones = np.random.default_rng([seed, 1]).uniform(-1.0, 1.0, (n, 2)) * eval_cfg.polish_zone_offset
+    return [dataclasses.replace(t, zone=(float(x), float(y)))
+            for t, (x, y) in zip(trials, zones, strict=True)]
 
 
 def fixture_pose(cfg, offset) -> tuple[np.ndarray, np.ndarray]:
@@ -159,6 +162,11 @@ class Lane:
 
     def run_trial(self, spec: TrialSpec, sim_limit_s: float, wall_limit_s: float) -> dict:
         start = job_pb2.JobControl(command=job_pb2.JobControl.START, job=self.job)
+        if self.job == "polishing":  # the plate as it is; the job starts polishing at the trial's zone
+            plate = self.cfg.sim.polish
+            start.fixture.position.extend([plate.plate_xy[0] + spec.zone[0], plate.plate_xy[1] + spec.zone[1],
+                                           plate.top_height])
+            start.fixture.quaternion.extend([0.0, 0.0, 0.0, 1.0])
         if self.job == "peg-in-hole":
             mouth, quat = fixture_pose(self.cfg, spec.offset)
             start.approach_tolerance = spec.tolerance
@@ -238,9 +246,15 @@ def polish_row(spec: TrialSpec, outcome, status: list, truth: list, events: list
         "relocations": sum(1 for e in events if e.kind == job_pb2.JobEvent.PHASE and e.phase == "hold"),
         "operator_effort_n": round(float(np.mean(guided)), 3) if guided else 0.0,
         "power_violations": int(status[-1][8] - status[0][8]) if status else 0,
+        "joint_speed_share_max": joint_speed_share(truth),
         "reason": outcome.reason,
         "_series": status, "_truth": truth,
     }
+
+
+def joint_speed_share(truth: list) -> float:
+    """The largest |dq| / dq_max of any joint over the trial (the sim's 100 Hz truth)."""
+    return round(max((t.joint_speed_share for t in truth), default=0.0), 3)
 
 
 def trial_row(spec: TrialSpec, outcome, status: list, truth: list) -> dict:
@@ -260,6 +274,7 @@ def trial_row(spec: TrialSpec, outcome, status: list, truth: list) -> dict:
         "approach_tilt_deg": round(float(np.degrees(np.hypot(*spec.approach_error[2:]))), 3),
         "operator_effort_n": round(float(f_ope.mean()), 3),
         "power_violations": int(violations),
+        "joint_speed_share_max": joint_speed_share(truth),
         "reason": outcome.reason,
         "_series": status, "_truth": truth,
     }

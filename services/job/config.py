@@ -80,7 +80,10 @@ class EvalConfig:
                                           "peg touches down on the rim up to ~15 mm off (paper: 12.3 mm)")
     max_approach_tilt_deg: float = param(5.0, 0.0, 15.0, doc="tilt error of the approach pose up to this "
                                                              "[deg] (paper: 3.7 deg at touch-down)")
-    trial_sim_s: float = param(25.0, 1.0, 600.0, doc="a trial longer than this in sim time fails")
+    polish_zone_offset: float = param(0.02, 0.0, 0.1, doc="polishing: the first zone's centre lies up to "
+                                                          "this far from the plate's in x and y [m]")
+    trial_sim_s: float = param(40.0, 1.0, 600.0, doc="a trial longer than this in sim time fails (polishing "
+                                                     "with three relocations takes ~36 s)")
     trial_wall_s: float = param(240.0, 5.0, 3600.0, doc="a trial longer than this in wall time fails")
 
 

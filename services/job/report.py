@@ -12,13 +12,13 @@ PHASE_COLOURS = {1: "tab:blue", 2: "tab:green", 3: "tab:red"}  # IK blue, AC gre
 CSV_FIELDS = ("trial", "seed", "success", "insertion_time_s", "translation_misalignment_mm",
               "rotation_misalignment_deg", "hole_dx_mm", "hole_dy_mm", "hole_tilt_deg",
               "approach_tolerance_mm", "approach_error_mm", "approach_tilt_deg", "peak_contact_force_n",
-              "peak_contact_force_10ms_n", "operator_effort_n", "power_violations",
+              "peak_contact_force_10ms_n", "operator_effort_n", "power_violations", "joint_speed_share_max",
               "reason")
 
 
 POLISH_FIELDS = ("trial", "seed", "success", "force_rms_error_n", "time_in_contact", "relocations",
                  "operator_effort_n", "peak_contact_force_n", "peak_contact_force_10ms_n", "power_violations",
-                 "reason")
+                 "joint_speed_share_max", "reason")
 
 
 def write_csv(rows: list[dict], path: Path, fields: tuple = CSV_FIELDS) -> None:

@@ -7,6 +7,7 @@ segments:
     start_s: 2.0            # sim time from the scenario's start [s]
     duration_s: 1.5
     offset: [0.05, 0.0, 0.0]  # the hand moves this far from where it grabbed [m], min-jerk
+    move_s: 1.0             # optional: the hand moves over this long, then holds (default duration_s)
     stiffness: 600.0        # [N/m]
     max_force: 30.0         # [N]
   - kind: constant          # a fixed wrench [N, N m]
@@ -41,6 +42,7 @@ KINDS = {
     "random": {"max_force": None, "period_s": None, "seed": None},
 }
 COMMON = ("kind", "start_s", "duration_s")
+OPTIONAL = {"spring": ("move_s",)}  # optional positive numbers per kind
 
 
 class ScenarioError(ValueError):
@@ -84,7 +86,7 @@ def parse(doc, source: str = "scenario") -> tuple[str, list[Segment]]:
         kind = raw.get("kind")
         if not isinstance(kind, str) or kind not in KINDS:
             raise ScenarioError(f"{where}.kind: {kind!r} is not one of {sorted(KINDS)}")
-        unknown = set(raw) - set(COMMON) - set(KINDS[kind])
+        unknown = set(raw) - set(COMMON) - set(KINDS[kind]) - set(OPTIONAL.get(kind, ()))
         if unknown:
             raise ScenarioError(f"{where}: unknown field(s) {sorted(unknown)} for kind {kind!r}")
         params = {}
@@ -98,9 +100,13 @@ def parse(doc, source: str = "scenario") -> tuple[str, list[Segment]]:
                 if not isinstance(value, list) or len(value) != length:
                     raise ScenarioError(f"{where}.{name}: expected a list of {length} numbers")
                 params[name] = np.array([_number(f"{where}.{name}[{j}]", v) for j, v in enumerate(value)])
-        segments.append(Segment(kind, _number(f"{where}.start_s", raw.get("start_s")),
-                                _number(f"{where}.duration_s", raw.get("duration_s"), positive=True),
-                                params))
+        duration = _number(f"{where}.duration_s", raw.get("duration_s"), positive=True)
+        for name in OPTIONAL.get(kind, ()):
+            if name in raw:
+                params[name] = _number(f"{where}.{name}", raw[name], positive=True)
+        if params.get("move_s", 0.0) > duration:
+            raise ScenarioError(f"{where}.move_s: {params['move_s']} is longer than duration_s {duration}")
+        segments.append(Segment(kind, _number(f"{where}.start_s", raw.get("start_s")), duration, params))
     return str(doc.get("name", source)), segments
 
 
@@ -139,7 +145,7 @@ class Operator:
                 total += p["wrench"]
             elif seg.kind == "spring":
                 grab = self._grab.setdefault(i, np.asarray(tcp, dtype=float).copy())
-                hand = grab + p["offset"] * min_jerk((t - seg.start_s) / seg.duration_s)
+                hand = grab + p["offset"] * min_jerk((t - seg.start_s) / p.get("move_s", seg.duration_s))
                 force = p["stiffness"] * (hand - np.asarray(tcp))
                 norm = np.linalg.norm(force)
                 if norm > p["max_force"]:

@@ -151,7 +151,7 @@ class SimNode:
         msg = state_pb2.Truth(scene=self.scene, episode=self.episode)
         msg.stamp.step, msg.stamp.sim_time = self.step, self.step * self.dt
         for field in ("translation_misalignment_mm", "rotation_misalignment_deg", "insertion_depth_m",
-                      "contact_force_n", "inserted", "in_contact"):
+                      "contact_force_n", "inserted", "in_contact", "joint_speed_share"):
             if field in truth:
                 setattr(msg, field, truth[field])
         if "plate_contact" in truth:

@@ -64,6 +64,7 @@ class SimWorld:
         self.scfg = cfg.sim
         self.dt = float(cfg.clock.dt)
         self.tau_max = np.asarray(cfg.robot.tau_max, dtype=float)
+        self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)
         self._neg_tau_max = -self.tau_max
         self._joint_damping = float(cfg.sim.physics.joint_damping)
         self.q_ready = list(cfg.robot.q_ready)
@@ -313,8 +314,10 @@ class SimWorld:
         """Ground truth for evaluation only (the controller must not read it)."""
         contacts = self._tool_contact_list()
         tip, quat = self.tcp_pose()
+        dq = self._joints()[1]
         out = {"step": self.step_count, "sim_time": self.sim_time, "scene": self.scene_name,
-               "seed": self.seed, "tcp_pos": tip, "tcp_quat": quat}
+               "seed": self.seed, "tcp_pos": tip, "tcp_quat": quat,
+               "joint_speed_share": float(np.max(np.abs(dq) / self._dq_max))}
         if self.scene.hole is not None:
             out.update(truth.peg_truth(tip, quat, self.scene.hole, contacts, self.scene))
         if self.scene.plate is not None:

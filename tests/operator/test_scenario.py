@@ -6,7 +6,7 @@ from services.operator.scenario import SCENARIO_DIR, Operator, ScenarioError, lo
 
 def test_shipped_scenarios_load():
     names = sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
-    assert names == ["disengage", "perturb", "relocate"]
+    assert names == ["disengage", "perturb", "relocate", "relocate3"]
     for name in names:
         _, segments = load(name)
         assert segments
@@ -48,6 +48,19 @@ def test_spring_follows_a_moving_hand_and_is_capped():
     assert mid[0] == pytest.approx(30.0) and np.allclose(mid[1:], 0)
     assert np.allclose(op.wrench(1.5, tool + [0.05, 0, 0]), 0, atol=1e-9)  # the tool followed
     assert np.allclose(op.wrench(2.5, tool), 0)           # released
+
+
+def test_spring_hand_moves_over_move_s_then_holds():
+    _, segs = parse({"segments": [{"kind": "spring", "start_s": 0.0, "duration_s": 2.0, "move_s": 0.5,
+                                   "offset": [0.1, 0, 0], "stiffness": 100.0, "max_force": 30.0}]})
+    op = Operator(segs)
+    tool = np.array([0.3, 0.0, 0.4])
+    op.wrench(0.0, tool)  # grabbed
+    assert op.wrench(0.5, tool)[0] == pytest.approx(10.0)  # the hand has arrived, 10 cm ahead
+    assert op.wrench(1.9, tool)[0] == pytest.approx(10.0)  # and stays there until the release
+    with pytest.raises(ScenarioError, match="move_s"):
+        parse({"segments": [{"kind": "spring", "start_s": 0.0, "duration_s": 1.0, "move_s": 2.0,
+                             "offset": [0.1, 0, 0], "stiffness": 100.0, "max_force": 30.0}]})
 
 
 def test_random_pushes_are_seeded_and_bounded():
