@@ -257,6 +257,21 @@ def joint_speed_share(truth: list) -> float:
     return round(max((t.joint_speed_share for t in truth), default=0.0), 3)
 
 
+def fc_force_error_pct(status: list) -> float:
+    """How well FC held f_d in the peg's contact: the RMS of |f_env,z| - f_d over the 100 Hz samples
+    where FC owns the tool axis (w3 >= 0.99), the tool presses (|f_env,z| > 2 N) and f_d is steady
+    (changed by < 0.1 N since the previous sample), in % of the mean f_d there (nan: no such sample)."""
+    errors, f_ds = [], []
+    for prev, s in zip(status[:-1], status[1:], strict=True):
+        w3z, f_d, f_z = s[2][8], s[3][2], abs(s[5][2])
+        if w3z >= 0.99 and f_z > 2.0 and f_d > 0.0 and abs(f_d - prev[3][2]) < 0.1:
+            errors.append(f_z - f_d)
+            f_ds.append(f_d)
+    if not errors:
+        return float("nan")
+    return round(100.0 * float(np.sqrt(np.mean(np.square(errors))) / np.mean(f_ds)), 2)
+
+
 def trial_row(spec: TrialSpec, outcome, status: list, truth: list) -> dict:
     success = outcome.kind == job_pb2.JobEvent.SUCCESS
     touch = next((t for t in truth if t.in_contact or t.insertion_depth_m > 0), None)
@@ -275,6 +290,7 @@ def trial_row(spec: TrialSpec, outcome, status: list, truth: list) -> dict:
         "operator_effort_n": round(float(f_ope.mean()), 3),
         "power_violations": int(violations),
         "joint_speed_share_max": joint_speed_share(truth),
+        "fc_force_error_pct": fc_force_error_pct(status),
         "reason": outcome.reason,
         "_series": status, "_truth": truth,
     }

@@ -13,7 +13,7 @@ CSV_FIELDS = ("trial", "seed", "success", "insertion_time_s", "translation_misal
               "rotation_misalignment_deg", "hole_dx_mm", "hole_dy_mm", "hole_tilt_deg",
               "approach_tolerance_mm", "approach_error_mm", "approach_tilt_deg", "peak_contact_force_n",
               "peak_contact_force_10ms_n", "operator_effort_n", "power_violations", "joint_speed_share_max",
-              "reason")
+              "fc_force_error_pct", "reason")
 
 
 POLISH_FIELDS = ("trial", "seed", "success", "force_rms_error_n", "time_in_contact", "relocations",
@@ -50,7 +50,14 @@ def summary(rows: list[dict]) -> dict:
         "peak_contact_force_n": float(np.max([r["peak_contact_force_n"] for r in rows])) if rows else 0.0,
         "peak_contact_force_10ms_n": max((r["peak_contact_force_10ms_n"] for r in rows), default=0.0),
         "power_violations": int(sum(r["power_violations"] for r in rows)),
+        "joint_speed_share_max": max((r.get("joint_speed_share_max", 0.0) for r in rows), default=0.0),
+        "fc_force_error_pct": _nanmedian([r.get("fc_force_error_pct", math.nan) for r in rows]),
     }
+
+
+def _nanmedian(values) -> float:
+    values = [v for v in values if not math.isnan(v)]
+    return float(np.median(values)) if values else math.nan
 
 
 def table_vi(rows: list[dict], cfg, controller: str) -> str:
@@ -68,6 +75,11 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
         f"Median insertion time {s['median_insertion_s']:.2f} s; largest touch-down translation "
         f"misalignment {s['max_translation_mm']:.1f} mm. Paper: 26 attempts, 89 %, 8.21 ± 0.24 s, "
         "3.66 ± 0.45°, 12.30 ± 4.24 mm.",
+        "",
+        f"Peak contact force {s['peak_contact_force_n']:.1f} N at 1 kHz, "
+        f"{s['peak_contact_force_10ms_n']:.1f} N over 10 ms; FC's force error in steady contact "
+        f"(median over trials) {s['fc_force_error_pct']:.1f} % of f_d; joints at most "
+        f"{100 * s['joint_speed_share_max']:.0f} % of their speed limits.",
         "",
     ])
 

@@ -8,7 +8,14 @@ import numpy as np
 from a3cqp.v1 import job_pb2
 from services.common.config import load_config
 from services.job import report
-from services.job.campaign import TrialSpec, contact_peaks, draw_trials, fixture_pose, polish_row
+from services.job.campaign import (
+    TrialSpec,
+    contact_peaks,
+    draw_trials,
+    fc_force_error_pct,
+    fixture_pose,
+    polish_row,
+)
 
 
 def rows(n=6):
@@ -73,3 +80,16 @@ def test_contact_peaks_at_every_step_and_over_10_ms():
     assert peaks["peak_contact_force_n"] == 120.0
     assert peaks["peak_contact_force_10ms_n"] == 30.0
     assert contact_peaks([])["peak_contact_force_n"] == 0.0
+
+
+def test_fc_force_error_counts_steady_fc_contact_only():
+    def sample(w3z, f_d, f_z):
+        w = np.tile([1.0, 0.0, 0.0], 6)
+        w[6:9] = [1.0 - w3z, 0.0, w3z]
+        return (1, 0.0, w, np.array([0, 0, f_d, 0, 0, 0]), np.zeros(6), np.array([0, 0, -f_z, 0, 0, 0]),
+                np.zeros(6), "insert", 0)
+    steady = [sample(1.0, 10.0, 11.0)] * 5
+    ramp = [sample(1.0, 10.0 + k, 30.0) for k in range(1, 6)]  # f_d still moving: left out
+    ik = [sample(0.0, 10.0, 40.0)] * 5                       # IK presses: left out
+    assert fc_force_error_pct(steady + ramp + ik) == 10.0
+    assert math.isnan(fc_force_error_pct(ik))
