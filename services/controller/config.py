@@ -109,7 +109,11 @@ class ControllerConfig:
                                           "0 on that axis (tasks.observed_f_env): rim friction under the "
                                           "pressing peg is no contact of the x-y axes, which keep IK "
                                           "guiding the peg to the hole (paper VI-B-1); True: the raw "
-                                          "f_env^L (status always has it)")
+                                          "f_env^L (status always has it). Measured with the peg sliding "
+                                          "on the rim: True 2/7 (the x-y agents went to FC, the peg "
+                                          "stalled). Now that x_d reaches the bore's axis inside the mouth "
+                                          "the peg barely rubs the rim: 6/6 either way (in process, trials "
+                                          "0-5), so the earlier measurement is what keeps it")
     fc_damping_lin: float = param(400.0, 0.0, 5000.0,
                                   doc="c_f translational [N s/m] of FC (tasks.ContactForceTask: f_ctc = "
                                       "s f_d - c_f xdot along pressed axes): FC passive, in free motion "

@@ -20,10 +20,11 @@ class PegJobConfig:
                                           "lenient, so the peg usually touches down on the rim (paper)")
     insert_target_depth: float = param(0.025, 0.0, 0.1,
                                        doc="x_d below the nominal mouth during insertion [m]: past the "
-                                           "success depth, inside the 30 mm bore. Not deeper: while z is "
-                                           "in FC the z error stays, and a tilt of the peg turns it into a "
-                                           "sideways IK push in the tool frame (eq. 8); with 40 mm, tilts "
-                                           "of 4-6 deg jammed the peg on the rim")
+                                           "success depth, inside the 30 mm bore. With the diagonal x_d "
+                                           "of the earlier descent, 40 mm jammed tilted pegs on the rim "
+                                           "(a z error turned into a sideways IK push through eq. 8); with "
+                                           "x_d on the bore's axis from insert_align_depth on, 40 mm gives "
+                                           "the same 6/6 and the same times (in process, trials 0-5)")
     insert_align_depth: float = param(0.005, 0.0, 0.05,
                                       doc="x_d reaches the bore's axis this far below the nominal mouth, "
                                           "then goes straight down it [m]. A diagonal to the bottom held "
