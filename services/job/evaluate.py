@@ -100,7 +100,7 @@ def write_outputs(cfg, controller: str, rows: list[dict], out: Path, job: str) -
         report.write_csv(rows, out / "trials.csv", report.POLISH_FIELDS)
         (out / "polishing.md").write_text(report.polishing_table(rows, controller))
         if rows:
-            report.fig7(rows[0], out / "fig8_trial0.png")
+            report.fig8(rows[0], out / "fig8_trial0.png")
         return
     report.write_csv(rows, out / "trials.csv")
     (out / "table6.md").write_text(report.table_vi(rows, cfg, controller))
@@ -125,8 +125,8 @@ def main(args) -> int:
         rows = results[controller]
         print(report.polishing_table(rows, controller) if args.job == "polishing"
               else report.table_vi(rows, cfg, controller))
-    if args.compare and args.job == "peg-in-hole":
-        text = report.comparison(results)
+    if args.compare:
+        text = (report.comparison if args.job == "peg-in-hole" else report.polishing_comparison)(results)
         (args.out / "comparison.md").write_text(text)
         print(text)
     if args.job == "peg-in-hole":

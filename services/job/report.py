@@ -101,6 +101,25 @@ def polishing_table(rows: list[dict], controller: str) -> str:
     ])
 
 
+def polishing_comparison(results: dict[str, list[dict]]) -> str:
+    lines = ["# Controllers compared on the same polishing trials", "",
+             "| controller | completed | force RMS error in contact [N] | time in contact | relocations "
+             "followed | operator effort guided [N] | peak contact force, 1 kHz / 10 ms mean [N] "
+             "| joints' speed, of the limit | stability-power violations |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, rows in results.items():
+        ok = sum(r["success"] for r in rows)
+        lines.append(
+            f"| {name} | {ok}/{len(rows)} | {_mean_sd([r['force_rms_error_n'] for r in rows])} "
+            f"| {_mean_sd([r['time_in_contact'] for r in rows])} | {sum(r['relocations'] for r in rows)} "
+            f"| {_mean_sd([r['operator_effort_n'] for r in rows])} "
+            f"| {max(r['peak_contact_force_n'] for r in rows):.1f} / "
+            f"{max(r['peak_contact_force_10ms_n'] for r in rows):.1f} "
+            f"| {100 * max(r['joint_speed_share_max'] for r in rows):.0f} % "
+            f"| {sum(r['power_violations'] for r in rows)} |")
+    return "\n".join(lines) + "\n"
+
+
 def comparison(results: dict[str, list[dict]]) -> str:
     lines = ["# Controllers compared on the same trials", "",
              "| controller | success | median insertion [s] | operator effort mean |f_ope| [N] "
@@ -187,6 +206,61 @@ def fig7(row: dict, path: Path, axis: int = 2) -> None:
     names = ["x", "y", "z", "rx", "ry", "rz"]
     axes[0].set_title(f"trial {row['trial']} (seed {row['seed']}), local axis {names[axis]}: "
                       f"{'success' if row['success'] else 'failure'}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def fig8(row: dict, path: Path) -> None:
+    """A polishing trial like the paper's Fig. 8: the weights and f_d of the tool axis z and of x, the
+    contact and operator forces, and the tool's path on the plate (top view) with its relocations."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = row["_series"]
+    t = np.array([s[1] for s in series]) - series[0][1]
+    w = np.array([np.asarray(s[2]).reshape(6, 3) for s in series])
+    phase = [s[7] for s in series]
+    fig = plt.figure(figsize=(13, 9))
+    grid = fig.add_gridspec(4, 2, width_ratios=(2.2, 1))
+    axes = [fig.add_subplot(grid[i, 0]) for i in range(4)]
+    for ax, axis, name in ((axes[0], 2, "z (tool axis)"), (axes[1], 0, "x")):
+        ax.stackplot(t, w[:, axis].T, labels=["w1 IK", "w2 AC", "w3 FC"],
+                     colors=["tab:blue", "tab:green", "tab:red"], alpha=0.8)
+        ax.set_ylabel(f"weights {name}")
+        ax.legend(loc="upper right", fontsize=7)
+    axes[2].plot(t, [s[3][2] for s in series], color="tab:red", label="f_d z")
+    axes[2].plot(t, [-s[5][2] for s in series], color="k", lw=0.8, label="-f_env z (sensed)")
+    axes[2].set_ylabel("force [N]")
+    axes[2].legend(fontsize=7)
+    axes[3].plot(t, [np.linalg.norm(s[6][:3]) for s in series], color="tab:green", label="|f_ope|")
+    axes[3].plot(t, [np.linalg.norm(s[4][:2]) * 1e3 for s in series], color="tab:blue",
+                 label="|e_x| x-y [mm]")
+    axes[3].set_xlabel("time [s]")
+    axes[3].legend(fontsize=7)
+    for ax in axes:
+        start = 0
+        for i in range(1, len(t) + 1):
+            if i == len(t) or phase[i] != phase[start]:
+                if phase[start] == "guided":
+                    ax.axvspan(t[start], t[min(i, len(t) - 1)], color="tab:green", alpha=0.12, lw=0)
+                start = i
+    top = fig.add_subplot(grid[:, 1])
+    truth = row["_truth"]
+    xy = np.array([list(m.tip_on_plate_xy) for m in truth if len(m.tip_on_plate_xy) == 2]) * 1e3
+    touching = np.array([m.in_contact for m in truth if len(m.tip_on_plate_xy) == 2], dtype=bool)
+    if xy.size:
+        top.plot(xy[:, 0], xy[:, 1], color="0.7", lw=0.8, label="tool tip")
+        top.plot(xy[touching, 0], xy[touching, 1], ".", ms=1.5, color="tab:red", label="on the plate")
+    top.set_aspect("equal")
+    top.set_xlabel("x on the plate [mm]")
+    top.set_ylabel("y on the plate [mm]")
+    top.legend(fontsize=7, loc="upper right")
+    top.set_title(f"{row['relocations']} relocations")
+    axes[0].set_title(f"trial {row['trial']} (seed {row['seed']}): force RMS error "
+                      f"{row['force_rms_error_n']} N (operator guiding: green)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

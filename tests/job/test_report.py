@@ -93,3 +93,21 @@ def test_fc_force_error_counts_steady_fc_contact_only():
     ik = [sample(0.0, 10.0, 40.0)] * 5                       # IK presses: left out
     assert fc_force_error_pct(steady + ramp + ik) == 10.0
     assert math.isnan(fc_force_error_pct(ik))
+
+
+def test_polishing_figure_and_comparison(tmp_path):
+    from a3cqp.v1 import state_pb2
+
+    spec = TrialSpec(0, 1, (0.0,) * 5, 0.01, (0.0,) * 4)
+    w = np.tile([0, 0, 1.0], 6)
+    status = [(1, 0.01 * k, w, np.array([0, 0, 20.0, 0, 0, 0]), np.zeros(6),
+               np.array([0, 0, -20.0 + 0.1 * (k % 3), 0, 0, 0]), np.zeros(6),
+               "guided" if 40 <= k < 60 else "polish", k) for k in range(100)]
+    truth = [state_pb2.Truth(in_contact=True, tip_on_plate_xy=[0.03 * np.cos(k / 10), 0.03 * np.sin(k / 10)])
+             for k in range(100)]
+    row = polish_row(spec, job_pb2.JobEvent(kind=job_pb2.JobEvent.PHASE, phase="done"), status, truth, [])
+    row.update(contact_peaks([20.0] * 100))
+    report.fig8(row, tmp_path / "fig8.png")
+    assert (tmp_path / "fig8.png").stat().st_size > 10000
+    text = report.polishing_comparison({"adaptive": [row], "ik": [row]})
+    assert "| adaptive | 1/1 |" in text and "| ik | 1/1 |" in text
