@@ -92,7 +92,7 @@ class ControllerConfig:
                                    "(Lambda_L)_zz (Lambda_L^-1)_zz >= 1 times f_ctc there, plus lateral "
                                    "terms. With the paper's +-20 N / +-5 N m (its f_d bound), polishing at "
                                    "f_d = 20 N saturated f*, the force loop wound up and the plate felt "
-                                   "16-22 N (2.2 N RMS over the circles); 0.01 N RMS with this bound")
+                                   "16-22 N (2.2 N RMS over the circles); 0.04 N RMS with this bound")
     mu: float = param(0.5, 0.0, 2.0, doc="friction coefficient of the linearized cone U(mu) f <= 0 (eq. 9)")
     friction_cone: bool = param(True, doc="impose eq. 9 while in contact (|f_env^L_z| > contact_force)")
     contact_force: float = param(2.0, 0.0, 50.0,

@@ -316,7 +316,7 @@ class ContactForceTask(WrenchTask):
         Lambda^-1 (f_ctc - f_env) + D diag(Lambda_L^-1) f_env^L (Lambda_L^-1 = D^T Lambda^-1 D).
         In contact the pressed axis cannot accelerate, so its normal force balances everything that
         would accelerate it; Lambda^-1's off-diagonal terms let the tangential reaction (the friction
-        of a sliding disc, ~10 N rotating with each circle) and the contact moments push on it too.
+        of a sliding disc, ~7 N turning with each circle) and the contact moments push on it too.
         Cancelling those terms leaves f_env^L_i = -f_ctc^L_i on an axis FC owns alone; the axis's own
         reaction (Lambda_L^-1)_ii f_env^L_i stays, since that is the force FC regulates."""
         m = ctx.model
