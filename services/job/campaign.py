@@ -149,7 +149,7 @@ class Lane:
             return
         sample = (msg.episode, msg.stamp.sim_time, np.array(msg.weights_local), np.array(msg.f_d),
                   np.array(msg.e_x_local), np.array(msg.f_env_local), np.array(msg.f_ope_local),
-                  msg.phase, msg.power_violations)
+                  msg.phase, msg.power_violations, np.array(msg.pose.position))
         with self.cond:
             self.status.append(sample)
             self.episode = max(self.episode, msg.episode)
@@ -257,14 +257,18 @@ def joint_speed_share(truth: list) -> float:
     return round(max((t.joint_speed_share for t in truth), default=0.0), 3)
 
 
-def fc_force_error_pct(status: list) -> float:
-    """How well FC held f_d in the peg's contact: the RMS of |f_env,z| - f_d over the 100 Hz samples
-    where FC owns the tool axis (w3 >= 0.99), the tool presses (|f_env,z| > 2 N) and f_d is steady
-    (changed by < 0.1 N since the previous sample), in % of the mean f_d there (nan: no such sample)."""
+def fc_force_error_pct(status: list, still_m_s: float = 1e-3) -> float:
+    """How well FC held f_d in the peg's steady contact: the RMS of |f_env,z| - f_d over the 100 Hz
+    samples where FC owns the tool axis (w3 >= 0.99), the tool presses (|f_env,z| > 2 N) and stands
+    (moved less than ``still_m_s`` since the previous sample: a peg sliding down the bore feels only
+    the wall's friction), with f_d steady (changed by < 0.1 N), in % of the mean f_d there (nan: no
+    such sample)."""
     errors, f_ds = [], []
     for prev, s in zip(status[:-1], status[1:], strict=True):
         w3z, f_d, f_z = s[2][8], s[3][2], abs(s[5][2])
-        if w3z >= 0.99 and f_z > 2.0 and f_d > 0.0 and abs(f_d - prev[3][2]) < 0.1:
+        dt = s[1] - prev[1]
+        still = dt > 0 and np.linalg.norm(s[9] - prev[9]) < still_m_s * dt
+        if w3z >= 0.99 and f_z > 2.0 and f_d > 0.0 and abs(f_d - prev[3][2]) < 0.1 and still:
             errors.append(f_z - f_d)
             f_ds.append(f_d)
     if not errors:

@@ -83,15 +83,18 @@ def test_contact_peaks_at_every_step_and_over_10_ms():
 
 
 def test_fc_force_error_counts_steady_fc_contact_only():
-    def sample(w3z, f_d, f_z):
+    clock = iter(range(1000))
+
+    def sample(w3z, f_d, f_z, z=0.3):
         w = np.tile([1.0, 0.0, 0.0], 6)
         w[6:9] = [1.0 - w3z, 0.0, w3z]
-        return (1, 0.0, w, np.array([0, 0, f_d, 0, 0, 0]), np.zeros(6), np.array([0, 0, -f_z, 0, 0, 0]),
-                np.zeros(6), "insert", 0)
-    steady = [sample(1.0, 10.0, 11.0)] * 5
+        return (1, 0.01 * next(clock), w, np.array([0, 0, f_d, 0, 0, 0]), np.zeros(6),
+                np.array([0, 0, -f_z, 0, 0, 0]), np.zeros(6), "insert", 0, np.array([0.3, 0.0, z]))
+    steady = [sample(1.0, 10.0, 11.0) for _ in range(5)]
     ramp = [sample(1.0, 10.0 + k, 30.0) for k in range(1, 6)]  # f_d still moving: left out
-    ik = [sample(0.0, 10.0, 40.0)] * 5                       # IK presses: left out
-    assert fc_force_error_pct(steady + ramp + ik) == 10.0
+    sliding = [sample(1.0, 10.0, 3.0, z=0.3 - 0.001 * k) for k in range(1, 6)]  # 0.1 m/s down the bore
+    ik = [sample(0.0, 10.0, 40.0) for _ in range(5)]  # IK presses: left out
+    assert fc_force_error_pct(steady + ramp + sliding + ik) == 10.0
     assert math.isnan(fc_force_error_pct(ik))
 
 
@@ -102,7 +105,7 @@ def test_polishing_figure_and_comparison(tmp_path):
     w = np.tile([0, 0, 1.0], 6)
     status = [(1, 0.01 * k, w, np.array([0, 0, 20.0, 0, 0, 0]), np.zeros(6),
                np.array([0, 0, -20.0 + 0.1 * (k % 3), 0, 0, 0]), np.zeros(6),
-               "guided" if 40 <= k < 60 else "polish", k) for k in range(100)]
+               "guided" if 40 <= k < 60 else "polish", k, np.zeros(3)) for k in range(100)]
     truth = [state_pb2.Truth(in_contact=True, tip_on_plate_xy=[0.03 * np.cos(k / 10), 0.03 * np.sin(k / 10)])
              for k in range(100)]
     row = polish_row(spec, job_pb2.JobEvent(kind=job_pb2.JobEvent.PHASE, phase="done"), status, truth, [])
