@@ -123,14 +123,15 @@ def polishing_comparison(results: dict[str, list[dict]]) -> str:
 def comparison(results: dict[str, list[dict]]) -> str:
     lines = ["# Controllers compared on the same trials", "",
              "| controller | success | median insertion [s] | operator effort mean |f_ope| [N] "
-             "| peak contact force, 1 kHz / 10 ms mean [N] | stability-power violations |",
-             "|---|---|---|---|---|---|"]
+             "| peak contact force, 1 kHz / 10 ms mean [N] | joints' speed, of the limit "
+             "| stability-power violations |",
+             "|---|---|---|---|---|---|---|"]
     for name, rows in results.items():
         s = summary(rows)
         lines.append(f"| {name} | {s['successes']}/{s['attempts']} ({100 * s['success_rate']:.0f} %) "
                      f"| {s['median_insertion_s']:.2f} | {s['operator_effort_n']:.2f} "
                      f"| {s['peak_contact_force_n']:.1f} / {s['peak_contact_force_10ms_n']:.1f} "
-                     f"| {s['power_violations']} |")
+                     f"| {100 * s['joint_speed_share_max']:.0f} % | {s['power_violations']} |")
     return "\n".join(lines) + "\n"
 
 
