@@ -85,7 +85,10 @@ class EvalConfig:
                                                           "this far from the plate's in x and y [m]")
     trial_sim_s: float = param(40.0, 1.0, 600.0, doc="a trial longer than this in sim time fails (polishing "
                                                      "with three relocations takes ~36 s)")
-    trial_wall_s: float = param(240.0, 5.0, 3600.0, doc="a trial longer than this in wall time fails")
+    trial_wall_s: float = param(900.0, 5.0, 3600.0,
+                                doc="a trial longer than this in wall time fails: a stuck stack, not a slow "
+                                    "machine (a 36 s polishing trial took over 240 s with four stacks "
+                                    "on two cores)")
 
 
 @section("job")
