@@ -87,12 +87,12 @@ def main() -> None:
     figures = {}
 
     def rounded(v: float):
-        return None if math.isnan(v) else round(v, 3)  # JSON has no NaN: no settled window -> null
+        return None if math.isnan(v) else round(v, 3)  # JSON has no NaN: no window after a switch -> null
 
     for fig in pushes:
         name = f"push_{abs(fig.push.force):g}N_{'xyz'[fig.push.axis]}"
         figures[f"{name}_switch_s"] = rounded(fig.switch_s)
-        figures[f"{name}_speed_ratio_settled_min"] = rounded(fig.speed_ratio_min)
+        figures[f"{name}_speed_ratio_min"] = rounded(fig.speed_ratio_min)  # from the switch to the end
         figures[f"{name}_speed_ratio_end"] = rounded(fig.end_speed_ratio)
         figures[f"{name}_displacement_ratio"] = rounded(fig.displacement_ratio)
     figures["push_displacement_ratio"] = figures["push_6N_y_displacement_ratio"]
