@@ -286,6 +286,7 @@ class ContactForceTask(WrenchTask):
         self.damping = np.zeros(6) if damping is None else np.asarray(damping, dtype=float).copy()
         self._damped = bool(self.damping.any())
         self._drag = np.zeros(6)
+        self._pressed = np.zeros(6)  # |s|: the axes FC presses along
         self.mu = mu
         self.ki_dt = float(ki) * float(dt)
         self.share = np.zeros(6)  # w3^L, set with the weights: the loop runs where FC owns the axis
@@ -350,7 +351,8 @@ class ContactForceTask(WrenchTask):
             np.multiply(self.sign, f_d_L, out=self.f_ctc_L)
         if self._damped:  # only along the axes FC presses (a drag elsewhere reaches them through Lambda^-1)
             np.multiply(self.damping, xdot_L, out=self._drag)
-            self._drag *= np.abs(self.sign)
+            np.abs(self.sign, out=self._pressed)
+            self._drag *= self._pressed
             self.f_ctc_L -= self._drag
         return self.f_ctc_L
 

@@ -44,6 +44,12 @@ class Inbox:
         with self._changed:
             return key in self.keys
 
+    def wait_for_other(self, key: str, timeout: float) -> bool:
+        """Until a sample on a key other than ``key`` arrives after this call, or ``timeout``."""
+        with self._changed:
+            seen = len(self.keys)
+            return self._changed.wait_for(lambda: any(k != key for k in self.keys[seen:]), timeout)
+
     def wait_for(self, key: str, timeout: float) -> bool:
         with self._changed:
             return self._changed.wait_for(lambda: key in self.keys, timeout)
@@ -62,6 +68,7 @@ def deliver(send: Callable[[], None], inbox: Inbox, key: str, timeout: float = D
 
 def settle(inbox: Inbox, marker: str) -> None:
     """The marker has arrived after the refused sample was sent on the same path: give the
-    refused one a bounded moment more, then the caller asserts it is absent."""
+    refused one a bounded moment more (returning as soon as anything but the marker arrives),
+    then the caller asserts it is absent."""
     assert inbox.has(marker)
-    time.sleep(GRACE_S)  # bounded negative window after a positive control on the same path
+    inbox.wait_for_other(marker, GRACE_S)
