@@ -135,6 +135,14 @@ class ControllerConfig:
     fd_default_sign: list[float] = param([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], -1.0, 1.0,
                                          doc="pressing direction per L axis before any contact was sensed: "
                                              "along the tool axis (+z of the tcp), nothing elsewhere")
+    fc_press_walls: bool = param(False,
+                                 doc="True: on the axes whose fd_default_sign is 0, FC presses f_d against "
+                                     "any reaction it senses there; False: it holds zero force there (a "
+                                     "compliance), and f_d presses only along the tool axis. With True, a "
+                                     "peg in a bore tilted 3.7 deg from where the job believes it was "
+                                     "pressed 20 N into the bore wall and 5 N m against its tilt by the x-y "
+                                     "and rotation agents, and wedged: the operator's 30 N pull could not "
+                                     "draw it out (in process)")
     # --- joint limits (Del Prete, RA-L 2018) ---------------------------------------------------
     q_margin: float = param(0.02, 0.0, 0.2, doc="[rad] kept inside the URDF position limits")
     tcp_speed_share: float = param(0.9, 0.1, 1.0,

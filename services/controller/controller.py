@@ -71,7 +71,8 @@ class QPController:
         self.posture = PostureTask(self.jc, c.posture_weight)
         self.ac = AdmittanceTask(c.lambda_d_lin, c.lambda_d_rot, c.cd_lin, c.cd_rot, c.ac_form)
         self.fc = ContactForceTask(c.contact_force, c.fd_default_sign, c.mu if c.fc_friction_aware else None,
-                                   c.fc_ki, self.dt, [c.fc_damping_lin] * 3 + [c.fc_damping_rot] * 3)
+                                   c.fc_ki, self.dt, [c.fc_damping_lin] * 3 + [c.fc_damping_rot] * 3,
+                                   c.fc_press_walls)
         self.tasks_a = [self.ik, self.jc, IdleAxisAcceleration(), self.posture, Tikhonov(c.tikhonov_qdd, n)]
         self.tasks_b = [self.ac, self.fc, IdleAxisWrench()]  # sum of weights 1: H = Lambda^-2, PD
         # the hot path: the same terms fused (the task objects stay the reference and hold the targets)

@@ -233,7 +233,8 @@ class ControllerNode:
 
     def _publish_obs(self, step: int, sim_time: float, r) -> None:
         c = self.cfg.controller
-        f_env = r.f_env_L if c.agents_see_friction else observed_f_env(r.f_env_L, c.mu, c.contact_force)
+        f_env = (r.f_env_L if c.agents_see_friction
+                 else observed_f_env(r.f_env_L, c.mu, c.contact_force, c.fd_default_sign))
         obs = agent_pb2.AgentObservation(e_x=r.e_x_L.tolist(), f_env=f_env.tolist(),
                                          f_ope=r.f_ope_L.tolist(), xdot=r.xdot_L.tolist(),
                                          episode=self.episode)

@@ -278,10 +278,12 @@ class ContactForceTask(WrenchTask):
     rim at 0.4 m/s (a 2 kN impact).
     With ``mu`` set (friction-aware), a tangential reaction on x or y inside the friction cone of the
     normal (z) reaction, |f_env^L_t| <= mu |f_env^L_z|, is friction: s_t = 0 there (nothing to press).
+    With ``press_walls`` False, the axes whose ``default_sign`` is 0 keep s = 0 whatever they sense:
+    FC holds zero force there, a compliance that lets the bore's walls align the peg.
     """
 
     def __init__(self, contact_force: float, default_sign, mu: float | None = None, ki: float = 0.0,
-                 dt: float = 1e-3, damping=None):
+                 dt: float = 1e-3, damping=None, press_walls: bool = True):
         self.contact_force = float(contact_force)
         self.damping = np.zeros(6) if damping is None else np.asarray(damping, dtype=float).copy()
         self._damped = bool(self.damping.any())
@@ -295,7 +297,8 @@ class ContactForceTask(WrenchTask):
         self._on = np.zeros(6, dtype=bool)
         self.default_sign = np.asarray(default_sign, dtype=float).copy()
         self.sign = self.default_sign.copy()
-        self._follows_contact = self.default_sign == 0.0  # the axes whose direction the contact sets
+        # the axes whose direction the contact sets
+        self._follows_contact = (self.default_sign == 0.0) & press_walls
         self._flip = np.zeros(6, dtype=bool)
         self.f_ctc_L = np.zeros(6)
         self.f_ctc = np.zeros(6)
@@ -398,12 +401,20 @@ def tangential_friction(f_env_L, mu: float, contact_force: float) -> tuple[int, 
     return tuple(t for t in (0, 1) if contact_force < abs(f_env_L[t]) <= cone)
 
 
-def observed_f_env(f_env_L, mu: float, contact_force: float) -> np.ndarray:
-    """f_env^L as the agents observe it (eq. 25): a tangential reaction that is friction
-    (:func:`tangential_friction`) is no surface that axis could press, so it reads 0 there.
-    Otherwise the x-y agents take rim friction under the pressing peg for a contact of their own
-    and leave IK, and the peg stops short of the hole instead of being guided to it (VI-B-1)."""
+def observed_f_env(f_env_L, mu: float, contact_force: float, pressing_sign=None) -> np.ndarray:
+    """f_env^L as the agents observe it (eq. 25), reading 0 where the reaction is no surface that
+    axis could press:
+
+    * a tangential reaction that is friction (:func:`tangential_friction`). Otherwise the x-y agents
+      take rim friction under the pressing peg for a contact of their own and leave IK, and the peg
+      stops short of the hole instead of being guided to it (VI-B-1);
+    * along an axis with a pressing direction (``pressing_sign``, the controller's
+      ``fd_default_sign``), a reaction that pulls the tool *forward*, toward the work. A contact only
+      pushes; a forward pull is the bore's friction holding a peg that the operator pulls out, and
+      read as contact it keeps that axis in FC, pressing the peg back in against the hand (Fig. 7)."""
     out = np.array(f_env_L, dtype=float, copy=True)
     for t in tangential_friction(out, mu, contact_force):
         out[t] = 0.0
+    if pressing_sign is not None:
+        out[np.asarray(pressing_sign) * out > contact_force] = 0.0
     return out

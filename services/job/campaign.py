@@ -21,12 +21,15 @@ import numpy as np
 from a3cqp.v1 import control_pb2, job_pb2, state_pb2
 from services.common.bus import ENV_CONNECT, ENV_ROBOT, Bus
 from services.common.keys import AXES
+from services.job.config import CONDITIONS
 from services.launcher.compose import ServiceSpec
 from services.launcher.supervisor import LaunchError, Supervisor
 
 CONTROLLERS = ("adaptive", "ik", "blend", "rule")
-# job -> (scene, extra services): polishing runs with the operator relocating the tool three times.
-JOB_SETUPS = {"peg-in-hole": ("peg_in_hole", ()), "polishing": ("polishing", (("operator", "relocate3"),))}
+# job -> (scene, extra services): the operator pulls each inserted peg out by hand (Fig. 7) and
+# relocates the polisher three times (Fig. 8).
+JOB_SETUPS = {"peg-in-hole": ("peg_in_hole", (("operator", "disengage"),)),
+              "polishing": ("polishing", (("operator", "relocate3"),))}
 AGENT_MODE = {"adaptive": "learned", "ik": "ik", "blend": "blend", "rule": "rule"}
 
 
@@ -34,32 +37,46 @@ AGENT_MODE = {"adaptive": "learned", "ik": "ik", "blend": "blend", "rule": "rule
 class TrialSpec:
     index: int
     seed: int
-    offset: tuple[float, float, float, float, float]  # hole dx dy dz [m], tilt_x tilt_y [rad]
+    offset: tuple[float, float, float, float, float]  # where the hole is: dx dy dz [m], tilt_x tilt_y [rad]
     tolerance: float                                 # approach tolerance [m]
     approach_error: tuple[float, float, float, float]  # taught approach error dx dy [m], tilts [rad]
     zone: tuple[float, float] = (0.0, 0.0)  # polishing: the first zone's centre from the plate's [m]
+    belief: tuple[float, float, float, float, float] | None = None  # where the job believes it (None: offset)
 
 
-def draw_trials(n: int, seed: int, eval_cfg) -> list[TrialSpec]:
-    """Seeded perturbations: hole offset in a disc, tilt about a random horizontal axis, tolerance."""
+def _polar(rng, radius: float) -> tuple[float, float]:
+    angle = rng.uniform(0, 2 * np.pi)
+    return radius * np.cos(angle), radius * np.sin(angle)
+
+
+def draw_trials(n: int, seed: int, eval_cfg, conditions: str = "paper") -> list[TrialSpec]:
+    """Seeded trials. ``paper``: the hole is not where the job believes. It is clamped up to
+    ``hole_position_error`` off the nominal pose and tilted by |N(hole_tilt_deg, hole_tilt_sd_deg)|
+    about a random horizontal axis, and the job knows only the nominal pose; the taught approach pose
+    is |N(approach_error_mm, approach_error_sd_mm)| off in a random direction, so the peg meets the
+    fixture as misaligned as Table VI's touch-downs. ``known-hole``: the job is told the hole's true
+    pose (offset in a disc, tilt up to ``max_tilt_deg``) and re-orients the peg before touch-down."""
+    if conditions not in CONDITIONS:
+        raise ValueError(f"conditions {conditions!r}: one of {CONDITIONS}")
     rng = np.random.default_rng(seed)
     trials = []
     for i in range(n):
-        radius = eval_cfg.max_offset * np.sqrt(rng.uniform())
-        angle = rng.uniform(0, 2 * np.pi)
-        tilt = np.radians(eval_cfg.max_tilt_deg) * rng.uniform()
-        axis_angle = rng.uniform(0, 2 * np.pi)
-        offset = (radius * np.cos(angle), radius * np.sin(angle), 0.0,
-                  tilt * np.cos(axis_angle), tilt * np.sin(axis_angle))
         tolerance = rng.uniform(eval_cfg.tolerance_min, eval_cfg.tolerance_max)
-        error_r = eval_cfg.max_approach_error * np.sqrt(rng.uniform())
-        error_a = rng.uniform(0, 2 * np.pi)
-        error_tilt = np.radians(eval_cfg.max_approach_tilt_deg) * rng.uniform()
-        error_ta = rng.uniform(0, 2 * np.pi)
-        error = (error_r * np.cos(error_a), error_r * np.sin(error_a),
-                 error_tilt * np.cos(error_ta), error_tilt * np.sin(error_ta))
+        if conditions == "paper":
+            position = _polar(rng, eval_cfg.hole_position_error * np.sqrt(rng.uniform()))
+            tilt = _polar(rng, np.radians(abs(rng.normal(eval_cfg.hole_tilt_deg, eval_cfg.hole_tilt_sd_deg))))
+            error_mm = abs(rng.normal(eval_cfg.approach_error_mm, eval_cfg.approach_error_sd_mm))
+            error = _polar(rng, 1e-3 * error_mm)
+            offset, belief, error_tilt = (*position, 0.0, *tilt), (0.0,) * 5, (0.0, 0.0)
+        else:
+            position = _polar(rng, eval_cfg.max_offset * np.sqrt(rng.uniform()))
+            tilt = _polar(rng, np.radians(eval_cfg.max_tilt_deg) * rng.uniform())
+            error = _polar(rng, eval_cfg.max_approach_error * np.sqrt(rng.uniform()))
+            error_tilt = _polar(rng, np.radians(eval_cfg.max_approach_tilt_deg) * rng.uniform())
+            offset, belief = (*position, 0.0, *tilt), None
         trials.append(TrialSpec(i, seed * 1000 + i, tuple(float(v) for v in offset), float(tolerance),
-                                tuple(float(v) for v in error)))
+                                tuple(float(v) for v in (*error, *error_tilt)),
+                                belief=None if belief is None else tuple(float(v) for v in belief)))
     zones = np.random.default_rng([seed, 1]).uniform(-1.0, 1.0, (n, 2)) * eval_cfg.polish_zone_offset
     return [dataclasses.replace(t, zone=(float(x), float(y)))
             for t, (x, y) in zip(trials, zones, strict=True)]
@@ -167,8 +184,8 @@ class Lane:
             start.fixture.position.extend([plate.plate_xy[0] + spec.zone[0], plate.plate_xy[1] + spec.zone[1],
                                            plate.top_height])
             start.fixture.quaternion.extend([0.0, 0.0, 0.0, 1.0])
-        if self.job == "peg-in-hole":
-            mouth, quat = fixture_pose(self.cfg, spec.offset)
+        if self.job == "peg-in-hole":  # the job is told where it believes the hole is
+            mouth, quat = fixture_pose(self.cfg, spec.offset if spec.belief is None else spec.belief)
             start.approach_tolerance = spec.tolerance
             start.approach_error.extend(spec.approach_error)
             start.fixture.position.extend(mouth.tolist())
@@ -208,15 +225,14 @@ class Lane:
             peaks = contact_peaks([f for e, f in self.contact_force if e == episode])
         if self.job == "polishing":
             return {**polish_row(spec, outcome, status, truth, events), **peaks}
-        return {**trial_row(spec, outcome, status, truth), **peaks}
+        return {**trial_row(spec, outcome, status, truth, events, self.cfg.job.peg.insertions), **peaks}
 
 
 def _ends_trial(job: str, event) -> bool:
+    """A failure, or the job done: the peg's insertions and disengagements, the polished zones."""
     if event.kind == job_pb2.JobEvent.FAILURE:
         return True
-    if job == "polishing":  # the zone polished after the relocation, then the job is done
-        return event.kind == job_pb2.JobEvent.PHASE and event.phase == "done"
-    return event.kind == job_pb2.JobEvent.SUCCESS
+    return event.kind == job_pb2.JobEvent.PHASE and event.phase == "done"
 
 
 def contact_peaks(forces: list[float], window: int = 10) -> dict:
@@ -276,22 +292,44 @@ def fc_force_error_pct(status: list, still_m_s: float = 1e-3) -> float:
     return round(100.0 * float(np.sqrt(np.mean(np.square(errors))) / np.mean(f_ds)), 2)
 
 
-def trial_row(spec: TrialSpec, outcome, status: list, truth: list) -> dict:
-    success = outcome.kind == job_pb2.JobEvent.SUCCESS
-    touch = next((t for t in truth if t.in_contact or t.insertion_depth_m > 0), None)
-    f_ope = np.array([np.linalg.norm(s[6][:3]) for s in status]) if status else np.zeros(1)
+def _touchdown(truth: list, after: float) -> state_pb2.Truth | None:
+    """The first truth sample at or after sim time ``after`` with the peg touching the fixture."""
+    return next((t for t in truth if t.stamp.sim_time >= after and (t.in_contact or t.insertion_depth_m > 0)),
+                None)
+
+
+def trial_row(spec: TrialSpec, outcome, status: list, truth: list, events: list, insertions: int) -> dict:
+    """One trial of the collaborative cycle: each insertion (timed by the job from the first sensed
+    contact to the success depth), each disengagement by the operator's hand, the misalignment at the
+    first touch-down (the simulator's truth)."""
+    succeeded = [e for e in events if e.kind == job_pb2.JobEvent.SUCCESS]
+    starts = [e for e in events if e.kind == job_pb2.JobEvent.PHASE and e.phase == "insert"]
+    disengaged = [e for e in events if e.kind == job_pb2.JobEvent.PHASE and e.reason == "disengaged"]
+    success = outcome.kind != job_pb2.JobEvent.FAILURE and len(succeeded) >= insertions
+    touch = _touchdown(truth, starts[0].stamp.sim_time) if starts else None
+    second = _touchdown(truth, starts[1].stamp.sim_time) if len(starts) > 1 else None
+    f_ope = [np.linalg.norm(s[6][:3]) for s in status if s[7] == "disengage"]
     violations = (status[-1][8] - status[0][8]) if status else 0
+    times = [round(e.duration_s, 3) for e in succeeded] + [float("nan")] * 2
+
+    def misalignment(t, field):
+        return round(getattr(t, field), 3) if t is not None else float("nan")
+
     return {
         "trial": spec.index, "seed": spec.seed, "success": int(success),
-        "insertion_time_s": round(outcome.duration_s, 3) if success else float("nan"),
-        "translation_misalignment_mm": round(touch.translation_misalignment_mm, 3) if touch else float("nan"),
-        "rotation_misalignment_deg": round(touch.rotation_misalignment_deg, 3) if touch else float("nan"),
+        "insertions": len(succeeded), "disengagements": len(disengaged),
+        "insertion_time_s": times[0], "insertion2_time_s": times[1],
+        "translation_misalignment_mm": misalignment(touch, "translation_misalignment_mm"),
+        "rotation_misalignment_deg": misalignment(touch, "rotation_misalignment_deg"),
+        "translation2_misalignment_mm": misalignment(second, "translation_misalignment_mm"),
+        "rotation2_misalignment_deg": misalignment(second, "rotation_misalignment_deg"),
         "hole_dx_mm": round(spec.offset[0] * 1e3, 3), "hole_dy_mm": round(spec.offset[1] * 1e3, 3),
         "hole_tilt_deg": round(float(np.degrees(np.hypot(*spec.offset[3:5]))), 3),
         "approach_tolerance_mm": round(spec.tolerance * 1e3, 3),
         "approach_error_mm": round(float(np.hypot(*spec.approach_error[:2])) * 1e3, 3),
         "approach_tilt_deg": round(float(np.degrees(np.hypot(*spec.approach_error[2:]))), 3),
-        "operator_effort_n": round(float(f_ope.mean()), 3),
+        "disengage_time_s": round(disengaged[0].duration_s, 3) if disengaged else float("nan"),
+        "operator_effort_n": round(float(np.mean(f_ope)), 3) if f_ope else float("nan"),
         "power_violations": int(violations),
         "joint_speed_share_max": joint_speed_share(truth),
         "fc_force_error_pct": fc_force_error_pct(status),

@@ -10,6 +10,8 @@ import dataclasses
 
 from services.common.config import param, section
 
+CONDITIONS = ("paper", "known-hole")  # the peg campaign's trial distributions (campaign.draw_trials)
+
 
 @dataclasses.dataclass(frozen=True)
 class PegJobConfig:
@@ -40,6 +42,18 @@ class PegJobConfig:
                                     "the impact scales with it (12 trials: 0.02 m/s min-jerk 80-170 N at "
                                     "1 kHz, 0.02 constant 78-101 N, 0.01 constant 42-48 N)")
     insert_timeout_s: float = param(20.0, 1.0, 600.0, doc="insertion phase longer than this = failure")
+    insertions: int = param(2, 1, 100,
+                            doc="insertions per cycle (Fig. 7): after each the job waits for the operator to "
+                                "pull the peg out by hand, then returns to the approach pose (home after "
+                                "the last)")
+    disengage_wait_s: float = param(10.0, 0.0, 600.0,
+                                    doc="no operator this long after an insertion: the job retracts the peg "
+                                        "itself [s]. Its retract fights FC, which keeps pressing while the "
+                                        "bore's walls hold the peg (one step at 296 N seen in process), so "
+                                        "every insertion waits for the operator's hand first")
+    contact_force: float = param(2.0, 0.1, 50.0, doc="sensed |f_env| along the tool axis above this [N] = "
+                                                   "the peg touches the fixture (an insertion is timed "
+                                                   "from the first such contact)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,30 +75,47 @@ class PolishJobConfig:
                                 "need ~1 s to hand z from IK to FC (sigma_w = 6), and circles started "
                                 "0.3 s after the touch ran at 9 N RMS from f_d for 0.5 s while IK's "
                                 "share still pressed x_d into the plate")
-    guide_force: float = param(5.0, 0.5, 50.0, doc="|f_ope| above this [N] = the operator guides the tool")
-    release_s: float = param(0.5, 0.05, 10.0, doc="|f_ope| below guide_force this long = released [s]")
     hold_s: float = param(1.0, 0.0, 30.0, doc="after a release, hold the taught pose this long [s]")
     approach_height: float = param(0.03, 0.005, 0.3, doc="tool tip above the plate before contact [m]")
 
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    max_offset: float = param(0.008, 0.0, 0.05, doc="hole moved up to this far in x-y per trial [m] (the "
-                                                    "job is told where: the trial varies the work cell)")
-    max_tilt_deg: float = param(3.0, 0.0, 10.0, doc="hole tilted up to this per trial [deg] (target: "
-                                                    "rotation misalignment up to 5 deg)")
+    conditions: str = param("paper", choices=CONDITIONS,
+                            doc="peg-in-hole trials (`a3cqp eval peg-in-hole --conditions`): "
+                                         "`paper`, the hole is not where the job believes and the peg "
+                                         "touches down as misaligned as Table VI's (the hole_* and "
+                                         "approach_error_* parameters); `known-hole`, the job is told "
+                                         "the hole's pose (max_offset ... max_approach_tilt_deg)")
+    hole_position_error: float = param(0.001, 0.0, 0.01,
+                                       doc="paper: the hole is clamped up to this far from its nominal "
+                                           "position in x-y, which is all the job knows [m]. Beyond about "
+                                           "1 mm a job that goes to its belief leaves the chamferless peg "
+                                           "on the rim (clearance 0.25 mm): in process, 0.5 and 1 mm went "
+                                           "in, 2 mm did not")
+    hole_tilt_deg: float = param(3.66, 0.0, 10.0, doc="paper: mean tilt of the hole that the job does not "
+                                                      "know [deg] (Table VI's rotation misalignment)")
+    hole_tilt_sd_deg: float = param(0.45, 0.0, 5.0, doc="paper: its standard deviation [deg]")
+    approach_error_mm: float = param(12.3, 0.0, 40.0, doc="paper: mean error of the taught approach pose "
+                                                          "in x-y [mm] (Table VI's translation "
+                                                          "misalignment at touch-down)")
+    approach_error_sd_mm: float = param(4.24, 0.0, 20.0, doc="paper: its standard deviation [mm]")
+    max_offset: float = param(0.008, 0.0, 0.05, doc="known-hole: hole moved up to this far in x-y per "
+                                                    "trial [m] (the job is told where)")
+    max_tilt_deg: float = param(3.0, 0.0, 10.0, doc="known-hole: hole tilted up to this per trial [deg]")
     tolerance_min: float = param(0.004, 0.0005, 0.05, doc="lenient approach tolerance, lowest [m]")
-    tolerance_max: float = param(0.014, 0.0005, 0.05, doc="lenient approach tolerance, highest [m]: "
-                                                          "touch-down misalignments up to ~15 mm")
+    tolerance_max: float = param(0.014, 0.0005, 0.05, doc="lenient approach tolerance, highest [m]")
     max_approach_error: float = param(0.015, 0.0, 0.05,
-                                      doc="error of the taught approach pose up to this in x-y [m]: the "
-                                          "peg touches down on the rim up to ~15 mm off (paper: 12.3 mm)")
-    max_approach_tilt_deg: float = param(5.0, 0.0, 15.0, doc="tilt error of the approach pose up to this "
-                                                             "[deg] (paper: 3.7 deg at touch-down)")
+                                      doc="known-hole: error of the taught approach pose up to this in "
+                                          "x-y [m]")
+    max_approach_tilt_deg: float = param(5.0, 0.0, 15.0, doc="known-hole: tilt error of the approach pose "
+                                                             "up to this [deg]; the job re-orients the peg "
+                                                             "to the known hole before touch-down")
     polish_zone_offset: float = param(0.02, 0.0, 0.1, doc="polishing: the first zone's centre lies up to "
                                                           "this far from the plate's in x and y [m]")
     trial_sim_s: float = param(40.0, 1.0, 600.0, doc="a trial longer than this in sim time fails (polishing "
-                                                     "with three relocations takes ~36 s)")
+                                                     "with three relocations takes ~36 s, the peg's two "
+                                                     "insertions and a disengagement ~18 s)")
     trial_wall_s: float = param(900.0, 5.0, 3600.0,
                                 doc="a trial longer than this in wall time fails: a stuck stack, not a slow "
                                     "machine (a 36 s polishing trial took over 240 s with four stacks "
@@ -99,6 +130,9 @@ class JobConfig:
                                                              "this [m]")
     phase_timeout_s: float = param(30.0, 1.0, 3600.0, doc="any phase longer than this = failure")
     cycles: int = param(1, 0, 100000, doc="job cycles before the job stops (0: forever)")
+    guide_force: float = param(5.0, 0.5, 50.0, doc="sensed |f_ope| above this [N] = the operator's hand "
+                                                   "leads the tool")
+    release_s: float = param(0.5, 0.05, 10.0, doc="|f_ope| below guide_force this long = the hand let go [s]")
     peg: PegJobConfig = param(None, doc="collaborative peg-in-hole")
     polish: PolishJobConfig = param(None, doc="collaborative polishing")
     eval: EvalConfig = param(None, doc="evaluation campaigns (`a3cqp eval`)")

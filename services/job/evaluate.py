@@ -19,6 +19,7 @@ import threading
 from pathlib import Path
 
 from services.common.config import load_config
+from services.job.config import CONDITIONS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=("adaptive", "ik", "blend", "rule"), default="adaptive")
     parser.add_argument("--compare", help="comma-separated controllers to run on the same trials, "
                                           "e.g. adaptive,ik,blend,rule")
+    parser.add_argument("--conditions", choices=CONDITIONS,
+                        help="peg-in-hole trials: the hole not where the job believes, touch-downs as "
+                             "misaligned as the paper's (paper), or a hole whose pose the job is told "
+                             "(known-hole); default job.eval.conditions")
     parser.add_argument("--parallel", type=int, default=1, help="stacks side by side (one per 2 cores)")
     parser.add_argument("--no-progress", action="store_true")
 
@@ -113,9 +118,10 @@ def main(args) -> int:
     from services.job import report
     from services.job.campaign import draw_trials
 
-    cfg = load_config(args.config)
+    overrides = {"job": {"eval": {"conditions": args.conditions}}} if args.conditions else None
+    cfg = load_config(args.config, overrides)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    trials = draw_trials(args.trials, args.seed, cfg.job.eval)
+    trials = draw_trials(args.trials, args.seed, cfg.job.eval, cfg.job.eval.conditions)
     controllers = args.compare.split(",") if args.compare else [args.controller]
     results = {}
     for controller in controllers:

@@ -102,9 +102,7 @@ class JobNode:
                 target, phase = tcp, "stopped"
             else:
                 f_ope = float(np.linalg.norm(msg.f_ope_local[:3]))
-                state = (self.job.update(msg.stamp.sim_time, tcp, f_ope, abs(msg.f_env_local[2]))
-                         if self.name == "polishing"
-                         else self.job.update(msg.stamp.sim_time, tcp))
+                state = self.job.update(msg.stamp.sim_time, tcp, f_ope, abs(msg.f_env_local[2]))
                 for ev in state.events:
                     self._event(EVENT_KINDS[ev.kind], ev.phase, ev.reason, step, ev.duration_s,
                                 msg.stamp.sim_time)

@@ -1,10 +1,15 @@
-"""The collaborative peg-in-hole job (paper section VI-B-1) as a pure state machine.
+"""The collaborative peg-in-hole job (paper section VI-B-1, Fig. 7) as a pure state machine.
 
-home -> approach (above the nominal hole, plus the trial's approach error; switch on within the
-lenient approach tolerance, so the peg usually lands on the rim) -> insert (x_d descends inside the
-hole: IK guides x-y while the agents bring in FC along z on contact) -> success when the tip is
-``success_depth`` below the nominal mouth -> retract straight up -> home, for ``cycles`` cycles.
-The job sees only the robot's own pose (``controller/status``), never the simulator's truth.
+home -> approach (above the believed hole, plus the trial's approach error; switch on within the
+lenient approach tolerance) -> insert (x_d goes down onto the fixture where the peg is, across to the
+bore's axis while FC presses, then down the axis: the peg meets the rim as misaligned as the approach
+left it) -> success when the tip is ``success_depth`` below the mouth -> inserted (x_d holds the
+tool; the job waits for the operator) -> disengage (the operator's hand pulls the peg out: the agents
+hand the pulled axes to AC, and x_d follows the tool) -> on release, return to the approach pose
+(IK) -> insert again; after ``insertions`` insertions and disengagements, home, for ``cycles``
+cycles.  An insertion is timed from the first sensed contact to the success depth.  If no operator
+comes within ``disengage_wait_s``, the job retracts the peg straight up itself.  The job sees only the robot's
+own pose and sensed forces (``controller/status``), never the simulator's truth.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.job.hand import OperatorHand
 from services.job.trajectory import Polyline, Segment, linear, min_jerk
 
 
@@ -36,9 +42,9 @@ class PegInHoleJob:
 
     def __init__(self, job_cfg, mouth, home, axis=(0.0, 0.0, 1.0), approach_tolerance: float | None = None,
                  approach_error=(0.0, 0.0)):
-        """``mouth``: centre of the bore's top face; ``axis``: unit vector out of the bore;
-        ``approach_error``: (dx, dy) [m] of an imperfectly taught approach pose — the insertion
-        then moves diagonally to the true hole and usually touches down on the rim."""
+        """``mouth``: centre of the bore's top face as the job believes it; ``axis``: unit vector out
+        of the bore; ``approach_error``: (dx, dy) [m] of an imperfectly taught approach pose, the
+        peg's misalignment when it touches down."""
         self.cfg, self.pcfg = job_cfg, job_cfg.peg
         self.mouth = np.asarray(mouth, dtype=float)
         self.axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
@@ -47,18 +53,26 @@ class PegInHoleJob:
         error = np.array([approach_error[0], approach_error[1], 0.0])
         self.approach = self.mouth + self.pcfg.approach_height * self.axis + error
         self.bottom = self.mouth - self.pcfg.insert_target_depth * self.axis
+        self.hand = OperatorHand(job_cfg.guide_force, job_cfg.release_s)
         self.cycle = 0
+        self.attempts = 0       # insertions begun in this cycle
+        self.disengagements = 0
+        self.hold = self.home
         self.phase = None
         self.segment = None
         self.phase_t0 = 0.0
+        self.contact_t = None   # first sensed contact of the current insertion
 
     def _enter(self, phase: str, t: float, goal, speed: float, start, events: list, profile=min_jerk,
                **event) -> None:
         self.phase, self.phase_t0 = phase, t
+        self.hold = np.asarray(start, dtype=float).copy()  # where the phase began
         self.segment = Segment(start, goal, speed, t, profile=profile) if goal is not None else None
         events.append(Event("phase", phase, **event))
 
-    def update(self, t: float, tcp) -> JobState:
+    def update(self, t: float, tcp, f_ope_norm: float = 0.0, f_env_axial: float = 0.0) -> JobState:
+        """One tick: the tool tip ``tcp``, the sensed operator force |f_ope| and the sensed contact
+        force along the tool axis |f_env^L_z| [N]."""
         tcp = np.asarray(tcp, dtype=float)
         events: list[Event] = []
         c, pc = self.cfg, self.pcfg
@@ -66,44 +80,81 @@ class PegInHoleJob:
             self._enter("home", t, self.home, c.speed, tcp, events)
         elapsed = t - self.phase_t0
         reached = self.segment is not None and self.segment.done(t)
+        hand = self.hand.update(t, f_ope_norm)
         if self.phase == "home" and reached and np.linalg.norm(tcp - self.home) < c.arrive_tolerance:
-            self._enter("approach", t, self.approach, c.speed, self.home, events)
-        elif self.phase == "approach" and np.linalg.norm(tcp - self.approach) < self.tolerance:
-            # Lenient: the switch comes while still moving, so the peg usually lands on the rim.
-            self._enter("insert", t, None, pc.insert_speed, tcp, events)
-            # at a constant speed (the peg meets the rim at insert_speed, not min-jerk's 1.9x peak),
-            # diagonally to the bore's axis just inside the mouth, then straight down it
-            aligned = self.mouth - pc.insert_align_depth * self.axis
-            self.segment = Polyline([tcp, aligned, self.bottom], pc.insert_speed, t, profile=linear)
-        elif self.phase == "insert":
-            if self.depth(tcp) >= pc.success_depth:
-                events.append(Event("success", "insert", duration_s=elapsed))
-                self._retract(t, tcp, events)
-            elif elapsed > pc.insert_timeout_s:
-                events.append(Event("failure", "insert", reason="insertion timeout", duration_s=elapsed))
-                self._retract(t, tcp, events)
-        elif self.phase == "retract" and reached:
-            self.cycle += 1
             if c.cycles and self.cycle >= c.cycles:
                 self._enter("done", t, None, c.speed, tcp, events)
             else:
-                self._enter("home", t, self.home, c.speed, tcp, events)
-        if self.phase in ("home", "approach", "retract") and elapsed > c.phase_timeout_s:
+                self._enter("approach", t, self.approach, c.speed, self.home, events)
+        elif self.phase in ("approach", "return") and np.linalg.norm(tcp - self.approach) < self.tolerance:
+            # Lenient: the switch comes while still moving; the peg lands on the rim misaligned.
+            self._enter("insert", t, None, pc.insert_speed, tcp, events)
+            self.segment = Polyline(self.insertion_path(tcp), pc.insert_speed, t, profile=linear)
+            self.contact_t = None
+            self.attempts += 1
+        elif self.phase == "insert":
+            if self.contact_t is None and f_env_axial > pc.contact_force:
+                self.contact_t = t
+            if self.depth(tcp) >= pc.success_depth:
+                timed_from = self.contact_t if self.contact_t is not None else self.phase_t0
+                events.append(Event("success", "insert", reason=f"insertion {self.attempts}",
+                                    duration_s=t - timed_from))
+                # x_d stops where it is: a step to the tool would release IK's push on the bore wall
+                # at once (one step at ~300 N in process)
+                self._enter("inserted", t, None, c.speed, self.segment.at(t), events,
+                            reason="waiting for the operator")
+            elif elapsed > pc.insert_timeout_s:
+                events.append(Event("failure", "insert", reason="insertion timeout", duration_s=elapsed))
+                self._retract(t, tcp, events)
+        elif self.phase == "inserted" and self.hand.leading:
+            self._enter("disengage", t, None, c.speed, tcp, events, reason="the operator's hand leads")
+        elif self.phase == "inserted" and elapsed > pc.disengage_wait_s:
+            self._retract(t, tcp, events, reason="no operator came")
+        elif self.phase == "disengage" and hand == "released":
+            if self.depth(tcp) < 0.0:
+                self.disengagements += 1
+                self._next(t, tcp, events, reason="disengaged", duration_s=elapsed)
+            else:  # let go with the peg still in the bore: wait for the hand again
+                self._enter("inserted", t, None, c.speed, tcp, events, reason="released inside the bore")
+        elif self.phase == "retract" and reached:
+            self._next(t, tcp, events)
+        timed = ("home", "approach", "return", "retract", "disengage")
+        if self.phase in timed and elapsed > c.phase_timeout_s:
             events.append(Event("failure", self.phase, reason=f"{self.phase} timeout", duration_s=elapsed))
             self._enter("done", t, None, c.speed, tcp, events)
+        return JobState(self.phase, self._target(t, tcp), events)
+
+    def _target(self, t: float, tcp) -> np.ndarray:
         if self.segment is not None:
-            target = self.segment.at(t)
+            return self.segment.at(t)
+        if self.phase in ("done", "inserted"):
+            return self.hold
+        return tcp  # disengage: the operator leads, x_d follows the tool
+
+    def _next(self, t: float, tcp, events: list, **event) -> None:
+        """With the peg out of the bore: the next insertion of the cycle, or home at its end."""
+        if self.attempts < self.pcfg.insertions:
+            self._enter("return", t, self.approach, self.cfg.speed, tcp, events, **event)
         else:
-            target = self.home if self.phase == "done" else tcp
-        return JobState(self.phase, target, events)
+            self.cycle += 1
+            self.attempts = 0
+            self._enter("home", t, self.home, self.cfg.speed, tcp, events, **event)
+
+    def insertion_path(self, tcp) -> list:
+        """Down onto the fixture where the peg is (a guarded touch-down: the peg meets the rim as
+        misaligned as the approach left it), across to the bore's axis ``insert_align_depth`` inside
+        the mouth while FC presses, then straight down the axis."""
+        aligned = self.mouth - self.pcfg.insert_align_depth * self.axis
+        down = tcp + ((aligned - tcp) @ self.axis) * self.axis
+        return [tcp, down, aligned, self.bottom]
 
     def depth(self, tcp) -> float:
         """How deep the tip is below the mouth, along the bore axis [m]."""
         return float((self.mouth - np.asarray(tcp)) @ self.axis)
 
-    def _retract(self, t, tcp, events) -> None:
+    def _retract(self, t, tcp, events, **event) -> None:
         up = tcp + (self.depth(tcp) + self.pcfg.retract_height) * self.axis  # straight out of the bore
-        self._enter("retract", t, up, self.cfg.speed, tcp, events)
+        self._enter("retract", t, up, self.cfg.speed, tcp, events, **event)
 
     @property
     def finished(self) -> bool:

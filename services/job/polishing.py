@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from services.job.hand import OperatorHand
 from services.job.peg_in_hole import Event, JobState
 from services.job.trajectory import Polyline, Segment, linear, min_jerk
 
@@ -30,7 +31,7 @@ class PolishingJob:
         self.phase = None
         self.segment = None
         self.phase_t0 = 0.0
-        self.quiet_since = None
+        self.hand = OperatorHand(job_cfg.guide_force, job_cfg.release_s)
         self.pressed_since = None
         self.taught = None
 
@@ -75,18 +76,16 @@ class PolishingJob:
         elif self.phase is None:
             self._enter("approach", t, self._above(), c.speed, tcp, events)
         reached = self.segment is not None and self.segment.done(t)
-        guiding = f_ope_norm > pc.guide_force
-        if guiding and self.phase in ("contact", "polish", "hold"):
+        hand = self.hand.update(t, f_ope_norm)
+        if self.hand.leading and self.phase in ("contact", "polish", "hold"):
             self._enter("guided", t, None, c.speed, tcp, events)
-            self.quiet_since = None
         if self.phase == "approach" and reached and np.linalg.norm(tcp - self._above()) < c.arrive_tolerance:
             self._press_down(t, self._above(), events)
         elif self.phase == "contact" and reached and self.pressed_since is not None \
                 and t - self.pressed_since >= pc.settle_s:
             self._enter("polish", t, None, c.speed, tcp, events)
         elif self.phase == "guided":
-            self.quiet_since = (self.quiet_since or t) if not guiding else None
-            if self.quiet_since is not None and t - self.quiet_since >= pc.release_s:
+            if hand == "released":
                 self.taught = tcp.copy()
                 self.zone = tcp[:2].copy()
                 self.relocations += 1

@@ -9,11 +9,14 @@ from pathlib import Path
 import numpy as np
 
 PHASE_COLOURS = {1: "tab:blue", 2: "tab:green", 3: "tab:red"}  # IK blue, AC green, FC red
-CSV_FIELDS = ("trial", "seed", "success", "insertion_time_s", "translation_misalignment_mm",
-              "rotation_misalignment_deg", "hole_dx_mm", "hole_dy_mm", "hole_tilt_deg",
-              "approach_tolerance_mm", "approach_error_mm", "approach_tilt_deg", "peak_contact_force_n",
-              "peak_contact_force_10ms_n", "operator_effort_n", "power_violations", "joint_speed_share_max",
-              "fc_force_error_pct", "reason")
+CSV_FIELDS = ("trial", "seed", "success", "insertions", "disengagements", "insertion_time_s",
+              "insertion2_time_s", "translation_misalignment_mm", "rotation_misalignment_deg",
+              "translation2_misalignment_mm", "rotation2_misalignment_deg", "hole_dx_mm", "hole_dy_mm",
+              "hole_tilt_deg", "approach_tolerance_mm", "approach_error_mm", "approach_tilt_deg",
+              "disengage_time_s", "operator_effort_n", "peak_contact_force_n", "peak_contact_force_10ms_n",
+              "power_violations", "joint_speed_share_max", "fc_force_error_pct", "reason")
+PAPER = {"attempts": 26, "success_rate": 0.89, "insertion": "8.21 ± 0.24", "rotation": "3.66 ± 0.45",
+         "translation": "12.30 ± 4.24"}
 
 
 POLISH_FIELDS = ("trial", "seed", "success", "force_rms_error_n", "time_in_contact", "relocations",
@@ -35,18 +38,45 @@ def _mean_sd(values) -> str:
     return f"{np.mean(values):.2f} ± {np.std(values, ddof=1) if len(values) > 1 else 0.0:.2f}"
 
 
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a success rate (95 % for z = 1.96)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _insertion_times(rows: list[dict]) -> list[float]:
+    """Every successful insertion's time (first sensed contact to the success depth)."""
+    times = [r.get(k, math.nan) for r in rows for k in ("insertion_time_s", "insertion2_time_s")]
+    return [t for t in times if not math.isnan(t)]
+
+
+def _finite_mean(values) -> float:
+    values = [v for v in values if not math.isnan(v)]
+    return float(np.mean(values)) if values else math.nan
+
+
 def summary(rows: list[dict]) -> dict:
     ok = [r for r in rows if r["success"]]
-    times = [r["insertion_time_s"] for r in ok]
+    times = _insertion_times(rows)
+    low, high = wilson(len(ok), len(rows))
     return {
         "attempts": len(rows), "successes": len(ok),
         "success_rate": len(ok) / len(rows) if rows else 0.0,
+        "success_rate_low": low, "success_rate_high": high,
+        "insertions": int(sum(r.get("insertions", 0) for r in rows)),
+        "disengagements": int(sum(r.get("disengagements", 0) for r in rows)),
         "median_insertion_s": float(np.median(times)) if times else float("nan"),
+        "disengage": _mean_sd([r.get("disengage_time_s", math.nan) for r in rows]),
         "insertion": _mean_sd(times),
         "translation": _mean_sd([r["translation_misalignment_mm"] for r in rows]),
         "rotation": _mean_sd([r["rotation_misalignment_deg"] for r in rows]),
         "max_translation_mm": float(np.nanmax([r["translation_misalignment_mm"] for r in rows] or [0])),
-        "operator_effort_n": float(np.mean([r["operator_effort_n"] for r in rows])) if rows else 0.0,
+        "operator_effort_n": _finite_mean([r["operator_effort_n"] for r in rows]),
+        "operator_effort": _mean_sd([r["operator_effort_n"] for r in rows]),
         "peak_contact_force_n": float(np.max([r["peak_contact_force_n"] for r in rows])) if rows else 0.0,
         "peak_contact_force_10ms_n": max((r["peak_contact_force_10ms_n"] for r in rows), default=0.0),
         "power_violations": int(sum(r["power_violations"] for r in rows)),
@@ -62,19 +92,48 @@ def _nanmedian(values) -> float:
 
 def table_vi(rows: list[dict], cfg, controller: str) -> str:
     s = summary(rows)
+    ev = cfg.job.eval
+    conditions = ev.conditions
     peg, hole = cfg.robot.peg_diameter * 1e3, cfg.sim.peg.hole_diameter * 1e3
+    if conditions == "paper":
+        ours = (f"the hole clamped up to {ev.hole_position_error * 1e3:.1f} mm off and tilted "
+                f"|N({ev.hole_tilt_deg}, {ev.hole_tilt_sd_deg})|° from the nominal pose the job knows; the "
+                f"taught approach |N({ev.approach_error_mm}, {ev.approach_error_sd_mm})| mm off; "
+                f"{cfg.job.peg.insertions} insertions per trial, the operator service pulling the peg "
+                "out by hand in between (simulation, seeded)")
+    else:
+        ours = ("the job told the hole's true pose (offset up to "
+                f"{ev.max_offset * 1e3:.0f} mm, tilt up to {ev.max_tilt_deg}°), approach errors up to "
+                f"{ev.max_approach_error * 1e3:.0f} mm / {ev.max_approach_tilt_deg}° (simulation, seeded)")
+    rate = (f"{100 * s['success_rate']:.1f} % ({100 * s['success_rate_low']:.0f}–"
+            f"{100 * s['success_rate_high']:.0f} %)")
+    low, high = wilson(round(PAPER["success_rate"] * PAPER["attempts"]), PAPER["attempts"])
     return "\n".join([
         f"# Peg-in-hole results ({controller}) — Table VI layout",
         "",
-        "| Attempts | Successes | Success rate | Insertion time [s] | Rotation misalignment [°] "
-        "| Translation misalignment [mm] | Peg Ø [mm] | Hole Ø [mm] |",
-        "|---|---|---|---|---|---|---|---|",
-        f"| {s['attempts']} | {s['successes']} | {100 * s['success_rate']:.1f} % | {s['insertion']} "
+        "| | Trials | Successes | Success rate (Wilson 95 %) | Insertion time [s] "
+        "| Rotation misalignment [°] | Translation misalignment [mm] | Peg Ø [mm] | Hole Ø [mm] |",
+        "|---|---|---|---|---|---|---|---|---|",
+        f"| this project | {s['attempts']} | {s['successes']} | {rate} | {s['insertion']} "
         f"| {s['rotation']} | {s['translation']} | {peg:.1f} | {hole:.1f} |",
+        f"| paper | {PAPER['attempts']} insertions | 23 | 89 % ({100 * low:.0f}–{100 * high:.0f} %) "
+        f"| {PAPER['insertion']} | {PAPER['rotation']} | {PAPER['translation']} | 20.0 | 20.5 |",
+        "",
+        "| Conditions | |",
+        "|---|---|",
+        f"| this project | {ours} |",
+        "| paper | a real Panda, the hole clamped in a vise at a known position; lenient approach "
+        "tolerances leave the peg on the rim; three insertions, the operator disengaging two |",
+        "",
+        "What is timed: each insertion from the first sensed contact (|f_env| along the tool axis "
+        f"> {cfg.job.peg.contact_force:g} N) to the tip {cfg.job.peg.success_depth * 1e3:.0f} mm below "
+        "the mouth; the misalignments are the simulator's, at the first touch-down of each trial. "
+        f"A trial succeeds when all its insertions do. {s['insertions']} insertions, "
+        f"{s['disengagements']} disengagements by the operator's hand.",
         "",
         f"Median insertion time {s['median_insertion_s']:.2f} s; largest touch-down translation "
-        f"misalignment {s['max_translation_mm']:.1f} mm. Paper: 26 attempts, 89 %, 8.21 ± 0.24 s, "
-        "3.66 ± 0.45°, 12.30 ± 4.24 mm.",
+        f"misalignment {s['max_translation_mm']:.1f} mm. Operator effort while disengaging "
+        f"(mean |f_ope|) {s['operator_effort']} N; time to disengage {s['disengage']} s.",
         "",
         f"Peak contact force {s['peak_contact_force_n']:.1f} N at 1 kHz, "
         f"{s['peak_contact_force_10ms_n']:.1f} N over 10 ms; FC's force error in steady contact "
@@ -122,14 +181,15 @@ def polishing_comparison(results: dict[str, list[dict]]) -> str:
 
 def comparison(results: dict[str, list[dict]]) -> str:
     lines = ["# Controllers compared on the same trials", "",
-             "| controller | success | median insertion [s] | operator effort mean |f_ope| [N] "
-             "| peak contact force, 1 kHz / 10 ms mean [N] | joints' speed, of the limit "
-             "| stability-power violations |",
-             "|---|---|---|---|---|---|---|"]
+             "| controller | success (Wilson 95 %) | median insertion [s] | disengagements "
+             "| operator effort disengaging [N] | peak contact force, 1 kHz / 10 ms mean [N] "
+             "| joints' speed, of the limit | stability-power violations |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, rows in results.items():
         s = summary(rows)
-        lines.append(f"| {name} | {s['successes']}/{s['attempts']} ({100 * s['success_rate']:.0f} %) "
-                     f"| {s['median_insertion_s']:.2f} | {s['operator_effort_n']:.2f} "
+        lines.append(f"| {name} | {s['successes']}/{s['attempts']} ({100 * s['success_rate']:.0f} %, "
+                     f"{100 * s['success_rate_low']:.0f}–{100 * s['success_rate_high']:.0f} %) "
+                     f"| {s['median_insertion_s']:.2f} | {s['disengagements']} | {s['operator_effort']} "
                      f"| {s['peak_contact_force_n']:.1f} / {s['peak_contact_force_10ms_n']:.1f} "
                      f"| {100 * s['joint_speed_share_max']:.0f} % | {s['power_violations']} |")
     return "\n".join(lines) + "\n"

@@ -43,7 +43,8 @@ class OperatorNode:
         t = msg.stamp.sim_time - self.t0
         if self.loop and t >= self.operator.end_s:
             self.t0, t = msg.stamp.sim_time, 0.0
-        wrench = self.operator.wrench(t, list(msg.pose.position))
+        quat = list(msg.pose.quaternion) if len(msg.pose.quaternion) == 4 else None
+        wrench = self.operator.wrench(t, list(msg.pose.position), msg.phase, quat)
         out = control_pb2.OperatorWrench(wrench=wrench.tolist(), source="operator",
                                          duration_s=4 * self.period * self.dt)
         out.stamp.step, out.stamp.sim_time = msg.stamp.step, msg.stamp.sim_time
