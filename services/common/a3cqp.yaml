@@ -64,8 +64,9 @@ sim:
     hole_diameter: 0.0205
     hole_depth: 0.030
     mouth_height: 0.34
-    offset_xy_range: 0.0
-    tilt_range_deg: 0.0
+    position_error: 0.001   # the block clamped up to 1 mm from where the job believes it [m]
+    tilt_deg: 3.66          # and tilted |N(3.66, 0.45)| deg, which the job does not know
+    tilt_sd_deg: 0.45
 
 recorder:
   compression: zstd

@@ -22,8 +22,10 @@ from a3cqp.v1 import control_pb2, job_pb2, state_pb2
 from services.common.bus import ENV_CONNECT, ENV_ROBOT, Bus
 from services.common.keys import AXES
 from services.job.config import CONDITIONS
+from services.job.peg_in_hole import approach_error
 from services.launcher.compose import ServiceSpec
 from services.launcher.supervisor import LaunchError, Supervisor
+from services.sim.scenes import seeded_hole_offset
 
 CONTROLLERS = ("adaptive", "ik", "blend", "rule")
 # job -> (scene, extra services): the operator pulls each inserted peg out by hand (Fig. 7) and
@@ -49,35 +51,33 @@ def _polar(rng, radius: float) -> tuple[float, float]:
     return radius * np.cos(angle), radius * np.sin(angle)
 
 
-def draw_trials(n: int, seed: int, eval_cfg, conditions: str = "paper") -> list[TrialSpec]:
-    """Seeded trials. ``paper``: the hole is not where the job believes. It is clamped up to
-    ``hole_position_error`` off the nominal pose and tilted by |N(hole_tilt_deg, hole_tilt_sd_deg)|
-    about a random horizontal axis, and the job knows only the nominal pose; the taught approach pose
-    is |N(approach_error_mm, approach_error_sd_mm)| off in a random direction, so the peg meets the
+def draw_trials(n: int, seed: int, cfg, conditions: str = "paper") -> list[TrialSpec]:
+    """Seeded trials. ``paper``: the hole is not where the job believes. It is clamped as the
+    simulator draws it (``sim.peg.position_error``, ``tilt_deg``) and the job knows only the nominal
+    pose; the taught approach pose is off by ``job.peg.approach_error_mm``, so the peg meets the
     fixture as misaligned as Table VI's touch-downs. ``known-hole``: the job is told the hole's true
     pose (offset in a disc, tilt up to ``max_tilt_deg``) and re-orients the peg before touch-down."""
     if conditions not in CONDITIONS:
         raise ValueError(f"conditions {conditions!r}: one of {CONDITIONS}")
+    ev, peg = cfg.job.eval, cfg.job.peg
     rng = np.random.default_rng(seed)
     trials = []
     for i in range(n):
-        tolerance = rng.uniform(eval_cfg.tolerance_min, eval_cfg.tolerance_max)
+        tolerance = rng.uniform(ev.tolerance_min, ev.tolerance_max)
         if conditions == "paper":
-            position = _polar(rng, eval_cfg.hole_position_error * np.sqrt(rng.uniform()))
-            tilt = _polar(rng, np.radians(abs(rng.normal(eval_cfg.hole_tilt_deg, eval_cfg.hole_tilt_sd_deg))))
-            error_mm = abs(rng.normal(eval_cfg.approach_error_mm, eval_cfg.approach_error_sd_mm))
-            error = _polar(rng, 1e-3 * error_mm)
-            offset, belief, error_tilt = (*position, 0.0, *tilt), (0.0,) * 5, (0.0, 0.0)
+            offset, belief = seeded_hole_offset(cfg.sim.peg, rng), (0.0,) * 5
+            error = approach_error(rng, peg)
+            error_tilt = (0.0, 0.0)
         else:
-            position = _polar(rng, eval_cfg.max_offset * np.sqrt(rng.uniform()))
-            tilt = _polar(rng, np.radians(eval_cfg.max_tilt_deg) * rng.uniform())
-            error = _polar(rng, eval_cfg.max_approach_error * np.sqrt(rng.uniform()))
-            error_tilt = _polar(rng, np.radians(eval_cfg.max_approach_tilt_deg) * rng.uniform())
+            position = _polar(rng, ev.max_offset * np.sqrt(rng.uniform()))
+            tilt = _polar(rng, np.radians(ev.max_tilt_deg) * rng.uniform())
+            error = _polar(rng, ev.max_approach_error * np.sqrt(rng.uniform()))
+            error_tilt = _polar(rng, np.radians(ev.max_approach_tilt_deg) * rng.uniform())
             offset, belief = (*position, 0.0, *tilt), None
         trials.append(TrialSpec(i, seed * 1000 + i, tuple(float(v) for v in offset), float(tolerance),
                                 tuple(float(v) for v in (*error, *error_tilt)),
                                 belief=None if belief is None else tuple(float(v) for v in belief)))
-    zones = np.random.default_rng([seed, 1]).uniform(-1.0, 1.0, (n, 2)) * eval_cfg.polish_zone_offset
+    zones = np.random.default_rng([seed, 1]).uniform(-1.0, 1.0, (n, 2)) * ev.polish_zone_offset
     return [dataclasses.replace(t, zone=(float(x), float(y)))
             for t, (x, y) in zip(trials, zones, strict=True)]
 

@@ -42,6 +42,13 @@ class PegJobConfig:
                                     "the impact scales with it (12 trials: 0.02 m/s min-jerk 80-170 N at "
                                     "1 kHz, 0.02 constant 78-101 N, 0.01 constant 42-48 N)")
     insert_timeout_s: float = param(20.0, 1.0, 600.0, doc="insertion phase longer than this = failure")
+    approach_error_mm: float = param(12.3, 0.0, 40.0,
+                                     doc="mean error of the taught approach pose in x-y [mm]: each cycle "
+                                         "draws |N(approach_error_mm, approach_error_sd_mm)| in a random "
+                                         "direction (seeded by job.seed; a job/control START gives its own), "
+                                         "and the "
+                                         "peg touches down that far off the bore's axis (Table VI: 12.30 mm)")
+    approach_error_sd_mm: float = param(4.24, 0.0, 20.0, doc="standard deviation of that error [mm]")
     insertions: int = param(2, 1, 100,
                             doc="insertions per cycle (Fig. 7): after each the job waits for the operator to "
                                 "pull the peg out by hand, then returns to the approach pose (home after "
@@ -83,23 +90,10 @@ class PolishJobConfig:
 class EvalConfig:
     conditions: str = param("paper", choices=CONDITIONS,
                             doc="peg-in-hole trials (`a3cqp eval peg-in-hole --conditions`): "
-                                         "`paper`, the hole is not where the job believes and the peg "
-                                         "touches down as misaligned as Table VI's (the hole_* and "
-                                         "approach_error_* parameters); `known-hole`, the job is told "
-                                         "the hole's pose (max_offset ... max_approach_tilt_deg)")
-    hole_position_error: float = param(0.001, 0.0, 0.01,
-                                       doc="paper: the hole is clamped up to this far from its nominal "
-                                           "position in x-y, which is all the job knows [m]. Beyond about "
-                                           "1 mm a job that goes to its belief leaves the chamferless peg "
-                                           "on the rim (clearance 0.25 mm): in process, 0.5 and 1 mm went "
-                                           "in, 2 mm did not")
-    hole_tilt_deg: float = param(3.66, 0.0, 10.0, doc="paper: mean tilt of the hole that the job does not "
-                                                      "know [deg] (Table VI's rotation misalignment)")
-    hole_tilt_sd_deg: float = param(0.45, 0.0, 5.0, doc="paper: its standard deviation [deg]")
-    approach_error_mm: float = param(12.3, 0.0, 40.0, doc="paper: mean error of the taught approach pose "
-                                                          "in x-y [mm] (Table VI's translation "
-                                                          "misalignment at touch-down)")
-    approach_error_sd_mm: float = param(4.24, 0.0, 20.0, doc="paper: its standard deviation [mm]")
+                                "`paper`, the hole is not where the job believes (sim.peg.position_error, "
+                                "tilt_deg) and the taught approach is off (job.peg.approach_error_mm), so "
+                                "the peg touches down as misaligned as Table VI's; `known-hole`, the job "
+                                "is told the hole's pose (max_offset ... max_approach_tilt_deg)")
     max_offset: float = param(0.008, 0.0, 0.05, doc="known-hole: hole moved up to this far in x-y per "
                                                     "trial [m] (the job is told where)")
     max_tilt_deg: float = param(3.0, 0.0, 10.0, doc="known-hole: hole tilted up to this per trial [deg]")
@@ -130,6 +124,7 @@ class JobConfig:
                                                              "this [m]")
     phase_timeout_s: float = param(30.0, 1.0, 3600.0, doc="any phase longer than this = failure")
     cycles: int = param(1, 0, 100000, doc="job cycles before the job stops (0: forever)")
+    seed: int = param(0, 0, 2**31 - 1, doc="seed of the job's own draws (the peg's approach error per cycle)")
     guide_force: float = param(5.0, 0.5, 50.0, doc="sensed |f_ope| above this [N] = the operator's hand "
                                                    "leads the tool")
     release_s: float = param(0.5, 0.05, 10.0, doc="|f_ope| below guide_force this long = the hand let go [s]")

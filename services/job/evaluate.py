@@ -121,7 +121,7 @@ def main(args) -> int:
     overrides = {"job": {"eval": {"conditions": args.conditions}}} if args.conditions else None
     cfg = load_config(args.config, overrides)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    trials = draw_trials(args.trials, args.seed, cfg.job.eval, cfg.job.eval.conditions)
+    trials = draw_trials(args.trials, args.seed, cfg, cfg.job.eval.conditions)
     controllers = args.compare.split(",") if args.compare else [args.controller]
     results = {}
     for controller in controllers:

@@ -42,12 +42,16 @@ def nominal_fixture(name: str, cfg) -> tuple[np.ndarray, np.ndarray]:
     return np.array([plate.plate_xy[0], plate.plate_xy[1], plate.top_height]), np.array([0.0, 0, 0, 1])
 
 
-def make_job(name: str, cfg, home, fixture, tolerance: float | None = None, approach_error=(0.0, 0.0)):
-    """The job's state machine for a fixture pose ``(position, quaternion xyzw)``."""
+def make_job(name: str, cfg, home, fixture, tolerance: float | None = None, approach_error=None,
+             rng: np.random.Generator | None = None):
+    """The job's state machine for a fixture pose ``(position, quaternion xyzw)``. The peg's
+    ``approach_error`` (dx, dy) [m] holds for every cycle; without one, each cycle draws its own
+    from ``rng``."""
     position, quat = fixture
     if name == "peg-in-hole":
         return PegInHoleJob(cfg.job, position, home, quat_rotate(quat, (0.0, 0.0, 1.0)), tolerance,
-                            approach_error)
+                            (0.0, 0.0) if approach_error is None else approach_error,
+                            rng if approach_error is None else None)
     return PolishingJob(cfg.job, position, home)
 
 
@@ -56,7 +60,7 @@ class JobNode:
         self.cfg, self.bus, self.name = cfg, bus, name
         self.fixture = nominal_fixture(name, cfg)
         self.tolerance = None
-        self.approach_error = np.zeros(4)
+        self.approach_error = None  # (dx, dy, tilt_x, tilt_y) from job/control; None: drawn per cycle
         self.quat_approach = None
         self.decimation = cfg.clock.agent_decimation
         self.job = None
@@ -80,7 +84,7 @@ class JobNode:
                 if msg.HasField("fixture"):
                     self.fixture = (np.array(msg.fixture.position), np.array(msg.fixture.quaternion))
                 self.tolerance = msg.approach_tolerance or None
-                self.approach_error = np.array(msg.approach_error) if msg.approach_error else np.zeros(4)
+                self.approach_error = np.array(msg.approach_error) if msg.approach_error else None
                 self._event(job_pb2.JobEvent.INFO, "started", "started by job/control", 0, 0.0)
 
     def _on_status(self, msg, _key) -> None:
@@ -94,9 +98,11 @@ class JobNode:
             if self.job is None:
                 # The tool keeps its start orientation, tilted like the fixture.
                 self.quat = quat_multiply(self.fixture[1], np.array(msg.pose.quaternion))
-                self.quat_approach = quat_multiply(tilt_quaternion(*self.approach_error[2:]), self.quat)
+                error = np.zeros(4) if self.approach_error is None else self.approach_error
+                self.quat_approach = quat_multiply(tilt_quaternion(*error[2:]), self.quat)
+                rng = np.random.default_rng([self.cfg.job.seed, msg.episode])
                 self.job = make_job(self.name, self.cfg, tcp, self.fixture, self.tolerance,
-                                    self.approach_error[:2])
+                                    None if self.approach_error is None else error[:2], rng)
                 self.trial += 1
             if not self.running:
                 target, phase = tcp, "stopped"

@@ -37,21 +37,30 @@ class JobState:
     events: list[Event] = field(default_factory=list)
 
 
+def approach_error(rng: np.random.Generator, peg_cfg) -> tuple[float, float]:
+    """An error of the taught approach pose, (dx, dy) [m]: |N(approach_error_mm, approach_error_sd_mm)|
+    in a uniformly random direction."""
+    radius = 1e-3 * abs(rng.normal(peg_cfg.approach_error_mm, peg_cfg.approach_error_sd_mm))
+    angle = rng.uniform(0.0, 2 * np.pi)
+    return radius * float(np.cos(angle)), radius * float(np.sin(angle))
+
+
 class PegInHoleJob:
     name = "peg-in-hole"
 
     def __init__(self, job_cfg, mouth, home, axis=(0.0, 0.0, 1.0), approach_tolerance: float | None = None,
-                 approach_error=(0.0, 0.0)):
+                 approach_error=(0.0, 0.0), rng: np.random.Generator | None = None):
         """``mouth``: centre of the bore's top face as the job believes it; ``axis``: unit vector out
         of the bore; ``approach_error``: (dx, dy) [m] of an imperfectly taught approach pose, the
-        peg's misalignment when it touches down."""
+        peg's misalignment when it touches down; with ``rng``, each cycle draws a new one instead
+        (:func:`approach_error`)."""
         self.cfg, self.pcfg = job_cfg, job_cfg.peg
         self.mouth = np.asarray(mouth, dtype=float)
         self.axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
         self.home = np.asarray(home, dtype=float)
         self.tolerance = approach_tolerance or self.pcfg.approach_tolerance
-        error = np.array([approach_error[0], approach_error[1], 0.0])
-        self.approach = self.mouth + self.pcfg.approach_height * self.axis + error
+        self.rng = rng
+        self.approach = self._approach_pose(approach_error)
         self.bottom = self.mouth - self.pcfg.insert_target_depth * self.axis
         self.hand = OperatorHand(job_cfg.guide_force, job_cfg.release_s)
         self.cycle = 0
@@ -85,6 +94,8 @@ class PegInHoleJob:
             if c.cycles and self.cycle >= c.cycles:
                 self._enter("done", t, None, c.speed, tcp, events)
             else:
+                if self.rng is not None:  # a new cycle, a newly taught approach pose
+                    self.approach = self._approach_pose(approach_error(self.rng, pc))
                 self._enter("approach", t, self.approach, c.speed, self.home, events)
         elif self.phase in ("approach", "return") and np.linalg.norm(tcp - self.approach) < self.tolerance:
             # Lenient: the switch comes while still moving; the peg lands on the rim misaligned.
@@ -130,6 +141,9 @@ class PegInHoleJob:
         if self.phase in ("done", "inserted"):
             return self.hold
         return tcp  # disengage: the operator leads, x_d follows the tool
+
+    def _approach_pose(self, error) -> np.ndarray:
+        return self.mouth + self.pcfg.approach_height * self.axis + np.array([error[0], error[1], 0.0])
 
     def _next(self, t: float, tcp, events: list, **event) -> None:
         """With the peg out of the bore: the next insertion of the cycle, or home at its end."""

@@ -96,9 +96,10 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
     conditions = ev.conditions
     peg, hole = cfg.robot.peg_diameter * 1e3, cfg.sim.peg.hole_diameter * 1e3
     if conditions == "paper":
-        ours = (f"the hole clamped up to {ev.hole_position_error * 1e3:.1f} mm off and tilted "
-                f"|N({ev.hole_tilt_deg}, {ev.hole_tilt_sd_deg})|° from the nominal pose the job knows; the "
-                f"taught approach |N({ev.approach_error_mm}, {ev.approach_error_sd_mm})| mm off; "
+        clamp, taught = cfg.sim.peg, cfg.job.peg
+        ours = (f"the hole clamped up to {clamp.position_error * 1e3:.1f} mm off and tilted "
+                f"by a seeded {clamp.tilt_deg} ± {clamp.tilt_sd_deg}° (normal) from the nominal pose the job "
+                f"knows; the taught approach {taught.approach_error_mm} ± {taught.approach_error_sd_mm} mm off; "
                 f"{cfg.job.peg.insertions} insertions per trial, the operator service pulling the peg "
                 "out by hand in between (simulation, seeded)")
     else:

@@ -40,6 +40,7 @@ class OperatorNode:
             return
         if msg.episode != self.episode or self.t0 is None:
             self.episode, self.t0 = msg.episode, msg.stamp.sim_time
+            self.operator.reset()
         t = msg.stamp.sim_time - self.t0
         if self.loop and t >= self.operator.end_s:
             self.t0, t = msg.stamp.sim_time, 0.0

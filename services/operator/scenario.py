@@ -148,6 +148,10 @@ class Operator:
 
     def __init__(self, segments: list[Segment]):
         self.segments = segments
+        self.reset()
+
+    def reset(self) -> None:
+        """Start the scenario again (a new sim episode): no grab, no phase seen."""
         self._grab: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}  # segment -> tcp, quaternion
         self._last: tuple[float, np.ndarray, np.ndarray | None] | None = None  # t, tcp, quat: the speeds
         self._phase = ""
@@ -200,7 +204,8 @@ class Operator:
         move_s = p.get("move_s", seg.duration_s)
         s = (local - seg.start_s) / move_s
         hand = grab + p["offset"] * min_jerk(s)
-        hand_speed = p["offset"] * (min_jerk(s + 1e-3) - min_jerk(s - 1e-3)) / (2e-3 * move_s) if s < 1 else 0.0
+        hand_speed = (p["offset"] * (min_jerk(s + 1e-3) - min_jerk(s - 1e-3)) / (2e-3 * move_s)
+                      if s < 1 else 0.0)
         force = p["stiffness"] * (hand - tcp) - p.get("damping", 0.0) * (speed - hand_speed)
         norm = np.linalg.norm(force)
         if norm > p["max_force"]:

@@ -53,12 +53,17 @@ class PegHoleConfig:
                                     "(a riser box) on the table, 117 mm below the peg tip at q_ready")
     hole_xy: list[float] = param([0.307, 0.0], -1.0, 1.0,
                                  doc="nominal bore axis in W [m]: right below the tool tip at q_ready")
-    offset_xy_range: float = param(0.0, 0.0, 0.05,
-                                   doc="seeded uniform offset of the hole in x and y, +/- [m] "
-                                       "(0: nominal; evaluation campaigns set it, paper ~12 mm)")
-    tilt_range_deg: float = param(0.0, 0.0, 10.0,
-                                  doc="seeded tilt of the hole axis, uniform in [0, range] [deg] about a "
-                                      "random horizontal axis through the bore mouth")
+    position_error: float = param(0.001, 0.0, 0.05,
+                                  doc="the block is clamped up to this far from its nominal position in "
+                                      "x-y [m] (seeded, uniform in the disc). The job knows only the nominal "
+                                      "pose; beyond about 1 mm a job that goes to its belief leaves the "
+                                      "chamferless peg on the rim (clearance 0.25 mm): in process, 0.5 and "
+                                      "1 mm went in, 2 mm did not")
+    tilt_deg: float = param(3.66, 0.0, 10.0,
+                            doc="mean tilt of the bore axis [deg] (seeded: |N(tilt_deg, tilt_sd_deg)| about "
+                                "a random horizontal axis through the mouth), which the job does not know: "
+                                "the peg touches down as tilted as Table VI's 3.66 +- 0.45 deg")
+    tilt_sd_deg: float = param(0.45, 0.0, 5.0, doc="standard deviation of that tilt [deg]")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,7 +92,7 @@ class SimConfig:
                                        doc="an operator/wrench with a moment above this [N m] is refused")
     reset_max_offset: float = param(0.05, 0.0, 0.5,
                                     doc="a sim/control reset moving the hole more than this [m] along any "
-                                        "axis is refused (the seeded draws stay within peg.offset_xy_range)")
+                                        "axis is refused (the seeded draws stay within peg.position_error)")
     reset_max_tilt_deg: float = param(10.0, 0.0, 45.0, doc="... or tilting it more than this [deg]")
     physics: PhysicsConfig = param(None, doc="contact and joint physics")
     peg: PegHoleConfig = param(None, doc="peg-in-hole scene")

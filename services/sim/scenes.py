@@ -78,13 +78,19 @@ def hole_perturbation(cfg_peg, rng: np.random.Generator, hole_offset) -> tuple[n
         off += [0.0] * (5 - len(off))
         quat = p.getQuaternionFromEuler([off[3], off[4], 0.0])
         return np.array(off[:3]), tuple(quat)
-    r = cfg_peg.offset_xy_range
-    dxy = rng.uniform(-r, r, size=2) if r > 0 else np.zeros(2)
-    tilt = math.radians(cfg_peg.tilt_range_deg) * rng.uniform(0.0, 1.0)
+    off = seeded_hole_offset(cfg_peg, rng)
+    quat = p.getQuaternionFromEuler([off[3], off[4], 0.0])
+    return np.array(off[:3]), tuple(quat)
+
+
+def seeded_hole_offset(cfg_peg, rng: np.random.Generator) -> tuple[float, float, float, float, float]:
+    """Where the block is clamped: (dx, dy, 0, tilt_x, tilt_y) [m, rad], uniform in the disc of
+    ``position_error`` and tilted |N(tilt_deg, tilt_sd_deg)| about a random horizontal axis."""
+    radius = cfg_peg.position_error * math.sqrt(rng.uniform())
+    angle = rng.uniform(0.0, 2 * math.pi)
+    tilt = math.radians(abs(rng.normal(cfg_peg.tilt_deg, cfg_peg.tilt_sd_deg)))
     phi = rng.uniform(0.0, 2 * math.pi)
-    axis = (math.cos(phi), math.sin(phi), 0.0)
-    quat = p.getQuaternionFromAxisAngle(axis, tilt) if tilt > 0 else (0.0, 0.0, 0.0, 1.0)
-    return np.array([dxy[0], dxy[1], 0.0]), tuple(quat)
+    return (radius * math.cos(angle), radius * math.sin(angle), 0.0, tilt * math.cos(phi), tilt * math.sin(phi))
 
 
 def build_hole(cid: int, cfg, scene: SceneBodies, offset: np.ndarray, quat) -> None:

@@ -108,7 +108,7 @@ def test_same_seed_and_commands_are_bit_for_bit_identical(make_world):
 
 
 def test_hole_perturbation_is_seeded(make_world):
-    world = make_world({"sim": {"peg": {"offset_xy_range": 0.01, "tilt_range_deg": 3.0}}})
+    world = make_world({"sim": {"peg": {"position_error": 0.01, "tilt_deg": 3.0}}})
     poses = []
     for seed in (1, 1, 2):
         world.reset("peg_in_hole", seed=seed)
@@ -117,7 +117,7 @@ def test_hole_perturbation_is_seeded(make_world):
     assert np.array_equal(poses[0], poses[1]) and not np.array_equal(poses[0], poses[2])
     nominal = np.array([0.307, 0.0])
     for pose in poses:
-        assert np.abs(pose[:2] - nominal).max() <= 0.01
+        assert np.linalg.norm(pose[:2] - nominal) <= 0.01
         tilt = math.degrees(2 * math.acos(min(1.0, abs(pose[6]))))
         assert tilt <= 3.0 + 1e-9
     world.reset("peg_in_hole", seed=5, hole_offset=(0.004, -0.002))
