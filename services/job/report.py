@@ -98,8 +98,9 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
     if conditions == "paper":
         clamp, taught = cfg.sim.peg, cfg.job.peg
         ours = (f"the hole clamped up to {clamp.position_error * 1e3:.1f} mm off and tilted "
-                f"by a seeded {clamp.tilt_deg} ± {clamp.tilt_sd_deg}° (normal) from the nominal pose the job "
-                f"knows; the taught approach {taught.approach_error_mm} ± {taught.approach_error_sd_mm} mm off; "
+                f"by a seeded {clamp.tilt_deg} ± {clamp.tilt_sd_deg}° (normal) from the nominal pose the "
+                f"job knows; the taught approach {taught.approach_error_mm} ± "
+                f"{taught.approach_error_sd_mm} mm off; "
                 f"{cfg.job.peg.insertions} insertions per trial, the operator service pulling the peg "
                 "out by hand in between (simulation, seeded)")
     else:

@@ -27,15 +27,95 @@ def follow(job, steps, dt=0.01, lag=0.0, stop_at=None, **extra):
     return phases, events
 
 
-def test_peg_phases_in_order_and_success():
-    cfg = load_config(overrides={"job": {"cycles": 1}})
+def run_cycle(job, steps=6000, dt=0.01, pull=True, pull_s=1.5, lift=0.06, contact_depth=None):
+    """A robot tracking x_d with a lag; an operator who, 0.5 s after each "inserted", pulls the tool
+    up by ``lift`` over ``pull_s`` (|f_ope| 20 N while pulling). ``contact_depth``: the sensed
+    contact force reads 10 N once the tip is that deep below the believed mouth."""
+    tcp, phases, events = HOME.copy(), [], []
+    inserted_at = None
+    for k in range(steps):
+        t = k * dt
+        phase = phases[-1] if phases else None
+        pulling = pull and phase in ("inserted", "disengage") and inserted_at is not None \
+            and 0.5 <= t - inserted_at < 0.5 + pull_s
+        touching = contact_depth is not None and job.depth(tcp) > contact_depth
+        state = job.update(t, tcp, 20.0 if pulling else 0.0, 10.0 if touching else 0.0)
+        events += state.events
+        if not phases or phases[-1] != state.phase:
+            phases.append(state.phase)
+            if state.phase == "inserted" and (len(phases) < 2 or phases[-2] != "disengage"):
+                inserted_at = t
+        if pulling:
+            tcp = tcp + np.array([0.0, 0.0, lift / pull_s * dt])  # the robot follows the hand (AC)
+        else:
+            tcp = tcp + 0.2 * (np.array(state.target, dtype=float) - tcp)
+        if job.finished:
+            break
+    return phases, events
+
+
+def test_the_collaborative_cycle_of_fig_7():
+    cfg = load_config(overrides={"job": {"cycles": 1, "peg": {"insertions": 2}}})
     job = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg))
-    phases, events = follow(job, 3000, lag=0.8)
-    assert phases == ["home", "approach", "insert", "retract", "done"]
-    kinds = [e.kind for e in events]
-    assert kinds.count("success") == 1 and "failure" not in kinds
+    phases, events = run_cycle(job)
+    assert phases == ["home", "approach", "insert", "inserted", "disengage", "return", "insert", "inserted",
+                      "disengage", "home", "done"]
+    assert [e.kind for e in events].count("success") == 2 and "failure" not in [e.kind for e in events]
+    assert job.disengagements == 2
+    disengaged = [e for e in events if e.reason == "disengaged"]
+    assert len(disengaged) == 2 and all(1.0 < e.duration_s < 3.0 for e in disengaged)
+
+
+def test_without_an_operator_the_job_pulls_the_peg_out_itself():
+    cfg = load_config(overrides={"job": {"cycles": 1, "peg": {"insertions": 2, "disengage_wait_s": 2.0}}})
+    job = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg))
+    phases, events = run_cycle(job, pull=False)
+    assert phases == ["home", "approach", "insert", "inserted", "retract", "return", "insert", "inserted",
+                      "retract", "home", "done"]
+    assert [e.reason for e in events if e.phase == "retract"] == ["no operator came"] * 2
+
+
+def test_a_hand_that_lets_go_inside_the_bore_is_waited_for_again():
+    cfg = load_config(overrides={"job": {"cycles": 1, "peg": {"insertions": 1}}})
+    job = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg))
+    phases, events = run_cycle(job, steps=1500, pull_s=0.3, lift=0.002)  # 2 mm: still in the bore
+    assert phases[-2:] == ["disengage", "inserted"]
+    assert [e.reason for e in events if e.phase == "inserted"][-1] == "released inside the bore"
+
+
+def test_an_insertion_is_timed_from_the_first_sensed_contact():
+    cfg = load_config(overrides={"job": {"cycles": 1, "peg": {"insertions": 1}}})
+    job = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg))
+    _, events = run_cycle(job, contact_depth=0.010)  # contact sensed only 10 mm inside the bore
+    start = next(i for i, e in enumerate(events) if e.phase == "insert" and e.kind == "phase")
     success = next(e for e in events if e.kind == "success")
-    assert 0.5 < success.duration_s < 10
+    # 10 mm of the 20 mm success depth at 10 mm/s: about 1 s, not the whole descent from the approach
+    assert 0.7 < success.duration_s < 1.5 and start < events.index(success)
+
+
+def test_each_cycle_draws_its_own_taught_approach_error():
+    cfg = load_config(overrides={"job": {"cycles": 3, "peg": {"insertions": 1}}})
+    rng = np.random.default_rng(0)
+    job = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg), rng=rng)
+    approaches = []
+    tcp = HOME.copy()
+    inserted_at = None
+    for k in range(30000):
+        t = k * 0.01
+        state = job.update(t, tcp, 20.0 if inserted_at is not None and 0.5 <= t - inserted_at < 2.0 else 0.0)
+        if state.phase == "approach" and (not approaches or not np.allclose(approaches[-1], job.approach)):
+            approaches.append(job.approach.copy())
+        if state.phase == "inserted" and inserted_at is None:
+            inserted_at = t
+        elif state.phase not in ("inserted", "disengage"):
+            inserted_at = None
+        pulled = state.phase in ("inserted", "disengage") and inserted_at is not None and t - inserted_at >= 0.5
+        tcp = tcp + (np.array([0, 0, 0.04 * 0.01]) if pulled else 0.2 * (state.target - tcp))
+        if job.finished:
+            break
+    assert job.finished and len(approaches) == 3
+    errors = [np.linalg.norm((a - job.mouth)[:2]) * 1e3 for a in approaches]
+    assert len({round(e, 3) for e in errors}) == 3 and all(0.0 < e < 30.0 for e in errors)
 
 
 def test_peg_blocked_on_the_rim_times_out():

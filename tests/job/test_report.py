@@ -4,6 +4,7 @@ import csv
 import math
 
 import numpy as np
+import pytest
 
 from a3cqp.v1 import job_pb2
 from services.common.config import load_config
@@ -34,9 +35,11 @@ def rows(n=6):
 def test_table_vi_and_comparison(tmp_path):
     cfg = load_config()
     table = report.table_vi(rows(), cfg, "adaptive")
-    assert "| 6 | 4 | 66.7 % |" in table and "20.0 | 20.5" in table
+    assert "| this project | 6 | 4 | 66.7 % (30–90 %) |" in table and "20.0 | 20.5" in table
+    assert "| paper | 26 insertions | 23 | 89 % (71–96 %)" in table
+    assert "tilted by a seeded 3.66 ± 0.45°" in table and "| Conditions | |" in table
     text = report.comparison({"adaptive": rows(), "ik": rows(3)})
-    assert "| adaptive | 4/6 (67 %)" in text and "| ik | 2/3 (67 %)" in text
+    assert "| adaptive | 4/6 (67 %, 30–90 %)" in text and "| ik | 2/3 (67 %, 21–94 %)" in text
     report.write_csv(rows(), tmp_path / "t.csv")
     parsed = list(csv.DictReader(open(tmp_path / "t.csv")))
     assert len(parsed) == 6 and parsed[2]["reason"] == "insertion timeout"
@@ -44,11 +47,20 @@ def test_table_vi_and_comparison(tmp_path):
     assert (tmp_path / "fig6.png").stat().st_size > 5000
 
 
-def test_trials_are_seeded_and_within_ranges():
+def test_wilson_interval():
+    assert report.wilson(0, 0) == (0.0, 1.0)
+    low, high = report.wilson(100, 100)
+    assert 0.96 < low < 0.97 and high == pytest.approx(1.0)  # 100/100 still allows 3.7 % failures
+    low, high = report.wilson(23, 26)
+    assert 0.70 < low < 0.72 and 0.95 < high < 0.97
+
+
+def test_known_hole_trials_are_seeded_and_within_ranges():
     cfg = load_config()
-    a, b = draw_trials(20, 7, cfg.job.eval), draw_trials(20, 7, cfg.job.eval)
-    assert a == b and a != draw_trials(20, 8, cfg.job.eval)
+    a, b = draw_trials(20, 7, cfg, "known-hole"), draw_trials(20, 7, cfg, "known-hole")
+    assert a == b and a != draw_trials(20, 8, cfg, "known-hole")
     for t in a:
+        assert t.belief is None  # the job is told where the hole is
         assert math.hypot(*t.offset[:2]) <= cfg.job.eval.max_offset + 1e-12
         assert math.degrees(math.hypot(*t.offset[3:])) <= cfg.job.eval.max_tilt_deg + 1e-9
         assert cfg.job.eval.tolerance_min <= t.tolerance <= cfg.job.eval.tolerance_max
@@ -56,6 +68,19 @@ def test_trials_are_seeded_and_within_ranges():
     mouth, quat = fixture_pose(cfg, (0.01, 0.0, 0.0, 0.0, 0.0))
     assert np.allclose(mouth[:2], np.array(cfg.sim.peg.hole_xy) + [0.01, 0])
     assert np.allclose(quat, [0, 0, 0, 1])
+
+
+def test_paper_trials_hide_the_hole_and_draw_table_vi_misalignments():
+    cfg = load_config()
+    trials = draw_trials(400, 0, cfg)
+    assert trials == draw_trials(400, 0, cfg)
+    assert all(t.belief == (0.0,) * 5 for t in trials)  # the job knows only the nominal pose
+    assert max(math.hypot(*t.offset[:2]) for t in trials) <= cfg.sim.peg.position_error + 1e-12
+    tilt = np.degrees([math.hypot(*t.offset[3:]) for t in trials])
+    error = 1e3 * np.array([math.hypot(*t.approach_error[:2]) for t in trials])
+    assert abs(tilt.mean() - 3.66) < 0.1 and abs(tilt.std() - 0.45) < 0.1
+    assert abs(error.mean() - 12.3) < 0.8 and abs(error.std() - 4.24) < 0.8
+    assert all(t.approach_error[2:] == (0.0, 0.0) for t in trials)
 
 
 def test_polishing_row_metrics():

@@ -12,7 +12,7 @@ def _min_contact_distance(world):
 
 def test_aligned_peg_enters_the_bore(make_world):
     world = make_world()
-    world.reset("peg_in_hole", seed=0)
+    world.reset("peg_in_hole", seed=0, hole_offset=(0.0, 0.0))  # the nominal, untilted bore
     mouth, _ = world.hole_pose()
     drive_down(world, mouth[:2], depth_below_mouth=0.035)
     truth = world.truth()
@@ -25,7 +25,7 @@ def test_aligned_peg_enters_the_bore(make_world):
 
 def test_peg_3mm_off_is_blocked_by_the_block(make_world):
     world = make_world()
-    world.reset("peg_in_hole", seed=0)
+    world.reset("peg_in_hole", seed=0, hole_offset=(0.0, 0.0))  # the nominal, untilted bore
     mouth, _ = world.hole_pose()
     drive_down(world, mouth[:2] + [0.003, 0.0], depth_below_mouth=0.035)
     truth = world.truth()

@@ -34,7 +34,7 @@ def _press(world, target, force, steps=3000, ramp=1200, average=500):
 
 def test_ft_reads_zero_with_a_free_tool(make_world):
     world = make_world()
-    world.reset("peg_in_hole", seed=0)
+    world.reset("peg_in_hole", seed=0, hole_offset=(0.0, 0.0))  # the nominal, untilted bore
     drv = TipImpedance(world)
     x0, quat0 = world.tcp_pose()
     for k in range(500):                      # accelerating and moving: inertia must not show
@@ -70,7 +70,7 @@ def test_ft_reads_the_pressing_force_on_the_plate(make_world, force):
 
 def test_ft_reads_the_peg_pressing_on_the_block_top(make_world):
     world = make_world()
-    world.reset("peg_in_hole", seed=0)
+    world.reset("peg_in_hole", seed=0, hole_offset=(0.0, 0.0))  # the nominal, untilted bore
     mouth, _ = world.hole_pose()
     ft, _, _ = _press(world, mouth + [0.025, 0.0, 0.0], 15.0)            # on the ring, 25 mm off the axis
     assert ft[2] == pytest.approx(-15.0, rel=0.05)
@@ -84,7 +84,7 @@ def _jacobian_at_operator_point(world, q):
 
 def test_operator_wrench_shows_in_tau_ext_not_in_ft(make_world):
     world = make_world()
-    world.reset("peg_in_hole", seed=0)
+    world.reset("peg_in_hole", seed=0, hole_offset=(0.0, 0.0))  # the nominal, untilted bore
     wrench = np.array([10.0, -5.0, 8.0, 0.5, -0.3, 0.4])
     world.apply_operator_wrench(wrench)
     world.step(world.gravity_torque())
@@ -137,7 +137,7 @@ def test_ft_and_tau_ext_are_the_sum_over_the_contact_points(make_world):
     from sim_helpers import drive_down
 
     world = make_world()
-    world.reset("peg_in_hole", seed=0)
+    world.reset("peg_in_hole", seed=0, hole_offset=(0.0, 0.0))  # the nominal, untilted bore
     mouth, _ = world.hole_pose()
     drive_down(world, mouth[:2], depth_below_mouth=0.035, steps=1500, ramp=1000, ff=(5.0, 0.0, 0.0))
     cid, robot, tool = world.cid, world.robot, world.tool_link

@@ -108,7 +108,7 @@ def test_same_seed_and_commands_are_bit_for_bit_identical(make_world):
 
 
 def test_hole_perturbation_is_seeded(make_world):
-    world = make_world({"sim": {"peg": {"position_error": 0.01, "tilt_deg": 3.0}}})
+    world = make_world({"sim": {"peg": {"position_error": 0.01, "tilt_deg": 3.0, "tilt_sd_deg": 0.0}}})
     poses = []
     for seed in (1, 1, 2):
         world.reset("peg_in_hole", seed=seed)
@@ -119,7 +119,7 @@ def test_hole_perturbation_is_seeded(make_world):
     for pose in poses:
         assert np.linalg.norm(pose[:2] - nominal) <= 0.01
         tilt = math.degrees(2 * math.acos(min(1.0, abs(pose[6]))))
-        assert tilt <= 3.0 + 1e-9
+        assert tilt == pytest.approx(3.0, abs=1e-6)  # |N(3, 0)|: the clamp's tilt, seeded axis
     world.reset("peg_in_hole", seed=5, hole_offset=(0.004, -0.002))
     np.testing.assert_allclose(world.hole_pose()[0][:2], nominal + [0.004, -0.002])
     with pytest.raises(ValueError):
