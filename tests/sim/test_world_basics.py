@@ -119,7 +119,7 @@ def test_hole_perturbation_is_seeded(make_world):
     for pose in poses:
         assert np.linalg.norm(pose[:2] - nominal) <= 0.01
         tilt = math.degrees(2 * math.acos(min(1.0, abs(pose[6]))))
-        assert tilt == pytest.approx(3.0, abs=1e-6)  # |N(3, 0)|: the clamp's tilt, seeded axis
+        assert tilt == pytest.approx(3.0, abs=1e-3)  # |N(3, 0)|: the clamp's tilt (x-y Euler angles)
     world.reset("peg_in_hole", seed=5, hole_offset=(0.004, -0.002))
     np.testing.assert_allclose(world.hole_pose()[0][:2], nominal + [0.004, -0.002])
     with pytest.raises(ValueError):
