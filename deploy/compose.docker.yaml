@@ -56,5 +56,6 @@ services:
       agents-rx: {condition: service_healthy}
       agents-ry: {condition: service_healthy}
       agents-rz: {condition: service_healthy}
+  operator: {environment: *endpoints}
   dashboard: {environment: *endpoints}
   recorder: {environment: *endpoints}

@@ -100,7 +100,7 @@ services:
 
   operator:
     <<: *service
-    command: ["a3cqp", "operator", "${SCENARIO:-relocate}"]
+    command: ["a3cqp", "operator", "${OPERATOR:-disengage}"]
     environment:
       A3CQP_ROBOT: "${ROBOT:-panda}"
       A3CQP_MODE: client

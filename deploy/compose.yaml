@@ -84,6 +84,18 @@ services:
       test: ["CMD", "a3cqp", "alive", "job"]
       start_period: 60s
 
+  operator:
+    <<: *service
+    cpu_shares: 512
+    x-a3cqp: {host: edge}
+    # The operator's hand on link 7: `disengage` pulls each inserted peg out (the paper's Fig. 7);
+    # `--set OPERATOR=relocate3` relocates the polisher three times (Fig. 8).
+    command: ["a3cqp", "operator", "${OPERATOR:-disengage}"]
+    depends_on: {job: {condition: service_healthy}}
+    healthcheck:
+      test: ["CMD", "a3cqp", "alive", "operator"]
+      start_period: 60s
+
   dashboard:
     <<: *service
     cpu_shares: 256

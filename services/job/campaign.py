@@ -20,6 +20,7 @@ import numpy as np
 
 from a3cqp.v1 import control_pb2, job_pb2, state_pb2
 from services.common.bus import ENV_CONNECT, ENV_ROBOT, Bus
+from services.common.config import CONFIG_ENV_VAR
 from services.common.keys import AXES
 from services.job.config import CONDITIONS
 from services.job.peg_in_hole import approach_error
@@ -121,8 +122,10 @@ class Lane:
         self.robot = f"eval{index}"
         lane_cfg = dataclasses.replace(cfg.bus, robot=self.robot)
         self.lane_cfg = type(cfg)(sections={**cfg.sections, "bus": lane_cfg}, source=cfg.source)
+        # every service of the lane reads the campaign's configuration file
         self.supervisor = Supervisor(lane_specs(self.robot, controller, job), run_dir / self.robot,
-                                     {ENV_CONNECT: router}, console=False)
+                                     {ENV_CONNECT: router, CONFIG_ENV_VAR: str(Path(cfg.source).resolve())},
+                                     console=False)
         self.bus = Bus(f"eval-{index}", self.lane_cfg, health=False, connect=[router])
         self.bus.watch_alive(self.supervisor.on_alive)
         self.cond = threading.Condition()

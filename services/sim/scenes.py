@@ -90,7 +90,8 @@ def seeded_hole_offset(cfg_peg, rng: np.random.Generator) -> tuple[float, float,
     angle = rng.uniform(0.0, 2 * math.pi)
     tilt = math.radians(abs(rng.normal(cfg_peg.tilt_deg, cfg_peg.tilt_sd_deg)))
     phi = rng.uniform(0.0, 2 * math.pi)
-    return (radius * math.cos(angle), radius * math.sin(angle), 0.0, tilt * math.cos(phi), tilt * math.sin(phi))
+    return (radius * math.cos(angle), radius * math.sin(angle), 0.0,
+            tilt * math.cos(phi), tilt * math.sin(phi))
 
 
 def build_hole(cid: int, cfg, scene: SceneBodies, offset: np.ndarray, quat) -> None:

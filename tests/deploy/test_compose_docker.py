@@ -40,7 +40,8 @@ def compose_config(*files, profiles=()) -> dict:
 @needs_compose
 def test_compose_yaml_alone_is_valid_docker_compose():
     services = compose_config(COMPOSE, profiles=("record",))["services"]
-    assert set(services) == {"router", "sim", "controller", "agents", "job", "dashboard", "recorder"}
+    assert set(services) == {"router", "sim", "controller", "agents", "job", "operator", "dashboard",
+                             "recorder"}
     ports = [(int(p["published"]), int(p["target"])) for p in services["router"]["ports"]]
     assert (7447, 7447) in ports
     for name, body in services.items():

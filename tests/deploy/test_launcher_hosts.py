@@ -44,7 +44,7 @@ def test_robot_host_runs_the_1khz_loop_only():
 
 def test_edge_host_waits_for_the_robot_side_instead_of_starting_it():
     specs = load_compose(hosts=("edge",), profiles=("record",))
-    assert set(names(specs, remote=False)) == {*AGENTS, "job", "dashboard", "recorder"}
+    assert set(names(specs, remote=False)) == {*AGENTS, "job", "operator", "dashboard", "recorder"}
     remote = {s.name: s for s in specs if s.remote}
     assert set(remote) == {"router", "controller"}  # direct dependencies only: not the sim
     assert all(s.depends_on == [] and s.hosts == ["robot"] for s in remote.values())

@@ -102,14 +102,16 @@ def test_each_cycle_draws_its_own_taught_approach_error():
     inserted_at = None
     for k in range(30000):
         t = k * 0.01
-        state = job.update(t, tcp, 20.0 if inserted_at is not None and 0.5 <= t - inserted_at < 2.0 else 0.0)
+        pulling = inserted_at is not None and 0.5 <= t - inserted_at < 2.0
+        state = job.update(t, tcp, 20.0 if pulling else 0.0)
         if state.phase == "approach" and (not approaches or not np.allclose(approaches[-1], job.approach)):
             approaches.append(job.approach.copy())
         if state.phase == "inserted" and inserted_at is None:
             inserted_at = t
         elif state.phase not in ("inserted", "disengage"):
             inserted_at = None
-        pulled = state.phase in ("inserted", "disengage") and inserted_at is not None and t - inserted_at >= 0.5
+        pulled = (state.phase in ("inserted", "disengage") and inserted_at is not None
+                  and t - inserted_at >= 0.5)
         tcp = tcp + (np.array([0, 0, 0.04 * 0.01]) if pulled else 0.2 * (state.target - tcp))
         if job.finished:
             break

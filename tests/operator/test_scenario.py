@@ -92,8 +92,9 @@ def test_a_segment_on_a_phase_starts_each_time_the_job_enters_it():
     assert op.wrench(10.6, tcp, "inserted")[2] > 0.0
     op.reset()                                              # a new episode: nothing seen yet
     assert not op.wrench(10.6, tcp, "").any()
-    assert Operator(parse({"segments": [{"kind": "constant", "start_s": 1.0, "duration_s": 1.0,
-                                         "wrench": [1, 0, 0, 0, 0, 0], "on_phase": "inserted"}]})[1]).end_s == 0.0
+    waiting = {"kind": "constant", "start_s": 1.0, "duration_s": 1.0, "wrench": [1, 0, 0, 0, 0, 0],
+               "on_phase": "inserted"}
+    assert Operator(parse({"segments": [waiting]})[1]).end_s == 0.0  # no timed segment
 
 
 def test_the_hand_damps_the_tool_and_holds_its_orientation():

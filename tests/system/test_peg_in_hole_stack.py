@@ -7,36 +7,59 @@ import threading
 
 from stack_helpers import REPO, start_stack
 
-from a3cqp.v1 import job_pb2, state_pb2
+from a3cqp.v1 import control_pb2, job_pb2, state_pb2
 from services.common.bus import Bus
 
 
-def test_peg_in_hole_trial_succeeds_with_phases_in_order(stack_cfg, router, services):
-    events, truth = [], []
+def _dominant_task(status) -> int:
+    """0 IK, 1 AC, 2 FC: the largest weight of the tool axis (local z)."""
+    w = list(status.weights_local[6:9])
+    return w.index(max(w))
+
+
+def test_one_cycle_of_the_stacks_job_visits_ik_fc_and_ac(stack_cfg, router, services):
+    """The job and the operator as `a3cqp up` runs them (deploy/compose.yaml), on the simulator's own
+    seeded clamping error: IK in free motion, FC on the rim, AC in the operator's hand."""
+    events, truth, visited = [], [], {}
     done = threading.Event()
     with Bus("test-probe", stack_cfg, health=False) as bus:
         def on_event(msg, _key):
             events.append(msg)
-            if msg.kind in (job_pb2.JobEvent.SUCCESS, job_pb2.JobEvent.FAILURE):
+            if msg.kind == job_pb2.JobEvent.FAILURE or (msg.kind == job_pb2.JobEvent.PHASE
+                                                        and msg.phase == "done"):
                 done.set()
 
+        def on_status(msg, _key):
+            dominant = len(msg.weights_local) == 18 and max(msg.weights_local[6:9]) > 0.9
+            if msg.stamp.step % 10 == 0 and dominant:
+                visited.setdefault(_dominant_task(msg), set()).add(msg.phase)
+
         bus.subscribe(bus.keys.job_event, job_pb2.JobEvent, on_event)
+        bus.subscribe(bus.keys.controller_status, control_pb2.ControllerStatus, on_status)
         bus.subscribe(bus.keys.truth("peg_in_hole"), state_pb2.Truth, lambda m, _k: truth.append(m))
-        start_stack(services, router, ["peg-in-hole", "--cycles", "1"], "peg_in_hole")
-        assert done.wait(180), f"no success/failure event; events: {[e.phase for e in events]}"
+        start_stack(services, router, ["peg-in-hole", "--cycles", "1"], "peg_in_hole",
+                    extra=(("operator", "disengage"),))
+        assert done.wait(300), f"the cycle did not end; events: {[(e.kind, e.phase) for e in events]}"
     kinds = [job_pb2.JobEvent.Kind.Name(e.kind) for e in events]
-    assert "SUCCESS" in kinds, kinds
+    assert "FAILURE" not in kinds and kinds.count("SUCCESS") == 2, kinds
     phases = [e.phase for e in events if e.kind == job_pb2.JobEvent.PHASE]
-    assert phases[:3] == ["home", "approach", "insert"], phases
+    assert phases == ["home", "approach", "insert", "inserted", "disengage", "return", "insert", "inserted",
+                      "disengage", "home", "done"], phases
+    assert [e.reason for e in events if e.reason == "disengaged"] == ["disengaged"] * 2
+    assert visited.get(0, set()) >= {"home", "approach"}, visited   # IK in free motion
+    assert "insert" in visited.get(2, set()), visited                # FC on the rim and in the bore
+    assert "disengage" in visited.get(1, set()), visited             # AC in the operator's hand
     assert any(t.inserted for t in truth), "the simulator's ground truth never saw the peg inside"
+    touch = next(t for t in truth if t.in_contact)
+    assert touch.rotation_misalignment_deg > 2.0  # the hole is tilted where the job believes it is not
 
 
 def test_eval_command_writes_table_and_figures(tmp_path):
     config = tmp_path / "a3cqp.yaml"
     source = (REPO / "services/common/a3cqp.yaml").read_text()
-    # Short trials: no approach error, so each trial is a quick straight insertion.
-    config.write_text(source + "\njob:\n  eval:\n    max_approach_error: 0.0\n"
-                      "    max_approach_tilt_deg: 0.0\n    trial_sim_s: 15.0\n")
+    # Short trials: one insertion each (the operator still pulls the peg out), under the paper's
+    # conditions (the hole tilted where the job believes it is not, the approach 12 mm off).
+    config.write_text(source + "\njob:\n  peg:\n    insertions: 1\n  eval:\n    trial_sim_s: 20.0\n")
     out = tmp_path / "eval"
     result = subprocess.run([sys.executable, "-m", "services.cli", "--config", str(config), "eval",
                              "peg-in-hole", "--trials", "2", "--seed", "3", "--out", str(out),
@@ -46,8 +69,9 @@ def test_eval_command_writes_table_and_figures(tmp_path):
     assert [int(r["trial"]) for r in rows] == [0, 1]
     assert {"seed", "success", "insertion_time_s", "translation_misalignment_mm",
             "rotation_misalignment_deg"} <= set(rows[0])
-    assert all(r["success"] == "1" for r in rows), rows
+    assert all(r["success"] == "1" and r["disengagements"] == "1" for r in rows), rows
+    assert all(float(r["rotation_misalignment_deg"]) > 2.0 for r in rows), rows
     table = (out / "table6.md").read_text()
-    assert "| 2 | 2 | 100.0 % |" in table
+    assert "| this project | 2 | 2 | 100.0 % (" in table and "| Conditions | |" in table
     for figure in ("fig6_misalignment.png", "fig7_trial0.png"):
         assert (out / figure).stat().st_size > 10_000
