@@ -35,15 +35,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "misaligned as the paper's (paper), or a hole whose pose the job is told "
                              "(known-hole); default job.eval.conditions")
     parser.add_argument("--parallel", type=int, default=1, help="stacks side by side (one per 2 cores)")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the trials already in each OUT/trials.csv (same trial and seed) and run "
+                             "only the others: an interrupted campaign goes on, and a controller already "
+                             "run on these trials is not run again")
     parser.add_argument("--no-progress", action="store_true")
 
 
 def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progress: bool,
-                   job: str = "peg-in-hole") -> list[dict]:
+                   job: str = "peg-in-hole", resume: bool = False) -> list[dict]:
+    """The trials on ``parallel`` lanes. Each finished trial is appended to ``out/trials.csv`` at
+    once (a crash loses only the trials under way); with ``resume``, the trials already there (same
+    index and seed) are kept and not run again."""
     from tqdm import tqdm
 
     from services.common.bus import ENV_LISTEN
     from services.common.net import loopback_endpoint
+    from services.job import report
     from services.job.campaign import Lane
     from services.launcher.compose import ServiceSpec
     from services.launcher.supervisor import Supervisor
@@ -53,12 +61,19 @@ def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progr
     router_sup = Supervisor([ServiceSpec("router", ["a3cqp", "--log-level", "WARNING", "router"],
                                          environment={ENV_LISTEN: router}, liveliness=None)],
                             out / "logs", {}, console=False)
+    fields = report.POLISH_FIELDS if job == "polishing" else report.CSV_FIELDS
+    wanted = {(spec.index, spec.seed) for spec in trials}
+    kept = report.read_csv(out / "trials.csv") if resume else []
+    rows = [r for r in kept if (r["trial"], r["seed"]) in wanted]
+    done = {(r["trial"], r["seed"]) for r in rows}
+    report.write_csv(rows, out / "trials.csv", fields)
     lanes: list = []
-    rows: list[dict] = []
     todo: queue.Queue = queue.Queue()
     for spec in trials:
-        todo.put(spec)
-    bar = tqdm(total=len(trials), desc=f"{controller} trials", disable=not progress, file=sys.stderr)
+        if (spec.index, spec.seed) not in done:
+            todo.put(spec)
+    bar = tqdm(total=len(trials), initial=len(rows), desc=f"{controller} trials", disable=not progress,
+               file=sys.stderr)
     lock = threading.Lock()
     errors: list[Exception] = []
 
@@ -73,6 +88,7 @@ def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progr
                 row = lane.run_trial(spec, cfg.job.eval.trial_sim_s, cfg.job.eval.trial_wall_s)
                 with lock:
                     rows.append(row)
+                    report.append_csv(row, out / "trials.csv", fields)
                     bar.update(1)
                     bar.set_postfix(success=f"{sum(r['success'] for r in rows)}/{len(rows)}")
         except Exception as exc:  # noqa: BLE001 - reported after the lanes stop
@@ -99,19 +115,22 @@ def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progr
 
 
 def write_outputs(cfg, controller: str, rows: list[dict], out: Path, job: str) -> None:
+    """The table and figures; the trial-0 figure only when trial 0 ran here (a resumed one has no
+    time series)."""
     from services.job import report
 
+    first = rows[0] if rows and rows[0]["trial"] == 0 and rows[0]["_series"] else None
     if job == "polishing":
         report.write_csv(rows, out / "trials.csv", report.POLISH_FIELDS)
         (out / "polishing.md").write_text(report.polishing_table(rows, controller))
-        if rows:
-            report.fig8(rows[0], out / "fig8_trial0.png")
+        if first:
+            report.fig8(first, out / "fig8_trial0.png")
         return
     report.write_csv(rows, out / "trials.csv")
     (out / "table6.md").write_text(report.table_vi(rows, cfg, controller))
     report.fig6(rows, out / "fig6_misalignment.png")
-    if rows:
-        report.fig7(rows[0], out / "fig7_trial0.png")
+    if first:
+        report.fig7(first, out / "fig7_trial0.png")
 
 
 def main(args) -> int:
@@ -127,7 +146,7 @@ def main(args) -> int:
     for controller in controllers:
         out = args.out / controller if args.compare else args.out
         results[controller] = run_controller(cfg, controller, trials, out, args.parallel,
-                                             not args.no_progress, args.job)
+                                             not args.no_progress, args.job, args.resume)
         rows = results[controller]
         print(report.polishing_table(rows, controller) if args.job == "polishing"
               else report.table_vi(rows, cfg, controller))

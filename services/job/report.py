@@ -24,11 +24,39 @@ POLISH_FIELDS = ("trial", "seed", "success", "force_rms_error_n", "time_in_conta
                  "joint_speed_share_max", "reason")
 
 
+INT_FIELDS = ("trial", "seed", "success", "insertions", "disengagements", "relocations", "power_violations")
+
+
 def write_csv(rows: list[dict], path: Path, fields: tuple = CSV_FIELDS) -> None:
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
+
+
+def append_csv(row: dict, path: Path, fields: tuple = CSV_FIELDS) -> None:
+    """One more row at the end of a file :func:`write_csv` began."""
+    with open(path, "a", newline="") as f:
+        csv.DictWriter(f, fieldnames=fields, extrasaction="ignore").writerow(row)
+
+
+def read_csv(path: Path) -> list[dict]:
+    """Rows of a ``trials.csv`` with their numbers typed back (``[]`` when there is no file). Rows
+    read back have no time series: the figures need a trial run in this process."""
+    if not Path(path).exists():
+        return []
+    rows = []
+    for raw in csv.DictReader(open(path, newline="")):
+        row = {"_series": [], "_truth": []}
+        for key, value in raw.items():
+            if key == "reason":
+                row[key] = value
+            elif key in INT_FIELDS:
+                row[key] = int(value) if value != "" else 0
+            else:
+                row[key] = float(value) if value != "" else math.nan
+        rows.append(row)
+    return rows
 
 
 def _mean_sd(values) -> str:

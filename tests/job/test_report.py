@@ -139,3 +139,16 @@ def test_polishing_figure_and_comparison(tmp_path):
     assert (tmp_path / "fig8.png").stat().st_size > 10000
     text = report.polishing_comparison({"adaptive": [row], "ik": [row]})
     assert "| adaptive | 1/1 |" in text and "| ik | 1/1 |" in text
+
+
+def test_trial_rows_survive_a_round_trip_through_the_csv(tmp_path):
+    path = tmp_path / "trials.csv"
+    assert report.read_csv(path) == []
+    first, *rest = rows(3)
+    report.write_csv([first], path)
+    for row in rest:
+        report.append_csv(row, path)  # a campaign appends each trial as it finishes
+    back = report.read_csv(path)
+    assert [r["trial"] for r in back] == [0, 1, 2] and back[2]["reason"] == "insertion timeout"
+    assert math.isnan(back[2]["insertion_time_s"]) and back[0]["insertion_time_s"] == 2.0
+    assert report.summary(back)["successes"] == report.summary(rows(3))["successes"]
