@@ -4,8 +4,8 @@
 model update (model.py) -> input sanitizing -> weights, safe blend, eq. 8 (weights.py) -> tasks (tasks.py)
 -> QP 24a and 24b (qp.py) with the limits (limits.py) -> torque law eq. 4-7 (+ torque limits).
 Hot path: the task terms are built by ``stacked_tasks.StackedTasks`` (the same H, c as the task classes'
-add_to, in L where eq. 8 is diagonal, in a few large products); ``self.ctx`` keeps the target (p_d, R_d),
-J^T w1 J and mean(w1); its world weights ``w`` and wrenches are not filled on the hot path.
+add_to, in L where eq. 8 is diagonal, in a few large products); ``self.ctx`` keeps the target (p_d, R_d)
+and J^T w1 J; its world weights ``w`` and wrenches are not filled on the hot path.
 
 Units: SI (rad, rad/s, m, N, N m). Frames: W = robot base/world; L = origin of W, axes of the tcp frame.
 Wrenches [f; m] and twists [v; w] in W are taken at the tcp point with W axes (LOCAL_WORLD_ALIGNED).
@@ -243,7 +243,6 @@ class QPController:
         if blender.changed or self._w_state is not w_L:
             self._w_state = w_L
             st.set_weights(w_L)
-            ctx.w1_mean = st.w1_mean
         # --- the step's vectors in W, then all in L (one product) -----------------------------------
         V, VL = st.Vr, st.VLr  # row views
         # e_x = x_d (-) x of eq. 10 (= model.pose_error, into the views of V[0] = self.ik.e_x)

@@ -82,16 +82,10 @@ class JointAccelerationLimit:
         self._neg_a_rev = -self._a[::-1]
         self._fast_for = None  # the (lo, hi, v) arrays _fast_mid/_fast_half were made from
 
-    def _viability_upper(self, Q, DQ, Qn) -> np.ndarray:
-        """Upper bound of the viability family on the mirrored state (Del Prete's closed form):
-        the largest qdd with (dq + dt qdd)^2 <= 2 a (q_lim - q - dt dq - dt^2/2 qdd), and at least -dq/dt."""
-        out = np.empty_like(DQ)
-        self._viability_into(DQ, self._lim - Qn, out)
-        return out
-
     def _viability_into(self, DQ, LQ, out) -> None:
-        """:meth:`_viability_upper` into ``out`` from DQ and LQ = q_lim - Qn (preallocated scratch, 0-d
-        constants: the same arithmetic, in the same order, without temporaries):
+        """Upper bound of the viability family on the mirrored state (Del Prete's closed form) into ``out``:
+        the largest qdd with (dq + dt qdd)^2 <= 2 a (LQ - dt^2/2 qdd), and at least -dq/dt, from DQ and
+        LQ = q_lim - q - dt dq (preallocated scratch, 0-d constants, no temporaries):
             stop = dq / -dt,  b = 2 dt dq + a dt^2,  c = dq^2 - 2 a LQ,  delta = b^2 - 4 dt^2 c,
             root = (sqrt(max(delta, 0)) - b) / (2 dt^2)  (-inf where delta < 0),  out = max(root, stop)."""
         k, (S, B, C, D, T), mask = self._k, self._vbuf, self._vmask
@@ -111,12 +105,6 @@ class JointAccelerationLimit:
         np.less(D, k["zero"], out=mask)
         np.copyto(out, k["-inf"], where=mask)  # no real root: only the 'stop' value, as in Del Prete's code
         np.maximum(out, S, out=out)
-
-    def viability_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lb, ub) of the viability family alone."""
-        Q, DQ = self._sign * q, self._sign * dq
-        U = self._viability_upper(Q, DQ, Q + self.dt * DQ)
-        return -U[1], U[0]
 
     def bounds(self, q: np.ndarray, dq: np.ndarray,
                qdq: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -65,7 +65,7 @@ class StackedTasks:
         self._u = np.zeros(6)
         self._u3 = self._u.reshape(2, 1, 3)
         self._g = np.zeros(6)
-        self._nb = np.zeros(n + 6)  # [-b^L - eps J_L qdd_d; -lambda_p mean(w1) qdd_d]
+        self._nb = np.zeros(n + 6)  # [-b^L - eps J_L qdd_d; -lambda_p qdd_d]
         self._nb3 = self._nb[:6].reshape(2, 1, 3)
         self._Z = np.zeros((6 + n, n))  # [diag(w1^L) J_L; I]: c_a = Z^T nb in one product
         self._Z[6:] = np.eye(n)
@@ -108,7 +108,6 @@ class StackedTasks:
         """The parts that change only with the local weights (6x3) (every agent output, or during a blend)."""
         self.w1 = w_L[:, 0].reshape(6, 1).copy()
         self._w1_JL = np.repeat(self.w1, self.n, axis=1)  # w1 per row of J_L, full shape: no broadcasting
-        self.w1_mean = float(self.w1.sum()) / 6.0  # tr(w1)/6 of eq. 8 (the trace is rotation invariant)
         pw = self.posture.base_weight  # the identity part of lambda_p N = lambda_p (I - J^+ J)
         self.neg_G3_pw = -pw * self._G3
         self.s_a = pw + self.t_a

@@ -47,7 +47,6 @@ class TaskContext:
     def __init__(self, model, n: int = 7):
         self.model = model  # RobotModel, already updated
         self.w = np.zeros((3, 6, 6))  # w1, w2, w3 of eq. 8
-        self.w1_mean = 1.0  # tr(w1)/6: rotation invariant share of IK
         self.JtW1J = np.zeros((n, n))  # J^T w1 J (the JC weight of 24a)
         self.p_d = np.zeros(3)
         self.R_d = np.eye(3)
@@ -60,7 +59,6 @@ class TaskContext:
         """Shared products, after the model and the weights of this step are set."""
         J = self.model.J
         np.dot(J.T, self.w[0] @ J, out=self.JtW1J)
-        self.w1_mean = float(np.trace(self.w[0])) / 6.0
 
 
 class Task:
@@ -159,10 +157,9 @@ class PostureTask(Task):
     """Nullspace posture term lambda_p ||qdd - qdd_d||^2_N, N = I - J^+ J: eps J^T w1 J of
     eq. 1 vanishes in the nullspace of J, where the 7-DoF arm moves freely; this term makes the JC reference
     (its posture spring and its damping) act there, and only there (J N = 0: it never moves the tool).
-    Not identity-weighted: an identity weight acts on the tool's directions
-    too, so it had to be scaled by mean(w1) to leave AC and FC alone, and with every axis in AC or FC
-    (w1 = 0) the nullspace then had no control at all: a sustained push made the arm whirl in it with the
-    joints at their speed limits (seen in polishing). Projected, it needs no scaling."""
+    Its weight lambda_p N is projected, not scaled by the task weights: it leaves AC and FC alone on the
+    tool's directions, and the nullspace keeps its control with every axis in AC or FC (w1 = 0), where a
+    sustained push would otherwise make the arm whirl in it with the joints at their speed limits."""
 
     def __init__(self, joint_task: JointPostureTask, weight: float):
         self.joint_task = joint_task
