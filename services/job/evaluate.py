@@ -95,7 +95,10 @@ def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progr
             errors.append(exc)
 
     try:
-        router_sup.start(router_sup.services["router"])
+        if todo.empty():  # every trial resumed: no stack to start
+            parallel = 0
+        else:
+            router_sup.start(router_sup.services["router"])
         lanes = [Lane(i, cfg, router, controller, out / "logs", job) for i in range(parallel)]
         threads = [threading.Thread(target=work, args=(lane,), daemon=True) for lane in lanes]
         for thread in threads:

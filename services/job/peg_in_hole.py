@@ -35,6 +35,7 @@ class JobState:
     phase: str
     target: np.ndarray
     events: list[Event] = field(default_factory=list)
+    follow_orientation: bool = False  # x_d's orientation is the tool's own (the bore aligns the peg)
 
 
 def approach_error(rng: np.random.Generator, peg_cfg) -> tuple[float, float]:
@@ -71,6 +72,7 @@ class PegInHoleJob:
         self.segment = None
         self.phase_t0 = 0.0
         self.contact_t = None   # first sensed contact of the current insertion
+        self.engaged = False    # the peg's tip is inside the bore: the bore, not the belief, guides it
 
     def _enter(self, phase: str, t: float, goal, speed: float, start, events: list, profile=min_jerk,
                **event) -> None:
@@ -102,17 +104,19 @@ class PegInHoleJob:
             self._enter("insert", t, None, pc.insert_speed, tcp, events)
             self.segment = Polyline(self.insertion_path(tcp), pc.insert_speed, t, profile=linear)
             self.contact_t = None
+            self.engaged = False
             self.attempts += 1
         elif self.phase == "insert":
             if self.contact_t is None and f_env_axial > pc.contact_force:
                 self.contact_t = t
+            self.engaged = self.engaged or self.depth(tcp) > pc.engaged_depth
             if self.depth(tcp) >= pc.success_depth:
                 timed_from = self.contact_t if self.contact_t is not None else self.phase_t0
                 events.append(Event("success", "insert", reason=f"insertion {self.attempts}",
                                     duration_s=t - timed_from))
-                # x_d stops where it is: a step to the tool would release IK's push on the bore wall
-                # at once (one step at ~300 N in process)
-                self._enter("inserted", t, None, c.speed, self.segment.at(t), events,
+                # x_d stops where it is: a step would change IK's push on the bore wall at once
+                # (one step at ~300 N in process)
+                self._enter("inserted", t, None, c.speed, self._target(t, tcp), events,
                             reason="waiting for the operator")
             elif elapsed > pc.insert_timeout_s:
                 events.append(Event("failure", "insert", reason="insertion timeout", duration_s=elapsed))
@@ -133,9 +137,15 @@ class PegInHoleJob:
         if self.phase in timed and elapsed > c.phase_timeout_s:
             events.append(Event("failure", self.phase, reason=f"{self.phase} timeout", duration_s=elapsed))
             self._enter("done", t, None, c.speed, tcp, events)
-        return JobState(self.phase, self._target(t, tcp), events)
+        follow = self.engaged and self.phase in ("insert", "inserted", "disengage")
+        return JobState(self.phase, self._target(t, tcp), events, follow_orientation=follow)
 
     def _target(self, t: float, tcp) -> np.ndarray:
+        if self.phase == "insert" and self.engaged:
+            # inside the bore x_d goes on down its axis only: across it, x_d is the tool (no push
+            # toward where the job believed the axis, which a hole 1 mm off or tilted 4 deg is not)
+            tcp = np.asarray(tcp, dtype=float)
+            return tcp + ((self.segment.at(t) - tcp) @ self.axis) * self.axis
         if self.segment is not None:
             return self.segment.at(t)
         if self.phase in ("done", "inserted"):
