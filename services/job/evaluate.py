@@ -1,11 +1,13 @@
 """``a3cqp eval peg-in-hole|polishing --trials N --seed S --out DIR``: campaigns on the full stack.
 
-Writes ``DIR/trials.csv`` (one row per trial), ``DIR/table6.md``, ``DIR/fig6_misalignment.png`` and
-``DIR/fig7_trial0.png``; with ``--compare adaptive,ik,blend,rule`` one such folder per controller
-on the same seeded trials plus ``DIR/comparison.md``.  ``polishing`` writes ``trials.csv`` (contact
-force RMS error, time in contact, operator relocations followed), ``polishing.md`` and a Fig. 8-style
-``fig8_trial0.png``.  Every process is real (router, sim,
-controller, six agents, job over Zenoh, in lockstep), so the results are reproducible from the seed.
+Writes ``DIR/trials.csv`` (one row per trial, appended as each trial ends), ``DIR/table6.md``,
+``DIR/fig6_misalignment.png``, ``DIR/fig7_trial0.png`` and the first failure's
+``DIR/fig7_failure_trialN.png``; with ``--compare adaptive,ik,blend,rule`` one such folder per
+controller on the same seeded trials plus ``DIR/comparison.md``.  ``polishing`` writes
+``trials.csv`` (contact force RMS error, time in contact, operator relocations followed),
+``polishing.md`` and a Fig. 8-style ``fig8_trial0.png``.  Every process is real (router, sim,
+controller, six agents, job, operator over Zenoh, in lockstep), so the results are reproducible
+from the seed to within the few steps an operator's wrench may arrive late.
 """
 
 from __future__ import annotations
@@ -134,6 +136,9 @@ def write_outputs(cfg, controller: str, rows: list[dict], out: Path, job: str) -
     report.fig6(rows, out / "fig6_misalignment.png")
     if first:
         report.fig7(first, out / "fig7_trial0.png")
+    failed = next((r for r in rows if not r["success"] and r["_series"]), None)
+    if failed:  # what went wrong, on the first failure
+        report.fig7(failed, out / f"fig7_failure_trial{failed['trial']}.png")
 
 
 def main(args) -> int:
