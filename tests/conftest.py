@@ -17,6 +17,29 @@ from stack_helpers import REPO, ServiceProcess  # noqa: E402, F401
 from services.common.bus import ENV_LISTEN  # noqa: E402
 from services.common.net import loopback_endpoint  # noqa: E402
 
+# The two test tiers (docs/testing.md). A test is marked ``system`` when it starts processes, a
+# stack, a router or a browser; ``pytest -m "not system"`` is the quick tier of the edit-test loop.
+# The marker is put on (1) every test under tests/system/, (2) every test that uses one of these
+# fixtures, directly or through another fixture (each starts a process: a router, a service), and
+# (3) by hand, ``pytestmark = pytest.mark.system`` or ``@pytest.mark.system``, on tests that start
+# processes themselves (ServiceProcess, subprocess, a launcher, chromium).
+SYSTEM_FIXTURES = frozenset({
+    "services",        # tests/conftest.py: services.start(...) runs `a3cqp <args>` as a process
+    "router",          # tests/conftest.py: a real `a3cqp router` (and through it the root cfg, stack_cfg)
+    "stack_cfg",       # tests/conftest.py: the configuration pointing at `router`
+    "secure_router",   # tests/security/conftest.py: the secured `a3cqp router`
+    "connect",         # tests/security/conftest.py: Zenoh sessions on `secure_router`
+})
+SYSTEM_FOLDER = TESTS / "system"
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        in_system_folder = SYSTEM_FOLDER in item.path.parents
+        if in_system_folder or SYSTEM_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.system)
+
 
 @pytest.fixture
 def services():

@@ -37,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "misaligned as the paper's (paper), or a hole whose pose the job is told "
                              "(known-hole); default job.eval.conditions")
     parser.add_argument("--parallel", type=int, default=1, help="stacks side by side (one per 2 cores)")
+    parser.add_argument("--only", help="comma-separated trial indices of the campaign to run, e.g. 11,17 (a "
+                                       "failure again, with its figure)")
     parser.add_argument("--resume", action="store_true",
                         help="keep the trials already in each OUT/trials.csv (same trial and seed) and run "
                              "only the others: an interrupted campaign goes on, and a controller already "
@@ -149,6 +151,11 @@ def main(args) -> int:
     cfg = load_config(args.config, overrides)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     trials = draw_trials(args.trials, args.seed, cfg, cfg.job.eval.conditions)
+    if args.only:
+        keep = {int(i) for i in args.only.split(",")}
+        if max(keep) >= args.trials:
+            raise SystemExit(f"a3cqp eval: --only {args.only}: the campaign has trials 0..{args.trials - 1}")
+        trials = [t for t in trials if t.index in keep]
     controllers = args.compare.split(",") if args.compare else [args.controller]
     results = {}
     for controller in controllers:

@@ -23,9 +23,12 @@ from a3cqp.v1 import control_pb2
 from services.common.bus import Bus
 from services.common.net import free_tcp_port
 
-pytestmark = pytest.mark.skipif(chromium_binary() is None,
-                                reason="no chromium binary (apt-get install -y chromium; "
-                                       "deploy/install.sh --test installs it)")
+pytestmark = [
+    pytest.mark.system,  # a stack and headless chromium
+    pytest.mark.skipif(chromium_binary() is None,
+                       reason="no chromium binary (apt-get install -y chromium; "
+                              "deploy/install.sh --test installs it)"),
+]
 
 TEXT = "document.body.textContent"
 

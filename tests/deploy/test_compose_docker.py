@@ -37,6 +37,7 @@ def compose_config(*files, profiles=()) -> dict:
     return yaml.safe_load(result.stdout)
 
 
+@pytest.mark.system  # runs docker-compose
 @needs_compose
 def test_compose_yaml_alone_is_valid_docker_compose():
     services = compose_config(COMPOSE, profiles=("record",))["services"]
@@ -55,6 +56,7 @@ def test_compose_yaml_alone_is_valid_docker_compose():
     assert services["agents"]["command"] == ["a3cqp", "agent", "--axis", "x"]
 
 
+@pytest.mark.system  # runs docker-compose
 @needs_compose
 def test_docker_override_sets_endpoints_and_all_six_agents():
     services = compose_config(COMPOSE, DOCKER, profiles=("record",))["services"]

@@ -6,9 +6,12 @@ import signal
 import subprocess
 import sys
 
+import pytest
 from stack_helpers import REPO, ServiceProcess
 
 from services.common.net import loopback_endpoint
+
+pytestmark = pytest.mark.system  # `a3cqp up` starts a router, the sim and the controller
 
 
 def pid_alive(pid):

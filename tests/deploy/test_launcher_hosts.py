@@ -136,6 +136,7 @@ def up(tmp_path, endpoint: str, *extra: str) -> ServiceProcess:
     return ServiceProcess(args, endpoint, env={ENV_LISTEN: "tcp/127.0.0.1:0"})
 
 
+@pytest.mark.system  # a launcher and a router as processes
 def test_edge_launcher_waits_for_the_router_of_another_host(tmp_path, services):
     endpoint = loopback_endpoint()
     launcher = up(tmp_path, endpoint)
@@ -167,6 +168,7 @@ def test_edge_launcher_waits_for_the_router_of_another_host(tmp_path, services):
         launcher.stop()
 
 
+@pytest.mark.system  # a launcher as a process
 def test_edge_launcher_names_the_host_when_its_dependency_never_comes(tmp_path):
     launcher = up(tmp_path, loopback_endpoint(), "--remote-timeout", "1")
     try:

@@ -20,6 +20,8 @@ from services.common.config import load_config
 from services.common.net import loopback_endpoint
 from services.recorder.mcapio import ReadResult, RecordingError, iter_records
 
+pytestmark = pytest.mark.system  # records, replays and reports a whole stack's run
+
 AGENTS = ("x", "y", "z", "rx", "ry", "rz")
 
 

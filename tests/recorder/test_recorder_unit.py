@@ -210,6 +210,7 @@ def _cli(*args, timeout=60):
                           text=True, timeout=timeout)
 
 
+@pytest.mark.system  # `a3cqp replay` as a process
 def test_truncated_file_reads_up_to_the_last_chunk(tmp_path):
     path = tmp_path / "chunks.mcap"
     write_file(path, episodes=1, steps=4000, chunk_size=64 * 1024)
@@ -225,6 +226,7 @@ def test_truncated_file_reads_up_to_the_last_chunk(tmp_path):
     assert "warning" in proc.stderr and "no message to replay" in proc.stderr and proc.returncode == 2
 
 
+@pytest.mark.system  # `a3cqp report` as a process
 @pytest.mark.parametrize("damage", ["garbage", "header_only", "flipped", "empty", "missing"])
 def test_damaged_files_give_a_clear_error(tmp_path, small_file, damage):
     data = small_file.read_bytes()

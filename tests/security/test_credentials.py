@@ -88,6 +88,7 @@ def test_secure_compose_gives_each_process_its_own_identity_and_no_secret():
     assert {Path(v).name for v in identities.values()} <= set(RIGHTS)
 
 
+@pytest.mark.system  # `a3cqp up` with a router and the dashboard
 def test_a_secured_stack_hands_no_secret_to_its_processes(tmp_path):
     """`a3cqp up -f deploy/compose.secure.yaml` (router and dashboard, the web-facing service):
     /proc/<pid>/environ and cmdline of every process hold no secret, and the dashboard gets its

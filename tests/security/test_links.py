@@ -19,6 +19,8 @@ from services.common.net import free_tcp_port
 from services.security import pki
 from services.security.setup import write_profile
 
+pytestmark = pytest.mark.system  # a secured or a password router as a process
+
 CONNECT_LIMIT_S = 10.0
 
 

@@ -6,10 +6,13 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from probes import Inbox, settle
 from stack_helpers import REPO
 
 from services.security.client import ENV_IDENTITY
+
+pytestmark = pytest.mark.system  # the secured router, `a3cqp alive` as a process
 
 PANDA = "a3cqp/panda"
 
