@@ -1,14 +1,15 @@
 """The collaborative peg-in-hole job (paper section VI-B-1, Fig. 7) as a pure state machine.
 
-home -> approach (above the believed hole, plus the trial's approach error; switch on within the
+home -> approach (above the believed hole, plus the cycle's approach error; switch on within the
 lenient approach tolerance) -> insert (x_d goes down onto the fixture where the peg is, across to the
-bore's axis while FC presses, then down the axis: the peg meets the rim as misaligned as the approach
-left it) -> success when the tip is ``success_depth`` below the mouth -> inserted (x_d holds the
-tool; the job waits for the operator) -> disengage (the operator's hand pulls the peg out: the agents
-hand the pulled axes to AC, and x_d follows the tool) -> on release, return to the approach pose
-(IK) -> insert again; after ``insertions`` insertions and disengagements, home, for ``cycles``
-cycles.  An insertion is timed from the first sensed contact to the success depth.  If no operator
-comes within ``disengage_wait_s``, the job retracts the peg straight up itself.  The job sees only the robot's
+believed bore axis while FC presses, then down it; once the tip is inside the bore, x_d follows the
+tool across the axis and in orientation, so the bore, not the belief, aligns the peg) -> success when
+the tip is ``success_depth`` below the mouth -> inserted (x_d holds; the job waits for the operator)
+-> disengage (the operator's hand pulls the peg out: the agents hand the pulled axes to AC, x_d
+follows the tool) -> on release, return to the approach pose (IK) -> insert again; after
+``insertions`` insertions and disengagements, home, for ``cycles`` cycles.  An insertion is timed
+from the first sensed contact to the success depth.  If no operator comes within
+``disengage_wait_s``, the job retracts the peg straight up itself.  The job sees only the robot's
 own pose and sensed forces (``controller/status``), never the simulator's truth.
 """
 
