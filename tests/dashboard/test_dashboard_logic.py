@@ -89,6 +89,7 @@ def test_live_state_tracks_liveliness_and_the_realtime_factor():
     assert st.realtime_factor() is None
 
 
+@pytest.mark.system  # ChildCommand runs `a3cqp no-such-command` as a process
 def test_a_child_command_that_fails_says_why():
     from services.dashboard.subproc import ChildCommand
 
