@@ -58,12 +58,6 @@ class PegJobConfig:
                                         "itself [s]. Its retract fights FC, which keeps pressing while the "
                                         "bore's walls hold the peg (one step at 296 N seen in process), so "
                                         "every insertion waits for the operator's hand first")
-    engaged_depth: float = param(0.003, 0.0005, 0.02,
-                                 doc="tip this deep below the believed mouth = inside the bore [m]: from "
-                                     "then on x_d follows the tool across the axis and in orientation, "
-                                     "so the bore aligns the peg. Guided on to the believed axis, a peg "
-                                     "in a hole 1 mm off and tilted 4 deg jammed 11 mm deep (3 of the "
-                                     "first 18 trials)")
     contact_force: float = param(2.0, 0.1, 50.0, doc="sensed |f_env| along the tool axis above this [N] = "
                                                    "the peg touches the fixture (an insertion is timed "
                                                    "from the first such contact)")
@@ -81,12 +75,6 @@ class PolishJobConfig:
                                doc="constant speed of x_d from touch_height down to the pressed pose [m/s]: "
                                    "in a rigid contact the touch-down impact scales with it (a min-jerk "
                                    "descent met the plate at ~0.05 m/s: 156 N for one step)")
-    engaged_depth: float = param(0.003, 0.0005, 0.02,
-                                 doc="tip this deep below the believed mouth = inside the bore [m]: from "
-                                     "then on x_d follows the tool across the axis and in orientation, "
-                                     "so the bore aligns the peg. Guided on to the believed axis, a peg "
-                                     "in a hole 1 mm off and tilted 4 deg jammed 11 mm deep (3 of the "
-                                     "first 18 trials)")
     contact_force: float = param(2.0, 0.1, 50.0, doc="sensed |f_env| along the tool axis above this [N] = "
                                                    "the tool presses on the plate")
     settle_s: float = param(1.0, 0.0, 10.0,

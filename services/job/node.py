@@ -116,11 +116,8 @@ class JobNode:
             out = job_pb2.JobTarget(phase=phase, job=self.name)
             out.stamp.step, out.stamp.sim_time = step, msg.stamp.sim_time
             out.pose.position.extend(np.asarray(target, dtype=float).tolist())
-            if self.running and state.follow_orientation:
-                quat = np.array(msg.pose.quaternion)
-            else:
-                quat = self.quat_approach if phase in ("home", "approach") else self.quat
-            out.pose.quaternion.extend(quat.tolist())
+            approaching = phase in ("home", "approach")
+            out.pose.quaternion.extend((self.quat_approach if approaching else self.quat).tolist())
             self.pub_target.put(out)
         self.bus.set_step(step, msg.stamp.sim_time)
 

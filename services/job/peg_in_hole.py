@@ -2,15 +2,14 @@
 
 home -> approach (above the believed hole, plus the cycle's approach error; switch on within the
 lenient approach tolerance) -> insert (x_d goes down onto the fixture where the peg is, across to the
-believed bore axis while FC presses, then down it; once the tip is inside the bore, x_d follows the
-tool across the axis and in orientation, so the bore, not the belief, aligns the peg) -> success when
-the tip is ``success_depth`` below the mouth -> inserted (x_d holds; the job waits for the operator)
--> disengage (the operator's hand pulls the peg out: the agents hand the pulled axes to AC, x_d
-follows the tool) -> on release, return to the approach pose (IK) -> insert again; after
-``insertions`` insertions and disengagements, home, for ``cycles`` cycles.  An insertion is timed
-from the first sensed contact to the success depth.  If no operator comes within
-``disengage_wait_s``, the job retracts the peg straight up itself.  The job sees only the robot's
-own pose and sensed forces (``controller/status``), never the simulator's truth.
+believed bore axis while FC presses, then down it: the peg meets the rim as misaligned as the
+approach left it) -> success when the tip is ``success_depth`` below the mouth -> inserted (x_d
+holds; the job waits for the operator) -> disengage (the operator's hand pulls the peg out: the
+agents hand the pulled axes to AC, x_d follows the tool) -> on release, return to the approach pose
+(IK) -> insert again; after ``insertions`` insertions and disengagements, home, for ``cycles``
+cycles.  An insertion is timed from the first sensed contact to the success depth.  If no operator
+comes within ``disengage_wait_s``, the job retracts the peg straight up itself.  The job sees only
+the robot's own pose and sensed forces (``controller/status``), never the simulator's truth.
 """
 
 from __future__ import annotations
@@ -36,7 +35,6 @@ class JobState:
     phase: str
     target: np.ndarray
     events: list[Event] = field(default_factory=list)
-    follow_orientation: bool = False  # x_d's orientation is the tool's own (the bore aligns the peg)
 
 
 def approach_error(rng: np.random.Generator, peg_cfg) -> tuple[float, float]:
@@ -73,7 +71,6 @@ class PegInHoleJob:
         self.segment = None
         self.phase_t0 = 0.0
         self.contact_t = None   # first sensed contact of the current insertion
-        self.engaged = False    # the peg's tip is inside the bore: the bore, not the belief, guides it
 
     def _enter(self, phase: str, t: float, goal, speed: float, start, events: list, profile=min_jerk,
                **event) -> None:
@@ -105,19 +102,17 @@ class PegInHoleJob:
             self._enter("insert", t, None, pc.insert_speed, tcp, events)
             self.segment = Polyline(self.insertion_path(tcp), pc.insert_speed, t, profile=linear)
             self.contact_t = None
-            self.engaged = False
             self.attempts += 1
         elif self.phase == "insert":
             if self.contact_t is None and f_env_axial > pc.contact_force:
                 self.contact_t = t
-            self.engaged = self.engaged or self.depth(tcp) > pc.engaged_depth
             if self.depth(tcp) >= pc.success_depth:
                 timed_from = self.contact_t if self.contact_t is not None else self.phase_t0
                 events.append(Event("success", "insert", reason=f"insertion {self.attempts}",
                                     duration_s=t - timed_from))
-                # x_d stops where it is: a step would change IK's push on the bore wall at once
-                # (one step at ~300 N in process)
-                self._enter("inserted", t, None, c.speed, self._target(t, tcp), events,
+                # x_d stops where it is: a step to the tool would release IK's push on the bore wall
+                # at once (one step at ~300 N in process)
+                self._enter("inserted", t, None, c.speed, self.segment.at(t), events,
                             reason="waiting for the operator")
             elif elapsed > pc.insert_timeout_s:
                 events.append(Event("failure", "insert", reason="insertion timeout", duration_s=elapsed))
@@ -138,15 +133,9 @@ class PegInHoleJob:
         if self.phase in timed and elapsed > c.phase_timeout_s:
             events.append(Event("failure", self.phase, reason=f"{self.phase} timeout", duration_s=elapsed))
             self._enter("done", t, None, c.speed, tcp, events)
-        follow = self.engaged and self.phase in ("insert", "inserted", "disengage")
-        return JobState(self.phase, self._target(t, tcp), events, follow_orientation=follow)
+        return JobState(self.phase, self._target(t, tcp), events)
 
     def _target(self, t: float, tcp) -> np.ndarray:
-        if self.phase == "insert" and self.engaged:
-            # inside the bore x_d goes on down its axis only: across it, x_d is the tool (no push
-            # toward where the job believed the axis, which a hole 1 mm off or tilted 4 deg is not)
-            tcp = np.asarray(tcp, dtype=float)
-            return tcp + ((self.segment.at(t) - tcp) @ self.axis) * self.axis
         if self.segment is not None:
             return self.segment.at(t)
         if self.phase in ("done", "inserted"):
