@@ -179,7 +179,7 @@ def polishing_table(rows: list[dict], controller: str) -> str:
         f"# Polishing results ({controller})",
         "",
         "| Trials | Completed | Force RMS error in contact [N] | Time in contact | Relocations followed "
-        "| Operator effort mean |f_ope| guided [N] | Peak contact force, 1 kHz / 10 ms mean [N] |",
+        "| Operator effort guided, mean ‖f_ope‖ [N] | Peak contact force, 1 kHz / 10 ms mean [N] |",
         "|---|---|---|---|---|---|---|",
         f"| {len(rows)} | {len(ok)} | {_mean_sd([r['force_rms_error_n'] for r in rows])} "
         f"| {_mean_sd([r['time_in_contact'] for r in rows])} | {sum(r['relocations'] for r in rows)} "
