@@ -42,7 +42,8 @@ class OperatorNode:
             self.episode, self.t0 = msg.episode, msg.stamp.sim_time
             self.operator.reset()
         t = msg.stamp.sim_time - self.t0
-        if self.loop and t >= self.operator.end_s:
+        # (a scenario of phase-waiting segments only has end_s 0: it re-arms on each phase entry)
+        if self.loop and self.operator.end_s > 0 and t >= self.operator.end_s:
             self.t0, t = msg.stamp.sim_time, 0.0
         quat = list(msg.pose.quaternion) if len(msg.pose.quaternion) == 4 else None
         wrench = self.operator.wrench(t, list(msg.pose.position), msg.phase, quat)
