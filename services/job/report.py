@@ -96,6 +96,9 @@ def summary(rows: list[dict]) -> dict:
         "success_rate": len(ok) / len(rows) if rows else 0.0,
         "success_rate_low": low, "success_rate_high": high,
         "insertions": int(sum(r.get("insertions", 0) for r in rows)),
+        # an insertion that timed out was begun too: the paper's 23/26 counts insertions
+        "insertion_attempts": int(sum(r.get("insertions", 0) + (r.get("reason") == "insertion timeout")
+                                      for r in rows)),
         "disengagements": int(sum(r.get("disengagements", 0) for r in rows)),
         "median_insertion_s": float(np.median(times)) if times else float("nan"),
         "disengage": _mean_sd([r.get("disengage_time_s", math.nan) for r in rows]),
@@ -130,7 +133,7 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
                 f"job knows; the taught approach {taught.approach_error_mm} ± "
                 f"{taught.approach_error_sd_mm} mm off; "
                 f"{cfg.job.peg.insertions} insertions per trial, the operator service pulling the peg "
-                "out by hand in between (simulation, seeded)")
+                "out by hand after each (simulation, seeded)")
     else:
         ours = ("the job told the hole's true pose (offset up to "
                 f"{ev.max_offset * 1e3:.0f} mm, tilt up to {ev.max_tilt_deg}°), approach errors up to "
@@ -138,6 +141,9 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
     rate = (f"{100 * s['success_rate']:.1f} % ({100 * s['success_rate_low']:.0f}–"
             f"{100 * s['success_rate_high']:.0f} %)")
     low, high = wilson(round(PAPER["success_rate"] * PAPER["attempts"]), PAPER["attempts"])
+    ins_low, ins_high = wilson(s["insertions"], s["insertion_attempts"])
+    per_insertion = (f"{100 * s['insertions'] / max(1, s['insertion_attempts']):.1f} %, Wilson 95 % "
+                     f"{100 * ins_low:.0f}–{100 * ins_high:.0f} %")
     return "\n".join([
         f"# Peg-in-hole results ({controller}) — Table VI layout",
         "",
@@ -158,8 +164,9 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
         "What is timed: each insertion from the first sensed contact (|f_env| along the tool axis "
         f"> {cfg.job.peg.contact_force:g} N) to the tip {cfg.job.peg.success_depth * 1e3:.0f} mm below "
         "the mouth; the misalignments are the simulator's, at the first touch-down of each trial. "
-        f"A trial succeeds when all its insertions do. {s['insertions']} insertions, "
-        f"{s['disengagements']} disengagements by the operator's hand.",
+        f"A trial succeeds when all its insertions do. Per insertion, as the paper counts: "
+        f"{s['insertions']} of {s['insertion_attempts']} ({per_insertion}); {s['disengagements']} "
+        "disengagements by the operator's hand.",
         "",
         f"Median insertion time {s['median_insertion_s']:.2f} s; largest touch-down translation "
         f"misalignment {s['max_translation_mm']:.1f} mm. Operator effort while disengaging "
