@@ -30,7 +30,7 @@ from services.common.keys import AXES
 from services.common.net import loopback_endpoint
 
 JOBS = {  # job -> (scene, the phase in which faults strike, the operator's scenario)
-    "peg-in-hole": ("peg_in_hole", "insert", "perturb"),
+    "peg-in-hole": ("peg_in_hole", "insert", "disengage"),  # the stack's own hand: the cycle goes on
     "polishing": ("polishing", "polish", "relocate"),
 }
 FAULTS = ("agent", "agents", "operator", "job", "dashboard", "recorder", "controller", "router")
@@ -45,15 +45,12 @@ def token(service: str) -> str:
 
 
 def compose_with_operator(path: Path) -> Path:
-    """deploy/compose.yaml plus an ``operator`` entry (profile ``operator``, like any other service)."""
+    """deploy/compose.yaml with its ``operator`` running the fault scenario in a loop (profile
+    ``operator``, like any other service)."""
     doc = yaml.safe_load((REPO / "deploy" / "compose.yaml").read_text())
-    base = dict(doc["x-service"])
-    if "x-a3cqp" in doc["services"]["job"]:  # the job's host group (the operator talks at 100 Hz too)
-        base["x-a3cqp"] = dict(doc["services"]["job"]["x-a3cqp"])
     doc["services"]["operator"] = {
-        **base, "command": ["a3cqp", "operator", "${SCENARIO:-relocate}", "--loop"],
-        "depends_on": {"job": {"condition": "service_healthy"}}, "profiles": ["operator"],
-        "healthcheck": {"test": ["CMD", "a3cqp", "alive", "operator"], "start_period": "30s"}}
+        **doc["services"]["operator"], "command": ["a3cqp", "operator", "${SCENARIO:-relocate}", "--loop"],
+        "profiles": ["operator"]}
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
