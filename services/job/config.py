@@ -46,8 +46,8 @@ class PegJobConfig:
                                      doc="mean error of the taught approach pose in x-y [mm]: each cycle "
                                          "draws |N(approach_error_mm, approach_error_sd_mm)| in a random "
                                          "direction (seeded by job.seed; a job/control START gives its own), "
-                                         "and the "
-                                         "peg touches down that far off the bore's axis (Table VI: 12.30 mm)")
+                                         "and the peg touches down that far off the bore's axis (Table VI: "
+                                         "12.30 mm)")
     approach_error_sd_mm: float = param(4.24, 0.0, 20.0, doc="standard deviation of that error [mm]")
     insertions: int = param(2, 1, 100,
                             doc="insertions per cycle (Fig. 7): after each the job waits for the operator to "
@@ -58,9 +58,6 @@ class PegJobConfig:
                                         "itself [s]. Its retract fights FC, which keeps pressing while the "
                                         "bore's walls hold the peg (one step at 296 N seen in process), so "
                                         "every insertion waits for the operator's hand first")
-    contact_force: float = param(2.0, 0.1, 50.0, doc="sensed |f_env| along the tool axis above this [N] = "
-                                                   "the peg touches the fixture (an insertion is timed "
-                                                   "from the first such contact)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,8 +72,6 @@ class PolishJobConfig:
                                doc="constant speed of x_d from touch_height down to the pressed pose [m/s]: "
                                    "in a rigid contact the touch-down impact scales with it (a min-jerk "
                                    "descent met the plate at ~0.05 m/s: 156 N for one step)")
-    contact_force: float = param(2.0, 0.1, 50.0, doc="sensed |f_env| along the tool axis above this [N] = "
-                                                   "the tool presses on the plate")
     settle_s: float = param(1.0, 0.0, 10.0,
                             doc="the circles start once the tool has pressed this long [s]: the agents "
                                 "need ~1 s to hand z from IK to FC (sigma_w = 6), and circles started "
@@ -128,6 +123,10 @@ class JobConfig:
     guide_force: float = param(5.0, 0.5, 50.0, doc="sensed |f_ope| above this [N] = the operator's hand "
                                                    "leads the tool")
     release_s: float = param(0.5, 0.05, 10.0, doc="|f_ope| below guide_force this long = the hand let go [s]")
+    contact_force: float = param(2.0, 0.1, 50.0,
+                                 doc="sensed |f_env| along the tool axis above this [N] = the tool touches "
+                                     "the work (the peg's insertion is timed from the first such contact; "
+                                     "the polisher's circles wait for it)")
     peg: PegJobConfig = param(None, doc="collaborative peg-in-hole")
     polish: PolishJobConfig = param(None, doc="collaborative polishing")
     eval: EvalConfig = param(None, doc="evaluation campaigns (`a3cqp eval`)")

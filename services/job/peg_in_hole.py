@@ -104,7 +104,7 @@ class PegInHoleJob:
             self.contact_t = None
             self.attempts += 1
         elif self.phase == "insert":
-            if self.contact_t is None and f_env_axial > pc.contact_force:
+            if self.contact_t is None and f_env_axial > c.contact_force:
                 self.contact_t = t
             if self.depth(tcp) >= pc.success_depth:
                 timed_from = self.contact_t if self.contact_t is not None else self.phase_t0

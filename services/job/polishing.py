@@ -63,7 +63,7 @@ class PolishingJob:
         """One tick: the tool tip ``tcp``, the operator's force |f_ope| and the sensed contact force
         along the tool axis |f_env^L_z| [N]."""
         tcp = np.asarray(tcp, dtype=float)
-        pressing = f_env_normal > self.pcfg.contact_force
+        pressing = f_env_normal > self.cfg.contact_force
         if not pressing:
             self.pressed_since = None
         elif self.pressed_since is None:

@@ -162,7 +162,7 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
         "tolerances leave the peg on the rim; three insertions, the operator disengaging two |",
         "",
         "What is timed: each insertion from the first sensed contact (|f_env| along the tool axis "
-        f"> {cfg.job.peg.contact_force:g} N) to the tip {cfg.job.peg.success_depth * 1e3:.0f} mm below "
+        f"> {cfg.job.contact_force:g} N) to the tip {cfg.job.peg.success_depth * 1e3:.0f} mm below "
         "the mouth; the misalignments are the simulator's, at the first touch-down of each trial. "
         f"A trial succeeds when all its insertions do. Per insertion, as the paper counts: "
         f"{s['insertions']} of {s['insertion_attempts']} ({per_insertion}); {s['disengagements']} "
