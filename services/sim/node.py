@@ -121,12 +121,12 @@ class SimNode:
 
     # -- main thread -----------------------------------------------------------------------
     def publish_state(self, tau_applied: np.ndarray | None, braking: bool) -> None:
-        q, dq, tau_ext = self.world.joint_state()
+        q, dq, tau_ext, wrench = self.world.readings()
         stamp_t = self.step * self.dt
-        ft = state_pb2.FtWrench(wrench=self.world.ft_wrench().tolist(), frame="ft_sensor")
+        ft = state_pb2.FtWrench(wrench=wrench, frame="ft_sensor")
         ft.stamp.step, ft.stamp.sim_time, ft.stamp.wall_time = self.step, stamp_t, time.time()
         self.pub_ft.put(ft)
-        js = state_pb2.JointState(q=q.tolist(), dq=dq.tolist(), tau_ext=tau_ext.tolist(),
+        js = state_pb2.JointState(q=q, dq=dq, tau_ext=tau_ext,
                                   braking=braking, episode=self.episode, scene=self.scene)
         if tau_applied is not None:
             js.tau.extend(tau_applied.tolist())

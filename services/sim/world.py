@@ -15,9 +15,11 @@ Conventions (the node and the controller rely on them):
   of mass (0.08 m along the link-7 z axis from the joint-7 frame, 27 mm above the flange); it enters
   ``tau_ext`` and never the F/T reading.
 
-Cost (benchmarks/sim_step.py): the joint state is read once per step; the sensing (one contact query,
-one frame and one Jacobian per touched link) is computed once per step, on the first getter; the tool
-contact list (truth, tool_contacts) and the static scene poses/shapes only when asked for.  Bullet's
+Cost (benchmarks/sim_step.py): the joint state is read once per step (one ``getJointStates``, shared
+by the joint friction of the next step); the sensing (one contact query, none in the empty scene, and
+one frame and one Jacobian per touched link) is computed once per step, on the first getter;
+``readings()`` hands all of it over as lists, without arrays; the tool contact list (truth,
+tool_contacts) and the static scene poses/shapes are built only when asked for.  Bullet's
 ``contactBreakingThreshold`` (``sim.physics.contact_breaking_threshold``) is global to the process: every
 SimWorld sets it at reset, so worlds in one process must share that value.
 """
@@ -31,16 +33,13 @@ import pybullet as p
 
 from services.common.robot_description import TCP_LINK, TOOL_LINK
 from services.sim import scenes, sensors, truth
+from services.sim.sensors import OPERATOR_LINK, OPERATOR_POINT
 
-OPERATOR_LINK = 6      # panda_link7, above the F/T sensor
-OPERATOR_POINT = np.array([0.0, 0.0, 0.08])   # in panda_link7's frame: its centre of mass
 N_ARM = 7
 ARM_JOINTS = list(range(N_ARM))
 _ZEROS = [0.0] * N_ARM
 _NO_WRENCH = np.zeros(6)
 _NO_WRENCH.flags.writeable = False
-_NO_TAU = np.zeros(N_ARM)
-_NO_TAU.flags.writeable = False
 
 
 def validate_torque(tau, n: int = N_ARM) -> np.ndarray:
@@ -153,9 +152,10 @@ class SimWorld:
     def step(self, tau) -> None:
         """Apply ``tau`` (clamped to the torque limits) for one ``dt`` and step the physics."""
         tau = np.minimum(np.maximum(validate_torque(tau), self._neg_tau_max), self.tau_max)
-        applied = tau - self._joint_damping * self._joints()[1]
+        damping = self._joint_damping
+        applied = [t - damping * v for t, v in zip(tau.tolist(), self._joint_lists()[1], strict=True)]
         cid = self.cid
-        p.setJointMotorControlArray(self.robot, ARM_JOINTS, p.TORQUE_CONTROL, forces=applied.tolist(),
+        p.setJointMotorControlArray(self.robot, ARM_JOINTS, p.TORQUE_CONTROL, forces=applied,
                                     physicsClientId=cid)
         if self._op_steps is None or self._op_steps > 0:
             if self._op_active:
@@ -204,58 +204,60 @@ class SimWorld:
 
     # ------------------------------------------------------------------ sensing
     def _joints(self) -> tuple[np.ndarray, np.ndarray]:
-        """(q, dq) now, read once per step (only ``step`` and ``reset`` move the joints)."""
-        if self._joints_step != self.step_count:
-            states = p.getJointStates(self.robot, ARM_JOINTS, physicsClientId=self.cid)
-            self._q = np.array([s[0] for s in states])
-            self._dq = np.array([s[1] for s in states])
-            self._joints_step = self.step_count
+        """(q, dq) now as arrays, not to be modified (made on demand from the lists)."""
+        ql, dql = self._joint_lists()
+        if self._q is None:
+            self._q, self._dq = np.array(ql), np.array(dql)
         return self._q, self._dq
 
+    def _joint_lists(self) -> tuple[list[float], list[float]]:
+        """(q, dq) now as lists of floats, read once per step (only ``step`` and ``reset`` move the
+        joints)."""
+        if self._joints_step != self.step_count:
+            states = p.getJointStates(self.robot, ARM_JOINTS, physicsClientId=self.cid)
+            self._ql = [s[0] for s in states]
+            self._dql = [s[1] for s in states]
+            self._q = self._dq = None
+            self._joints_step = self.step_count
+        return self._ql, self._dql
+
     def _sense(self) -> None:
-        """Contact wrenches of the last step: one contact query, one frame and one Jacobian per touched
-        link (usually the tool alone), computed once per step."""
+        """The F/T reading and tau_ext of the last step (:mod:`services.sim.sensors`), computed once per
+        step: one contact query and, per touched link (usually the tool alone), one frame and one
+        Jacobian."""
         if self._cache_step == self.step_count:
             return
-        cid, robot = self.cid, self.robot
-        links, others, pos, forces = self._contacts = sensors.contact_forces(cid, robot)
-        self._tool_contacts = None          # built by tool_contacts()/truth() when asked for
         self._cache_step = self.step_count
-        op = self._applied_op
-        self._ft, self._tau_ext = _NO_WRENCH, _NO_TAU
-        if not len(links) and op is _NO_WRENCH:
-            return                          # free space: nothing to compute
-        if len(links) and (links == links[0]).all():      # the usual case: one link (the tool) touches
-            groups = {int(links[0]): (pos, forces)}
-        else:
-            groups = {link: (pos[links == link], forces[links == link]) for link in np.unique(links).tolist()}
-        if op is not _NO_WRENCH:
-            groups.setdefault(OPERATOR_LINK, (pos[:0], forces[:0]))
-        ql = self._joints()[0].tolist()
-        tau = np.zeros(N_ARM)
-        for link, (at, force) in groups.items():
-            if link < 0:
-                continue                    # the fixed base: no joint feels it
-            origin, rot = sensors.link_frame(cid, robot, link)
-            f, m = sensors.wrench_about(at, force, origin)
-            if link == self.tool_link:      # the F/T sees the tool's contacts only
-                self._ft = np.concatenate((f @ rot, m @ rot))
-            if link == OPERATOR_LINK and op is not _NO_WRENCH:   # operator's hand: at link 7's COM
-                f = f + op[:3]
-                m = m + op[3:] + np.cross(rot @ OPERATOR_POINT, op[:3])
-            tau += np.concatenate((f, m)) @ sensors.jacobian(cid, robot, link, ql)
-        self._tau_ext = tau
+        cid, robot = self.cid, self.robot
+        # the robot alone (the empty scene) touches nothing: it is loaded without self-collision
+        self._cps = cps = p.getContactPoints(bodyA=robot, physicsClientId=cid) if self.scene.names else ()
+        self._tool_contacts = None          # built by tool_contacts()/truth() when asked for
+        op = None if self._applied_op is _NO_WRENCH else self._applied_op
+        self._ft = self._tau_ext = None     # None: zeros (nothing acts)
+        if cps or op is not None:
+            q = self._joint_lists()[0]
+            self._ft, self._tau_ext = sensors.sense(cid, robot, cps, q, self.tool_link, op)
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, dq, tau_ext), each (7,), copies."""
         self._sense()
-        q, dq = self._joints()
-        return q.copy(), dq.copy(), self._tau_ext.copy()
+        ql, dql = self._joint_lists()
+        tau = self._tau_ext
+        return np.array(ql), np.array(dql), np.zeros(N_ARM) if tau is None else np.array(tau)
 
     def ft_wrench(self) -> np.ndarray:
         """F/T sensor reading (6): force and moment on the tool, sensor frame (see module doc)."""
         self._sense()
-        return self._ft.copy()
+        return np.zeros(6) if self._ft is None else np.array(self._ft)
+
+    def readings(self) -> tuple[list[float], list[float], list[float], list[float]]:
+        """(q, dq, tau_ext, F/T): ``joint_state()`` and ``ft_wrench()`` as lists of floats (what the node
+        publishes), copies."""
+        self._sense()
+        ql, dql = self._joint_lists()
+        tau, ft = self._tau_ext, self._ft
+        return (list(ql), list(dql), [0.0] * N_ARM if tau is None else list(tau),
+                [0.0] * 6 if ft is None else list(ft))
 
     def tool_contacts(self) -> list[tuple[np.ndarray, np.ndarray, str]]:
         """(point W, force on the tool W, name of the other body) of the last step."""
@@ -265,9 +267,12 @@ class SimWorld:
     def _tool_contact_list(self) -> list[tuple[np.ndarray, np.ndarray, int]]:
         self._sense()
         if self._tool_contacts is None:
-            links, others, pos, forces = self._contacts
-            self._tool_contacts = [(pos[i].copy(), forces[i].copy(), int(others[i]))
-                                   for i in np.flatnonzero(links == self.tool_link)]
+            robot, tool = self.robot, self.tool_link
+            self._tool_contacts = []
+            for c in self._cps:
+                if sensors.link_of(c, robot) == tool:
+                    pos, force, other = sensors.point_force(c, robot)
+                    self._tool_contacts.append((np.array(pos), np.array(force), other))
         return self._tool_contacts
 
     # ------------------------------------------------------------------ poses and truth
