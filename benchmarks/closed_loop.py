@@ -1,9 +1,16 @@
-"""The closed loop as separate processes over Zenoh: sim + controller + six agents + job.
+"""The closed loop as separate processes over Zenoh: sim + controller + six agents + job + operator.
 
-Lockstep: ``--sim-seconds`` of simulated time (default 10) as fast as the machine allows; the
-real-time factor is simulated seconds per wall second, read from the simulator's health (no probe
-on the 1 kHz keys).  Realtime: ``--realtime-seconds`` (default 60) paced at 1 kHz; the late-step
-fraction is the simulator's ``late`` counter over its steps.
+The services of ``a3cqp up``'s lean stack (no dashboard, no recorder), the job cycling on the peg
+with the operator's hand. Lockstep: ``--sim-seconds`` of simulated time (default 10) as fast as the
+machine allows; the real-time factor is simulated seconds per wall second, read from the
+simulator's health (no probe on the 1 kHz keys).  Realtime: ``--realtime-seconds`` (default 60)
+paced at 1 kHz; the late-step fraction is the simulator's ``late`` counter over its steps.
+
+Loop efficiency: the loop's own chain is the simulator's work per step and the controller's
+(p50 of each, from their health: physics + sensing + publication; step + messages), plus one bus
+round trip between two processes (``benchmarks/bus_rtt.py``'s project-layer p50, run right after
+in the same invocation). ``loop_efficiency`` = chain / lockstep period (1 / steps per second): the
+share of each period the chain explains; the rest is scheduling, the other processes and waiting.
 
 ``--secure`` adds the lockstep run on the secured profile (`a3cqp secure init`: every process a
 Zenoh client of the router, over mutual TLS, with its own identity and the router's access
@@ -20,7 +27,7 @@ side-by-side ratios netns / local.
     .venv/bin/python benchmarks/closed_loop.py [--sim-seconds 10] [--realtime-seconds 60]
     .venv/bin/python benchmarks/closed_loop.py --hosts netns --skip-realtime [--repeats 2]
     .venv/bin/python benchmarks/closed_loop.py --secure --skip-realtime [--repeats 2]
-Targets: realtime_factor >= 3 (lockstep), late_fraction < 0.001 (realtime).
+Targets: loop_efficiency >= 0.7 (lockstep), late_fraction < 0.001 (realtime, with cores to spare).
 """
 
 from __future__ import annotations
@@ -67,7 +74,7 @@ def run(endpoint: str, clock: str, seconds: float, wall_limit: float, edge_ns: s
     alive, healths = set(), []
     ready = threading.Event()
     cond = threading.Condition()
-    names = {"controller", "job", "sim"} | {f"agent-{a}" for a in AXES}
+    names = {"controller", "job", "operator", "sim"} | {f"agent-{a}" for a in AXES}
 
     def on_alive(name, up):
         (alive.add if up else alive.discard)(name)
@@ -79,6 +86,8 @@ def run(endpoint: str, clock: str, seconds: float, wall_limit: float, edge_ns: s
             healths.append((time.perf_counter(), msg))
             cond.notify_all()
 
+    controller_health = []
+
     def launch(args: list[str]):
         if service_env is not None:
             return start_service(args, endpoint, env=service_env(_service_name(args)))
@@ -89,9 +98,11 @@ def run(endpoint: str, clock: str, seconds: float, wall_limit: float, edge_ns: s
 
     bus.watch_alive(on_alive)
     bus.subscribe(bus.keys.health("sim"), health_pb2.Health, on_health)
+    bus.subscribe(bus.keys.health("controller"), health_pb2.Health, lambda m, _k: controller_health.append(m))
     procs = [launch(["controller", "--clock", clock])]
     procs += [launch(["agent", "--axis", a]) for a in AXES]
     procs.append(launch(["job", "peg-in-hole", "--cycles", "0"]))
+    procs.append(launch(["operator", "disengage"]))
     try:
         if not ready.wait(180):
             exited = {" ".join(p.args[-4:]): p.returncode for p in procs if p.poll() is not None}
@@ -107,7 +118,8 @@ def run(endpoint: str, clock: str, seconds: float, wall_limit: float, edge_ns: s
         steps = last.stamp.step - first.stamp.step
         return {"steps": steps, "wall_s": end_t - start_t, "sim_s": steps * cfg.clock.dt,
                 "late": last.late - first.late, "complete": bool(ok),
-                "sim_loop_p50_us": last.loop_p50_us, "sim_loop_p99_us": last.loop_p99_us}
+                "sim_loop_p50_us": last.loop_p50_us, "sim_loop_p99_us": last.loop_p99_us,
+                "controller_step_p50_us": controller_health[-1].loop_p50_us if controller_health else None}
     finally:
         stop_services(procs)
         bus.close()
@@ -127,7 +139,24 @@ def run_netns(hosts: Hosts, seconds: float) -> dict:
 def lockstep_figures(run_result: dict) -> dict:
     return {"realtime_factor": round(run_result["sim_s"] / run_result["wall_s"], 3),
             "lockstep_steps_per_s": round(run_result["steps"] / run_result["wall_s"], 1),
-            "lockstep_sim_s": round(run_result["sim_s"], 2), "lockstep_complete": run_result["complete"]}
+            "lockstep_sim_s": round(run_result["sim_s"], 2), "lockstep_complete": run_result["complete"],
+            "sim_work_p50_us": round(run_result["sim_loop_p50_us"], 1),
+            "controller_step_p50_us": round(run_result["controller_step_p50_us"] or 0.0, 1)}
+
+
+def bus_round_trip_us(pings: int) -> float:
+    """The project layer's round-trip p50 between two processes (benchmarks/bus_rtt.py), now."""
+    out = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bus_rtt.py"), "--pings", str(pings)],
+                         cwd=REPO, stdout=subprocess.PIPE, text=True, timeout=600, check=True).stdout
+    return float(json.loads(out.strip().splitlines()[-1])["p50_us"])
+
+
+def efficiency_figures(lockstep: dict, rtt_us: float) -> dict:
+    """The loop's own chain (sim work + controller step + one round trip) against the lockstep period."""
+    chain = lockstep["sim_work_p50_us"] + lockstep["controller_step_p50_us"] + rtt_us
+    period = 1e6 / lockstep["lockstep_steps_per_s"]
+    return {"bus_rtt_p50_us": round(rtt_us, 1), "chain_us": round(chain, 1),
+            "lockstep_period_us": round(period, 1), "loop_efficiency": round(chain / period, 3)}
 
 
 def compare_hosts(args) -> dict:
@@ -230,6 +259,7 @@ def main() -> None:
                         help="with --hosts netns: local/netns pairs; with --secure: plain/secured sets")
     parser.add_argument("--secure", action="store_true",
                         help="also the lockstep run on the secured profile (mutual TLS, access control)")
+    parser.add_argument("--rtt-pings", type=int, default=2000, help="round trips of the bus measurement")
     parser.add_argument("--edge-ns", help=argparse.SUPPRESS)  # internal: the run inside h2
     args = parser.parse_args()
     if args.edge_ns:
@@ -244,13 +274,14 @@ def main() -> None:
     else:
         with router_process() as endpoint:
             figures.update(lockstep_figures(run(endpoint, "lockstep", args.sim_seconds, wall_limit=600)))
+        figures.update(efficiency_figures(figures, bus_round_trip_us(args.rtt_pings)))
     if not args.skip_realtime:
         with router_process() as endpoint:
             rt = run(endpoint, "realtime", args.realtime_seconds, wall_limit=args.realtime_seconds * 3)
             figures.update({"late_fraction": round(rt["late"] / max(rt["steps"], 1), 5),
                             "realtime_steps": rt["steps"],
                             "realtime_rate_hz": round(rt["steps"] / rt["wall_s"], 1)})
-    figures.update({"target_realtime_factor": 3.0, "target_late_fraction": 0.001})
+    figures.update({"target_loop_efficiency": 0.7, "target_late_fraction": 0.001})
     report(figures)
 
 

@@ -3,8 +3,9 @@
 The robot state follows a closed loop on a Pinocchio plant (pin.aba) toward targets that change every
 0.5 s, with the agents' weights drifting through mixed blends, so the QPs see realistic warm starts.
 ``QPController.step`` is timed (``p50_us``, ``p99_us``), and separately the messages the controller node
-makes of its result, built and encoded as in node.py (``cmd/torque`` + ``controller/status``:
-``encode_p50_us``; step + encode: ``with_encode_p50_us``, ``with_encode_p99_us``); the plant is not.
+makes of its result, built and encoded as in node.py (``cmd/torque`` every step, ``controller/status``
+every 10th: ``encode_p50_us``, ``encode_mean_us``; step + encode: ``with_encode_p50_us``,
+``with_encode_p99_us``); the plant is not.
 Prints the figures; the LAST line is one JSON object (docs/benchmarks.md; target p99 <= 150 us, p50 <= 80 us).
 """
 
@@ -27,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.common.config import load_config  # noqa: E402
 from services.controller.controller import QPController  # noqa: E402
-from services.controller.node import status_message, torque_message  # noqa: E402
+from services.controller.messages import ContactPeaks, status_message, torque_message  # noqa: E402
 
 
 def main() -> None:
@@ -53,6 +54,8 @@ def main() -> None:
     w = np.tile([1.0, 0.0, 0.0], (6, 1))
     fd = np.zeros(6)
     zeros6, zeros7 = np.zeros(6), np.zeros(7)
+    decimation = cfg.clock.agent_decimation
+    peaks = ContactPeaks(decimation)
     # a 1 kHz process freezes the heap and keeps the cyclic GC out of the loop (no cycles are made per step)
     gc.collect()
     gc.freeze()
@@ -73,7 +76,9 @@ def main() -> None:
         r = ctl.step(q, dq, zeros7, zeros6, x_d, w, fd)
         t1 = time.perf_counter_ns()
         torque_message(k, k * dt, r).SerializeToString()
-        status_message(k, k * dt, r, ctl.model, "approach", 1, x_d).SerializeToString()
+        peaks.add(r.f_env_L)
+        if k % decimation == 0:  # as the node: controller/status with each observation
+            status_message(k, k * dt, r, ctl.model, "approach", 1, x_d, peaks.take()).SerializeToString()
         t2 = time.perf_counter_ns()
         if k >= args.warmup:
             times[k - args.warmup] = (t1 - t0) * 1e-3
@@ -91,11 +96,13 @@ def main() -> None:
     print(f"QP 24a p50 {qa50:.1f} us, QP 24b p50 {qb50:.1f} us, fallbacks {ctl.fallbacks}, "
           f"torque projections {ctl.torque_projections}; machine: one small numpy op = {numpy_op_ns:.0f} ns, "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    print(f"node messages (cmd/torque + controller/status, built + encoded) p50 {np.median(encode):.1f} us; "
+    print(f"node messages (cmd/torque; controller/status every {decimation}th step; built + encoded) "
+          f"p50 {np.median(encode):.1f} us, mean {encode.mean():.1f} us; "
           f"step + messages p50 {both50:.1f} us, p99 {both99:.1f} us")
     print(json.dumps({"p50_us": round(float(p50), 2), "p99_us": round(float(p99), 2),
                       "qp_a_p50_us": round(float(qa50), 2), "qp_b_p50_us": round(float(qb50), 2),
                       "encode_p50_us": round(float(np.median(encode)), 2),
+                      "encode_mean_us": round(float(encode.mean()), 2),
                       "with_encode_p50_us": round(float(both50), 2),
                       "with_encode_p99_us": round(float(both99), 2),
                       "numpy_op_ns": round(numpy_op_ns, 1),

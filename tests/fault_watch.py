@@ -40,10 +40,10 @@ class Worst:
 
     q_out: float = -np.inf   # rad beyond the position limits (<= 0: inside)
     dq: float = 0.0          # max |dq| / dq_max
-    tau_cmd: float = 0.0     # max |tau| / tau_max commanded by the controller
+    tau_cmd: float = 0.0     # max |tau| / tau_max commanded by the controller (cmd/torque)
     tau_applied: float = 0.0  # max |tau| / tau_max applied by the sim
     speed: float = 0.0       # max tool-tip speed / robot.tcp_speed_max
-    dw_safe: float = 0.0     # max per-step weight change while the safe weights ramp, / (dt / tau)
+    dw_safe: float = 0.0     # max weight change per step while the safe weights ramp, / (dt / tau)
     at: dict = field(default_factory=dict)  # limit -> (sim step, job phase) of its worst value
 
     def respected(self) -> bool:
@@ -170,22 +170,27 @@ class Watch:
             self._joint = (msg.episode, max(step, last) if episode == msg.episode else step, msg.braking)
 
     def _on_command(self, msg, _key) -> None:
+        tau = np.array(msg.tau)
         with self.cond:
             self._command = max(self._command, msg.stamp.step)
+            if len(tau) == 7:
+                self._w().note("tau_cmd", float(np.max(np.abs(tau) / self.tau_max)),
+                               (msg.stamp.step, self.phase))
 
     def _on_status(self, msg, _key) -> None:
         weights = np.array(msg.weights_local)
-        tau = np.array(msg.tau)
         now = time.monotonic()
         with self.cond:
             w = self._w()
             step = msg.stamp.step
             self.phase = msg.phase
-            w.note("tau_cmd", float(np.max(np.abs(tau) / self.tau_max)), (step, msg.phase))
             episode, last, prev, safe = self._status
-            if (self.ramp_in and episode == msg.episode and step == last + 1 and msg.safe_weights and safe
+            # statuses come every 10 steps: the mean rate between two is within the per-step bound
+            span = step - last
+            if (self.ramp_in and episode == msg.episode and 0 < span <= 10 and msg.safe_weights and safe
                     and prev is not None and len(weights) == 18):
-                w.note("dw_safe", float(np.max(np.abs(weights - prev))) / self.dw_rate, (step, msg.phase))
+                w.note("dw_safe", float(np.max(np.abs(weights - prev))) / (span * self.dw_rate),
+                       (step, msg.phase))
             if msg.safe_weights != safe:
                 self.timeline.safe.append((now, step, msg.safe_weights))
                 self.cond.notify_all()

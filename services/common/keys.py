@@ -24,7 +24,7 @@ class KeySpec:
 
 
 KEY_TABLE: dict[str, KeySpec] = {
-    "joints": KeySpec("state/joints", state_pb2.JointState, "sim -> all", "1 kHz"),
+    "joints": KeySpec("state/joints", state_pb2.JointState, "sim -> controller (recorder)", "1 kHz"),
     "ft": KeySpec("state/ft", state_pb2.FtWrench, "sim -> controller", "1 kHz"),
     "scene": KeySpec("state/scene", state_pb2.ScenePoses, "sim -> dashboard", "30 Hz"),
     "truth": KeySpec("truth/{scene}", state_pb2.Truth, "sim -> evaluation only", "100 Hz"),
@@ -32,7 +32,7 @@ KEY_TABLE: dict[str, KeySpec] = {
     "agent_obs": KeySpec("agent/obs", agent_pb2.AgentObservation, "controller -> agents", "100 Hz"),
     "agent_out": KeySpec("agent/{axis}/out", agent_pb2.AgentOutput, "agent -> controller", "100 Hz"),
     "controller_status": KeySpec("controller/status", control_pb2.ControllerStatus,
-                                 "controller -> all", "1 kHz"),
+                                 "controller -> job, operator, dashboard, eval", "100 Hz"),
     "operator_wrench": KeySpec("operator/wrench", control_pb2.OperatorWrench,
                                "operator, dashboard -> sim", "as needed"),
     "sim_control": KeySpec("sim/control", control_pb2.SimControl, "eval, dashboard -> sim", "on demand"),

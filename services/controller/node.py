@@ -5,7 +5,8 @@ For each step ``k`` it needs ``state/joints`` and ``state/ft`` of ``k``; every 1
 ``k + 10`` on, waiting for them (up to ``clock.lockstep_timeout_s``) when an agent that is alive has
 not answered yet.  In ``realtime`` it uses whatever answers have arrived.  Answers older than
 ``clock.agent_stale_steps`` are stale: the controller blends in the safe weights.  It then publishes
-``cmd/torque`` for ``k`` and ``controller/status``.
+``cmd/torque`` for ``k`` and, with each observation, ``controller/status`` (messages.py): at 1 kHz only
+the loop's own traffic.
 
 Bad input is refused and counted: an answer to no observation it sent; an agent output
 off the simplex, with ``f_d`` beyond ``controller.fd_max`` or on another axis's key, and a job target
@@ -25,9 +26,8 @@ import threading
 import time
 
 import numpy as np
-import pinocchio as pin
 
-from a3cqp.v1 import agent_pb2, control_pb2, job_pb2, state_pb2
+from a3cqp.v1 import agent_pb2, job_pb2, state_pb2
 from services.common.bus import Bus
 from services.common.clock import STALE_RESYNC
 from services.common.codec import Rejected
@@ -35,6 +35,7 @@ from services.common.config import load_config
 from services.common.keys import AXES
 from services.common.lifecycle import stop_on_signals
 from services.controller.answers import DelayedAnswers
+from services.controller.messages import ContactPeaks, status_message, torque_message
 from services.controller.tasks import observed_f_env
 
 log = logging.getLogger("a3cqp.controller")
@@ -68,6 +69,7 @@ class ControllerNode:
         self.phase = ""
         self.stale_states = 0
         self.fd_max = np.asarray(cfg.controller.fd_max, dtype=float)
+        self.peaks = ContactPeaks(self.decimation)
         keys = bus.keys
         self.pub_torque = bus.publisher(keys.cmd_torque)
         self.pub_status = bus.publisher(keys.controller_status)
@@ -212,6 +214,7 @@ class ControllerNode:
             self.ctrl.reset()
             self.answers.reset()
             self._weights_key, self.x_d = None, None
+            self.peaks.reset()
             self.episode = js.episode
         self.last_step = step
         q, dq, tau_ext = np.array(js.q[:]), np.array(js.dq[:]), np.array(js.tau_ext[:])
@@ -224,9 +227,10 @@ class ControllerNode:
         cmd = torque_message(step, js.stamp.sim_time, result)
         self.pub_torque.put(cmd)
         self.last_cmd = cmd
+        self.peaks.add(result.f_env_L)
         if step % self.decimation == 0:
             self._publish_obs(step, js.stamp.sim_time, result)
-        self._publish_status(step, js.stamp.sim_time, result, model)
+            self._publish_status(step, js.stamp.sim_time, result, model)
         self.bus.set_step(step, js.stamp.sim_time)
         self.bus.loop.record(time.perf_counter() - t0)
         self.ft.pop(step, None)
@@ -243,7 +247,8 @@ class ControllerNode:
         self.pub_obs.put(obs)
 
     def _publish_status(self, step: int, sim_time: float, r, model) -> None:
-        self.pub_status.put(status_message(step, sim_time, r, model, self.phase, self.episode, self.x_d))
+        self.pub_status.put(status_message(step, sim_time, r, model, self.phase, self.episode, self.x_d,
+                                           self.peaks.take()))
 
     def watchdog(self, stop: threading.Event) -> None:
         """Resolve a lockstep wait on agents that never answer (they died mid-observation)."""
@@ -251,34 +256,6 @@ class ControllerNode:
         while not stop.wait(period):
             if self.waiting_since is not None:
                 self._try_step()
-
-
-def torque_message(step: int, sim_time: float, r) -> control_pb2.TorqueCommand:
-    """``cmd/torque`` of a step's result."""
-    cmd = control_pb2.TorqueCommand(tau=r.tau.tolist())
-    cmd.stamp.step, cmd.stamp.sim_time = step, sim_time
-    return cmd
-
-
-def status_message(step: int, sim_time: float, r, model, phase: str, episode,
-                   x_d) -> control_pb2.ControllerStatus:
-    """``controller/status`` of a step's result ``r`` (model: the controller's, at that step)."""
-    msg = control_pb2.ControllerStatus(
-        weights_local=r.weights_L.ravel().tolist(), weights_world=r.weights_W_diag.ravel().tolist(),
-        f_d=r.f_d_L.tolist(), f_star=r.f_star.tolist(), qdd_star=r.qdd_star.tolist(),
-        tau=r.tau.tolist(), e_x_local=r.e_x_L.tolist(), f_env_local=r.f_env_L.tolist(),
-        f_ope_local=r.f_ope_L.tolist(), power=r.power, power_violations=r.power_violations,
-        solve_us_a=r.solve_us_a, solve_us_b=r.solve_us_b, fallbacks=r.fallbacks,
-        safe_weights=r.safe_share > 0.0, dominant_task=(r.dominant + 1).tolist(), phase=phase,
-        episode=episode)
-    msg.stamp.step, msg.stamp.sim_time = step, sim_time
-    xyzquat = pin.SE3ToXYZQUAT(model.oMf).tolist()  # the tcp pose, quaternion (x, y, z, w)
-    msg.pose.position.extend(xyzquat[:3])
-    msg.pose.quaternion.extend(xyzquat[3:])
-    if x_d is not None:
-        msg.target.position.extend(x_d[0].tolist())
-        msg.target.quaternion.extend(x_d[1].tolist())
-    return msg
 
 
 def main(args) -> int:

@@ -8,8 +8,8 @@ from services.common.config import param, section
 @section("dashboard")
 class DashboardConfig:
     render_hz: float = param(30.0, 1.0, 120.0,
-                             doc="3D scene refresh rate: the 1 kHz streams are sampled at this rate "
-                                 "(the issue asks >= 30 Hz for the robot)")
+                             doc="3D scene refresh rate: controller/status (100 Hz, the robot's joints "
+                                 "included) is sampled at this rate")
     plot_hz: float = param(10.0, 0.5, 60.0,
                            doc="uPlot refresh rate: each refresh resends the whole window, so lower "
                                "than the 3D rate")

@@ -1,9 +1,10 @@
 """``a3cqp dashboard``: a Viser server that shows the bus and steers the system.
 
 Zenoh callbacks only store into :class:`~services.dashboard.state.LiveState`; one render thread
-samples it at ``dashboard.render_hz`` (the 1 kHz streams are decoded and validated there, at that
-rate) and updates the Viser scene and GUI.  GUI callbacks (Viser's thread pool) publish on the bus:
-``job/control``, ``sim/control``, ``operator/wrench``; record and replay run as child processes.
+samples it at ``dashboard.render_hz`` (``controller/status``, joints included, is decoded and
+validated there, at that rate) and updates the Viser scene and GUI.  GUI callbacks (Viser's thread
+pool) publish on the bus: ``job/control``, ``sim/control``, ``operator/wrench``; record and replay
+run as child processes.
 Viser serves its web client itself: no internet needed.
 """
 
@@ -57,7 +58,7 @@ class Dashboard:
         self.last_status = None
         self.step, self.sim_time = 0, 0.0
         self._replot = threading.Event()
-        self._seen = {"joints": 0, "status": 0, "scene": 0}
+        self._seen = {"status": 0, "scene": 0}
         self._handle = None
         self._drag_anchor = None
         self._last_drag_put = 0.0
@@ -65,7 +66,6 @@ class Dashboard:
         self.pub_wrench = bus.publisher(keys.operator_wrench)
         self.pub_sim = bus.publisher(keys.sim_control)
         self.pub_job = bus.publisher(keys.job_control)
-        bus.subscribe_raw(keys.joints, self.state.on_joints_raw)
         bus.subscribe_raw(keys.controller_status, self.state.on_status_raw)
         bus.subscribe(keys.scene, state_pb2.ScenePoses, self.state.on_scene)
         bus.subscribe(keys.health("*"), health_pb2.Health, self.state.on_health)
@@ -200,20 +200,15 @@ class Dashboard:
     def tick(self) -> None:
         st = self.state
         with st.lock:
-            jseq, jraw = st.joints_seq, st.joints_raw
             sseq, sraw = st.status_seq, st.status_raw
             cseq, scene = st.scene_seq, st.scene
-        if jseq != self._seen["joints"] and jraw is not None:
-            self._seen["joints"] = jseq
-            js = self._decode(state_pb2.JointState, jraw, self.bus.keys.joints)
-            if js is not None:
-                self.step, self.sim_time = js.stamp.step, js.stamp.sim_time
-                st.note_sim_time(js.stamp.sim_time)
-                self.scene3d.set_joints(js.q)
         if sseq != self._seen["status"] and sraw is not None:
             self._seen["status"] = sseq
             msg = self._decode(control_pb2.ControllerStatus, sraw, self.bus.keys.controller_status)
             if msg is not None:
+                self.step, self.sim_time = msg.stamp.step, msg.stamp.sim_time
+                st.note_sim_time(msg.stamp.sim_time)
+                self.scene3d.set_joints(msg.q)  # the joints the controller measured at that step
                 self.last_status = msg
                 self.history.append_status(msg)
                 self.scene3d.set_status(msg)

@@ -1,8 +1,8 @@
 """What the dashboard knows about the system, filled from Zenoh threads, read by the render thread.
 
-Bus callbacks only store: the 1 kHz streams (``state/joints``, ``controller/status``) keep their
-latest raw payload, decoded and validated at the render rate (so a 1 kHz stream costs a memcpy per
-sample, not a protobuf parse); the slow ones (health, scene, job events) are decoded by the bus.
+Bus callbacks only store: ``controller/status`` (100 Hz; it carries the joints too) keeps its
+latest raw payload, decoded and validated at the render rate (a sample costs a memcpy, not a
+protobuf parse); the slow ones (health, scene, job events) are decoded by the bus.
 Everything here is plain data under one lock: no Viser, no Zenoh, testable alone.
 """
 
@@ -106,9 +106,7 @@ class LiveState:
     """Latest data from the bus.  All writers and readers take ``lock``."""
 
     lock: threading.Lock = field(default_factory=threading.Lock)
-    joints_raw: bytes | None = None
     status_raw: bytes | None = None
-    joints_seq: int = 0
     status_seq: int = 0
     scene: object = None            # last ScenePoses
     scene_seq: int = 0
@@ -117,11 +115,6 @@ class LiveState:
     rtf_samples: deque = field(default_factory=lambda: deque(maxlen=64))   # (wall, sim_time)
 
     # -- writers (Zenoh threads) ----------------------------------------------------------------
-    def on_joints_raw(self, _key: str, data: bytes) -> None:
-        with self.lock:
-            self.joints_raw = data
-            self.joints_seq += 1
-
     def on_status_raw(self, _key: str, data: bytes) -> None:
         with self.lock:
             self.status_raw = data

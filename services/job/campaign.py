@@ -11,7 +11,6 @@ past its sim-time limit).  Lanes run side by side when the machine allows.
 from __future__ import annotations
 
 import dataclasses
-import math
 import threading
 import time
 from pathlib import Path
@@ -133,7 +132,7 @@ class Lane:
         self.events: list[job_pb2.JobEvent] = []
         self.truth: list[state_pb2.Truth] = []
         self.status: list[tuple] = []
-        self.contact_force: list[tuple[int, float]] = []  # (episode, |f_env| [N]) of every status
+        self.contact_force: list[tuple[int, float, float]] = []  # (episode, 1 kHz peak, 10 ms peak) [N]
         keys = self.bus.keys
         self.pub_job = self.bus.publisher(keys.job_control)
         self.pub_sim = self.bus.publisher(keys.sim_control)
@@ -162,15 +161,11 @@ class Lane:
             self.truth.append(msg)
 
     def _on_status(self, msg, _key) -> None:
-        if len(msg.f_env_local) == 6:  # the contact force of every control step (1 kHz)
-            with self.cond:
-                self.contact_force.append((msg.episode, math.hypot(*msg.f_env_local[:3])))
-        if msg.stamp.step % 10:
-            return
         sample = (msg.episode, msg.stamp.sim_time, np.array(msg.weights_local), np.array(msg.f_d),
                   np.array(msg.e_x_local), np.array(msg.f_env_local), np.array(msg.f_ope_local),
                   msg.phase, msg.power_violations, np.array(msg.pose.position))
         with self.cond:
+            self.contact_force.append((msg.episode, msg.contact_force_peak, msg.contact_force_peak_10ms))
             self.status.append(sample)
             self.episode = max(self.episode, msg.episode)
             self.cond.notify_all()
@@ -225,7 +220,7 @@ class Lane:
             status = [s for s in self.status if s[0] == episode]
             truth = [t for t in self.truth if t.episode == episode]
             events = [e for e in self.events if e.episode == episode]
-            peaks = contact_peaks([f for e, f in self.contact_force if e == episode])
+            peaks = contact_peaks([(f, f10) for e, f, f10 in self.contact_force if e == episode])
         if self.job == "polishing":
             return {**polish_row(spec, outcome, status, truth, events), **peaks}
         return {**trial_row(spec, outcome, status, truth, events, self.cfg.job.peg.insertions), **peaks}
@@ -238,17 +233,16 @@ def _ends_trial(job: str, event) -> bool:
     return event.kind == job_pb2.JobEvent.PHASE and event.phase == "done"
 
 
-def contact_peaks(forces: list[float], window: int = 10) -> dict:
-    """The largest sensed contact force of a trial at every control step, and of its mean over
-    ``window`` steps (10 ms). PyBullet's contacts are rigid: a tool that stops within one step at
-    speed v feels about Lambda v / dt for that step (3.6 kg at 35 mm/s: 126 N), which a real arm's
-    joint and tool compliance spreads over milliseconds; the 10 ms mean is the force that lasts."""
-    f = np.asarray(forces, dtype=float)
-    if f.size == 0:
+def contact_peaks(peaks: list[tuple[float, float]]) -> dict:
+    """The largest sensed contact force of a trial at every control step, and of its mean over 10
+    steps (10 ms), from the (peak, 10 ms peak) that each ``controller/status`` carries for the steps
+    it covers. PyBullet's contacts are rigid: a tool that stops within one step at speed v feels
+    about Lambda v / dt for that step (3.6 kg at 35 mm/s: 126 N), which a real arm's joint and tool
+    compliance spreads over milliseconds; the 10 ms mean is the force that lasts."""
+    if not peaks:
         return {"peak_contact_force_n": 0.0, "peak_contact_force_10ms_n": 0.0}
-    mean = np.convolve(f, np.ones(window) / window, mode="valid") if f.size >= window else f
-    return {"peak_contact_force_n": round(float(f.max()), 3),
-            "peak_contact_force_10ms_n": round(float(mean.max()), 3)}
+    return {"peak_contact_force_n": round(max(p for p, _ in peaks), 3),
+            "peak_contact_force_10ms_n": round(max(p for _, p in peaks), 3)}
 
 
 def polish_row(spec: TrialSpec, outcome, status: list, truth: list, events: list) -> dict:

@@ -115,7 +115,7 @@ def summary_markdown(run: Run, path: str) -> str:
     rows = [
         ("recording", os.path.basename(path) + (" (truncated)" if run.truncated else "")),
         ("duration (wall clock)", f"{(run.last_wall - run.first_wall) / 1e9:.2f} s"),
-        ("duration (simulation)", f"{sim_span:.3f} s, {len(run.status)} controller steps, "
+        ("duration (simulation)", f"{sim_span:.3f} s, {len(run.status)} controller statuses, "
                                   f"{episodes} episode(s)"),
         ("phases", phases),
         ("successes", f"{successes}" + (f" (durations {', '.join(insertion)} s)" if insertion else "")),
@@ -123,7 +123,7 @@ def summary_markdown(run: Run, path: str) -> str:
         ("late steps (health)", str(late)),
         ("power violations (f_ctc^T xdot > 0)", str(last.power_violations if last else 0)),
         ("QP fallbacks", str(last.fallbacks if last else 0)),
-        ("steps on safe weights", str(safe)),
+        ("statuses on safe weights", str(safe)),
         ("rejected samples (health)", str(rejected)),
         ("recorder drops (health)", str(dropped)),
     ]

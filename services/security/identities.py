@@ -57,7 +57,7 @@ RIGHTS: dict[str, Rights] = {
     "job": Rights(publish=("job/target", "job/event"), subscribe=("controller/status", "job/control")),
     "operator": Rights(publish=("operator/wrench",), subscribe=("controller/status",)),
     "dashboard": Rights(publish=("operator/wrench", "sim/control", "job/control"),
-                        subscribe=("state/joints", "state/scene", "controller/status", "health/*",
+                        subscribe=("state/scene", "controller/status", "health/*",
                                    "job/event"), watch=("*",)),
     "recorder": Rights(subscribe=("**",), receive=EVERYTHING_BUT_TRUTH),
     "trainer": Rights(publish=("train/policy",), subscribe=("train/rollouts/*",)),

@@ -7,7 +7,8 @@ one held up to ``clock.hold_steps``); step the physics.  With no valid command t
 ``clock.lockstep_timeout_s``, or at once when the controller's liveliness token goes (a controller
 that comes back gets the state again right away).  All PyBullet calls stay on the main
 thread: the bus callbacks only hand commands over.  The step ``k`` counts on across resets; each
-reset increments the ``episode`` that every state message carries.
+reset increments the ``episode`` that every state message carries.  The loop time in its health
+(``loop_p50_us``) is a step's own work: physics, sensing and publication, not the wait for the torque.
 """
 
 from __future__ import annotations
@@ -235,7 +236,6 @@ class SimNode:
                 with self._cmd:
                     self._cmd.wait(0.1)
                 continue
-            t0 = time.perf_counter()
             if pacer is not None:
                 pacer.wait()
                 tau, braking = self._command_realtime()
@@ -246,6 +246,7 @@ class SimNode:
                         self.publish_state(tau_applied, braking)  # a late joiner sees the state
                     continue
                 braking = self._tau_step != self.step
+            t0 = time.perf_counter()  # health's loop time: the step's own work, not the wait for tau
             tau_applied = np.clip(tau, -self.world.tau_max, self.world.tau_max)
             self.world.step(tau_applied)
             self.step += 1

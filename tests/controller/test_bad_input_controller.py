@@ -49,9 +49,11 @@ class Loop:
         assert cmd is not None and cmd.stamp.step == self.k, "the controller stopped answering"
         tau = np.asarray(cmd.tau)
         assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= self.tau_max + 1e-9), tau
-        w = np.asarray(status.weights_local).reshape(6, 3)
-        assert np.all(w >= -1e-12) and np.allclose(w.sum(axis=1), 1.0, atol=1e-9), w
-        assert np.all(np.asarray(status.f_d) >= 0.0)
+        if self.k % self.cfg.clock.agent_decimation == 0:  # the 100 Hz status of this step
+            assert status is not None and status.stamp.step == self.k
+            w = np.asarray(status.weights_local).reshape(6, 3)
+            assert np.all(w >= -1e-12) and np.allclose(w.sum(axis=1), 1.0, atol=1e-9), w
+            assert np.all(np.asarray(status.f_d) >= 0.0)
         return cmd
 
     def obs_step(self) -> int:

@@ -1,6 +1,6 @@
 """Bad input on every key the dashboard subscribes to, in process: the real Dashboard on a
-Viser server on a free port, its bus isolated.  ``state/joints`` and ``controller/status`` are kept
-raw and decoded by the render tick; the slow keys are decoded by the bus.  Every sample is used or
+Viser server on a free port, its bus isolated.  ``controller/status`` is kept raw and decoded by
+the render tick; the slow keys are decoded by the bus.  Every sample is used or
 rejected (and counted in health), and neither the render tick nor the slow tick ever fails."""
 
 from __future__ import annotations
@@ -30,18 +30,12 @@ def dash():
     bus.close()
 
 
-def joints():
-    msg = state_pb2.JointState(q=[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785], dq=[0.0] * 7,
-                               tau_ext=[0.0] * 7)
-    msg.stamp.step, msg.stamp.sim_time = 5, 0.005
-    return msg
-
-
 def status():
     msg = control_pb2.ControllerStatus(weights_local=[1.0, 0.0, 0.0] * 6, f_d=[0.0] * 6, e_x_local=[0.0] * 6,
                                        f_env_local=[0.0] * 6, f_ope_local=[0.0] * 6, f_star=[0.0] * 6,
-                                       dominant_task=[1] * 6, phase="insert")
-    msg.stamp.step, msg.stamp.sim_time = 5, 0.005
+                                       dominant_task=[1] * 6, phase="insert",
+                                       q=[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    msg.stamp.step, msg.stamp.sim_time = 10, 0.01
     msg.pose.position.extend([0.3, 0.0, 0.4])
     msg.pose.quaternion.extend([1.0, 0.0, 0.0, 0.0])
     msg.target.CopyFrom(msg.pose)
@@ -62,7 +56,7 @@ def health():
     return msg
 
 
-RAW = {"joints": (state_pb2.JointState, joints), "controller_status": (control_pb2.ControllerStatus, status)}
+RAW = {"controller_status": (control_pb2.ControllerStatus, status)}
 DECODED = {"scene": (state_pb2.ScenePoses, scene), "job_event": (job_pb2.JobEvent, job_pb2.JobEvent),
            "health": (health_pb2.Health, health)}
 
@@ -83,7 +77,6 @@ def test_bad_samples_are_counted_and_the_view_survives(dash, name, data):
         assert counts(bus, key)[1] == before[1] + (0 if decodes(cls, payload) else 1)
     else:
         assert_accounted(bus, key, cls, payload, before)
-    bus.inject(bus.keys.joints, joints().SerializeToString())
     bus.inject(bus.keys.controller_status, status().SerializeToString())
     dash.tick()
     assert dash.last_status is not None

@@ -92,18 +92,15 @@ def test_polishing_row_metrics():
         + [sample("guided", 0.0, 0.0, 12.0)] * 2
     events = [job_pb2.JobEvent(kind=job_pb2.JobEvent.PHASE, phase="hold")]
     row = polish_row(spec, job_pb2.JobEvent(kind=job_pb2.JobEvent.PHASE, phase="done"), status, [], events)
-    row.update(contact_peaks([10.0] * 20))
+    row.update(contact_peaks([(10.0, 10.0)] * 2))
     assert row["force_rms_error_n"] == 2.0 and row["time_in_contact"] == 0.5
     assert row["relocations"] == 1 and row["operator_effort_n"] == 12.0 and row["success"] == 1
     assert "| 1 | 1 | 2.00 ± 0.00 |" in report.polishing_table([row], "adaptive")
 
 
-def test_contact_peaks_at_every_step_and_over_10_ms():
-    """A one-step impulse (a rigid contact's) shows at 1 kHz, and as a tenth of it over 10 ms."""
-    forces = [20.0] * 30 + [120.0] + [20.0] * 30
-    peaks = contact_peaks(forces)
-    assert peaks["peak_contact_force_n"] == 120.0
-    assert peaks["peak_contact_force_10ms_n"] == 30.0
+def test_contact_peaks_of_a_trial_are_the_largest_its_statuses_carry():
+    peaks = contact_peaks([(20.0, 20.0), (120.0, 30.0), (25.0, 22.0)])
+    assert peaks == {"peak_contact_force_n": 120.0, "peak_contact_force_10ms_n": 30.0}
     assert contact_peaks([])["peak_contact_force_n"] == 0.0
 
 
@@ -134,7 +131,7 @@ def test_polishing_figure_and_comparison(tmp_path):
     truth = [state_pb2.Truth(in_contact=True, tip_on_plate_xy=[0.03 * np.cos(k / 10), 0.03 * np.sin(k / 10)])
              for k in range(100)]
     row = polish_row(spec, job_pb2.JobEvent(kind=job_pb2.JobEvent.PHASE, phase="done"), status, truth, [])
-    row.update(contact_peaks([20.0] * 100))
+    row.update(contact_peaks([(20.0, 20.0)] * 10))
     report.fig8(row, tmp_path / "fig8.png")
     assert (tmp_path / "fig8.png").stat().st_size > 10000
     text = report.polishing_comparison({"adaptive": [row], "ik": [row]})

@@ -258,5 +258,5 @@ def test_report_writes_figures_and_summary(tmp_path, small_file):
         assert Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and Path(p).stat().st_size > 20_000
     md = (tmp_path / "out" / "summary.md").read_text()
     assert "| successes | 2 (durations 1.50, 1.50 s) |" in md
-    assert "2 episode(s)" in md or "controller steps" in md
+    assert "controller statuses, 1 episode(s)" in md
     assert "approach" in md and "insert" in md

@@ -22,7 +22,7 @@ def kill(proc) -> None:
 
 def test_killing_all_agents_falls_back_to_safe_weights_within_limits(stack_cfg, router, services):
     tau_max = np.asarray(stack_cfg.robot.tau_max)
-    statuses, insert = [], threading.Event()
+    statuses, torques, insert = [], [], threading.Event()
     after_kill = threading.Event()
     safe_after_kill = threading.Condition()
 
@@ -32,12 +32,18 @@ def test_killing_all_agents_falls_back_to_safe_weights_within_limits(stack_cfg, 
                 statuses.append(msg)
                 safe_after_kill.notify_all()
 
+    def on_torque(msg, _k):
+        if after_kill.is_set():
+            with safe_after_kill:
+                torques.append(np.array(msg.tau))
+
     def on_event(msg, _k):
         if msg.kind == job_pb2.JobEvent.PHASE and msg.phase == "insert":
             insert.set()
 
     with Bus("test-probe", stack_cfg, health=False) as bus:
         bus.subscribe(bus.keys.controller_status, control_pb2.ControllerStatus, on_status)
+        bus.subscribe(bus.keys.cmd_torque, control_pb2.TorqueCommand, on_torque)
         bus.subscribe(bus.keys.job_event, job_pb2.JobEvent, on_event)
         procs = start_stack(services, router, ["peg-in-hole", "--cycles", "1"], "peg_in_hole")
         assert insert.wait(120), "the job never reached the insert phase"
@@ -48,16 +54,17 @@ def test_killing_all_agents_falls_back_to_safe_weights_within_limits(stack_cfg, 
             kill(proc)
         with safe_after_kill:
             assert safe_after_kill.wait_for(
-                lambda: sum(s.safe_weights for s in statuses) >= 500, 60), \
-                f"no 500 steps on safe weights after the kill ({len(statuses)} statuses)"
-            seen = list(statuses)
+                lambda: sum(s.safe_weights for s in statuses) >= 50, 60), \
+                f"no 0.5 s (50 statuses) on safe weights after the kill ({len(statuses)} statuses)"
+            seen, commanded = list(statuses), list(torques)
     controller = next(p for p in procs if p.args[0] == "controller")
     assert controller.proc.poll() is None, controller.output[-3000:]
     first_safe = next(i for i, s in enumerate(seen) if s.safe_weights)
     assert all(s.safe_weights for s in seen[first_safe:]), "safe weights dropped with no agent alive"
-    for status in seen:
-        tau = np.asarray(status.tau)
+    assert len(commanded) >= 10 * (len(seen) - 2)  # every step's command (a status covers 10)
+    for tau in commanded:
         assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= tau_max + 1e-9), tau
+    for status in seen:
         w = np.asarray(status.weights_local).reshape(6, 3)
         assert np.all(w >= -1e-9) and np.allclose(w.sum(axis=1), 1.0, atol=1e-6), w
 
