@@ -6,6 +6,7 @@ operator's hand) on a free loopback router port:
 - ``lean``: router, sim, controller, six agents, job, operator (the loop and what drives it);
 - ``dashboard``: lean + the Viser dashboard, with a headless Chromium showing it (the browser runs
   at nice 19 and its CPU is reported apart: a user's browser usually runs elsewhere);
+- ``dashboard_unwatched``: the same dashboard with nobody looking at it;
 - ``recorder``: lean + the recorder of ``--profile record`` (every key, the 1 kHz ones included).
 
 Variants alternate ``--repeats`` times, so that the machine's drift hits them alike. Per run, over
@@ -15,7 +16,7 @@ stack divided by the steps taken (``cpu_us_per_step``, also per service). The co
 and of the recorder is the share of the lean stack's steps per second they take away (medians of
 side-by-side ratios).
 
-    .venv/bin/python benchmarks/stack_cost.py [--repeats 2] [--window 10] [--variants lean,dashboard,recorder]
+    .venv/bin/python benchmarks/stack_cost.py [--repeats 2] [--window 10] [--variants lean,dashboard,...]
 Targets: dashboard_cost <= 0.15, recorder_cost <= 0.30 (docs/benchmarks.md).
 """
 
@@ -44,6 +45,7 @@ from services.common.net import free_tcp_port  # noqa: E402
 
 LEAN = ["router", "sim", "controller", "agents", "job", "operator"]
 VARIANTS = {"lean": (LEAN, ()), "dashboard": (LEAN + ["dashboard"], ()),
+            "dashboard_unwatched": (LEAN + ["dashboard"], ()),
             "recorder": (LEAN + ["recorder"], ("record",))}
 TICK_S = os.sysconf("SC_CLK_TCK")
 
@@ -147,7 +149,7 @@ def run_variant(name: str, warmup_s: float, window_s: float) -> dict:
             bus = Bus("bench-stack-cost", cfg, health=False, announce=False)
             clock = SimClock(bus)
             _, first = clock.wait_step(1, 240)
-            if name == "dashboard":
+            if name == "dashboard":  # (dashboard_unwatched: the same server, no browser on it)
                 browser = _open_dashboard(bus, port)
             exclude = {browser.proc.pid} if browser else set()
             _, start = clock.wait_step(first + int(warmup_s * steps_per_s), 600)
@@ -222,7 +224,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--warmup", type=float, default=3.0, help="simulated seconds before measuring")
     parser.add_argument("--window", type=float, default=10.0, help="simulated seconds measured")
-    parser.add_argument("--variants", default="lean,dashboard,recorder")
+    parser.add_argument("--variants", default="lean,dashboard,dashboard_unwatched,recorder")
     args = parser.parse_args()
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = set(variants) - set(VARIANTS)
@@ -243,8 +245,11 @@ def main() -> None:
         figures[f"{v}_steps_per_s"] = round(statistics.median(r["steps_per_s"] for r in runs[v]), 1)
         figures[f"{v}_cpu_us_per_step"] = round(statistics.median(r["cpu_us_per_step"] for r in runs[v]), 1)
         figures[f"{v}_realtime_factor"] = round(figures[f"{v}_steps_per_s"] / 1000.0, 3)
-    lean = runs["lean"][-1]["cpu_us_per_step_by_service"]
-    figures["lean_cpu_us_per_step_by_service"] = lean
+    for v in variants:
+        figures[f"{v}_cpu_us_per_step_by_service"] = runs[v][-1]["cpu_us_per_step_by_service"]
+    if "dashboard" in variants:
+        figures["browser_cpu_us_per_step"] = statistics.median(r["browser_cpu_us_per_step"]
+                                                               for r in runs["dashboard"])
     for v in variants:
         if v != "lean":
             pairs = zip(runs[v], runs["lean"], strict=True)
