@@ -1,9 +1,13 @@
-"""Training throughput of the batched point mass + TorchRL A2C trainer (and, optionally, SB3).
+"""Training throughput of the batched point mass + TorchRL A2C trainer, against SB3 on a numpy peer.
 
 Prints, as its last line, one JSON object: ``steps_per_s`` (env steps per second of A2C training,
 default preset, after the warm start), ``env_steps_per_s`` (the batched env alone, random actions),
-``sb3_steps_per_s`` (Stable-Baselines3 A2C, 4 envs, Table IV, on the Gymnasium wrapper, when
-installed; else null), ``ratio_vs_sb3`` and ``seconds_to_quality`` (wall seconds of the default
+``sb3_steps_per_s`` (the peer: Stable-Baselines3's A2C with Table IV's settings on 4 environments
+of the plain numpy point mass, :class:`training.numpy_env.PointMassNumpyEnv`, in SB3's
+``DummyVecEnv`` through ``make_vec_env``, as an SB3 user writes it; ``sb3_env``, ``sb3_n_envs``,
+``sb3_version`` and ``numpy_env_steps_per_s`` (one numpy environment alone) describe it; null, with
+a message, when stable-baselines3 is not installed: the test extras install it), ``ratio_vs_sb3``
+(``steps_per_s`` over ``sb3_steps_per_s``) and ``seconds_to_quality`` (wall seconds of the default
 training, warm start included, until the validation return beats the better of the Fig. 5 rule and
 always-IK on 32 validation scenarios by 2 % (``quality_bar``), the bar of
 ``training/policies/README.md``; null when not reached in ``--quality-budget`` s), and
@@ -29,6 +33,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import torch
 from _common import REPO, router_process
 
@@ -59,20 +64,50 @@ def trainer_throughput(cfg, seconds: float) -> float:
     return (tr.steps - s0) / (time.perf_counter() - t0)
 
 
-def sb3_throughput(cfg, steps: int):
+def numpy_env_throughput(cfg, steps=5000) -> float:
+    """Steps/s of one :class:`~training.numpy_env.PointMassNumpyEnv` alone (zero actions)."""
+    from training.numpy_env import PointMassNumpyEnv
+    env = PointMassNumpyEnv(cfg)
+    env.reset(seed=0)
+    a = np.zeros(4)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        if env.step(a)[3]:
+            env.reset()
+    return steps / (time.perf_counter() - t0)
+
+
+SB3_N_ENVS = 4
+
+
+def sb3_throughput(cfg, steps: int, warm: int = 1000):
+    """Env steps/s of SB3's A2C (Table IV) on :data:`SB3_N_ENVS` numpy point masses in a
+    ``DummyVecEnv`` (``make_vec_env``), after ``warm`` steps; None when SB3 is not installed."""
     try:
         from stable_baselines3 import A2C
         from stable_baselines3.common.env_util import make_vec_env
-    except ImportError:
+    except ImportError as e:
+        print(f"SB3 peer not measured: stable-baselines3 does not import ({e}); it is in the test "
+              f"extras (deploy/install.sh, or pip install -e '.[test]'): sb3_steps_per_s and "
+              f"ratio_vs_sb3 are null")
         return None
-    from training.env import PointMassGym
-    venv = make_vec_env(lambda: PointMassGym(cfg), n_envs=4)
+    from training.numpy_env import PointMassNumpyEnv
+    venv = make_vec_env(PointMassNumpyEnv, n_envs=SB3_N_ENVS, seed=0, env_kwargs={"cfg": cfg})
     model = A2C("MlpPolicy", venv, learning_rate=4.25339846e-6, n_steps=4, gamma=0.99,
                 ent_coef=3.371768978e-4, vf_coef=0.5, max_grad_norm=4.24498881, rms_prop_eps=3.938214948e-5,
                 device="cpu", seed=0)
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=steps)
-    return steps / (time.perf_counter() - t0)
+    model.learn(total_timesteps=warm)
+    t0, s0 = time.perf_counter(), model.num_timesteps
+    model.learn(total_timesteps=steps, reset_num_timesteps=False)
+    return (model.num_timesteps - s0) / (time.perf_counter() - t0)
+
+
+def sb3_version() -> str | None:
+    try:
+        import stable_baselines3
+    except ImportError:
+        return None
+    return stable_baselines3.__version__
 
 
 def zenoh_throughput(cfg, workers: int, seconds: float, envs: int = 0):
@@ -149,6 +184,7 @@ def main(argv=None) -> int:
     cfg = load_config()
     env_sps = env_throughput(cfg)
     sps = trainer_throughput(cfg, args.seconds)
+    np_env_sps = numpy_env_throughput(cfg)
     sb3 = sb3_throughput(cfg, args.sb3_steps)
     pre = PRESETS["default"]
     zsps = zenoh_throughput(cfg, args.workers, args.zenoh_seconds, pre.num_envs) if args.workers > 0 else None
@@ -161,11 +197,15 @@ def main(argv=None) -> int:
                    else f"not reached in {args.quality_budget:.0f} s")
         print(f"quality bar (validation, best baseline + {QUALITY_MARGIN:.0%}): {bar:.1f}; {reached}")
     print(f"env only: {env_sps:.0f} steps/s; A2C training: {sps:.0f} steps/s (runs {sps2:.0f} and "
-          f"{2 * sps - sps2:.0f}); SB3: {sb3}; zenoh x{args.workers}: {zsps} ({pre.num_envs} envs each), "
+          f"{2 * sps - sps2:.0f}); SB3 A2C on {SB3_N_ENVS} numpy envs: "
+          f"{'not measured' if sb3 is None else f'{sb3:.0f} steps/s'} (numpy env alone "
+          f"{np_env_sps:.0f}); zenoh x{args.workers}: {zsps} ({pre.num_envs} envs each), "
           f"{zsame} ({max(1, pre.num_envs // max(1, args.workers))} envs each)")
     print(json.dumps({"steps_per_s": round(sps, 1), "env_steps_per_s": round(env_sps, 1),
                       "sb3_steps_per_s": None if sb3 is None else round(sb3, 1),
                       "ratio_vs_sb3": None if not sb3 else round(sps / sb3, 2),
+                      "sb3_env": "numpy", "sb3_n_envs": SB3_N_ENVS, "sb3_version": sb3_version(),
+                      "numpy_env_steps_per_s": round(np_env_sps, 1),
                       "seconds_to_quality": None if stq is None else round(stq, 1),
                       "quality_bar": None if bar is None else round(bar, 1),
                       "zenoh_steps_per_s": None if zsps is None else round(zsps, 1),
