@@ -29,8 +29,8 @@ from services.common.config import load_config
 from services.recorder.mcapio import iter_records
 from services.recorder.record import Recorder
 
-PER_STEP = 4            # joints, ft, cmd/torque, controller/status
-PER_AGENT_TICK = 9      # agent/obs, 6 x agent/<axis>/out, job/target, truth
+PER_STEP = 3            # state/joints, state/ft, cmd/torque
+PER_AGENT_TICK = 10     # agent/obs, 6 x agent/<axis>/out, job/target, truth, controller/status
 FULL_STACK_PER_SIM_S = 1000 * PER_STEP + 100 * PER_AGENT_TICK + 30 + 10   # + scene, health
 TARGET_REALTIME_FACTOR = 3.0
 
@@ -71,15 +71,16 @@ target = job_pb2.JobTarget(phase="insert")
 truth = state_pb2.Truth(scene="peg_in_hole")
 print("publishing", flush=True)
 for s in range(steps):
-    for name, msg in (("j", joints), ("f", ft), ("c", cmd), ("s", status)):
+    for name, msg in (("j", joints), ("f", ft), ("c", cmd)):
         pubs[name].put(stamp(msg, s))
     if s % 10 == 0:
+        pubs["s"].put(stamp(status, s))
         pubs["o"].put(stamp(obs, s))
         for p in outs:
             p.put(stamp(out, s))
         pubs["t"].put(stamp(target, s))
         pubs["r"].put(stamp(truth, s))
-print("sent", steps * 4 + (steps + 9) // 10 * 9, flush=True)
+print("sent", steps * 3 + (steps + 9) // 10 * 10, flush=True)
 for listener in listeners:
     listener.undeclare()
 bus.close()

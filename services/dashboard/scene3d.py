@@ -83,6 +83,9 @@ def box_colour(name: str) -> tuple[int, int, int]:
     return (140, 140, 140)
 
 
+JOINTS_DEADBAND = 1e-4  # rad (a tenth of a millimetre at the tool): below it the robot is not redrawn
+
+
 class Scene3D:
     """Scene nodes of one Viser server."""
 
@@ -91,6 +94,7 @@ class Scene3D:
         self.scene_name: str | None = None
         self.boxes: dict[str, object] = {}
         self._shape_cache: dict[str, dict] = {}
+        self._drawn_q: np.ndarray | None = None
         server.scene.set_up_direction("+z")
         server.initial_camera.position = (1.25, -1.05, 0.85)
         server.initial_camera.look_at = (0.3, 0.0, 0.3)
@@ -139,8 +143,15 @@ class Scene3D:
 
     # -- updates (render thread) --------------------------------------------------------------
     def set_joints(self, q) -> None:
-        if self.urdf is not None and len(q) == 7:
-            self.urdf.update_cfg(np.asarray(q, dtype=float))
+        """The robot's joints; a robot that has not moved by ``JOINTS_DEADBAND`` since the last drawn
+        pose is not redrawn (each redraw sends every link's pose to every browser)."""
+        if self.urdf is None or len(q) != 7:
+            return
+        q = np.asarray(q, dtype=float)
+        if self._drawn_q is not None and np.max(np.abs(q - self._drawn_q)) < JOINTS_DEADBAND:
+            return
+        self.urdf.update_cfg(q)
+        self._drawn_q = q
 
     def set_status(self, msg) -> None:
         if len(msg.target.position) == 3 and len(msg.target.quaternion) == 4:
