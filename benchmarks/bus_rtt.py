@@ -1,8 +1,15 @@
 """Round trip between two processes: the project's typed publisher/subscriber vs raw Zenoh.
 
 Both paths carry the same payload (a 7-joint JointState, as at 1 kHz), peer to peer on loopback
-(discovered through a router), interleaved in rounds so that the machine's noise hits both alike.
-The typed path encodes, decodes and validates on both ends, as every service does.
+(discovered through a router), on the same two sessions.  The raw path is what a Zenoh user writes:
+a declared publisher (the project's quality of service: congestion control BLOCK, express) and a
+subscriber callback, the far end sending each sample's payload straight back.  The typed path is
+what every service does: ``Bus.publisher(...).put(msg)`` (a fresh step in the stamp each time) and
+``Bus.subscribe(key, JointState, callback)``, which decodes, validates and counts on both ends.
+
+The two paths alternate ping by ping (raw then typed, then typed then raw, ...) within each round:
+the load of a shared machine changes within a fraction of a second, and blocks of a thousand pings
+of one path after the other gave ratios anywhere from 1.2 to 2.4 for the same code.
 
     .venv/bin/python benchmarks/bus_rtt.py [--pings 5000] [--rounds 5]
 Target: p50 of the project layer <= 1.3 x raw Zenoh's p50.
@@ -74,21 +81,30 @@ def measure(endpoint: str, pings: int, rounds: int) -> dict:
         message.stamp.step = step
         typed_ping.put(message)
 
-
-    def ping(send) -> float:
+    def ping(send, step: int) -> float:
         got.clear()
         t0 = time.perf_counter()
-        send()
+        send(step)
         if not got.wait(2.0):
             raise RuntimeError("pong lost")
         return time.perf_counter() - t0
 
-    for _ in range(200):  # warm-up: connections, caches
-        ping(lambda: raw_ping.put(payload))
-        ping(lambda: typed_put(1))
+    def raw_put(_step: int) -> None:
+        raw_ping.put(payload)
+
+    for i in range(200):  # warm-up: connections, caches
+        ping(raw_put, i)
+        ping(typed_put, i)
+    step = 0
     for _ in range(rounds):
-        raw += [ping(lambda: raw_ping.put(payload)) for _ in range(pings // rounds)]
-        typed += [ping(lambda i=i: typed_put(i)) for i in range(pings // rounds)]
+        for i in range(pings // rounds):
+            step += 1
+            if i % 2:
+                typed.append(ping(typed_put, step))
+                raw.append(ping(raw_put, step))
+            else:
+                raw.append(ping(raw_put, step))
+                typed.append(ping(typed_put, step))
     proc.stdin.close()
     proc.wait(10)
     del keep

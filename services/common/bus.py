@@ -16,6 +16,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import zenoh
 from google.protobuf.message import Message
@@ -106,15 +107,16 @@ class TypedPublisher:
         self._counter = f"published/{key}"
         self._pub = bus.session.declare_publisher(
             key, congestion_control=zenoh.CongestionControl.BLOCK, express=express)
+        self._send, self._count = self._pub.put, bus.counters.add  # looked up once, not per put
 
     def put(self, msg: Message) -> None:
-        self._pub.put(msg.SerializeToString())
-        self._bus.counters.add(self._counter)
+        self._send(msg.SerializeToString())
+        self._count(self._counter)
 
     def put_bytes(self, data: bytes) -> None:
         """Publish an already-encoded payload (replay, fault injection tests)."""
-        self._pub.put(data)
-        self._bus.counters.add(self._counter)
+        self._send(data)
+        self._count(self._counter)
 
     def wait_matched(self, timeout: float) -> bool:
         """Block until a subscriber matches this key (its route reached this session) or
@@ -129,6 +131,14 @@ class TypedPublisher:
 
     def undeclare(self) -> None:
         self._pub.undeclare()
+
+
+class _Injected(NamedTuple):
+    """What :meth:`Bus.inject` hands a subscriber's handler: the two fields of a
+    :class:`zenoh.Sample` that the handlers read."""
+
+    key_expr: zenoh.KeyExpr
+    payload: zenoh.ZBytes
 
 
 class Bus:
@@ -150,7 +160,7 @@ class Bus:
         self._started = time.monotonic()
         self._closing = threading.Event()
         self._entities: list = []
-        self._handlers: list = []  # (key expression, handle(key, payload)) for :meth:`inject`
+        self._handlers: list = []  # (key expression, its sample handler) for :meth:`inject`
         self._levels: dict[str, Callable[[], float]] = {}
         self.session = zenoh.open(zenoh_config(cfg.bus, mode=mode, connect=connect, listen=listen))
         self._token = None
@@ -184,16 +194,18 @@ class Bus:
 
         concrete = not any(c in key for c in "*$")  # then every sample's key is ``key`` itself
         received = f"received/{key}"
+        decode, count, rejected = codec.decoder(cls), self.counters.add, codec.Rejected
 
-        def handle(key_str: str, payload: bytes) -> None:
+        def handler(sample: zenoh.Sample) -> None:
+            key_str = key if concrete else str(sample.key_expr)
             try:
-                msg = codec.decode(cls, payload)
+                msg = decode(sample.payload.to_bytes())
                 if check is not None:
                     check(msg)
-            except codec.Rejected as exc:
+            except rejected as exc:
                 self.reject(key_str, str(exc))
                 return
-            self.counters.add(received if concrete else f"received/{key_str}")
+            count(received if concrete else f"received/{key_str}")
             try:
                 callback(msg, key_str)
             except Exception as exc:  # noqa: BLE001 - a bad sample must never kill the service
@@ -201,26 +213,24 @@ class Bus:
                 self._rejections.warning(f"error:{key_str}",
                                          f"{self.service}: callback on {key_str} failed: {exc!r}")
 
-        def handler(sample: zenoh.Sample) -> None:
-            handle(key if concrete else str(sample.key_expr), sample.payload.to_bytes())
+        return self._declare(key, handler)
 
-        return self._declare(key, handler, handle)
-
-    def _declare(self, key: str, handler, handle):
+    def _declare(self, key: str, handler: Callable[[zenoh.Sample], None]):
         sub = self.session.declare_subscriber(key, handler)
         self._entities.append(sub)
-        self._handlers.append((zenoh.KeyExpr(key), handle))
+        self._handlers.append((zenoh.KeyExpr(key), handler))
         return sub
 
     def inject(self, key: str, payload: bytes) -> int:
         """Hand ``payload`` to this bus's own subscribers whose key expression matches the concrete
-        ``key``, synchronously and through the same checks as a sample from Zenoh (bad-input and
+        ``key``, synchronously and through the same handler as a sample from Zenoh (bad-input and
         fault-injection tests drive a service's handlers this way).  Returns how many got it."""
         target = zenoh.KeyExpr(key)
-        handles = [handle for expr, handle in self._handlers if expr.intersects(target)]
-        for handle in handles:
-            handle(key, payload)
-        return len(handles)
+        handlers = [handler for expr, handler in self._handlers if expr.intersects(target)]
+        sample = _Injected(target, zenoh.ZBytes(payload))
+        for handler in handlers:
+            handler(sample)
+        return len(handlers)
 
     def reject(self, key: str, reason: str) -> None:
         """Count and (rate-limited) log a rejected sample."""
@@ -230,17 +240,15 @@ class Bus:
     def subscribe_raw(self, key: str, callback: Callable[[str, bytes], None]):
         """Receive every payload undecoded (recorder, bus tools)."""
 
-        def handle(key_str: str, payload: bytes) -> None:
+        def handler(sample: zenoh.Sample) -> None:
+            key_str, payload = str(sample.key_expr), sample.payload.to_bytes()
             try:
                 callback(key_str, payload)
             except Exception as exc:  # noqa: BLE001
                 self.counters.add("errors/raw")
                 self._rejections.warning("error:raw", f"{self.service}: raw callback failed: {exc!r}")
 
-        def handler(sample: zenoh.Sample) -> None:
-            handle(str(sample.key_expr), sample.payload.to_bytes())
-
-        return self._declare(key, handler, handle)
+        return self._declare(key, handler)
 
     # -- liveliness --------------------------------------------------------------------------
     def watch_alive(self, on_change: Callable[[str, bool], None], service: str = "*"):

@@ -127,3 +127,23 @@ def test_wait_matched_holds_the_first_sample_until_a_subscriber_is_routed(cfg):
             assert publisher.wait_matched(10)
             publisher.put(joint_state(0))      # the very first sample, sent once
             assert inbox.wait(1)[0][0].stamp.step == 0
+
+
+def test_inject_goes_through_the_subscribers_handlers(cfg):
+    """inject() hands a payload to the same handler as a Zenoh sample: decoded, validated, counted,
+    with the sample's own key for a key expression with wildcards."""
+    with Bus("under-test", cfg, health=False, connect=[], listen=[]) as bus:
+        exact, wild, raw = Inbox(), Inbox(), []
+        bus.subscribe(bus.keys.joints, state_pb2.JointState, exact)
+        bus.subscribe(f"{bus.keys.prefix}/state/*", state_pb2.JointState, wild)
+        bus.subscribe_raw(f"{bus.keys.prefix}/**", lambda key, payload: raw.append((key, payload)))
+        good = joint_state(3).SerializeToString()
+        assert bus.inject(bus.keys.joints, good) == 3
+        assert exact.items[0][0].stamp.step == 3 and exact.items[0][1] == bus.keys.joints
+        assert wild.items[0][1] == bus.keys.joints and raw == [(bus.keys.joints, good)]
+        bad = joint_state(4)
+        bad.dq[2] = float("inf")
+        assert bus.inject(bus.keys.joints, bad.SerializeToString()) == 3
+        assert len(exact.items) == len(wild.items) == 1 and len(raw) == 2
+        assert bus.counters.get(f"received/{bus.keys.joints}") == 2  # one per typed subscriber
+        assert bus.counters.get(f"rejected/{bus.keys.joints}") == 2

@@ -1,6 +1,7 @@
 import math
 
 import pytest
+from google.protobuf.descriptor import FieldDescriptor
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -117,3 +118,68 @@ def test_every_message_of_the_schema_has_a_key():
             assert cls in keyed or cls in carried, f"{name} has no key in KEY_TABLE"
             if cls not in carried:
                 assert "stamp" in cls.DESCRIPTOR.fields_by_name, f"{name} carries no stamp"
+
+
+def _passes_every_rule(msg) -> bool:
+    try:
+        codec._check(msg, "")
+    except codec.Rejected:
+        return False
+    return True
+
+
+def _float_fields(msg):
+    """(message, field name, repeated) of every float field of ``msg`` and of its submessages."""
+    floats = (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT)
+    for field in msg.DESCRIPTOR.fields:
+        if field.type in floats:
+            yield msg, field.name, field.is_repeated
+        elif field.type == FieldDescriptor.TYPE_MESSAGE and not field.message_type.GetOptions().map_entry:
+            if field.is_repeated:
+                for item in getattr(msg, field.name):
+                    yield from _float_fields(item)
+            elif msg.HasField(field.name):
+                yield from _float_fields(getattr(msg, field.name))
+
+
+# Values at and around every rule's edges: the ranges' ends, the slack, the unit quaternion.
+_EDGES = sorted({v for ranges in codec.RANGES.values() for lo, hi in ranges.values()
+                 for x in (lo, hi) for v in (x, x * (1 + 1e-12), x * (1 - 1e-12), -x, x + 1e-9)}
+                | {0.0, 1.0, -1.0, 0.99, 1.01, 1e308, -1e308})
+_VALUES = st.one_of(st.sampled_from(_EDGES), st.floats(allow_nan=True, allow_infinity=True),
+                    st.floats(-20, 20))
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.sampled_from(valid_messages()), st.data())
+def test_fast_acceptance_agrees_with_the_rules(valid, data):
+    """The compiled acceptor says yes exactly when no rule of :func:`codec._check` is broken."""
+    msg = type(valid)()
+    msg.CopyFrom(valid)
+    fields = list(_float_fields(msg))
+    for owner, name, repeated in data.draw(st.lists(st.sampled_from(fields), max_size=4)):
+        if repeated:
+            field = getattr(owner, name)
+            values = data.draw(st.lists(_VALUES, max_size=9) | st.lists(_VALUES, min_size=len(field),
+                                                                         max_size=len(field)))
+            del field[:]
+            field.extend(values)
+        else:
+            setattr(owner, name, data.draw(_VALUES))
+    assert codec._acceptor(type(msg))(msg) == _passes_every_rule(msg)
+    try:
+        codec.decode(type(msg), codec.encode(msg))
+    except codec.Rejected:
+        assert not _passes_every_rule(msg)
+    else:
+        assert _passes_every_rule(msg)
+
+
+def test_the_reason_comes_from_the_rules():
+    """A rejection found by the fast path carries the same reason as the rule that is broken."""
+    bad = joint_state(dq=[0.0] * 6 + [150.0])
+    with pytest.raises(codec.Rejected) as fast:
+        codec.decode(state_pb2.JointState, codec.encode(bad))
+    with pytest.raises(codec.Rejected) as rule:
+        codec._check(bad, "")
+    assert str(fast.value) == str(rule.value) == "dq: a value out of the range [-100, 100]"
