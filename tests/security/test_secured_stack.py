@@ -46,7 +46,7 @@ def test_only_the_controller_moves_the_simulated_robot(secure_router, services, 
             assert health_seen.wait_for(lambda: len(sim_health) >= count, timeout), "no sim health"
             return sim_health[-1]
 
-    with bus_as(secure_router, monkeypatch, "dashboard", "dashboard") as watcher, \
+    with bus_as(secure_router, monkeypatch, "recorder", "recorder") as watcher, \
             bus_as(secure_router, monkeypatch, "agent-x", "agent-x") as agent, \
             bus_as(secure_router, monkeypatch, "controller", "controller") as ctrl:
         watcher.subscribe(watcher.keys.joints, state_pb2.JointState, on_joints)
