@@ -72,7 +72,8 @@ class PointMassEnv(EnvBase):
 
 
 class PointMassGym(gym.Env):
-    """A single point mass (a batch of one underneath): the Gymnasium face, for peers like SB3."""
+    """A single point mass (a batch of one underneath) as a Gymnasium environment, on the batched torch
+    model itself (the plain numpy one for peers is :class:`training.numpy_env.PointMassNumpyEnv`)."""
 
     metadata = {"render_modes": []}
 
