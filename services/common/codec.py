@@ -3,8 +3,9 @@
 :func:`decode` either returns a message that is safe to use or raises :class:`Rejected` with a
 short reason; the bus layer counts and rate-limit-logs rejections, so bad input never kills a
 service.  Validation checks the lengths of the fixed-size arrays, that every float is finite and
-within its physically plausible range (:data:`RANGES`), and that quaternions are unit (within a
-tolerance; consumers re-normalize).  :func:`decoder` gives the decoding function of one message
+within its physically plausible range (:data:`RANGES`), that quaternions are unit (within a
+tolerance; consumers re-normalize), and that every enum holds one of its declared values (proto3
+parses any number into an enum field).  :func:`decoder` gives the decoding function of one message
 type, its checks compiled once into straight-line code; the rules themselves are :func:`_check`.
 """
 
@@ -117,7 +118,7 @@ def _plan(cls: type) -> tuple:
     lengths = FIELD_LENGTHS.get(cls, {})
     optional = OPTIONAL.get(cls, set())
     ranges = RANGES.get(cls, {})
-    floats, lists, messages = [], [], []
+    floats, lists, messages, enums = [], [], [], []
     for field in cls.DESCRIPTOR.fields:
         repeated = field.is_repeated
         is_float = field.type in (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT)
@@ -132,7 +133,10 @@ def _plan(cls: type) -> tuple:
             is_map = field.message_type.GetOptions().map_entry
             if not is_map:
                 messages.append((field.name, repeated, GetMessageClass(field.message_type)))
-    plan = (tuple(floats), tuple(lists), tuple(messages), REQUIRED_SUBMESSAGES.get(cls, ()))
+        elif field.type == FieldDescriptor.TYPE_ENUM:  # proto3 parses any number: only declared ones
+            enums.append((field.name, repeated, frozenset(v.number for v in field.enum_type.values),
+                          field.enum_type.full_name))
+    plan = (tuple(floats), tuple(lists), tuple(messages), REQUIRED_SUBMESSAGES.get(cls, ()), tuple(enums))
     _PLANS[cls] = plan
     return plan
 
@@ -155,7 +159,11 @@ def _check(msg: Message, path: str) -> None:
     with its reason.  This is the definition; :func:`_acceptor` only decides faster that none is
     broken."""
     cls = type(msg)
-    floats, lists, messages, required = _plan(cls)
+    floats, lists, messages, required, enums = _plan(cls)
+    for name, repeated, declared, enum_name in enums:
+        for number in (getattr(msg, name) if repeated else (getattr(msg, name),)):
+            if number not in declared:
+                raise Rejected(f"{path}{name}: {number} is not a value of {enum_name}")
     for name in required:
         if not msg.HasField(name):
             raise Rejected(f"{path}{name}: missing")
@@ -228,8 +236,14 @@ def _compile_acceptor(cls: type) -> Callable[[Message], bool]:
         return f"getattr({var}, {name!r})" if keyword.iskeyword(name) else f"{var}.{name}"
 
     def emit(cls: type, var: str, pad: str, inlined: tuple[type, ...]) -> None:
-        floats, lists, messages, required = _plan(cls)
+        floats, lists, messages, required, enums = _plan(cls)
         out = lines.append
+        for name, repeated, declared, _enum_name in enums:
+            values = f"e{next(names)}"
+            env[values] = declared
+            test = (f"set({attr(var, name)}) <= {values}" if repeated
+                    else f"{attr(var, name)} in {values}")
+            out(f"{pad}if not {test}: return False")
         for name in required:
             out(f"{pad}if not {var}.HasField({name!r}): return False")
         for name, bounds in floats:
@@ -299,7 +313,7 @@ def _has_rules(cls: type, seen: tuple[type, ...] = ()) -> bool:
     """Whether a message of type ``cls`` can fail any rule (else its submessages need no walk)."""
     if cls in seen:
         return True
-    floats, lists, messages, required = _plan(cls)
+    floats, lists, messages, required, enums = _plan(cls)
     special = cls is common_pb2.Pose or cls is control_pb2.SimControl
-    return bool(floats or lists or required or special) or any(
+    return bool(floats or lists or required or enums or special) or any(
         _has_rules(sub, (*seen, cls)) for _name, _repeated, sub in messages)

@@ -97,6 +97,16 @@ def test_nested_messages_are_validated():
         codec.decode(train_pb2.RolloutSegment, codec.encode(seg))
 
 
+def test_an_undeclared_enum_value_is_rejected():
+    """proto3 parses any number into an enum field; a consumer naming it (the dashboard's event
+    list, the run report) would fail on one it does not declare."""
+    event = job_pb2.JobEvent(job="peg-in-hole", kind=253748, phase="insert")
+    with pytest.raises(codec.Rejected, match=r"kind: 253748 is not a value of a3cqp.v1.JobEvent.Kind"):
+        codec.decode(job_pb2.JobEvent, codec.encode(event))
+    event.kind = job_pb2.JobEvent.SUCCESS
+    assert codec.decode(job_pb2.JobEvent, codec.encode(event)).kind == job_pb2.JobEvent.SUCCESS
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=512), st.sampled_from([type(m) for m in valid_messages()]))
 def test_random_bytes_never_escape_as_other_errors(data, cls):
