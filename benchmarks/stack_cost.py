@@ -189,16 +189,12 @@ def _open_dashboard(bus: Bus, port: int):
         raise RuntimeError("the dashboard did not come up")
     browser = Browser(f"http://127.0.0.1:{port}")
     os.setpriority(os.PRIO_PGRP, browser.proc.pid, 19)
-    for _ in range(5):  # the page may reload under the first evaluation
-        try:
-            browser.wait_js("document.body.innerText.includes('services up')", 120, "the dashboard")
-            return browser
-        except RuntimeError as exc:
-            if "navigated" not in str(exc):
-                browser.close()
-                raise
-    browser.close()
-    raise RuntimeError("the dashboard page kept reloading")
+    try:
+        browser.wait_js("document.body.innerText.includes('services up')", 120, "the dashboard")
+    except BaseException:
+        browser.close()
+        raise
+    return browser
 
 
 def _wait_listening(endpoint: str, up: subprocess.Popen, timeout: float) -> None:

@@ -194,9 +194,8 @@ class Watch:
             if msg.safe_weights != safe:
                 self.timeline.safe.append((now, step, msg.safe_weights))
                 self.cond.notify_all()
-            if step % 10 == 0:
-                self.timeline.outputs["controller"].append((now, step))
-                self.cond.notify_all()
+            self.timeline.outputs["controller"].append((now, step))  # one status per observation
+            self.cond.notify_all()
             self._status = (msg.episode, step, weights, msg.safe_weights)
 
     def _on_truth(self, msg, _key) -> None:

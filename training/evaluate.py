@@ -6,7 +6,8 @@ from __future__ import annotations
 import torch
 
 from services.agents import law
-from training.pointmass import CONTACT, DTYPE, FREE, OPERATOR, PointMassBatch
+from training.pointmass import DTYPE, PointMassBatch
+from training.scenario import CONTACT, FREE, OPERATOR
 
 IK_ACTION = (1.0, -1.0, -1.0, -1.0)
 

@@ -23,15 +23,7 @@ import numpy as np
 
 from services.agents import law
 from services.controller.weights import activation_level
-
-FREE, CONTACT, OPERATOR = 0, 1, 2
-N_UNIFORMS = 6          # per segment: type, jump/wall, wall, depth/k, k/hold, sign/hand k
-
-
-def draw_scenario(seed: int, n_segments: int) -> np.ndarray:
-    """All random numbers of one episode, from its seed: ``[4 + n_segments * N_UNIFORMS]``."""
-    rng = np.random.default_rng(int(seed))
-    return rng.random(4 + n_segments * N_UNIFORMS)
+from training.scenario import CONTACT, FREE, N_UNIFORMS, OPERATOR, draw_scenario
 
 
 def _lerp(u: float, lo_hi) -> float:

@@ -37,18 +37,11 @@ import torch
 
 from services.agents import law
 from services.controller.weights import activation_level, task_activation
+from training.scenario import CONTACT, FREE, N_UNIFORMS, OPERATOR, draw_scenario
 
 DTYPE = torch.float64   # the environment and the law on it run in float64
 
-FREE, CONTACT, OPERATOR = 0, 1, 2
-N_UNIFORMS = 6          # per segment: type, jump/wall, wall, depth/k, k/hold, sign/hand k
 CRITIC_EXTRA = 9        # privileged critic inputs beyond the actor's "law" features
-
-
-def draw_scenario(seed: int, n_segments: int) -> np.ndarray:
-    """All random numbers of one episode, from its seed: ``[4 + n_segments * N_UNIFORMS]``."""
-    rng = np.random.default_rng(int(seed))
-    return rng.random(4 + n_segments * N_UNIFORMS)
 
 
 class PointMassBatch:

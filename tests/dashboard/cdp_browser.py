@@ -99,7 +99,7 @@ class Browser:
                     f" if (v) resolve(true); else if (Date.now() - t0 > {ms}) resolve(false);"
                     " else setTimeout(f, 100); }; f(); })", timeout=timeout)
             except RuntimeError as exc:  # the page (re)loaded under the promise: ask again
-                if "context" not in str(exc):
+                if "context" not in str(exc) and "navigated" not in str(exc):
                     raise
         if not ok:
             text = self.eval("(document.getElementById('root') || document.body).innerText.slice(0, 3000)")
