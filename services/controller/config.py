@@ -31,7 +31,7 @@ class ControllerConfig:
     epsilon: float = param(1e-3, 0.0, 0.1,
                            doc="eps of eq. 1/24a: JC weight relative to IK in the range of J; << 1 so "
                                "the IK bias it causes stays ~0.1 %")
-    posture_weight: float = param(1e-4, 0.0, 1e-1,
+    posture_weight: float = param(1.0, 0.0, 10.0,
                                   doc="nullspace posture term lambda_p ||qdd - qdd_d||^2_N, N = I - J^+ J "
                                       "(tasks.PostureTask): the eps J^T w1 J of eq. 1 vanishes in the "
                                       "nullspace of J; N keeps it out of the tool's directions, so it "

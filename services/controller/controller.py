@@ -262,7 +262,7 @@ class QPController:
             np.dot(m.sensor_to_local, f_env, out=VL[5])
         # --- QP 24a --------------------------------------------------------------------------------
         qa, jl = self.qp_a, self.joint_limit
-        st.assemble_a(qa.H, qa.c, ctx.JtW1J)
+        st.assemble_a(qa.H, qa.c, ctx.JtW1J, m.B, m.J, m.Lam)
         lb, ub = jl.bounds(q, dq, meas)
         if jl.fast_path:
             if self._lb_prev is not lb or self._ub_prev is not ub:  # the same arrays hold +-ddq_max

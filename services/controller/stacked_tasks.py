@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 
 from services.controller.tasks import (
-    NULLSPACE_DAMPING,
     AdmittanceTask,
     ContactForceTask,
     IdleAxisAcceleration,
@@ -18,21 +17,16 @@ from services.controller.tasks import (
     Tikhonov,
 )
 
-try:  # LAPACK's Cholesky solve (the posture term's J^+ J)
-    from scipy.linalg.lapack import dposv as _dposv
-except ImportError:  # pragma: no cover - scipy is optional
-    _dposv = None
-
 
 class StackedTasks:
     """The tasks of QP 24a (IK, JC, idle axes, posture, Tikhonov) and QP 24b (AC, FC, idle axes) fused:
     the same H and c as summing the tasks' :meth:`Task.add_to` (up to rounding; tests/controller/test_qp.py),
     in ~25 numpy calls instead of ~80. Everything is done in L, where the weights of eq. 8 are diagonal:
     with D = blockdiag(R, R) and J_L = D^T J,
-      24a: H = J_L^T diag(w1^L + w2^L + w3^L + eps w1^L) J_L + lambda_p N + t_a I
-             = J^T J + eps J^T w1 J + lambda_p N + t_a I   (each row of weights sums to 1; J_L^T J_L = J^T J),
-           N = I - J^+ J (= I - J_L^+ J_L),
-           c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p N qdd_d  (b^L = D^T b, IK task);
+      24a: H = J_L^T diag(w1^L + w2^L + w3^L + eps w1^L) J_L + lambda_p P + t_a I
+             = J^T J + eps J^T w1 J + lambda_p P + t_a I   (each row of weights sums to 1; J_L^T J_L = J^T J),
+           P = B - J^T Lambda J (the nullspace's inertia, tasks.nullspace_inertia),
+           c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p P qdd_d  (b^L = D^T b, IK task);
       24b: H = Lambda^-1 D diag(w1^L + w2^L + w3^L) D^T Lambda^-1 = Lambda^-2,
            c = -Lambda^-1 D (w2^L * D^T Lambda^-1 f_adm + w3^L * D^T Lambda^-1 f_ctc)
     (24b weighted in Lambda^-1 f: see the docstring of :mod:`services.controller.tasks`).
@@ -46,7 +40,8 @@ class StackedTasks:
         self.ik, self.jc, self.posture, self.ac, self.fc = ik, jc, posture, ac, fc
         self.n = n
         self.eps, self.t_a = jc.epsilon, tik_a._w
-        self._eps0 = np.array(self.eps)  # 0-d
+        self._eps0, self._t_a0 = np.array(self.eps), np.array(self.t_a)  # 0-d (no conversion per step)
+        self._pw0 = np.array(posture.base_weight)
         self.V = np.zeros((6, 6))
         self.VL = np.zeros((6, 6))
         self._V3, self._VL3 = self.V.reshape(12, 3), self.VL.reshape(12, 3)
@@ -65,14 +60,12 @@ class StackedTasks:
         self._u = np.zeros(6)
         self._u3 = self._u.reshape(2, 1, 3)
         self._g = np.zeros(6)
-        self._nb = np.zeros(n + 6)  # [-b^L - eps J_L qdd_d; -lambda_p qdd_d]
-        self._nb3 = self._nb[:6].reshape(2, 1, 3)
-        self._Z = np.zeros((6 + n, n))  # [diag(w1^L) J_L; I]: c_a = Z^T nb in one product
-        self._Z[6:] = np.eye(n)
-        self.WJ = self._Z[:6]
+        self._nb = np.zeros(6)  # -b^L - eps J_L qdd_d
+        self._nb3 = self._nb.reshape(2, 1, 3)
+        self.WJ = np.zeros((6, n))  # diag(w1^L) J_L
         self.JL = np.zeros((2, 3, n))
         self._JL2 = self.JL.reshape(6, n)
-        self._JL2T, self._ZT = self._JL2.T, self._Z.T  # views, made once
+        self._JL2T, self._WJT = self._JL2.T, self.WJ.T  # views, made once
         # [q; dq; q_d] -> qdd_d of eq. 23 in one product
         self.meas3 = np.zeros((3, n))
         self.meas3[2] = jc.q_d
@@ -99,8 +92,7 @@ class StackedTasks:
         self._T2r, self.Sr = list(self._T2), list(self.S)
         self._Lam_b = np.eye(6)
         self._views = {}
-        self._GJ = np.zeros((6, 6))  # the posture term's J_L J_L^T, lambda_p J^+ J, lambda_p J^+ J qdd_d
-        self._GJ_diag = self._GJ.reshape(-1)[::7]
+        self._LJ = np.zeros((6, n))  # the posture term's Lambda J, lambda_p P, lambda_p P qdd_d
         self._P7, self._t7 = np.zeros((n, n)), np.zeros(n)
         self.set_weights(np.tile([1.0, 0.0, 0.0], (6, 1)))
 
@@ -108,10 +100,6 @@ class StackedTasks:
         """The parts that change only with the local weights (6x3) (every agent output, or during a blend)."""
         self.w1 = w_L[:, 0].reshape(6, 1).copy()
         self._w1_JL = np.repeat(self.w1, self.n, axis=1)  # w1 per row of J_L, full shape: no broadcasting
-        pw = self.posture.base_weight  # the identity part of lambda_p N = lambda_p (I - J^+ J)
-        self.neg_G3_pw = -pw * self._G3
-        self.s_a = pw + self.t_a
-        self._s_a0 = np.array(self.s_a)  # 0-d (the hot path adds it to the diagonal of H)
         self.neg_w23 = -w_L[:, 1:].T.copy()  # (2, 6): -w2^L, -w3^L
         self.fc.share[:] = w_L[:, 2]
         self.w1_row = w_L[:, 0].copy()  # (6) the IK share per local axis (eq. 5's re-anchoring)
@@ -135,31 +123,28 @@ class StackedTasks:
         np.dot(self._G3, self.meas3, out=self.jc.qdd_d)  # eq. 23: k_q (q_d - q) - 2 sqrt(k_q) dq
         np.dot(self._JL2, self.jc.qdd_d, out=self.VLr[3])
 
-    def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray) -> None:
-        """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (the JC weight) as a by-product."""
+    def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray, B: np.ndarray, J: np.ndarray,
+                   Lam: np.ndarray) -> None:
+        """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (the JC weight) as a by-product.
+        B, J, Lam: the joint inertia, the Jacobian (W) and Lambda of eq. 12, for the posture term."""
         np.multiply(self._w1_JL, self._JL2, out=self.WJ)
         np.dot(self._JL2T, self.WJ, out=JtW1J)
         np.dot(self._JL2T, self._JL2, out=H)  # J^T (w1 + w2 + w3) J: IK and IdleAxisAcceleration
         np.multiply(JtW1J, self._eps0, out=self._P7)
         H += self._P7  # JC: eps J^T w1 J
         d = self._view(H, "diag")
-        d += self._s_a0
+        d += self._t_a0
         np.matmul(self._K_ik, self._VL_ik, out=self._nb3)
-        np.dot(self.neg_G3_pw, self.meas3, out=self._nb[6:])
-        np.dot(self._ZT, self._nb, out=c)
-        # the posture term's -lambda_p J^+ J part (the identity part is in s_a and nb above)
-        JL, G = self._JL2, self._GJ
-        np.dot(JL, self._JL2T, out=G)
-        self._GJ_diag += NULLSPACE_DAMPING
-        X, info = (None, 1) if _dposv is None else _dposv(G, JL)[1:]  # G symmetric: C order is fine
-        if info != 0:
-            X = np.linalg.solve(G, JL)
+        np.dot(self._WJT, self._nb, out=c)
+        # the posture term: lambda_p P (qdd - qdd_d), P = B - J^T Lambda J
         P = self._P7
-        np.dot(self._JL2T, X, out=P)
-        np.multiply(P, self.posture.base_weight, out=P)
-        H -= P
+        np.dot(Lam, J, out=self._LJ)
+        np.dot(J.T, self._LJ, out=P)
+        np.subtract(B, P, out=P)
+        P *= self._pw0
+        H += P
         np.dot(P, self.jc.qdd_d, out=self._t7)
-        c += self._t7
+        c -= self._t7
 
     def assemble_b(self, H: np.ndarray, R: np.ndarray, Lam: np.ndarray, Lam_inv: np.ndarray,
                    f_d_L: np.ndarray, Rt: np.ndarray | None = None) -> None:

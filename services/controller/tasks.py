@@ -143,23 +143,27 @@ class JointPostureTask(Task):
         c -= self.epsilon * (ctx.JtW1J @ b)
 
 
-NULLSPACE_DAMPING = 1e-6  # added to J J^T (eigenvalues ~1e-2..1 away from singularities)
-
-
-def nullspace_projector(J: np.ndarray) -> np.ndarray:
-    """N = I - J^+ J, the orthogonal projector onto the nullspace of J (J^+ = J^T (J J^T + delta I)^-1,
-    ``delta`` = NULLSPACE_DAMPING keeps it finite at singularities): J N = 0, N = N^T = N^2."""
-    G = J @ J.T + NULLSPACE_DAMPING * np.eye(J.shape[0])
-    return np.eye(J.shape[1]) - J.T @ np.linalg.solve(G, J)
+def nullspace_inertia(B: np.ndarray, J: np.ndarray, Lam: np.ndarray) -> np.ndarray:
+    """B - J^T Lambda J = N^T B N with N = I - B^-1 J^T Lambda J, the dynamically consistent nullspace
+    projector (Lambda = (J B^-1 J^T)^-1, eq. 12): the joint inertia seen by the motions that leave the
+    tool still (J N = 0); symmetric positive semidefinite, zero on the directions that move the tool."""
+    return B - J.T @ (Lam @ J)
 
 
 class PostureTask(Task):
-    """Nullspace posture term lambda_p ||qdd - qdd_d||^2_N, N = I - J^+ J: eps J^T w1 J of
-    eq. 1 vanishes in the nullspace of J, where the 7-DoF arm moves freely; this term makes the JC reference
+    """Nullspace posture term lambda_p ||qdd - qdd_d||^2_{B - J^T Lambda J}: eps J^T w1 J of eq. 1
+    vanishes in the nullspace of J, where the 7-DoF arm moves freely; this term makes the JC reference
     (its posture spring and its damping) act there, and only there (J N = 0: it never moves the tool).
-    Its weight lambda_p N is projected, not scaled by the task weights: it leaves AC and FC alone on the
-    tool's directions, and the nullspace keeps its control with every axis in AC or FC (w1 = 0), where a
-    sustained push would otherwise make the arm whirl in it with the joints at their speed limits."""
+    Its weight is projected, not scaled by the task weights: it leaves AC and FC alone on the tool's
+    directions, and the nullspace keeps its control with every axis in AC or FC (w1 = 0).
+
+    The metric is the inertia's, with the dynamically consistent projector N = I - B^-1 J^T Lambda J,
+    not the kinematic I - J^+ J: with it the minimizer is qdd = B^-1 J^T Lambda (J qdd) + N qdd_d, the
+    Cartesian part resolved through the inverse of eq. 12 that eq. 5 and the wrench f* (B^-1 J^T f*)
+    use too. When the environment stops the tool (a peg in its bore, a disc on the plate), the reaction
+    cancels exactly what the command meant for the tool and the arm moves by N qdd_d alone; with the
+    kinematic inverse, a blocked Cartesian command leaks through the dynamics into the nullspace, and a
+    peg held in its bore under an unreachable target drove the arm through it at its joint speed limits."""
 
     def __init__(self, joint_task: JointPostureTask, weight: float):
         self.joint_task = joint_task
@@ -169,7 +173,8 @@ class PostureTask(Task):
         return self.joint_task.qdd_d  # filled by JointPostureTask.add_to earlier in the same step
 
     def weight(self, ctx):
-        return self.base_weight * nullspace_projector(ctx.model.J)
+        m = ctx.model
+        return self.base_weight * nullspace_inertia(m.B, m.J, m.Lam)
 
 
 class IdleAxisAcceleration(Task):

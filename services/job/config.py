@@ -36,6 +36,13 @@ class PegJobConfig:
                                           "the rim, which it then never touches")
     success_depth: float = param(0.020, 0.002, 0.08, doc="tip this deep below the mouth = inserted [m]")
     retract_height: float = param(0.05, 0.0, 0.3, doc="tip above the mouth after a success [m]")
+    resume_radius: float = param(0.015, 0.0, 0.1,
+                                 doc="a job (re)started with the tool tip below the nominal mouth and "
+                                     "within this of the nominal bore axis [m] has the peg in the bore (the "
+                                     "bore's 10.25 mm radius, plus the hole's offset and tilt): it goes on "
+                                     "from there, down the axis or waiting for the operator, instead of "
+                                     "pulling the peg sideways toward the approach pose, which the bore "
+                                     "holds while FC keeps pressing")
     insert_speed: float = param(0.01, 0.001, 0.5,
                                 doc="descent speed of x_d during insertion [m/s], constant (a guarded "
                                     "move): the peg meets the rim at this speed, and in a rigid contact "

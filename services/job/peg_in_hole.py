@@ -7,7 +7,8 @@ approach left it) -> success when the tip is ``success_depth`` below the mouth -
 holds; the job waits for the operator) -> disengage (the operator's hand pulls the peg out: the
 agents hand the pulled axes to AC, x_d follows the tool) -> on release, return to the approach pose
 (IK) -> insert again; after ``insertions`` insertions and disengagements, home, for ``cycles``
-cycles.  An insertion is timed from the first sensed contact to the success depth.  If no operator
+cycles.  An insertion is timed from the first sensed contact to the success depth.  A job (re)started
+with the peg already in the bore goes on from there (:meth:`PegInHoleJob.in_bore`).  If no operator
 comes within ``disengage_wait_s``, the job retracts the peg straight up itself.  The job sees only
 the robot's own pose and sensed forces (``controller/status``), never the simulator's truth.
 """
@@ -85,7 +86,9 @@ class PegInHoleJob:
         tcp = np.asarray(tcp, dtype=float)
         events: list[Event] = []
         c, pc = self.cfg, self.pcfg
-        if self.phase is None:
+        if self.phase is None and self.in_bore(tcp):
+            self._resume_in_bore(t, tcp, events)
+        elif self.phase is None:
             self._enter("home", t, self.home, c.speed, tcp, events)
         elapsed = t - self.phase_t0
         reached = self.segment is not None and self.segment.done(t)
@@ -161,6 +164,26 @@ class PegInHoleJob:
         aligned = self.mouth - self.pcfg.insert_align_depth * self.axis
         down = tcp + ((aligned - tcp) @ self.axis) * self.axis
         return [tcp, down, aligned, self.bottom]
+
+    def in_bore(self, tcp) -> bool:
+        """The tip below the mouth and within ``resume_radius`` of the bore's axis (as the job believes
+        them): only the bore lets the peg there."""
+        tcp = np.asarray(tcp, dtype=float)
+        depth = self.depth(tcp)
+        radial = (self.mouth - tcp) - depth * self.axis
+        return depth > 0.0 and float(np.linalg.norm(radial)) < self.pcfg.resume_radius
+
+    def _resume_in_bore(self, t: float, tcp, events: list) -> None:
+        """(Re)started with the peg in the bore: deep enough, it is inserted (hold, wait for the operator);
+        otherwise the insertion goes on straight down the axis from where the tip is."""
+        self.attempts = 1
+        why = "started with the peg in the bore"
+        if self.depth(tcp) >= self.pcfg.success_depth:
+            self._enter("inserted", t, None, self.cfg.speed, tcp, events, reason=why)
+            return
+        self._enter("insert", t, None, self.pcfg.insert_speed, tcp, events, reason=why)
+        self.segment = Polyline([tcp, self.bottom], self.pcfg.insert_speed, t, profile=linear)
+        self.contact_t = None
 
     def depth(self, tcp) -> float:
         """How deep the tip is below the mouth, along the bore axis [m]."""
