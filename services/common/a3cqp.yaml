@@ -24,7 +24,7 @@ controller:
   ktheta: 100.0
   kq: 25.0           # JC, eq. 23
   epsilon: 0.001     # JC weight relative to IK (eq. 1)
-  posture_weight: 0.0001
+  posture_weight: 100.0  # nullspace posture, inertia metric (docs/controller.md, section 7)
   tikhonov_qdd: 1.0e-7
   cp: 100.0          # eq. 5
   cv: 20.0

@@ -31,11 +31,15 @@ class ControllerConfig:
     epsilon: float = param(1e-3, 0.0, 0.1,
                            doc="eps of eq. 1/24a: JC weight relative to IK in the range of J; << 1 so "
                                "the IK bias it causes stays ~0.1 %")
-    posture_weight: float = param(1.0, 0.0, 10.0,
-                                  doc="nullspace posture term lambda_p ||qdd - qdd_d||^2_N, N = I - J^+ J "
-                                      "(tasks.PostureTask): the eps J^T w1 J of eq. 1 vanishes in the "
-                                      "nullspace of J; N keeps it out of the tool's directions, so it "
-                                      "holds whatever the weights (>> tikhonov_qdd)")
+    posture_weight: float = param(100.0, 0.0, 1000.0,
+                                  doc="nullspace posture term lambda_p ||qdd - qdd_d||^2_P, P = B - J^T "
+                                      "Lambda J (tasks.PostureTask): the eps J^T w1 J of eq. 1 vanishes in "
+                                      "the nullspace of J; P is zero on the tool's directions, so it holds "
+                                      "whatever the weights and never competes with the tasks while no "
+                                      "bound is active. When the joint-acceleration bounds bind, it "
+                                      "decides what QP 24a gives up: at 1e-4 the nullspace (a blocked "
+                                      "Cartesian command swung the elbow at the speed limits), at 1 the "
+                                      "unreachable part of the command (docs/controller.md, section 7)")
     task_off_share: float = param(0.2, 0.0, 0.3,
                                   doc="a task's weight at or below this share of its axis is off (0), the "
                                       "rest renormalized (weights.task_activation; never below the agents' "

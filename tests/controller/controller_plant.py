@@ -57,3 +57,29 @@ def run(ctl, plant, steps, x_d, weights_L, f_d_L=None, force_W=None, record=None
         if record is not None:
             out.append(record(r, plant))
     return out
+
+
+class HeldToolPlant(PinPlant):
+    """A :class:`PinPlant` whose tool is held still by a rigid fixture (a peg wedged in its bore): the
+    fixture's wrench on the tool is the one that keeps J qdd + Jdot dq = 0; the F/T sensor reads it
+    (``f_env``, W axes at the tcp) and the joint torque sensors its J^T f_env (``tau_ext``). Only the
+    nullspace of J can move."""
+
+    def __init__(self, robot_cfg, q0, tcp_id, dt=0.001):
+        super().__init__(robot_cfg, q0, dt)
+        self.tcp_id = tcp_id
+        self.f_env = np.zeros(6)
+        self.tau_ext = np.zeros(self.model.nv)
+
+    def step(self, tau, tau_ext=None):
+        m, d, frame = self.model, self.data, pin.LOCAL_WORLD_ALIGNED
+        free = pin.aba(m, d, self.q, self.dq, tau)
+        J = pin.computeFrameJacobian(m, d, self.q, self.tcp_id, frame)
+        pin.forwardKinematics(m, d, self.q, self.dq, 0 * self.dq)
+        jdqd = pin.getFrameClassicalAcceleration(m, d, self.tcp_id, frame).vector
+        B = pin.crba(m, d, self.q)
+        B = np.triu(B) + np.triu(B, 1).T
+        BinvJT = np.linalg.solve(B, J.T)
+        self.f_env = -np.linalg.solve(J @ BinvJT, J @ free + jdqd)  # stops the tool
+        self.tau_ext = J.T @ self.f_env
+        return super().step(tau, self.tau_ext)

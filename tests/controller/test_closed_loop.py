@@ -3,7 +3,7 @@
 import numpy as np
 import pinocchio as pin
 import pytest
-from controller_plant import PinPlant, run, target_of, tcp_pose
+from controller_plant import HeldToolPlant, PinPlant, run, target_of, tcp_pose
 
 from services.common.config import load_config
 from services.controller.controller import QPController
@@ -184,3 +184,26 @@ def test_fc_presses_a_table_with_f_d(cfg):
     late = np.array(forces[-500:])
     assert np.abs(late / f_d - 1.0).max() < 0.05, (late.min(), late.max())
     assert r.power <= cfg.controller.power_tol  # Theorem 4: the contact force does no positive work at rest
+
+
+@pytest.mark.parametrize("posture_weight", [None, 1e-4])
+def test_a_held_tool_does_not_swing_the_elbow_under_an_unreachable_target(cfg, posture_weight):
+    """The tool held by a fixture (a peg wedged in its bore) and a target 5 cm away that IK cannot reach
+    (45 m/s^2 asked of it, beyond the joints' acceleration bounds): the fixture's reaction cancels what
+    is meant for the tool, and the nullspace moves by the posture term alone. Weighted 1e-4, the
+    posture term lost to the bounds: QP 24a bought the unreachable acceleration through the nullspace
+    and the elbow swung through its whole range at the joints' speed limits."""
+    over = {} if posture_weight is None else {"posture_weight": posture_weight}
+    cfg, ctl = _controller(cfg, **over)
+    plant = HeldToolPlant(cfg.robot, cfg.robot.q_ready, ctl.model.tcp_id)
+    p0, R0 = tcp_pose(ctl, plant.q)
+    x_d = target_of(p0 + np.array([0.03, -0.03, 0.03]), R0)
+    zeros6, dq_max = np.zeros(6), np.asarray(cfg.robot.dq_max)
+    swing = speed = 0.0
+    for _ in range(2000):
+        r = ctl.step(plant.q, plant.dq, plant.tau_ext, plant.f_env, x_d, IK_ONLY, zeros6)
+        plant.step(r.tau)
+        swing = max(swing, float(np.abs(plant.q - cfg.robot.q_ready).max()))
+        speed = max(speed, float(np.max(np.abs(plant.dq) / dq_max)))
+    held = posture_weight is None
+    assert (swing < 0.02 and speed < 0.02) == held, (swing, speed)

@@ -30,7 +30,7 @@ def test_restarted_half_way_down_the_bore_goes_on_down_its_axis():
     assert state.phase == "inserted", state.phase
     lateral = [np.linalg.norm(p[:2] - targets[0][:2]) for p in targets]
     assert max(lateral) < 2e-3, max(lateral)  # straight down, never toward the approach pose
-    assert all(b[2] <= a[2] + 1e-12 for a, b in zip(targets, targets[1:]))
+    assert all(np.diff([p[2] for p in targets]) <= 1e-12)
 
 
 def test_restarted_with_the_peg_inserted_waits_for_the_operator():
