@@ -38,8 +38,8 @@ class ControllerConfig:
                                       "whatever the weights and never competes with the tasks while no "
                                       "bound is active. When the joint-acceleration bounds bind, it "
                                       "decides what QP 24a gives up: at 1e-4 the nullspace (a blocked "
-                                      "Cartesian command swung the elbow at the speed limits), at 1 the "
-                                      "unreachable part of the command (docs/controller.md, section 7)")
+                                      "Cartesian command swung the elbow at the speed limits), at 100 "
+                                      "the unreachable part of the command (docs/controller.md, section 7)")
     task_off_share: float = param(0.2, 0.0, 0.3,
                                   doc="a task's weight at or below this share of its axis is off (0), the "
                                       "rest renormalized (weights.task_activation; never below the agents' "

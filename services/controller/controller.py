@@ -374,7 +374,8 @@ class QPController:
         Joint-limit layer: the robot's acceleration is the commanded one plus
         a_ext = B^-1 (J^T f_ope + tau_ext - J^T f_ext), what the operator's measured push adds (f_ope =
         f_ext - f_env in W, and what of tau_ext no tcp wrench explains); the commanded total
-        qdd* + qdd_pd + B^-1 J^T f* is clipped so that their sum stays within the Del Prete bounds: a hand
+        qdd* + qdd_pd + B^-1 J^T f* is held so that their sum stays within the Del Prete bounds (its part
+        that acts on the tool scaled, its nullspace part kept: :meth:`_scale_into_bounds`): a hand
         pushing a joint toward its limit is resisted. The environment's reaction f_env (the F/T sensor) is
         left out: it stops motion rather than drives it, and fighting it beyond the command's own
         +-ddq_max wedged the peg in its bore (88 of 100 trials instead of 95). Without a push this is
