@@ -53,9 +53,9 @@ from netns_helpers import Hosts, netns_unavailable  # noqa: E402
 from a3cqp.v1 import health_pb2  # noqa: E402
 from services.common.bus import ENV_CONNECT, ENV_LISTEN, ENV_MODE, Bus, env_list  # noqa: E402
 from services.common.config import load_config  # noqa: E402
+from services.common.identity import ENV_IDENTITY  # noqa: E402
 from services.common.keys import AXES  # noqa: E402
 from services.common.net import free_tcp_port  # noqa: E402
-from services.security.client import ENV_IDENTITY  # noqa: E402
 from services.security.setup import write_profile  # noqa: E402
 
 EDGE = ("agent", "job")  # what runs on the edge host in --hosts netns

@@ -45,6 +45,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# (command, --mode) -> the module whose ``main(args)`` runs it instead: a mode that belongs to a
+# higher layer (the agent's training mode is the trainer's rollout worker, torch included).
+MODE_MODULES: dict[tuple[str, str], str] = {("agent", "train"): "training.agent_worker"}
+
 # Commands whose module parses its own arguments: ``function(argv)`` gets what follows the name.
 PASSTHROUGH: dict[str, str] = {"train": "train_main", "policy-eval": "evaluate_main"}
 
@@ -98,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "run", None):
         parser.print_help()
         return 2
+    mode_module = MODE_MODULES.get((args.command, getattr(args, "mode", None)))
+    if mode_module is not None:
+        args.run = importlib.import_module(mode_module).main
     from services.common.config import ConfigError
 
     try:

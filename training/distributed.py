@@ -6,7 +6,7 @@ late worker still gets it); wait until ``workers`` distinct workers have sent a
 ``RolloutSegment`` with ``policy_version == v`` and ``round == r`` on ``train/rollouts/<worker>``;
 concatenate them along the environment axis and do one A2C update (:meth:`Trainer.a2c_update`).
 The workers are ``a3cqp rollout-worker`` s (point masses) or live agents in training mode on the full
-system (``a3cqp agent --mode train``, one environment each: :mod:`services.agents.training_mode`).
+system (``a3cqp agent --mode train``, one environment each: :mod:`training.agent_worker`).
 
 A segment is dropped and counted (``dropped/<kind>`` and ``rejected/<key>`` in the bus counters,
 :attr:`ZenohTrainer.dropped`) when it is

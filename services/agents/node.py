@@ -12,7 +12,9 @@ counted and logged.
 ``--mode train`` (fine-tuning on the full system; default of ``--mode``: ``$A3CQP_AGENT_MODE``, so that
 ``a3cqp up --set A3CQP_AGENT_MODE=train`` starts all six so): the learned policy, *sampled*, and the
 transitions published as segments of the ``--preset``'s ``n_steps`` on
-``train/rollouts/agent-<axis>`` for ``a3cqp train --rollouts zenoh`` (:mod:`services.agents.training_mode`).
+``train/rollouts/agent-<axis>`` for ``a3cqp train --rollouts zenoh``. That mode is the trainer's: the
+command line starts it from :mod:`training.agent_worker`, which hands this node its ``training``
+worker (torch and the trainer are never imported here).
 The first ``train/policy`` is taken whatever its version (the trainer numbers its own), later ones
 must be newer; a re-published version is counted as ``policy_repeats``.  The answer is published
 before a finished segment is encoded and published.
@@ -23,7 +25,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import sys
 import threading
 import time
 from pathlib import Path
@@ -109,17 +110,19 @@ def policy_path(cfg, override: Path | None) -> Path:
 
 
 class AgentNode:
-    def __init__(self, cfg, bus: Bus, axis: str, actor, law, mode: str = "learned", n_steps: int = 0):
+    def __init__(self, cfg, bus: Bus, axis: str, actor, law, mode: str = "learned", training=None):
+        """``training``: in ``train`` mode, the worker that samples, acts and records
+        (:class:`training.agent_worker.TrainingMode`: ``adapter``, ``tick``, ``reset``, ``swap``,
+        ``version``, ``builder``)."""
+        if (mode == "train") != (training is not None):
+            raise ValueError("the train mode takes a training worker, and only it")
         self.cfg, self.bus, self.axis, self.mode = cfg, bus, axis, mode
         self.index = AXES.index(axis)
         self.law = law
         self.actor = actor
-        self.training = None
-        if mode == "train":
-            from services.agents.training_mode import TrainingMode
-
-            self.training = TrainingMode(cfg, axis, actor, n_steps)
-            self.adapter = self.training.adapter
+        self.training = training
+        if training is not None:
+            self.adapter = training.adapter
             self.worker = f"agent-{axis}"
             self.rollout_pub = bus.publisher(bus.keys.rollouts(self.worker))
         else:
@@ -221,39 +224,12 @@ class AgentNode:
         log.info("agent %s: policy version %d loaded from the bus", self.axis, actor.version)
 
 
-def train_preset_steps(name: str, actor, path: Path) -> int:
-    """The preset's ``n_steps`` after checking that its actor is this policy's (0: refused)."""
-    from training.trainer import PRESETS
+def load_actor(path: Path, law, axis: str):
+    """The policy the agent runs, on numpy (:mod:`services.agents.runtime_policy`: torch is never
+    imported, so that a restarted agent rejoins fast).  Raises PolicyError / FileNotFoundError."""
+    from services.agents.runtime_policy import load_runtime_policy
 
-    preset = PRESETS.get(name)
-    if preset is None:
-        print(f"a3cqp agent: unknown --preset {name!r}; known: {sorted(PRESETS)}", flush=True)
-        return 0
-    if preset.obs_mode != actor.obs_mode or tuple(preset.hidden) != tuple(actor.hidden):
-        print(f"a3cqp agent: preset {name!r} trains an actor on {preset.obs_mode!r} features with "
-              f"hidden {tuple(preset.hidden)}, the policy {path.name} is {actor.obs_mode!r} with "
-              f"hidden {tuple(actor.hidden)}", flush=True)
-        return 0
-    return preset.n_steps
-
-
-def load_actor(path: Path, law, axis: str, mode: str):
-    """The policy the agent runs: on numpy (:mod:`services.agents.runtime_policy`: torch is never
-    imported, so that a restarted agent rejoins fast), or the torch actor in training mode, which
-    samples from the trainer's distribution.  Raises PolicyError / FileNotFoundError."""
-    strict = axis in TRANSLATIONAL
-    if mode != "train":
-        from services.agents.runtime_policy import load_runtime_policy
-
-        return load_runtime_policy(path, law, strict)[0]
-    import torch
-
-    from services.agents.policy import load_checkpoint
-
-    torch.set_num_threads(1)
-    actor = load_checkpoint(path, law, strict)[0]
-    actor.eval()
-    return actor
+    return load_runtime_policy(path, law, axis in TRANSLATIONAL)[0]
 
 
 def main(args) -> int:
@@ -263,38 +239,23 @@ def main(args) -> int:
     if args.mode not in MODES:
         print(f"a3cqp agent: mode {args.mode!r} (${MODE_ENV}) is not one of {MODES}", flush=True)
         return 2
+    if args.mode == "train":  # the command line runs training.agent_worker for it
+        print("a3cqp agent: the train mode runs from training.agent_worker (a3cqp agent --mode train)",
+              flush=True)
+        return 2
     cfg = load_config(args.config)
     law = law_params(cfg, args.axis)
     path = policy_path(cfg, args.policy)
     try:
-        actor = load_actor(path, law, args.axis, args.mode)
+        actor = load_actor(path, law, args.axis)
     except (PolicyError, FileNotFoundError) as exc:
         print(f"a3cqp agent: cannot use the policy {path}: {exc}", flush=True)
         return 2
-    n_steps = 0
-    if args.mode == "train":
-        import torch
-
-        n_steps = train_preset_steps(args.preset, actor, path)
-        if not n_steps:
-            return 2
-        torch.manual_seed(args.seed * len(AXES) + AXES.index(args.axis))
     stop = stop_on_signals()
     with Bus(f"agent-{args.axis}", cfg, announce=False) as bus:
-        AgentNode(cfg, bus, args.axis, actor, law, args.mode, n_steps)
+        AgentNode(cfg, bus, args.axis, actor, law, args.mode)
         bus.announce()
         log.info("agent %s: %s policy %s (version %d)", args.axis, args.mode, path.name,
                  getattr(actor, "version", 0))
-        if n_steps:
-            log.info("agent %s: training mode, segments of %d steps (preset %s) on %s", args.axis,
-                     n_steps, args.preset, bus.keys.rollouts(f"agent-{args.axis}"))
         stop.wait()
-    if n_steps:
-        # Everything is closed.  With tensordict / torchrl imported, the interpreter's own teardown
-        # takes seconds (3-7 s measured on 2 busy cores), past the stop timeouts of the launcher
-        # and the tests: flush and leave without it.
-        logging.shutdown()
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(0)
     return 0

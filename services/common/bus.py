@@ -23,10 +23,10 @@ from google.protobuf.message import Message
 
 from a3cqp.v1 import health_pb2
 from services.common import codec
+from services.common.identity import ENV_IDENTITY, IdentityError, identity_from_env, transport_config
 from services.common.keys import Keys
 from services.common.memory import memory_levels
 from services.common.stats import Counters, LoopTimer
-from services.security.client import ENV_IDENTITY, IdentityError, identity_from_env, transport_config
 
 log = logging.getLogger("a3cqp.bus")
 

@@ -22,7 +22,7 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from services.security.files import read_private
+from services.common.private_files import read_private
 
 log = logging.getLogger("a3cqp.dashboard")
 

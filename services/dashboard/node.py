@@ -22,13 +22,13 @@ from a3cqp.v1 import control_pb2, health_pb2, job_pb2, state_pb2
 from services.common import codec
 from services.common.bus import Bus
 from services.common.config import load_config
+from services.common.identity import identity_from_env
 from services.common.lifecycle import stop_on_signals
 from services.dashboard.login import Login
 from services.dashboard.panels import Panels
 from services.dashboard.scene3d import Scene3D
 from services.dashboard.state import History, LiveState
 from services.dashboard.subproc import ChildCommand
-from services.security.client import identity_from_env
 
 log = logging.getLogger("a3cqp.dashboard")
 

@@ -20,8 +20,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from services.common.identity import ENV_IDENTITY
 from services.launcher.compose import ServiceSpec
-from services.security.client import ENV_IDENTITY
 
 COLOURS = ("\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[91m", "\033[92m", "\033[93m")
 RESET = "\033[0m"

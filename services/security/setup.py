@@ -22,9 +22,9 @@ import secrets
 import shutil
 from pathlib import Path
 
+from services.common.identity import CA, CERT, KEY, MANIFEST, PASSWORD
+from services.common.private_files import make_private_dir, write_private
 from services.security import acl, pki
-from services.security.client import CA, CERT, KEY, MANIFEST, PASSWORD
-from services.security.files import make_private_dir, write_private
 from services.security.identities import RIGHTS, check_robot, identities
 
 ROUTER_NAME = "router.a3cqp"

@@ -26,7 +26,7 @@ class Agent:
     def __init__(self, cfg):
         self.cfg = cfg
         self.law = law_params(cfg, AXIS)
-        actor = load_actor(REPO / cfg.agents.policy, self.law, AXIS, "learned")  # as `a3cqp agent`
+        actor = load_actor(REPO / cfg.agents.policy, self.law, AXIS)  # as `a3cqp agent`
         self.bus = isolated_bus(cfg, f"agent-{AXIS}")
         self.node = AgentNode(cfg, self.bus, AXIS, actor, self.law)
         self.out = self.node.pub = Capture()

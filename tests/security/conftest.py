@@ -19,10 +19,10 @@ import zenoh
 from probes import open_session
 from stack_helpers import ServiceProcess
 
+from services.common.identity import CA, CERT, KEY, MANIFEST
 from services.common.net import free_tcp_port
+from services.common.private_files import make_private_dir, read_private, write_private
 from services.security import pki
-from services.security.client import CA, CERT, KEY, MANIFEST
-from services.security.files import make_private_dir, read_private, write_private
 from services.security.setup import write_profile
 
 ROBOTS = ("panda", "ur5")

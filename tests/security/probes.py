@@ -10,7 +10,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from services.security.client import transport_config
+from services.common.identity import transport_config
 
 DELIVERY_TIMEOUT_S = 10.0
 GRACE_S = 0.3  # after a later sample on the same path arrived: the refused one had its chance

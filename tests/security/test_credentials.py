@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 from stack_helpers import REPO, ServiceProcess
 
+from services.common.identity import ENV_IDENTITY, IdentityError, transport_config
 from services.common.net import free_tcp_port
+from services.common.private_files import InsecureFile, write_private
 from services.launcher.compose import load_compose
-from services.security.client import ENV_IDENTITY, IdentityError, transport_config
-from services.security.files import InsecureFile, write_private
 from services.security.identities import RIGHTS
 from services.security.setup import write_profile
 

@@ -13,10 +13,10 @@ from probes import Inbox
 
 from services.common.bus import ENV_MODE, Bus
 from services.common.config import load_config
+from services.common.identity import ENV_IDENTITY
 from services.common.net import free_tcp_port
 from services.dashboard.login import MAX_FAILURES, TOKEN_FILE, Login, is_loopback
 from services.dashboard.state import LiveState
-from services.security.client import ENV_IDENTITY
 
 
 def test_login_is_required_beyond_loopback(tmp_path):

@@ -10,7 +10,7 @@ import pytest
 from probes import Inbox, settle
 from stack_helpers import REPO
 
-from services.security.client import ENV_IDENTITY
+from services.common.identity import ENV_IDENTITY
 
 pytestmark = pytest.mark.system  # the secured router, `a3cqp alive` as a process
 

@@ -9,8 +9,8 @@ import threading
 from a3cqp.v1 import control_pb2, health_pb2, job_pb2, state_pb2
 from services.common.bus import ENV_MODE, Bus
 from services.common.config import load_config
+from services.common.identity import ENV_IDENTITY
 from services.common.keys import AXES
-from services.security.client import ENV_IDENTITY
 
 CMD_RECEIVED = "received/a3cqp/panda/cmd/torque"
 

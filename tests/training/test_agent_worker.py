@@ -13,14 +13,14 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from a3cqp.v1 import agent_pb2, train_pb2
 from services.agents import law
-from services.agents.node import AgentNode, train_preset_steps
+from services.agents.node import AgentNode
 from services.agents.policy import build, load_checkpoint
 from services.agents.policy_bus import to_message
-from services.agents.training_mode import Sampler, SegmentBuilder, TrainingMode, critic_features
 from services.common import codec
 from services.common.config import load_config
 from services.common.keys import Keys
 from services.common.stats import Counters
+from training.agent_worker import Sampler, SegmentBuilder, TrainingMode, critic_features, train_preset_steps
 from training.distributed import decode_segment, segment_dims
 from training.pointmass import CRITIC_EXTRA, DTYPE
 from training.trainer import PRESETS, actor_module
@@ -198,7 +198,8 @@ class StandInBus:
 
 def test_node_takes_the_trainers_versions_and_answers_first(cfg, shipped):
     bus = StandInBus()
-    node = AgentNode(cfg, bus, "y", shipped, law.law_params(cfg, "y"), "train", n_steps=T)
+    worker = TrainingMode(cfg, "y", shipped, T)
+    node = AgentNode(cfg, bus, "y", shipped, law.law_params(cfg, "y"), "train", worker)
     assert shipped.version > 1
 
     def policy(version, round_):

@@ -11,7 +11,7 @@ import json
 import os
 from pathlib import Path
 
-from services.security.files import check_private, read_private
+from services.common.private_files import check_private, read_private
 
 ENV_IDENTITY = "A3CQP_IDENTITY"
 MANIFEST = "identity.json"

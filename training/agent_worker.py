@@ -1,5 +1,10 @@
 """Training mode of a live agent (``a3cqp agent --axis X --mode train``): sample, act, record.
 
+The agent service (:class:`services.agents.node.AgentNode`) runs it as its ``training`` worker:
+``a3cqp agent --mode train`` starts :func:`main` here, which builds the torch actor and a
+:class:`TrainingMode` and hands them to the node, so that the agent service itself never imports
+the trainer.
+
 At run time an agent acts with the mean of its policy; in training mode it
 *samples* its action from the trainer's distribution, acts with it through the shared law and
 publishes its transitions as ``RolloutSegment`` s on ``train/rollouts/agent-<axis>``, so that the
@@ -38,6 +43,10 @@ round (``PolicyParameters.stamp.step``).  Bookkeeping (:class:`SegmentBuilder`):
 
 from __future__ import annotations
 
+import logging
+import os
+import sys
+from pathlib import Path
 from typing import NamedTuple
 
 import torch
@@ -45,9 +54,18 @@ from tensordict import TensorDict
 
 from services.agents import law
 from services.agents.law import AdapterOutput, AxisAdapter, torch_backend
+from services.agents.node import TRANSLATIONAL, AgentNode, policy_path
+from services.agents.policy import load_checkpoint
+from services.agents.policy_format import PolicyError
+from services.common.bus import Bus
+from services.common.config import load_config
+from services.common.keys import AXES
+from services.common.lifecycle import stop_on_signals
 from training.distributed import encode_segment, segment_dims
 from training.pointmass import CRITIC_EXTRA, DTYPE
-from training.trainer import actor_module
+from training.trainer import PRESETS, actor_module
+
+log = logging.getLogger("a3cqp.agent")
 
 # The point mass's velocity scale of its privileged critic input (0.5 m/s for ē_x = 0.1 m,
 # training.pointmass.PointMassBatch.critic_obs), per unit of the axis's error bound.
@@ -227,3 +245,59 @@ class TrainingMode:
         out = ad.apply(action)
         self.builder.act(action)
         return out, segment
+
+
+def train_preset_steps(name: str, actor, path: Path) -> int:
+    """The preset's ``n_steps`` after checking that its actor is this policy's (0: refused)."""
+    preset = PRESETS.get(name)
+    if preset is None:
+        print(f"a3cqp agent: unknown --preset {name!r}; known: {sorted(PRESETS)}", flush=True)
+        return 0
+    if preset.obs_mode != actor.obs_mode or tuple(preset.hidden) != tuple(actor.hidden):
+        print(f"a3cqp agent: preset {name!r} trains an actor on {preset.obs_mode!r} features with "
+              f"hidden {tuple(preset.hidden)}, the policy {path.name} is {actor.obs_mode!r} with "
+              f"hidden {tuple(actor.hidden)}", flush=True)
+        return 0
+    return preset.n_steps
+
+
+def load_training_actor(path: Path, law_params, axis: str):
+    """The torch actor, which samples from the trainer's distribution (raises PolicyError /
+    FileNotFoundError)."""
+    torch.set_num_threads(1)
+    actor = load_checkpoint(path, law_params, axis in TRANSLATIONAL)[0]
+    actor.eval()
+    return actor
+
+
+def main(args) -> int:
+    """``a3cqp agent --mode train`` (the command line's flags: :func:`services.agents.node.add_arguments`)."""
+    cfg = load_config(args.config)
+    law_params = law.law_params(cfg, args.axis)
+    path = policy_path(cfg, args.policy)
+    try:
+        actor = load_training_actor(path, law_params, args.axis)
+    except (PolicyError, FileNotFoundError) as exc:
+        print(f"a3cqp agent: cannot use the policy {path}: {exc}", flush=True)
+        return 2
+    n_steps = train_preset_steps(args.preset, actor, path)
+    if not n_steps:
+        return 2
+    torch.manual_seed(args.seed * len(AXES) + AXES.index(args.axis))
+    stop = stop_on_signals()
+    worker = f"agent-{args.axis}"
+    with Bus(worker, cfg, announce=False) as bus:
+        training = TrainingMode(cfg, args.axis, actor, n_steps)
+        AgentNode(cfg, bus, args.axis, actor, law_params, "train", training)
+        bus.announce()
+        log.info("agent %s: training mode, policy %s (version %d), segments of %d steps (preset %s) on %s",
+                 args.axis, path.name, getattr(actor, "version", 0), n_steps, args.preset,
+                 bus.keys.rollouts(worker))
+        stop.wait()
+    # Everything is closed.  With tensordict / torchrl imported, the interpreter's own teardown
+    # takes seconds (3-7 s measured on 2 busy cores), past the stop timeouts of the launcher
+    # and the tests: flush and leave without it.
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
