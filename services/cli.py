@@ -33,7 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("services.agents.node", "one per-axis adaptation agent (100 Hz)"),
     "operator": ("services.operator.node", "scripted operator forces on link 7"),
     "job": ("services.job.node", "a job sequencer: peg-in-hole or polishing"),
-    "eval": ("services.job.evaluate", "evaluation campaigns (Table VI)"),
+    "eval": ("evaluation.evaluate", "evaluation campaigns (Table VI)"),
     "dashboard": ("services.dashboard.node", "the Viser web dashboard"),
     "record": ("services.recorder.record", "record the bus into an MCAP file"),
     "replay": ("services.recorder.replay", "replay an MCAP file onto the bus"),

@@ -35,6 +35,7 @@ FIELD_LENGTHS: dict[type, dict[str, int]] = {
     agent_pb2.AgentObservation: {"e_x": 6, "f_env": 6, "f_ope": 6, "xdot": 6},
     agent_pb2.AgentOutput: {"action": 4},
     job_pb2.JobControl: {"approach_error": 4},
+    state_pb2.ObjectPose: {"half_extents": 3},
 }
 OPTIONAL: dict[type, set[str]] = {
     state_pb2.JointState: {"tau"},
@@ -60,6 +61,7 @@ RANGES: dict[type, dict[str, tuple[float, float]]] = {
     agent_pb2.AgentObservation: {"e_x": (-1e5, 1e5), "f_env": (-1e5, 1e5), "f_ope": (-1e5, 1e5),
                                  "xdot": (-1e5, 1e5)},
     job_pb2.JobControl: {"approach_error": (-1.0, 1.0), "approach_tolerance": (0.0, 1.0)},
+    state_pb2.ObjectPose: {"half_extents": (0.0, 100.0)},
 }
 RANGE_SLACK = 1e-9  # rounding
 # (The agents' weights and f_d are checked by the controller, which must count a refused answer as

@@ -139,19 +139,24 @@ class Config:
             raise AttributeError(name) from None
 
 
+SECTION_MODULES_GROUP = "a3cqp.config_sections"
+"""The entry-point group (pyproject.toml) naming every module that declares a section: the packages
+above register themselves, so this layer names none of them."""
+
+
 def _register_known_sections() -> None:
     """Import every module that declares a section, so that all of them are validated."""
     import importlib
+    from importlib.metadata import entry_points
 
-    for module in ("services.common.settings", "services.sim.config", "services.controller.config",
-                   "services.agents.config", "training.config", "services.job.config",
-                   "services.operator.config", "services.dashboard.config",
-                   "services.recorder.config", "services.security.config"):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name != module:
-                raise
+    from services.common import settings  # noqa: F401 - this layer's own sections
+
+    modules = entry_points(group=SECTION_MODULES_GROUP)
+    if not modules:
+        raise ConfigError(f"no configuration sections are registered (entry points "
+                          f"{SECTION_MODULES_GROUP!r}): install the package (deploy/install.sh)")
+    for module in modules:
+        importlib.import_module(module.value)
 
 
 def load_config(path: str | os.PathLike | None = None, overrides: dict | None = None) -> Config:

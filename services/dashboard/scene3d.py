@@ -58,19 +58,6 @@ def force_arrows(pos, quat_xyzw, f_env_L, f_ope_L, f_star_W, scale: float) -> np
     return out
 
 
-def scene_shapes(cfg, scene: str) -> dict[str, tuple]:
-    """name -> ("box", half extents) of the scene's static bodies, from a throwaway DIRECT SimWorld
-    (the same construction code as the sim, so the boxes cannot disagree with its physics)."""
-    from services.sim.world import SimWorld
-
-    world = SimWorld(cfg)
-    try:
-        world.reset(scene, 0)
-        return world.scene_shapes()
-    finally:
-        world.close()
-
-
 def box_colour(name: str) -> tuple[int, int, int]:
     if name == "table":
         return (115, 90, 64)
@@ -93,7 +80,6 @@ class Scene3D:
         self.server, self.cfg, self.dcfg = server, cfg, dcfg
         self.scene_name: str | None = None
         self.boxes: dict[str, object] = {}
-        self._shape_cache: dict[str, dict] = {}
         self._drawn_q: np.ndarray | None = None
         server.scene.set_up_direction("+z")
         server.initial_camera.position = (1.25, -1.05, 0.85)
@@ -169,27 +155,20 @@ class Scene3D:
                 self.arrows.visible = True
 
     def set_scene(self, msg) -> None:
-        """Show the scene of a ScenePoses message (rebuilding the boxes when the scene changes)."""
+        """Show the scene of a ScenePoses message: each static body a box of its sent size, at its
+        pose (rebuilt when the scene changes; a body the sim sent no size for is not drawn)."""
         if msg.scene != self.scene_name:
             for box in self.boxes.values():
                 box.remove()
             self.boxes.clear()
             self.scene_name = msg.scene
-            if msg.scene not in self._shape_cache:
-                try:
-                    self._shape_cache[msg.scene] = scene_shapes(self.cfg, msg.scene)
-                except Exception as exc:  # noqa: BLE001 - an unknown scene must not stop the view
-                    log.warning("dashboard: no shapes for scene %r: %r", msg.scene, exc)
-                    self._shape_cache[msg.scene] = {}
-        shapes = self._shape_cache.get(msg.scene, {})
         for obj in msg.objects:
-            shape = shapes.get(obj.name)
-            if shape is None or len(obj.pose.position) != 3 or len(obj.pose.quaternion) != 4:
+            if len(obj.half_extents) != 3 or len(obj.pose.position) != 3 or len(obj.pose.quaternion) != 4:
                 continue
             box = self.boxes.get(obj.name)
             wxyz, pos = xyzw_to_wxyz(obj.pose.quaternion), tuple(obj.pose.position)
             if box is None:
-                dims = tuple(2.0 * h for h in shape[1])
+                dims = tuple(2.0 * h for h in obj.half_extents)
                 self.boxes[obj.name] = self.server.scene.add_box(
                     f"/scene/{obj.name}", color=box_colour(obj.name), dimensions=dims, wxyz=wxyz,
                     position=pos)

@@ -18,9 +18,9 @@ from a3cqp.v1 import control_pb2, job_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.lifecycle import stop_on_signals
+from services.common.trajectory import quat_multiply, quat_rotate, tilt_quaternion
 from services.job.peg_in_hole import PegInHoleJob
 from services.job.polishing import PolishingJob
-from services.job.trajectory import quat_multiply, quat_rotate, tilt_quaternion
 
 log = logging.getLogger("a3cqp.job")
 JOBS = ("peg-in-hole", "polishing")

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.common.trajectory import Polyline, Segment, linear, min_jerk
 from services.job.hand import OperatorHand
-from services.job.trajectory import Polyline, Segment, linear, min_jerk
 
 
 @dataclass

@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
+from services.common.trajectory import Polyline, Segment, linear, min_jerk
 from services.job.hand import OperatorHand
 from services.job.peg_in_hole import Event, JobState
-from services.job.trajectory import Polyline, Segment, linear, min_jerk
 
 
 class PolishingJob:

@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from services.job.trajectory import min_jerk, quat_multiply
+from services.common.trajectory import min_jerk, quat_multiply
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 KINDS = {

@@ -142,8 +142,9 @@ class SimNode:
     def publish_scene(self) -> None:
         msg = state_pb2.ScenePoses(scene=self.scene)
         msg.stamp.step, msg.stamp.sim_time = self.step, self.step * self.dt
+        shapes = self.world.scene_shapes()
         for name, pos, quat in self.world.scene_poses():
-            obj = msg.objects.add(name=name)
+            obj = msg.objects.add(name=name, half_extents=shapes[name][1])
             _pose(obj.pose, pos, quat)
         self.pub_scene.put(msg)
 

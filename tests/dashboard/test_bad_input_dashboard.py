@@ -44,7 +44,7 @@ def status():
 
 def scene():
     msg = state_pb2.ScenePoses(scene="peg_in_hole")
-    obj = msg.objects.add(name="hole_plate")
+    obj = msg.objects.add(name="hole_plate", half_extents=[0.05, 0.05, 0.01])
     obj.pose.position.extend([0.3, 0.0, 0.3])
     obj.pose.quaternion.extend([0.0, 0.0, 0.0, 1.0])
     return msg

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from services.common.config import load_config
+from services.common.trajectory import Polyline, Segment, linear, min_jerk, quat_multiply, quat_rotate
 from services.job.node import make_job, nominal_fixture
-from services.job.trajectory import Polyline, Segment, linear, min_jerk, quat_multiply, quat_rotate
 
 HOME = np.array([0.307, 0.0, 0.457])
 

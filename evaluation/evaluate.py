@@ -53,10 +53,10 @@ def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progr
     index and seed) are kept and not run again."""
     from tqdm import tqdm
 
+    from evaluation import report
+    from evaluation.campaign import Lane
     from services.common.bus import ENV_LISTEN
     from services.common.net import loopback_endpoint
-    from services.job import report
-    from services.job.campaign import Lane
     from services.launcher.compose import ServiceSpec
     from services.launcher.supervisor import Supervisor
 
@@ -124,7 +124,7 @@ def run_controller(cfg, controller: str, trials, out: Path, parallel: int, progr
 def write_outputs(cfg, controller: str, rows: list[dict], out: Path, job: str) -> None:
     """The table and figures; the trial-0 figure only when trial 0 ran here (a resumed one has no
     time series)."""
-    from services.job import report
+    from evaluation import report
 
     first = rows[0] if rows and rows[0]["trial"] == 0 and rows[0]["_series"] else None
     if job == "polishing":
@@ -144,8 +144,8 @@ def write_outputs(cfg, controller: str, rows: list[dict], out: Path, job: str) -
 
 
 def main(args) -> int:
-    from services.job import report
-    from services.job.campaign import draw_trials
+    from evaluation import report
+    from evaluation.campaign import draw_trials
 
     overrides = {"job": {"eval": {"conditions": args.conditions}}} if args.conditions else None
     cfg = load_config(args.config, overrides)

@@ -1,4 +1,5 @@
-"""Minimum-jerk Cartesian segments: the references ``x_d`` that the jobs publish."""
+"""Minimum-jerk Cartesian segments and quaternion helpers: the references ``x_d`` that the jobs
+publish, and the operator's scripted hand motions."""
 
 from __future__ import annotations
 

@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 from a3cqp.v1 import job_pb2
-from services.common.config import load_config
-from services.job import report
-from services.job.campaign import (
+from evaluation import report
+from evaluation.campaign import (
     TrialSpec,
     contact_peaks,
     draw_trials,
@@ -17,6 +16,7 @@ from services.job.campaign import (
     fixture_pose,
     polish_row,
 )
+from services.common.config import load_config
 
 
 def rows(n=6):
