@@ -77,7 +77,7 @@ class QPController:
         self.tasks_b = [self.ac, self.fc, IdleAxisWrench()]  # sum of weights 1: H = Lambda^-2, PD
         # the hot path: the same terms fused (the task objects stay the reference and hold the targets)
         self.stack = StackedTasks(*self.tasks_a, *self.tasks_b, n=n)
-        m.xdot_out = self.stack.Vr[1]  # the model writes xdot = J dq straight into the stack's row
+        m.xdot_out = self.stack.xdot  # the model writes xdot = J dq straight into the stack's row
         kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel,
                   active_set_iter=c.qp_active_set_iter)
         self.qp_a = AccelerationQP(n, **kw)
@@ -145,7 +145,7 @@ class QPController:
         self._w_clean = SAFE_WEIGHTS_L.copy()
         self._fd_clean = np.zeros(6)
         self._status_names: dict = {}
-        self._ex_p, self._ex_r = self.stack.V[0][:3], self.stack.V[0][3:]  # e_x translation, rotation
+        self._ex_p, self._ex_r = self.stack.e_x[:3], self.stack.e_x[3:]  # e_x translation, rotation
         self._RdRt = np.zeros((3, 3))
         self._RR = np.zeros((3, 3))
         self._RRt = self._RR.T
@@ -202,7 +202,20 @@ class QPController:
         ``f_env_in_sensor``: ``f_env`` is the raw F/T reading in the sensor frame (``state/ft``); it is
         moved to W at the tcp with the pose of this very step."""
         t0 = time.perf_counter_ns()
-        m, c, st, ctx = self.model, self.cfg, self.stack, self.ctx
+        q, dq, tau_ext, f_env = self._checked_inputs(q, dq, tau_ext, f_env)
+        self.model.update(q, dq)
+        self._set_target(x_d)
+        w_L, fd_L = self._weights(weights_L, f_d_L, fresh)
+        self._vectors(tau_ext, f_env, f_env_in_sensor)
+        lb, ub, ok_a = self._solve_a(q, dq)
+        ok_b = self._solve_b(fd_L)
+        tau, qdd_star, f_star, sat, clipped, slow = self._command(ok_a and ok_b, lb, ub)
+        return self._result(t0, tau, qdd_star, f_star, w_L, fd_L, not (ok_a and ok_b), sat, clipped, slow)
+
+    def _checked_inputs(self, q, dq, tau_ext, f_env):
+        """The measurements, copied into the step's buffers and checked: a non-finite joint state is
+        never fed to the QPs (gravity compensation at the last valid state); a non-finite tau_ext or
+        f_env reads 0. Returns (q, dq, tau_ext, f_env), the checked ones."""
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
         meas, te, fe = self._meas, self._in_tau_ext, self._in_f_env
@@ -214,9 +227,8 @@ class QPController:
             self._last_q = q
         else:
             if not math.isfinite(_sum(meas, axis=None)):
-                # a corrupt state: never fed to the QPs; gravity compensation at the last valid state
                 self.rejected += 1
-                q, dq = self._last_q, np.zeros(m.nv)
+                q, dq = self._last_q, np.zeros(self.model.nv)
                 meas[0] = q
                 meas[1] = dq
             else:
@@ -225,11 +237,12 @@ class QPController:
                 self.rejected += 1
                 te[:] = 0.0
                 fe[:] = 0.0
-        tau_ext, f_env = te, fe  # the checked copies
-        m.update(q, dq)
-        R, Rt = m.R, m.Rt
-        # --- inputs --------------------------------------------------------------------------------
-        self._set_target(x_d)
+        return q, dq, te, fe
+
+    def _weights(self, weights_L, f_d_L, fresh: bool):
+        """The weights and f_d the step uses (sanitized once per new agent output, the law's "off" made
+        off, blended toward the safe ones while the agents are stale), set into the stack."""
+        st = self.stack
         if weights_L is not None:
             if weights_L is not self._last_w or f_d_L is not self._last_fd:  # a new agent output
                 self._last_w, self._last_fd = weights_L, f_d_L
@@ -244,27 +257,32 @@ class QPController:
         if blender.changed or self._w_state is not w_L:
             self._w_state = w_L
             st.set_weights(w_L)
-        # --- the step's vectors in W, then all in L (one product) -----------------------------------
-        V, VL = st.Vr, st.VLr  # row views
-        # e_x = x_d (-) x of eq. 10 (= model.pose_error, into the views of V[0] = self.ik.e_x)
+        return w_L, fd_L
+
+    def _vectors(self, tau_ext, f_env, f_env_in_sensor: bool) -> None:
+        """The step's 6-vectors into the stack's rows, in W, then all in L (one product)."""
+        m, st, ctx = self.model, self.stack, self.ctx
+        # e_x = x_d (-) x of eq. 10 (= model.pose_error, into the halves of st.e_x = self.ik.e_x)
         np.subtract(ctx.p_d, m.p, out=self._ex_p)
-        np.dot(ctx.R_d, Rt, out=self._RdRt)
+        np.dot(ctx.R_d, m.Rt, out=self._RdRt)
         self._ex_r[:] = pin.log3(self._RdRt)
-        V[2][:] = m.Jdqd  # V[1] is m.xdot itself (the model writes it there)
-        np.dot(m.JTpinv, tau_ext, out=V[4])  # f_ext = J^{T+} tau_ext (eq. 12)
+        st.jdot_qdot[:] = m.Jdqd  # st.xdot is m.xdot itself (the model writes it there)
+        np.dot(m.JTpinv, tau_ext, out=st.f_ext)  # f_ext = J^{T+} tau_ext (eq. 12)
         sensor = f_env_in_sensor and m.sensor_to_local is not None
         if f_env_in_sensor and not sensor:  # tool frame not rigid with the tcp: the general transform
             pose = m.tool_pose()
             f_env = sensor_wrench_to_world(f_env, pose.rotation, pose.translation, m.p)
         if not sensor:
-            V[5][:] = f_env
-        st.rotate_in(R, m.J, Rt)  # VL = D^T V, J_L = D^T J, qdd_d of eq. 23
+            st.f_env[:] = f_env
+        st.rotate_in(m.R, m.J, m.Rt)  # VL = D^T V, J_L = D^T J, qdd_d of eq. 23
         if sensor:  # f_env^L straight from the sensor reading (a constant map: same link)
-            np.dot(m.sensor_to_local, f_env, out=VL[5])
-        # --- QP 24a --------------------------------------------------------------------------------
-        qa, jl = self.qp_a, self.joint_limit
-        st.assemble_a(qa.H, qa.c, ctx.JtW1J, m.B, m.J, m.Lam)
-        lb, ub = jl.bounds(q, dq, meas)
+            np.dot(m.sensor_to_local, f_env, out=st.f_env_L)
+
+    def _solve_a(self, q, dq):
+        """QP 24a with the joint limits' bounds; returns (lb, ub, solved)."""
+        m, qa, jl = self.model, self.qp_a, self.joint_limit
+        self.stack.assemble_a(qa.H, qa.c, self.ctx.JtW1J, m.B, m.J, m.Lam)
+        lb, ub = jl.bounds(q, dq, self._meas)
         if jl.fast_path:
             if self._lb_prev is not lb or self._ub_prev is not ub:  # the same arrays hold +-ddq_max
                 qa.set_bounds(lb, ub)
@@ -272,53 +290,58 @@ class QPController:
         else:
             qa.set_bounds(lb, ub)
             self._lb_prev = self._ub_prev = None
-        ok_a = qa.solve()
-        # --- QP 24b --------------------------------------------------------------------------------
-        # FC first: the contact state it finds decides whether the friction cone (eq. 9) is imposed
+        return lb, ub, qa.solve()
+
+    def _solve_b(self, fd_L) -> bool:
+        """QP 24b; FC's contact state (found while assembling) decides whether the friction cone of
+        eq. 9 is imposed. Returns whether it solved."""
+        m, fc = self.model, self.fc
         qb = self.qp_b_free
-        st.assemble_b(qb.H, R, m.Lam, m.Lam_inv, fd_L, Rt)  # H into the free QP, copied if the cone
-        fc = self.fc
-        if c.friction_cone and fc.in_contact[2] and fc.sign[2] != 0.0:
+        self.stack.assemble_b(qb.H, m.R, m.Lam, m.Lam_inv, fd_L, m.Rt)  # H into the free QP (copied: cone)
+        if self.cfg.friction_cone and fc.in_contact[2] and fc.sign[2] != 0.0:
             qb = self.qp_b_cone
             qb.H[:] = self.qp_b_free.H
-            G, h_u = self.cone.update(R, True, fc.sign[2])
+            G, h_u = self.cone.update(m.R, True, fc.sign[2])
             qb.G[:] = G
             qb.h_u[:] = h_u
         self.qp_b = qb
-        ok_b = qb.solve()
-        # --- torque, eq. 4-7 -------------------------------------------------------------------------
-        np.subtract(VL[4], VL[5], out=self._f_ope_L)  # f_ope = f_ext - f_env (eq. 12 and the F/T), in L
-        fallback = not (ok_a and ok_b)
-        sat = clipped = slow = False
-        if fallback:
+        return qb.solve()
+
+    def _command(self, solved: bool, lb, ub):
+        """The torque of eq. 4-7 from the QPs' solutions, or the fallback torque if one failed; returns
+        (tau, qdd*, f*, torque saturated, acceleration clipped, speed limited)."""
+        m, st = self.model, self.stack
+        np.subtract(st.f_ext_L, st.f_env_L, out=self._f_ope_L)  # f_ope = f_ext - f_env (eq. 12, the F/T), L
+        if not solved:
             self.fallbacks += 1
             tau = self._fallback_torque()
             self._have_ref = False
-            qdd_star = np.zeros(m.nv)
-            f_star = np.zeros(6)
-        else:
-            qdd_star, f_star = qa.x, qb.x
-            np.dot(self._f_ope_L2, Rt, out=self._f_ope2)  # f_ope in W
-            tau, sat, clipped, slow = self._torque(qdd_star, f_star, lb, ub, self._f_ope)
-        # --- monitoring ----------------------------------------------------------------------------
-        S = st.Sr  # rows: f_adm^L, f_ctc^L; VL rows: e_x, xdot, -, -, f_ext, f_env (L)
-        power = float(np.dot(S[1], VL[1]))  # f_ctc^T xdot (rotation invariant: in L)
-        np.multiply(R, R, out=self._RR)  # weights_W_diag: diag(R diag(w^L) R^T) = (R * R) w^L per block
-        if power > c.power_tol:
+            return tau, np.zeros(m.nv), np.zeros(6), False, False, False
+        qdd_star, f_star = self.qp_a.x, self.qp_b.x
+        np.dot(self._f_ope_L2, m.Rt, out=self._f_ope2)  # f_ope in W
+        tau, sat, clipped, slow = self._torque(qdd_star, f_star, lb, ub, self._f_ope)
+        return tau, qdd_star, f_star, sat, clipped, slow
+
+    def _result(self, t0, tau, qdd_star, f_star, w_L, fd_L, fallback, sat, clipped, slow) -> StepResult:
+        """The step's monitoring (Theorem 4's power) and its result, in copies."""
+        st, qa, qb, fc = self.stack, self.qp_a, self.qp_b, self.fc
+        power = float(np.dot(st.f_ctc_L, st.xdot_L))  # f_ctc^T xdot (rotation invariant: in L)
+        np.multiply(self.model.R, self.model.R, out=self._RR)  # weights_W_diag: (R * R) w^L per block
+        if power > self.cfg.power_tol:
             self.power_violations += 1
         names = self._status_names
         sa = names.get(qa.status) or names.setdefault(qa.status, str(qa.status).split(".")[-1])
         sb = names.get(qb.status) or names.setdefault(qb.status, str(qb.status).split(".")[-1])
         return StepResult(
             tau=tau.copy(), qdd_star=qdd_star.copy(), f_star=f_star.copy(),
-            e_x_L=VL[0].copy(), f_env_L=VL[5].copy(), f_ope_L=self._f_ope_L.copy(), xdot_L=VL[1].copy(),
-            weights_L=w_L.copy(), f_d_L=fd_L.copy(),
+            e_x_L=st.e_x_L.copy(), f_env_L=st.f_env_L.copy(), f_ope_L=self._f_ope_L.copy(),
+            xdot_L=st.xdot_L.copy(), weights_L=w_L.copy(), f_d_L=fd_L.copy(),
             weights_W_diag=np.dot(st.wT6, self._RRt).reshape(3, 6), f_ctc=fc.f_ctc.copy(),
             power=power, power_violations=self.power_violations,
             solve_us_a=qa.solve_us, solve_us_b=qb.solve_us,
             step_us=(time.perf_counter_ns() - t0) * 1e-3,
             status_a=sa, status_b=sb,
-            fallback=fallback, fallbacks=self.fallbacks, safe_share=blender.beta,
+            fallback=fallback, fallbacks=self.fallbacks, safe_share=self.blender.beta,
             dominant=st.dominant.copy(), rejected=self.rejected,
             torque_saturated=sat, accel_clipped=clipped, speed_limited=slow)
 
@@ -406,7 +429,7 @@ class QPController:
         np.dot(m.BinvJT, f_ope, out=a_ext)
         # ... plus what of tau_ext no wrench at the tcp explains (near a singularity J^T loses directions:
         # f_ext = J^{T+} tau_ext then misses up to several N of a hard push)
-        np.dot(m.J.T, self.stack.Vr[4], out=self._tau_rest)
+        np.dot(m.J.T, self.stack.f_ext, out=self._tau_rest)
         np.subtract(self._in_tau_ext, self._tau_rest, out=self._tau_rest)
         a_ext += m.solve_inertia(self._tau_rest)
         np.subtract(lb, a_ext, out=lo)  # bounds on the commanded part: lb <= a + a_ext <= ub

@@ -17,6 +17,10 @@ from services.controller.tasks import (
     Tikhonov,
 )
 
+# The step's 6-vectors: rows of StackedTasks.V (W axes) and .VL (the same in L, rotate_in).
+E_X, XDOT, JDOT_QDOT, J_QDD_D, F_EXT, F_ENV = range(6)
+F_ADM, F_CTC = range(2)  # rows of StackedTasks.S: the AC and FC wrenches in L
+
 
 class StackedTasks:
     """The tasks of QP 24a (IK, JC, idle axes, posture, Tikhonov) and QP 24b (AC, FC, idle axes) fused:
@@ -31,8 +35,8 @@ class StackedTasks:
            c = -Lambda^-1 D (w2^L * D^T Lambda^-1 f_adm + w3^L * D^T Lambda^-1 f_ctc)
     (24b weighted in Lambda^-1 f: see the docstring of :mod:`services.controller.tasks`).
     K_p, K_v, Lambda_d, C_d are scalars per 3-block, so they commute with D. The rows of ``V`` are the
-    step's 6-vectors in W (``VL`` the same in L): 0 e_x, 1 xdot, 2 Jdot qdot, 3 J_L qdd_d (L only; 0 in W),
-    4 f_ext, 5 f_env. ``ik.e_x``, ``fc.f_ctc_L``/``fc.f_ctc`` become views of these buffers."""
+    step's 6-vectors in W (``VL`` the same in L), named by E_X ... F_ENV and as attributes (``e_x``,
+    ``f_ext_L``, ...); ``ik.e_x``, ``fc.f_ctc_L``/``fc.f_ctc`` become views of these buffers."""
 
     def __init__(self, ik: IKTask, jc: JointPostureTask, idle_a: IdleAxisAcceleration, posture: PostureTask,
                  tik_a: Tikhonov, ac: AdmittanceTask, fc: ContactForceTask, idle_b: IdleAxisWrench,
@@ -45,13 +49,22 @@ class StackedTasks:
         self.V = np.zeros((6, 6))
         self.VL = np.zeros((6, 6))
         self._V3, self._VL3 = self.V.reshape(12, 3), self.VL.reshape(12, 3)
-        self.Vr, self.VLr = list(self.V), list(self.VL)  # row views, made once (a view costs a call)
-        ik.e_x = self.V[0]
+        # Row views, made once (a view costs a call). Who writes them each step:
+        #   e_x        QPController.step (eq. 10's pose error, into its translation and rotation halves)
+        #   xdot       RobotModel.update (J dq, into this row: model.xdot_out)
+        #   jdot_qdot  QPController.step (model.Jdqd)
+        #   j_qdd_d_L  rotate_in (J_L qdd_d of eq. 23; L only, 0 in W)
+        #   f_ext      QPController.step (J^{T+} tau_ext, eq. 12)
+        #   f_env      QPController.step (the F/T reading in W; or only f_env_L, straight from the sensor)
+        # and rotate_in fills every L row from its W row.
+        self.e_x, self.xdot, self.jdot_qdot, _, self.f_ext, self.f_env = self.V
+        self.e_x_L, self.xdot_L, _, self.j_qdd_d_L, self.f_ext_L, self.f_env_L = self.VL
+        ik.e_x = self.e_x
         # IK target, -b^L - eps J_L qdd_d from VL rows 0-3 (per block: one row of coefficients)
-        self._VL_ik = self.VL[0:4].reshape(4, 2, 3).transpose(1, 0, 2)  # (block, row, axis)
+        self._VL_ik = self.VL[E_X:J_QDD_D + 1].reshape(4, 2, 3).transpose(1, 0, 2)  # (block, row, axis)
         self._K_ik = np.array([[[-ik.kp[3 * b], ik.kv[3 * b], 1.0, -self.eps]] for b in (0, 1)])
         # AC: u from V rows 1-4 (W); f_adm = Lambda u - g
-        self._V_ac = self.V[1:5].reshape(4, 2, 3).transpose(1, 0, 2)
+        self._V_ac = self.V[XDOT:F_EXT + 1].reshape(4, 2, 3).transpose(1, 0, 2)
         li, cd = ac.lambda_d_inv, ac.cd
         self._K_ac = {  # consistent: u = Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq, g = f_ext
             "consistent": np.array([[[-li[3 * b] * cd[3 * b], -1.0, 0.0, li[3 * b]]] for b in (0, 1)]),
@@ -72,9 +85,9 @@ class StackedTasks:
         self._G3 = np.array([-jc.kq, -jc.kdq, jc.kq])
         # QP 24b: S rows f_adm^L, f_ctc^L; F2 rows f_adm, f_ctc (W); A2 their accelerations Lambda^-1 f
         self.S = np.zeros((2, 6))
-        self._fadm_L3 = self.S[0].reshape(2, 3)
-        fc.f_ctc_L = self.S[1]
-        self._fctc_L3 = self.S[1].reshape(2, 3)
+        self._fadm_L3 = self.S[F_ADM].reshape(2, 3)
+        fc.f_ctc_L = self.S[F_CTC]
+        self._fctc_L3 = self.S[F_CTC].reshape(2, 3)
         self._F2 = np.zeros((2, 6))  # rows f_adm, f_ctc in W
         ac.f_adm = self._F2[0]
         fc.f_ctc = self._F2[1]
@@ -89,7 +102,8 @@ class StackedTasks:
         self._na_L3, self._na3 = self._na_L.reshape(2, 3), self._na.reshape(2, 3)
         self.c_b = np.zeros(6)
         self._T2 = np.zeros((2, 6))
-        self._T2r, self.Sr = list(self._T2), list(self.S)
+        self._T2r = list(self._T2)
+        self.f_adm_L, self.f_ctc_L = self.S
         self._Lam_b = np.eye(6)
         self._views = {}
         self._LJ = np.zeros((6, n))  # the posture term's Lambda J, lambda_p P, lambda_p P qdd_d
@@ -121,7 +135,7 @@ class StackedTasks:
         np.dot(self._V3, R, out=self._VL3)  # rows v^T R = (R^T v)^T (np.dot: less overhead than matmul)
         np.matmul(R.T if Rt is None else Rt, J.reshape(2, 3, self.n), out=self.JL)
         np.dot(self._G3, self.meas3, out=self.jc.qdd_d)  # eq. 23: k_q (q_d - q) - 2 sqrt(k_q) dq
-        np.dot(self._JL2, self.jc.qdd_d, out=self.VLr[3])
+        np.dot(self._JL2, self.jc.qdd_d, out=self.j_qdd_d_L)
 
     def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray, B: np.ndarray, J: np.ndarray,
                    Lam: np.ndarray) -> None:
@@ -157,13 +171,13 @@ class StackedTasks:
         np.matmul(self._K_ac[ac.form], self._V_ac, out=self._u3)
         np.dot(Lam, self._u, out=ac.f_adm)
         if ac.form == "consistent":
-            ac.f_adm -= self.Vr[4]
+            ac.f_adm -= self.f_ext
         else:
-            np.multiply(ac.cd, self.Vr[1], out=self._g)
-            self._g += self.Vr[4]
+            np.multiply(ac.cd, self.xdot, out=self._g)
+            self._g += self.f_ext
             ac.f_adm -= self._g
         np.dot(self._fadm3, R, out=self._fadm_L3)  # f_adm^L
-        self.fc.update_local(self.VLr[5], f_d_L, self.VLr[1])  # f_ctc^L into S[1]
+        self.fc.update_local(self.f_env_L, f_d_L, self.xdot_L)  # f_ctc^L into S[F_CTC]
         np.dot(self._fctc_L3, Rt, out=self._fctc3)  # f_ctc = D f_ctc^L
         np.dot(self._F2, Lam_inv, out=self._A2)  # rows (Lambda^-1 f_adm)^T, (Lambda^-1 f_ctc)^T (symmetric)
         np.dot(self._A2_3, R, out=self._A2_L3)  # ... in L
@@ -178,7 +192,7 @@ class StackedTasks:
     def _decouple_contact(self, R: np.ndarray, Rt: np.ndarray, Lam_inv: np.ndarray) -> None:
         """FC's acceleration target without the rest of the contact wrench (ContactForceTask.target):
         row 1 of A2_L -= D^T Lambda^-1 f_env - diag(Lambda_L^-1) f_env^L."""
-        f_env_L = self.VLr[5]  # (V[5], f_env in W, is not filled when the F/T reading maps straight to L)
+        f_env_L = self.f_env_L  # (f_env in W is not filled when the F/T reading maps straight to L)
         np.dot(f_env_L.reshape(2, 3), Rt, out=self._t6W.reshape(2, 3))  # f_env = D f_env^L
         np.dot(Lam_inv, self._t6W, out=self._t6)
         np.dot(self._t6.reshape(2, 3), R, out=self._t6L.reshape(2, 3))  # D^T Lambda^-1 f_env
