@@ -33,7 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("services.agents.node", "one per-axis adaptation agent (100 Hz)"),
     "operator": ("services.operator.node", "scripted operator forces on link 7"),
     "job": ("services.job.node", "a job sequencer: peg-in-hole or polishing"),
-    "eval": ("services.job.evaluate", "evaluation campaigns (Table VI)"),
+    "eval": ("evaluation.evaluate", "evaluation campaigns (Table VI)"),
     "dashboard": ("services.dashboard.node", "the Viser web dashboard"),
     "record": ("services.recorder.record", "record the bus into an MCAP file"),
     "replay": ("services.recorder.replay", "replay an MCAP file onto the bus"),
@@ -44,6 +44,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tune": ("training.tune", "genetic-algorithm tuning of the A2C hyper-parameters"),
 }
 
+
+# (command, --mode) -> the module whose ``main(args)`` runs it instead: a mode that belongs to a
+# higher layer (the agent's training mode is the trainer's rollout worker, torch included).
+MODE_MODULES: dict[tuple[str, str], str] = {("agent", "train"): "training.agent_worker"}
 
 # Commands whose module parses its own arguments: ``function(argv)`` gets what follows the name.
 PASSTHROUGH: dict[str, str] = {"train": "train_main", "policy-eval": "evaluate_main"}
@@ -98,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "run", None):
         parser.print_help()
         return 2
+    mode_module = MODE_MODULES.get((args.command, getattr(args, "mode", None)))
+    if mode_module is not None:
+        args.run = importlib.import_module(mode_module).main
     from services.common.config import ConfigError
 
     try:
