@@ -54,11 +54,9 @@ from tensordict import TensorDict
 
 from services.agents import law
 from services.agents.law import AdapterOutput, AxisAdapter, torch_backend
-from services.agents.node import TRANSLATIONAL, AgentNode, policy_path
+from services.agents.node import TRANSLATIONAL, AgentNode, load_agent_policy
 from services.agents.policy import load_checkpoint
-from services.agents.policy_format import PolicyError
 from services.common.bus import Bus
-from services.common.config import load_config
 from services.common.keys import AXES
 from services.common.lifecycle import stop_on_signals
 from training.distributed import encode_segment, segment_dims
@@ -272,14 +270,10 @@ def load_training_actor(path: Path, law_params, axis: str):
 
 def main(args) -> int:
     """``a3cqp agent --mode train`` (the command line's flags: :func:`services.agents.node.add_arguments`)."""
-    cfg = load_config(args.config)
-    law_params = law.law_params(cfg, args.axis)
-    path = policy_path(cfg, args.policy)
-    try:
-        actor = load_training_actor(path, law_params, args.axis)
-    except (PolicyError, FileNotFoundError) as exc:
-        print(f"a3cqp agent: cannot use the policy {path}: {exc}", flush=True)
+    loaded = load_agent_policy(args, load_training_actor)
+    if loaded is None:
         return 2
+    cfg, law_params, path, actor = loaded
     n_steps = train_preset_steps(args.preset, actor, path)
     if not n_steps:
         return 2

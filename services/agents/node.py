@@ -232,10 +232,23 @@ def load_actor(path: Path, law, axis: str):
     return load_runtime_policy(path, law, axis in TRANSLATIONAL)[0]
 
 
-def main(args) -> int:
+def load_agent_policy(args, loader):
+    """What the command line's agent runs: (cfg, the law's parameters, the policy's path, the actor
+    that ``loader(path, law, axis)`` gives), or None, said why, when the policy cannot be used."""
     from services.agents.law import law_params
     from services.agents.policy_format import PolicyError
 
+    cfg = load_config(args.config)
+    law = law_params(cfg, args.axis)
+    path = policy_path(cfg, args.policy)
+    try:
+        return cfg, law, path, loader(path, law, args.axis)
+    except (PolicyError, FileNotFoundError) as exc:
+        print(f"a3cqp agent: cannot use the policy {path}: {exc}", flush=True)
+        return None
+
+
+def main(args) -> int:
     if args.mode not in MODES:
         print(f"a3cqp agent: mode {args.mode!r} (${MODE_ENV}) is not one of {MODES}", flush=True)
         return 2
@@ -243,14 +256,10 @@ def main(args) -> int:
         print("a3cqp agent: the train mode runs from training.agent_worker (a3cqp agent --mode train)",
               flush=True)
         return 2
-    cfg = load_config(args.config)
-    law = law_params(cfg, args.axis)
-    path = policy_path(cfg, args.policy)
-    try:
-        actor = load_actor(path, law, args.axis)
-    except (PolicyError, FileNotFoundError) as exc:
-        print(f"a3cqp agent: cannot use the policy {path}: {exc}", flush=True)
+    loaded = load_agent_policy(args, load_actor)
+    if loaded is None:
         return 2
+    cfg, law, path, actor = loaded
     stop = stop_on_signals()
     with Bus(f"agent-{args.axis}", cfg, announce=False) as bus:
         AgentNode(cfg, bus, args.axis, actor, law, args.mode)
