@@ -237,8 +237,7 @@ def check_recording(path, after_step: int) -> None:
     """The agents' traffic (what crosses into h3, 100 Hz each way) recorded before and after the cut.
 
     Only ``agent/**``: the 1 kHz publishers use Zenoh's BLOCK congestion control, so a subscriber
-    of them behind a cut link (a recorder of everything) stalls the 1 kHz loop (README, "Several
-    machines").
+    of them behind a cut link (a recorder of everything) stalls the 1 kHz loop (docs/deployment.md).
     """
     keys = Keys()
     result = ReadResult()
