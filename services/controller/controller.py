@@ -21,7 +21,13 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from services.controller.limits import FrictionCone, JointAccelerationLimit, ToolSpeedLimit, WrenchLimit
+from services.controller.limits import (
+    FrictionCone,
+    JointAccelerationLimit,
+    ToolSpeedLimit,
+    WrenchLimit,
+    scale_into_bounds,
+)
 from services.controller.model import RobotModel, quat_xyzw_to_rot, sensor_wrench_to_world
 from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
 from services.controller.stacked_tasks import StackedTasks
@@ -123,7 +129,7 @@ class QPController:
         self._err_x3, self._err_xL3 = self._err_x.reshape(4, 3), self._err_xL.reshape(4, 3)
         self._ref_next = np.zeros((2, n))
         self._tmp7 = np.zeros(n)
-        self._a_n, self._t6 = np.zeros(n), np.zeros(6)  # _scale_into_bounds
+        self._bounds_work = (np.zeros(n), np.zeros(n), np.zeros(6))  # limits.scale_into_bounds
         self._a = np.zeros(n)
         self._a_ext = np.zeros(n)
         self._tau_rest = np.zeros(n)  # tau_ext - J^T f_ext
@@ -345,29 +351,6 @@ class QPController:
             dominant=st.dominant.copy(), rejected=self.rejected,
             torque_saturated=sat, accel_clipped=clipped, speed_limited=slow)
 
-    def _scale_into_bounds(self, qdd: np.ndarray, lo: np.ndarray, hi: np.ndarray, out: np.ndarray) -> None:
-        """The commanded acceleration ``qdd`` within [lo, hi] without touching its nullspace part: qdd =
-        a_n + a_r, a_n = N qdd (N = I - B^-1 J^T Lambda J, what moves the arm and not the tool) and
-        a_r = B^-1 J^T Lambda J qdd (what moves the tool, or presses on what stops it); out = a_n + s a_r
-        with the largest s in [0, 1] that meets the bounds on the joints a_n meets them on, then clipped
-        (the joints whose bound a_n alone breaks). A joint-by-joint clip of a_r instead turns part of it
-        into nullspace acceleration: with the tool held (a peg in its bore) the reaction cancels a_r and
-        that part alone moves the elbow, at the joint speed limits under an unreachable target."""
-        m = self.model
-        a_r, a_n = self._tmp7, self._a_n
-        np.dot(m.J, qdd, out=self._t6)
-        np.dot(m.JTpinv.T, self._t6, out=a_r)  # B^-1 J^T Lambda (J qdd)
-        np.subtract(qdd, a_r, out=a_n)
-        room = np.where(a_r > 0.0, hi - a_n, lo - a_n)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            share = room / a_r  # < 0 where a_n alone is out of bounds; inf or nan where a_r = 0
-        share = share[share >= 0.0]
-        scale = min(1.0, float(share.min())) if share.size else 1.0
-        np.multiply(a_r, scale, out=out)
-        out += a_n
-        np.maximum(out, lo, out=out)
-        np.minimum(out, hi, out=out)
-
     def _reanchor_off_ik(self, err: np.ndarray) -> None:
         """Keep in ``err`` = [q* - q; dq* - dq] (rows) only what eq. 5 corrects: the IK share of the error.
 
@@ -398,7 +381,7 @@ class QPController:
         a_ext = B^-1 (J^T f_ope + tau_ext - J^T f_ext), what the operator's measured push adds (f_ope =
         f_ext - f_env in W, and what of tau_ext no tcp wrench explains); the commanded total
         qdd* + qdd_pd + B^-1 J^T f* is held so that their sum stays within the Del Prete bounds (its part
-        that acts on the tool scaled, its nullspace part kept: :meth:`_scale_into_bounds`): a hand
+        that acts on the tool scaled, its nullspace part kept: :func:`limits.scale_into_bounds`): a hand
         pushing a joint toward its limit is resisted. The environment's reaction f_env (the F/T sensor) is
         left out: it stops motion rather than drives it, and fighting it beyond the command's own
         +-ddq_max wedged the peg in its bore (88 of 100 trials instead of 95). Without a push this is
@@ -438,7 +421,7 @@ class QPController:
         np.minimum(a, hi, out=a)
         clipped = bool(np.count_nonzero(a != qdd))
         if clipped:
-            self._scale_into_bounds(qdd, lo, hi, a)
+            scale_into_bounds(qdd, lo, hi, m.J, m.JTpinv, a, self._bounds_work)
         limit = self.speed_limit
         slow = limit.exceeded(m.xdot, m.J, m.Jdqd, a, a_ext)
         if slow:  # the nearest acceleration within the bounds and the speed row (exact, no QP solver)

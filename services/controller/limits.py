@@ -300,3 +300,27 @@ class ToolSpeedLimit:
             lam = stops[-1][0] if stops else 0.0
         np.clip(a - lam * self.row, lo, hi, out=a)
         return met
+
+
+def scale_into_bounds(qdd, lo, hi, J, JTpinv, out, work) -> None:
+    """The commanded acceleration ``qdd`` within [lo, hi] without touching its nullspace part: qdd =
+    a_n + a_r, a_n = N qdd (N = I - B^-1 J^T Lambda J, what moves the arm and not the tool) and
+    a_r = B^-1 J^T Lambda J qdd (what moves the tool, or presses on what stops it; ``JTpinv`` = Lambda J
+    B^-1, eq. 12); out = a_n + s a_r with the largest s in [0, 1] that meets the bounds on the joints
+    a_n meets them on, then clipped (the joints whose bound a_n alone breaks). A joint-by-joint clip of
+    a_r instead turns part of it into nullspace acceleration: with the tool held (a peg in its bore)
+    the reaction cancels a_r and that part alone moves the elbow, at the joint speed limits under an
+    unreachable target. ``work``: buffers (n, n, 6)."""
+    a_r, a_n, t6 = work
+    np.dot(J, qdd, out=t6)
+    np.dot(JTpinv.T, t6, out=a_r)  # B^-1 J^T Lambda (J qdd)
+    np.subtract(qdd, a_r, out=a_n)
+    room = np.where(a_r > 0.0, hi - a_n, lo - a_n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = room / a_r  # < 0 where a_n alone is out of bounds; inf or nan where a_r = 0
+    share = share[share >= 0.0]
+    scale = min(1.0, float(share.min())) if share.size else 1.0
+    np.multiply(a_r, scale, out=out)
+    out += a_n
+    np.maximum(out, lo, out=out)
+    np.minimum(out, hi, out=out)
