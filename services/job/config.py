@@ -34,12 +34,6 @@ class PegJobConfig:
                                           "into the wall and it wedged at 220 N; at the mouth itself the "
                                           "diagonal corrects the approach error before the peg reaches "
                                           "the rim, which it then never touches")
-    bore_follow_depth: float = param(0.003, 0.0, 0.05,
-                                     doc="with the tip this far below the nominal mouth, inside the bore, "
-                                         "x_d's part across the bore axis follows the tool: the bore, not "
-                                         "the axis the job believes (up to 1 mm and 3.7 deg off), centres "
-                                         "the peg. Held on the believed axis, IK pressed a peg 14 mm deep "
-                                         "10-18 N into the wall of a bore 0.9 mm off, and it jammed [m]")
     success_depth: float = param(0.020, 0.002, 0.08, doc="tip this deep below the mouth = inserted [m]")
     retract_height: float = param(0.05, 0.0, 0.3, doc="tip above the mouth after a success [m]")
     resume_radius: float = param(0.015, 0.0, 0.1,

@@ -115,7 +115,7 @@ class PegInHoleJob:
                                     duration_s=t - timed_from))
                 # x_d stops where it is: a step to the tool would release IK's push on the bore wall
                 # at once (one step at ~300 N in process)
-                self._enter("inserted", t, None, c.speed, self._insert_target(t, tcp), events,
+                self._enter("inserted", t, None, c.speed, self.segment.at(t), events,
                             reason="waiting for the operator")
             elif elapsed > pc.insert_timeout_s:
                 events.append(Event("failure", "insert", reason="insertion timeout", duration_s=elapsed))
@@ -139,8 +139,6 @@ class PegInHoleJob:
         return JobState(self.phase, self._target(t, tcp), events)
 
     def _target(self, t: float, tcp) -> np.ndarray:
-        if self.phase == "insert":
-            return self._insert_target(t, tcp)
         if self.segment is not None:
             return self.segment.at(t)
         if self.phase in ("done", "inserted"):
@@ -167,25 +165,13 @@ class PegInHoleJob:
         down = tcp + ((aligned - tcp) @ self.axis) * self.axis
         return [tcp, down, aligned, self.bottom]
 
-    def in_bore(self, tcp, min_depth: float = 0.0) -> bool:
-        """The tip more than ``min_depth`` below the mouth and within ``resume_radius`` of the bore's
-        axis (as the job believes them): only the bore lets the peg there."""
+    def in_bore(self, tcp) -> bool:
+        """The tip below the mouth and within ``resume_radius`` of the bore's axis (as the job believes
+        them): only the bore lets the peg there."""
         tcp = np.asarray(tcp, dtype=float)
         depth = self.depth(tcp)
         radial = (self.mouth - tcp) - depth * self.axis
-        return depth > min_depth and float(np.linalg.norm(radial)) < self.pcfg.resume_radius
-
-    def _insert_target(self, t: float, tcp) -> np.ndarray:
-        """The insertion path; in the bore, along the bore (:meth:`_along_bore`)."""
-        if self.in_bore(tcp, self.pcfg.bore_follow_depth):
-            return self._along_bore(self.segment.at(t), tcp)
-        return self.segment.at(t)
-
-    def _along_bore(self, target, tcp) -> np.ndarray:
-        """In the bore: ``target``'s depth along the believed axis, the tool's own place across it. The
-        bore, not the believed axis, centres the peg; x_d only leads it down."""
-        across = np.asarray(tcp, dtype=float) - target
-        return target + across - (across @ self.axis) * self.axis
+        return depth > 0.0 and float(np.linalg.norm(radial)) < self.pcfg.resume_radius
 
     def _resume_in_bore(self, t: float, tcp, events: list) -> None:
         """(Re)started with the peg in the bore: deep enough, it is inserted (hold, wait for the operator);

@@ -200,31 +200,3 @@ def test_trajectory_helpers():
     q = np.array([0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])  # 90 deg about z
     assert np.allclose(quat_rotate(q, [1, 0, 0]), [0, 1, 0])
     assert np.allclose(quat_multiply(q, q), [0, 0, 1, 0])
-
-
-def test_in_the_bore_the_bore_guides_the_peg_across_its_axis():
-    """A hole clamped off the axis the job believes: once the tip is inside the bore, x_d keeps the
-    tool's own place across the axis and only leads it down; on the rim x_d still steers to the
-    believed axis."""
-    cfg = load_config(overrides={"job": {"cycles": 1}})
-    job = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg))
-    mouth, axis = job.mouth, job.axis
-    tcp, t = HOME.copy(), 0.0
-    while job.phase != "insert":  # a robot that tracks x_d, home -> approach -> insert
-        t += 0.01
-        tcp = np.asarray(job.update(t, tcp).target, dtype=float)
-        assert t < 30.0, job.phase
-    rim = job.mouth + np.array([0.004, 0.0, 0.002])
-    state = job.update(t + 0.5, rim)
-    assert np.linalg.norm(np.asarray(state.target)[:2] - rim[:2]) > 1e-4  # steered toward the axis
-    real_axis = mouth + np.array([0.0009, 0.0003, 0.0])  # the bore 0.95 mm from the believed axis
-    for dt, depth in ((4.0, 0.006), (5.0, 0.012), (6.0, 0.016)):  # x_d is deeper by then
-        tip = real_axis - depth * axis
-        state = job.update(t + dt, tip)
-        assert state.phase == "insert"
-        step = np.asarray(state.target) - tip
-        assert np.allclose(step - (step @ axis) * axis, 0.0, atol=1e-12)  # nothing across the axis
-        assert step @ axis < -1e-3  # led down the bore
-    state = job.update(t + 7.0, real_axis - (cfg.job.peg.success_depth + 1e-4) * axis)
-    assert state.phase == "inserted"
-    assert np.linalg.norm(np.asarray(state.target)[:2] - real_axis[:2]) < 1e-9  # held where the bore put it
