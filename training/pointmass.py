@@ -1,7 +1,7 @@
 """The 1-DoF point mass of eq. 35 with its scenarios, batched in torch (no loop per environment).
 
 It is one local axis of the deployed controller (QP 24 with eq. 4; the per-axis closed loop in the
-docstring of :mod:`services.controller.tasks`), with the controller's own gains:
+docstring of :mod:`services.controller.stacked_tasks`), with the controller's own gains:
 
 ``Λ ẍ = f_ext + w1 Λ (K_p e_x - K_v ẋ) + w2 (Λ/Λ_d - 1) f_ext - w2 (Λ/Λ_d) C_d ẋ + w3 (f_d - c_f ẋ)``,
 

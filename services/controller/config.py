@@ -52,8 +52,8 @@ class ControllerConfig:
                                       "6 N push of 1.5 s; 0.2: 0.93 and 0.60. 0 = the softmax as sent")
     tikhonov_qdd: float = param(1e-7, 1e-12, 1e-2,
                                 doc="Tikhonov term on qdd (QP 24a): keeps the Hessian PD at "
-                                    "singularities; the weights' own regularization (tasks."
-                                    "IdleAxisAcceleration) is what sets an axis's share to zero")
+                                    "singularities; the weights' own regularization (the idle-axis "
+                                    "terms of stacked_tasks) is what sets an axis's share to zero")
     # --- torque law, eq. 4-7 -----------------------------------------------------------------
     cp: float = param(100.0, 0.0, 2500.0,
                       doc="c_p of eq. 5 [1/s^2]: same bandwidth as the IK task, corrects the drift of "

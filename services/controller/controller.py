@@ -3,9 +3,8 @@
 ``QPController(cfg).step(q, dq, tau_ext, f_env, x_d, weights_L, f_d_L)`` does, in order:
 model update (model.py) -> input sanitizing -> weights, safe blend, eq. 8 (weights.py) -> tasks (tasks.py)
 -> QP 24a and 24b (qp.py) with the limits (limits.py) -> torque law eq. 4-7 (+ torque limits).
-Hot path: the task terms are built by ``stacked_tasks.StackedTasks`` (the same H, c as the task classes'
-add_to, in L where eq. 8 is diagonal, in a few large products); ``self.ctx`` keeps the target (p_d, R_d)
-and J^T w1 J; its world weights ``w`` and wrenches are not filled on the hot path.
+The task terms are built by ``stacked_tasks.StackedTasks`` (in L where eq. 8 is diagonal, in a few large
+products), from the tasks' gains and targets (tasks.py; the IK target x_d in ``self.ik``).
 
 Units: SI (rad, rad/s, m, N, N m). Frames: W = robot base/world; L = origin of W, axes of the tcp frame.
 Wrenches [f; m] and twists [v; w] in W are taken at the tcp point with W axes (LOCAL_WORLD_ALIGNED).
@@ -19,7 +18,6 @@ import math
 import time
 
 import numpy as np
-import pinocchio as pin
 
 from services.controller.limits import (
     FrictionCone,
@@ -28,21 +26,11 @@ from services.controller.limits import (
     WrenchLimit,
     scale_into_bounds,
 )
-from services.controller.model import RobotModel, quat_xyzw_to_rot, sensor_wrench_to_world
+from services.controller.model import RobotModel, pose_error, quat_xyzw_to_rot, sensor_wrench_to_world
 from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
 from services.controller.stacked_tasks import StackedTasks
 from services.controller.step_result import StepResult
-from services.controller.tasks import (
-    AdmittanceTask,
-    ContactForceTask,
-    IdleAxisAcceleration,
-    IdleAxisWrench,
-    IKTask,
-    JointPostureTask,
-    PostureTask,
-    TaskContext,
-    Tikhonov,
-)
+from services.controller.tasks import AdmittanceTask, ContactForceTask, IKTask, JointPostureTask, PostureTask
 from services.controller.weights import (
     SAFE_WEIGHTS_L,
     WeightBlender,
@@ -50,6 +38,7 @@ from services.controller.weights import (
     sanitize_fd,
     sanitize_weights,
     task_activation,
+    world_weight_diagonals,
 )
 
 _sum = np.add.reduce  # ndarray.sum without its Python wrapper
@@ -71,7 +60,6 @@ class QPController:
                                                   rc.dq_max, rc.ddq_max, self.dt)
         self.wrench_limit = WrenchLimit(c.f_max)
         self.cone = FrictionCone(c.mu)
-        self.ctx = TaskContext(m, n)
         self.ik = IKTask(c.kp, c.ktheta)
         self.jc = JointPostureTask(c.kq, q_d, c.epsilon)
         self.posture = PostureTask(self.jc, c.posture_weight)
@@ -79,10 +67,8 @@ class QPController:
         self.fc = ContactForceTask(c.contact_force, c.fd_default_sign, c.mu if c.fc_friction_aware else None,
                                    c.fc_ki, self.dt, [c.fc_damping_lin] * 3 + [c.fc_damping_rot] * 3,
                                    c.fc_press_walls)
-        self.tasks_a = [self.ik, self.jc, IdleAxisAcceleration(), self.posture, Tikhonov(c.tikhonov_qdd, n)]
-        self.tasks_b = [self.ac, self.fc, IdleAxisWrench()]  # sum of weights 1: H = Lambda^-2, PD
-        # the hot path: the same terms fused (the task objects stay the reference and hold the targets)
-        self.stack = StackedTasks(*self.tasks_a, *self.tasks_b, n=n)
+        # the cost terms of QP 24a and 24b, from the tasks' gains and targets
+        self.stack = StackedTasks(self.ik, self.jc, self.posture, self.ac, self.fc, c.tikhonov_qdd, n=n)
         m.xdot_out = self.stack.xdot  # the model writes xdot = J dq straight into the stack's row
         kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel,
                   active_set_iter=c.qp_active_set_iter)
@@ -151,10 +137,8 @@ class QPController:
         self._w_clean = SAFE_WEIGHTS_L.copy()
         self._fd_clean = np.zeros(6)
         self._status_names: dict = {}
-        self._ex_p, self._ex_r = self.stack.e_x[:3], self.stack.e_x[3:]  # e_x translation, rotation
-        self._RdRt = np.zeros((3, 3))
-        self._RR = np.zeros((3, 3))
-        self._RRt = self._RR.T
+        self._RdRt = np.zeros((3, 3))  # R_d R^T of eq. 10's pose error
+        self._RR = np.zeros((3, 3))  # R * R of eq. 8's diagonals
 
     def reset(self) -> None:
         """Forget the integrated references, the target and the blend (counters are kept)."""
@@ -169,7 +153,7 @@ class QPController:
     # ----------------------------------------------------------------------------------------------
     def _set_target(self, x_d) -> None:
         """x_d = (pos3, quat_xyzw4); a non-finite or far-from-unit quaternion is rejected (last kept)."""
-        ctx = self.ctx
+        ik = self.ik
         if x_d is not None and x_d is self._last_xd:
             return  # same object as last step (inputs are treated as immutable): already validated
         self._last_xd = x_d
@@ -180,14 +164,14 @@ class QPController:
             if np.isfinite(pos).all() and pos.shape == (3,) and 0.5 < norm < 2.0:
                 if abs(norm - 1.0) > 1e-6:
                     self.rejected += 1
-                ctx.p_d[:] = pos
-                ctx.R_d[:] = quat_xyzw_to_rot(quat)
+                ik.p_d[:] = pos
+                ik.R_d[:] = quat_xyzw_to_rot(quat)
                 self._have_xd = True
                 return
             self.rejected += 1
         if not self._have_xd:  # no valid target yet: hold the current pose
-            ctx.p_d[:] = self.model.p
-            ctx.R_d[:] = self.model.R
+            ik.p_d[:] = self.model.p
+            ik.R_d[:] = self.model.R
             self._have_xd = True
 
     def _fallback_torque(self) -> np.ndarray:
@@ -267,11 +251,8 @@ class QPController:
 
     def _vectors(self, tau_ext, f_env, f_env_in_sensor: bool) -> None:
         """The step's 6-vectors into the stack's rows, in W, then all in L (one product)."""
-        m, st, ctx = self.model, self.stack, self.ctx
-        # e_x = x_d (-) x of eq. 10 (= model.pose_error, into the halves of st.e_x = self.ik.e_x)
-        np.subtract(ctx.p_d, m.p, out=self._ex_p)
-        np.dot(ctx.R_d, m.Rt, out=self._RdRt)
-        self._ex_r[:] = pin.log3(self._RdRt)
+        m, st, ik = self.model, self.stack, self.ik
+        pose_error(ik.p_d, ik.R_d, m.p, m.R, out=st.e_x, work=self._RdRt)  # e_x = x_d (-) x of eq. 10
         st.jdot_qdot[:] = m.Jdqd  # st.xdot is m.xdot itself (the model writes it there)
         np.dot(m.JTpinv, tau_ext, out=st.f_ext)  # f_ext = J^{T+} tau_ext (eq. 12)
         sensor = f_env_in_sensor and m.sensor_to_local is not None
@@ -287,7 +268,7 @@ class QPController:
     def _solve_a(self, q, dq):
         """QP 24a with the joint limits' bounds; returns (lb, ub, solved)."""
         m, qa, jl = self.model, self.qp_a, self.joint_limit
-        self.stack.assemble_a(qa.H, qa.c, self.ctx.JtW1J, m.B, m.J, m.Lam)
+        self.stack.assemble_a(qa.H, qa.c, m.B, m.J, m.Lam)
         lb, ub = jl.bounds(q, dq, self._meas)
         if jl.fast_path:
             if self._lb_prev is not lb or self._ub_prev is not ub:  # the same arrays hold +-ddq_max
@@ -332,7 +313,6 @@ class QPController:
         """The step's monitoring (Theorem 4's power) and its result, in copies."""
         st, qa, qb, fc = self.stack, self.qp_a, self.qp_b, self.fc
         power = float(np.dot(st.f_ctc_L, st.xdot_L))  # f_ctc^T xdot (rotation invariant: in L)
-        np.multiply(self.model.R, self.model.R, out=self._RR)  # weights_W_diag: (R * R) w^L per block
         if power > self.cfg.power_tol:
             self.power_violations += 1
         names = self._status_names
@@ -342,7 +322,7 @@ class QPController:
             tau=tau.copy(), qdd_star=qdd_star.copy(), f_star=f_star.copy(),
             e_x_L=st.e_x_L.copy(), f_env_L=st.f_env_L.copy(), f_ope_L=self._f_ope_L.copy(),
             xdot_L=st.xdot_L.copy(), weights_L=w_L.copy(), f_d_L=fd_L.copy(),
-            weights_W_diag=np.dot(st.wT6, self._RRt).reshape(3, 6), f_ctc=fc.f_ctc.copy(),
+            weights_W_diag=world_weight_diagonals(self.model.R, st.wT6, self._RR), f_ctc=fc.f_ctc.copy(),
             power=power, power_violations=self.power_violations,
             solve_us_a=qa.solve_us, solve_us_b=qb.solve_us,
             step_us=(time.perf_counter_ns() - t0) * 1e-3,

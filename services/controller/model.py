@@ -33,11 +33,12 @@ def build_model(robot_cfg) -> pin.Model:
 
 
 def pose_error(p_d: np.ndarray, R_d: np.ndarray, p: np.ndarray, R: np.ndarray,
-               out: np.ndarray | None = None) -> np.ndarray:
-    """e_x = x_d (-) x of eq. 10 in W: [p_d - p; log3(R_d R^T)] (rotation error: a world rotation vector)."""
+               out: np.ndarray | None = None, work: np.ndarray | None = None) -> np.ndarray:
+    """e_x = x_d (-) x of eq. 10 in W: [p_d - p; log3(R_d R^T)] (rotation error: a world rotation vector).
+    ``out`` (6) and ``work`` (3x3, for R_d R^T): buffers to compute into."""
     out = np.empty(6) if out is None else out
     np.subtract(p_d, p, out=out[:3])
-    out[3:] = pin.log3(R_d @ R.T)
+    out[3:] = pin.log3(np.dot(R_d, R.T, out=work))
     return out
 
 

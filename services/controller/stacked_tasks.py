@@ -1,6 +1,46 @@
-"""The tasks of QP 24a and 24b fused for the 1 kHz path (:class:`StackedTasks`): the same H and c as the
-task classes of :mod:`services.controller.tasks` summed (their docstrings hold the math), in a few large
-products done in the local frame L."""
+"""The cost terms of QP 24a (x = qdd) and QP 24b (x = f) (paper section III-C), fused for the 1 kHz
+path (:class:`StackedTasks`): the one implementation of their math. Each task is a weighted least
+squares 1/2 ||A x - b||^2_W, and the QP's terms are their sum, H = sum A^T W A, c = -sum A^T W b:
+  24a: IK (eq. 10-11)   ||J qdd + Jdot dq - xdd_d||^2_{w1},   xdd_d = K_p e_x - K_v xdot,
+       JC (eq. 23)      ||qdd - qdd_d||^2_{eps J^T w1 J},     qdd_d = k_q (q_d - q) - 2 sqrt(k_q) dq,
+       idle axes        ||J qdd||^2_{w2 + w3},
+       posture          lambda_p ||qdd - qdd_d||^2_{B - J^T Lambda J}  (tasks.PostureTask),
+       Tikhonov         t_a ||qdd||^2;
+  24b: AC (eq. 17-18)   ||Lambda^-1 (f - f_adm)||^2_{w2},
+       FC (eq. 20-21)   ||Lambda^-1 f - a_ctc||^2_{w3}  (a_ctc: FC's decoupled target, _decouple_contact),
+       idle axes        ||Lambda^-1 f||^2_{w1}
+(w1, w2, w3 the world weights of eq. 8, D diag(w^L) D^T; the task objects of
+:mod:`services.controller.tasks` hold the gains and the targets).
+
+The blend (paper III-A, "the optimization variable not associated with any active task is set to null").
+Per local axis, each QP also pulls its own variable toward zero with the weight of the tasks that act
+through the *other* QP (the idle-axis terms): the Cartesian acceleration J qdd with w2 + w3 in 24a, the
+wrench f with w1 in 24b. The wrench tasks of 24b are weighted in the acceleration their wrench gives the
+tool, Lambda^-1 f (Lambda = (J B^-1 J^T)^-1 of eq. 12), not in f itself: Lambda couples translation and
+rotation at the tcp, so a wrench blended per axis would leak across axes (a push on link 7 with
+translation in AC and rotation in IK moved the tool at 1.9 F / C_d). Each axis's minimizer is then
+exactly the weighted mean of its targets, with the weights summing to 1:
+    (J qdd*)_i = w1_i (xdd_d - Jdot dq)_i,
+    (Lambda^-1 f*)_i = w2_i (Lambda^-1 f_adm)_i + w3_i (Lambda^-1 f_ctc)_i
+(in L; FC's term is decoupled from the rest of the contact wrench, :meth:`StackedTasks._decouple_contact`),
+so each task's effect is its weight, whatever its scale, instead of IK winning 24a at any w1 > 0
+against a 1e-7 Tikhonov term (the Tikhonov term, paper III-A's "the resulting QP Hessians are
+regularized", only keeps H positive definite where all tasks of an axis are off). With eq. 4, one
+local axis closes as
+    Lambda xdd = f_ext + w1 Lambda (K_p e_x - K_v xdot) + w2 (Lambda/Lambda_d - 1) f_ext
+                 - w2 (Lambda/Lambda_d) C_d xdot + w3 (s f_d - c_f xdot)                 (cf. eq. 35),
+(Lambda read as the axis's 1 / (Lambda^-1)_ii, f_ext through Lambda^-1 where the axis is not in AC),
+which is eq. 10-11 for w1 = 1, eq. 17 for w2 = 1 and a damped contact force for w3 = 1. With the
+weights held, V = 1/2 xdot^T Lambda xdot + 1/2 w1 e^T Lambda K_p e has dV/dt = -w1 xdot^T Lambda K_v xdot
+- w2 xdot^T Lambda Lambda_d^-1 C_d xdot + xdot^T (f_ext-terms) + w3 f_ctc^T xdot: every task term is a
+spring, a damper or the contact force, so the condition of Theorem 4 (f_ctc^T xdot <= 0) still
+suffices (FC's damping adds -c_f xdot^2 to it); eq. 5's feedback (J^+ w1 J (...), see
+``QPController._torque``) is scaled by w1.
+
+The sums are formed in a few large products done in the local frame L, where the weights of eq. 8 are
+diagonal (class docstring); tests/controller/reference_tasks.py sums the same terms task by task in
+W, the test oracle of tests/controller/test_qp.py.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +49,10 @@ import numpy as np
 from services.controller.tasks import (
     AdmittanceTask,
     ContactForceTask,
-    IdleAxisAcceleration,
-    IdleAxisWrench,
     IKTask,
     JointPostureTask,
     PostureTask,
-    Tikhonov,
+    nullspace_inertia,
 )
 
 # The step's 6-vectors: rows of StackedTasks.V (W axes) and .VL (the same in L, rotate_in).
@@ -24,8 +62,8 @@ F_ADM, F_CTC = range(2)  # rows of StackedTasks.S: the AC and FC wrenches in L
 
 class StackedTasks:
     """The tasks of QP 24a (IK, JC, idle axes, posture, Tikhonov) and QP 24b (AC, FC, idle axes) fused:
-    the same H and c as summing the tasks' :meth:`Task.add_to` (up to rounding; tests/controller/test_qp.py),
-    in ~25 numpy calls instead of ~80. Everything is done in L, where the weights of eq. 8 are diagonal:
+    the sum of the terms of the module docstring in ~25 numpy calls. Everything is done in L, where the
+    weights of eq. 8 are diagonal:
     with D = blockdiag(R, R) and J_L = D^T J,
       24a: H = J_L^T diag(w1^L + w2^L + w3^L + eps w1^L) J_L + lambda_p P + t_a I
              = J^T J + eps J^T w1 J + lambda_p P + t_a I   (each row of weights sums to 1; J_L^T J_L = J^T J),
@@ -33,24 +71,24 @@ class StackedTasks:
            c = J_L^T diag(w1^L) (-b^L - eps J_L qdd_d) - lambda_p P qdd_d  (b^L = D^T b, IK task);
       24b: H = Lambda^-1 D diag(w1^L + w2^L + w3^L) D^T Lambda^-1 = Lambda^-2,
            c = -Lambda^-1 D (w2^L * D^T Lambda^-1 f_adm + w3^L * D^T Lambda^-1 f_ctc)
-    (24b weighted in Lambda^-1 f: see the docstring of :mod:`services.controller.tasks`).
+    (24b weighted in Lambda^-1 f: see the module docstring).
     K_p, K_v, Lambda_d, C_d are scalars per 3-block, so they commute with D. The rows of ``V`` are the
     step's 6-vectors in W (``VL`` the same in L), named by E_X ... F_ENV and as attributes (``e_x``,
-    ``f_ext_L``, ...); ``ik.e_x``, ``fc.f_ctc_L``/``fc.f_ctc`` become views of these buffers."""
+    ``f_ext_L``, ...); ``ac.f_adm``, ``fc.f_ctc_L``/``fc.f_ctc`` become views of these buffers."""
 
-    def __init__(self, ik: IKTask, jc: JointPostureTask, idle_a: IdleAxisAcceleration, posture: PostureTask,
-                 tik_a: Tikhonov, ac: AdmittanceTask, fc: ContactForceTask, idle_b: IdleAxisWrench,
-                 n: int = 7):
+    def __init__(self, ik: IKTask, jc: JointPostureTask, posture: PostureTask, ac: AdmittanceTask,
+                 fc: ContactForceTask, tikhonov: float, n: int = 7):
+        """``tikhonov``: t_a, the Tikhonov weight of QP 24a."""
         self.ik, self.jc, self.posture, self.ac, self.fc = ik, jc, posture, ac, fc
         self.n = n
-        self.eps, self.t_a = jc.epsilon, tik_a._w
+        self.eps, self.t_a = jc.epsilon, float(tikhonov)
         self._eps0, self._t_a0 = np.array(self.eps), np.array(self.t_a)  # 0-d (no conversion per step)
         self._pw0 = np.array(posture.base_weight)
         self.V = np.zeros((6, 6))
         self.VL = np.zeros((6, 6))
         self._V3, self._VL3 = self.V.reshape(12, 3), self.VL.reshape(12, 3)
         # Row views, made once (a view costs a call). Who writes them each step:
-        #   e_x        QPController.step (eq. 10's pose error, into its translation and rotation halves)
+        #   e_x        QPController.step (eq. 10's pose error, model.pose_error)
         #   xdot       RobotModel.update (J dq, into this row: model.xdot_out)
         #   jdot_qdot  QPController.step (model.Jdqd)
         #   j_qdd_d_L  rotate_in (J_L qdd_d of eq. 23; L only, 0 in W)
@@ -59,7 +97,6 @@ class StackedTasks:
         # and rotate_in fills every L row from its W row.
         self.e_x, self.xdot, self.jdot_qdot, _, self.f_ext, self.f_env = self.V
         self.e_x_L, self.xdot_L, _, self.j_qdd_d_L, self.f_ext_L, self.f_env_L = self.VL
-        ik.e_x = self.e_x
         # IK target, -b^L - eps J_L qdd_d from VL rows 0-3 (per block: one row of coefficients)
         self._VL_ik = self.VL[E_X:J_QDD_D + 1].reshape(4, 2, 3).transpose(1, 0, 2)  # (block, row, axis)
         self._K_ik = np.array([[[-ik.kp[3 * b], ik.kv[3 * b], 1.0, -self.eps]] for b in (0, 1)])
@@ -76,6 +113,7 @@ class StackedTasks:
         self._nb = np.zeros(6)  # -b^L - eps J_L qdd_d
         self._nb3 = self._nb.reshape(2, 1, 3)
         self.WJ = np.zeros((6, n))  # diag(w1^L) J_L
+        self._JtW1J = np.zeros((n, n))  # J^T w1 J = J_L^T diag(w1^L) J_L (the JC weight, eq. 8 in L)
         self.JL = np.zeros((2, 3, n))
         self._JL2 = self.JL.reshape(6, n)
         self._JL2T, self._WJT = self._JL2.T, self.WJ.T  # views, made once
@@ -130,20 +168,25 @@ class StackedTasks:
         return v[1]
 
     def rotate_in(self, R: np.ndarray, J: np.ndarray, Rt: np.ndarray | None = None) -> None:
-        """VL = D^T V (rows), J_L = D^T J; row 3 of VL then gets J_L qdd_d (meas3 must be set).
-        ``Rt``: R.T if the caller has it (a view made once)."""
+        """VL = D^T V (rows, eq. 2: v^L = D^T v), J_L = D^T J; then JC's target of eq. 23,
+        qdd_d = k_q (q_d - q) - 2 sqrt(k_q) dq (into ``jc.qdd_d``; meas3 = [q; dq; q_d] must be set), and
+        row 3 of VL gets J_L qdd_d. ``Rt``: R.T if the caller has it (a view made once)."""
         np.dot(self._V3, R, out=self._VL3)  # rows v^T R = (R^T v)^T (np.dot: less overhead than matmul)
         np.matmul(R.T if Rt is None else Rt, J.reshape(2, 3, self.n), out=self.JL)
         np.dot(self._G3, self.meas3, out=self.jc.qdd_d)  # eq. 23: k_q (q_d - q) - 2 sqrt(k_q) dq
         np.dot(self._JL2, self.jc.qdd_d, out=self.j_qdd_d_L)
 
-    def assemble_a(self, H: np.ndarray, c: np.ndarray, JtW1J: np.ndarray, B: np.ndarray, J: np.ndarray,
-                   Lam: np.ndarray) -> None:
-        """H, c of QP 24a (after :meth:`rotate_in`); JtW1J = J^T w1 J (the JC weight) as a by-product.
-        B, J, Lam: the joint inertia, the Jacobian (W) and Lambda of eq. 12, for the posture term."""
+    def assemble_a(self, H: np.ndarray, c: np.ndarray, B: np.ndarray, J: np.ndarray, Lam: np.ndarray) -> None:
+        """H, c of QP 24a (after :meth:`rotate_in`). B, J, Lam: the joint inertia, the Jacobian (W) and
+        Lambda of eq. 12, for the posture term. IK's target is eq. 10-11 per 3-block in L,
+        b^L = K_p e_x^L - K_v xdot^L - (Jdot dq)^L (K_p, K_v scalars per block); the idle-axis term
+        J^T (w2 + w3) J completes IK's J^T w1 J to J^T J (each row of weights sums to 1) with target 0;
+        the posture term is lambda_p P with P = :func:`~services.controller.tasks.nullspace_inertia`
+        and JC's qdd_d; t_a I the Tikhonov term."""
+        JtW1J = self._JtW1J
         np.multiply(self._w1_JL, self._JL2, out=self.WJ)
         np.dot(self._JL2T, self.WJ, out=JtW1J)
-        np.dot(self._JL2T, self._JL2, out=H)  # J^T (w1 + w2 + w3) J: IK and IdleAxisAcceleration
+        np.dot(self._JL2T, self._JL2, out=H)  # J^T (w1 + w2 + w3) J: IK and the idle-axis term
         np.multiply(JtW1J, self._eps0, out=self._P7)
         H += self._P7  # JC: eps J^T w1 J
         d = self._view(H, "diag")
@@ -151,10 +194,7 @@ class StackedTasks:
         np.matmul(self._K_ik, self._VL_ik, out=self._nb3)
         np.dot(self._WJT, self._nb, out=c)
         # the posture term: lambda_p P (qdd - qdd_d), P = B - J^T Lambda J
-        P = self._P7
-        np.dot(Lam, J, out=self._LJ)
-        np.dot(J.T, self._LJ, out=P)
-        np.subtract(B, P, out=P)
+        P = nullspace_inertia(B, J, Lam, out=self._P7, LJ=self._LJ)
         P *= self._pw0
         H += P
         np.dot(P, self.jc.qdd_d, out=self._t7)
@@ -164,8 +204,17 @@ class StackedTasks:
                    f_d_L: np.ndarray, Rt: np.ndarray | None = None) -> None:
         """H and c_b (= ``self.c_b``) of QP 24b, f_adm (AC) and f_ctc (FC, eq. 20) in W and L
         (``Rt``: R.T if the caller has it). The tasks are weighted in the acceleration their wrench gives
-        the tool, Lambda^-1 f (see the class docstring): H = Lambda^-2, c = -Lambda^-1 D a^L with
-        a^L = w2^L * (D^T Lambda^-1 f_adm) + w3^L * (D^T Lambda^-1 f_ctc)."""
+        the tool, Lambda^-1 f (see the module docstring): H = Lambda^-2, c = -Lambda^-1 D a^L with
+        a^L = w2^L * (D^T Lambda^-1 f_adm) + w3^L * (D^T Lambda^-1 f_ctc) (the idle-axis term, weight w1
+        and target 0, completes H to Lambda^-2). AC's target, so that the closed loop is eq. 17,
+        Lambda_d xdd + C_d xdot = f_ext:
+          'consistent': f_adm = Lambda (Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq) - f_ext
+          'printed'   : f_adm = (Lambda Lambda_d^-1 - I) f_ext - (C_d J + Lambda Jdot) dq        (eq. 18)
+        (equal when Lambda = Lambda_d; with the printed form the steady velocity is
+        Lambda Lambda_d^-1 F / C_d). FC's: f_ctc^L from
+        :meth:`ContactForceTask.update_local <services.controller.tasks.ContactForceTask.update_local>`
+        (contact state, pressing sign, damping, force loop), f_ctc = D f_ctc^L (eq. 20), decoupled by
+        :meth:`_decouple_contact`."""
         Rt = R.T if Rt is None else Rt
         ac = self.ac
         np.matmul(self._K_ac[ac.form], self._V_ac, out=self._u3)
@@ -190,8 +239,14 @@ class StackedTasks:
         self._Lam_b = Lam
 
     def _decouple_contact(self, R: np.ndarray, Rt: np.ndarray, Lam_inv: np.ndarray) -> None:
-        """FC's acceleration target without the rest of the contact wrench (ContactForceTask.target):
-        row 1 of A2_L -= D^T Lambda^-1 f_env - diag(Lambda_L^-1) f_env^L."""
+        """The acceleration FC asks of each axis, decoupled from the rest of the contact wrench:
+        a_ctc = Lambda^-1 (f_ctc - f_env) + D diag(Lambda_L^-1) f_env^L (Lambda_L^-1 = D^T Lambda^-1 D),
+        i.e. row 1 of A2_L -= D^T Lambda^-1 f_env - diag(Lambda_L^-1) f_env^L.
+        In contact the pressed axis cannot accelerate, so its normal force balances everything that
+        would accelerate it; Lambda^-1's off-diagonal terms let the tangential reaction (the friction
+        of a sliding disc, ~7 N turning with each circle) and the contact moments push on it too.
+        Cancelling those terms leaves f_env^L_i = -f_ctc^L_i on an axis FC owns alone; the axis's own
+        reaction (Lambda_L^-1)_ii f_env^L_i stays, since that is the force FC regulates."""
         f_env_L = self.f_env_L  # (f_env in W is not filled when the F/T reading maps straight to L)
         np.dot(f_env_L.reshape(2, 3), Rt, out=self._t6W.reshape(2, 3))  # f_env = D f_env^L
         np.dot(Lam_inv, self._t6W, out=self._t6)

@@ -1,35 +1,14 @@
-"""Cost terms of QP 24 (paper section III-C), in the style of Pink: a task says its Jacobian A, its
-target b and its weight W; the base class turns that into the QP terms of 1/2 ||A x - b||^2_W:
-    H += A^T W A,   c -= A^T W b.
-QP 24a (x = qdd): :class:`IKTask` (eq. 10-11), :class:`JointPostureTask` (JC, eq. 23), :class:`PostureTask`,
-:class:`IdleAxisAcceleration` and :class:`Tikhonov`. QP 24b (x = f): :class:`AdmittanceTask` (AC, eq. 18),
-:class:`ContactForceTask` (FC, eq. 20-21), :class:`IdleAxisWrench`, :class:`Tikhonov`.
+"""The tasks of QP 24 (paper section III-C) as the controller holds them: their gains, targets and
+run-time state. QP 24a: :class:`IKTask` (eq. 10-11), :class:`JointPostureTask` (JC, eq. 23) and the
+nullspace :class:`PostureTask`; QP 24b: :class:`AdmittanceTask` (AC, eq. 17-18) and
+:class:`ContactForceTask` (FC, eq. 20-21).
 
-The blend (paper III-A, "the optimization variable not associated with any active task is set to null").
-Per local axis, each QP also pulls its own variable toward zero with the weight of the tasks that act
-through the *other* QP: the Cartesian acceleration J qdd with w2 + w3 in 24a, the wrench f with w1 in 24b.
-The wrench tasks of 24b are weighted in the acceleration their wrench gives the tool, Lambda^-1 f
-(Lambda = (J B^-1 J^T)^-1 of eq. 12), not in f itself: Lambda couples translation and rotation at the
-tcp, so a wrench blended per axis would leak across axes (a push on link 7 with translation in AC and
-rotation in IK moved the tool at 1.9 F / C_d). Each axis's minimizer is then exactly the weighted mean
-of its targets, with the weights summing to 1:
-    (J qdd*)_i = w1_i (xdd_d - Jdot dq)_i,
-    (Lambda^-1 f*)_i = w2_i (Lambda^-1 f_adm)_i + w3_i (Lambda^-1 f_ctc)_i
-(in L; FC's term is decoupled from the rest of the contact wrench, :meth:`ContactForceTask.target`),
-so each task's effect is its weight, whatever its scale, instead of IK winning 24a at any w1 > 0
-against a 1e-7 Tikhonov term. With eq. 4, one local axis closes as
-    Lambda xdd = f_ext + w1 Lambda (K_p e_x - K_v xdot) + w2 (Lambda/Lambda_d - 1) f_ext
-                 - w2 (Lambda/Lambda_d) C_d xdot + w3 (s f_d - c_f xdot)                 (cf. eq. 35),
-(Lambda read as the axis's 1 / (Lambda^-1)_ii, f_ext through Lambda^-1 where the axis is not in AC),
-which is eq. 10-11 for w1 = 1, eq. 17 for w2 = 1 and a damped contact force for w3 = 1. With the
-weights held, V = 1/2 xdot^T Lambda xdot + 1/2 w1 e^T Lambda K_p e has dV/dt = -w1 xdot^T Lambda K_v xdot
-- w2 xdot^T Lambda Lambda_d^-1 C_d xdot + xdot^T (f_ext-terms) + w3 f_ctc^T xdot: every task term is a
-spring, a damper or the contact force, so the condition of Theorem 4 (f_ctc^T xdot <= 0) still
-suffices (FC's damping adds -c_f xdot^2 to it); eq. 5's feedback (J^+ w1 J (...), see
-``QPController._torque``) is scaled by w1.
-
-All tasks read a :class:`TaskContext` filled once per step (model terms, world weights of eq. 8,
-measured wrenches), so quantities shared by several tasks (J^T w1 J) are computed once.
+The cost terms these tasks give the two QPs, and the blend that weighs them per local axis, are
+computed in one place, :class:`services.controller.stacked_tasks.StackedTasks` (its module docstring
+derives the blend). What is computed here is FC's contact state, its pressing directions and its
+force loop (:meth:`ContactForceTask.update_local`, which StackedTasks calls every step), the
+nullspace's inertia (:func:`nullspace_inertia`), and what the agents observe of the contact
+(:func:`observed_f_env`, eq. 25).
 """
 
 from __future__ import annotations
@@ -38,87 +17,26 @@ import math
 
 import numpy as np
 
-from services.controller.model import pose_error
 
-
-class TaskContext:
-    """What the tasks of one control step read (W axes unless named _L)."""
-
-    def __init__(self, model, n: int = 7):
-        self.model = model  # RobotModel, already updated
-        self.w = np.zeros((3, 6, 6))  # w1, w2, w3 of eq. 8
-        self.JtW1J = np.zeros((n, n))  # J^T w1 J (the JC weight of 24a)
-        self.p_d = np.zeros(3)
-        self.R_d = np.eye(3)
-        self.f_ext = np.zeros(6)
-        self.f_env = np.zeros(6)
-        self.f_env_L = np.zeros(6)
-        self.f_d_L = np.zeros(6)
-
-    def refresh(self) -> None:
-        """Shared products, after the model and the weights of this step are set."""
-        J = self.model.J
-        np.dot(J.T, self.w[0] @ J, out=self.JtW1J)
-
-
-class Task:
-    """A quadratic cost 1/2 ||A x - b||^2_W; subclasses give A, b, W (``None`` A = identity)."""
-
-    def jacobian(self, ctx: TaskContext) -> np.ndarray | None:
-        return None
-
-    def target(self, ctx: TaskContext) -> np.ndarray:
-        raise NotImplementedError
-
-    def weight(self, ctx: TaskContext) -> np.ndarray | float:
-        raise NotImplementedError
-
-    def add_to(self, H: np.ndarray, c: np.ndarray, ctx: TaskContext) -> None:
-        """H += A^T W A, c -= A^T W b."""
-        A, b, W = self.jacobian(ctx), self.target(ctx), self.weight(ctx)
-        scalar = isinstance(W, float)
-        if A is None:
-            if scalar:
-                H.flat[:: H.shape[0] + 1] += W
-                c -= W * b
-            else:
-                H += W
-                c -= W @ b
-            return
-        WA = W * A if scalar else W @ A
-        H += A.T @ WA
-        c -= WA.T @ b
-
-
-class IKTask(Task):
-    """IK task of eq. 1/24a: ||J qdd + Jdot qdot - xdd_d||^2_{w1}, with eq. 10-11
+class IKTask:
+    """IK task of eq. 1/24a, ||J qdd + Jdot qdot - xdd_d||^2_{w1}, with eq. 10-11
     xdd_d = K_p e_x - K_v xdot,  K_p = diag(k_p I3, k_theta I3),  K_v = 2 sqrt(K_p)  (critically damped),
-    e_x = x_d (-) x (translation difference, rotation log3(R_d R^T), W axes)."""
+    e_x = x_d (-) x (:func:`services.controller.model.pose_error`). Holds K_p, K_v and the target pose
+    x_d = (p_d, R_d) in W; the cost term is built by :meth:`StackedTasks.assemble_a
+    <services.controller.stacked_tasks.StackedTasks.assemble_a>`."""
 
     def __init__(self, kp: float, ktheta: float):
         self.kp = np.array([kp] * 3 + [ktheta] * 3)
         self.kv = 2.0 * np.sqrt(self.kp)
-        self.e_x = np.zeros(6)
-        self.xdd_d = np.zeros(6)
-        self._b = np.zeros(6)
-
-    def target(self, ctx: TaskContext) -> np.ndarray:
-        m = ctx.model
-        pose_error(ctx.p_d, ctx.R_d, m.p, m.R, out=self.e_x)
-        np.multiply(self.kp, self.e_x, out=self.xdd_d)
-        self.xdd_d -= self.kv * m.xdot
-        np.subtract(self.xdd_d, m.Jdqd, out=self._b)
-        return self._b
-
-    def add_to(self, H, c, ctx):
-        b = self.target(ctx)
-        H += ctx.JtW1J
-        c -= ctx.model.J.T @ (ctx.w[0] @ b)
+        self.p_d = np.zeros(3)
+        self.R_d = np.eye(3)
 
 
-class JointPostureTask(Task):
-    """JC task of eq. 1/24a: ||qdd - qdd_d||^2_{eps J^T w1 J},
-    eq. 23: qdd_d = k_q (q_d - q) - 2 sqrt(k_q) dq."""
+class JointPostureTask:
+    """JC task of eq. 1/24a, ||qdd - qdd_d||^2_{eps J^T w1 J}, with eq. 23
+    qdd_d = k_q (q_d - q) - 2 sqrt(k_q) dq
+    (computed into ``qdd_d`` by :meth:`StackedTasks.rotate_in
+    <services.controller.stacked_tasks.StackedTasks.rotate_in>` every step)."""
 
     def __init__(self, kq: float, q_d, epsilon: float):
         self.kq = float(kq)
@@ -127,33 +45,24 @@ class JointPostureTask(Task):
         self.epsilon = float(epsilon)
         self.qdd_d = np.zeros(self.q_d.size)
 
-    def target(self, ctx):
-        m = ctx.model
-        np.subtract(self.q_d, m.q, out=self.qdd_d)
-        self.qdd_d *= self.kq
-        self.qdd_d -= self.kdq * m.dq
-        return self.qdd_d
 
-    def weight(self, ctx):
-        return self.epsilon * ctx.JtW1J
-
-    def add_to(self, H, c, ctx):
-        b = self.target(ctx)  # computed once per step; PostureTask reuses it
-        H += self.epsilon * ctx.JtW1J
-        c -= self.epsilon * (ctx.JtW1J @ b)
-
-
-def nullspace_inertia(B: np.ndarray, J: np.ndarray, Lam: np.ndarray) -> np.ndarray:
+def nullspace_inertia(B: np.ndarray, J: np.ndarray, Lam: np.ndarray, out: np.ndarray | None = None,
+                      LJ: np.ndarray | None = None) -> np.ndarray:
     """B - J^T Lambda J = N^T B N with N = I - B^-1 J^T Lambda J, the dynamically consistent nullspace
     projector (Lambda = (J B^-1 J^T)^-1, eq. 12): the joint inertia seen by the motions that leave the
-    tool still (J N = 0); symmetric positive semidefinite, zero on the directions that move the tool."""
-    return B - J.T @ (Lam @ J)
+    tool still (J N = 0); symmetric positive semidefinite, zero on the directions that move the tool.
+    ``out`` (n x n) and ``LJ`` (6 x n, for Lambda J): buffers to compute into."""
+    LJ = np.dot(Lam, J, out=LJ)
+    out = np.dot(J.T, LJ, out=out)
+    np.subtract(B, out, out=out)
+    return out
 
 
-class PostureTask(Task):
-    """Nullspace posture term lambda_p ||qdd - qdd_d||^2_{B - J^T Lambda J}: eps J^T w1 J of eq. 1
-    vanishes in the nullspace of J, where the 7-DoF arm moves freely; this term makes the JC reference
-    (its posture spring and its damping) act there, and only there (J N = 0: it never moves the tool).
+class PostureTask:
+    """Nullspace posture term lambda_p ||qdd - qdd_d||^2_{B - J^T Lambda J} (:func:`nullspace_inertia`),
+    with the qdd_d of the JC task (eq. 23): eps J^T w1 J of eq. 1 vanishes in the nullspace of J, where
+    the 7-DoF arm moves freely; this term makes the JC reference (its posture spring and its damping)
+    act there, and only there (J N = 0: it never moves the tool).
     Its weight is projected, not scaled by the task weights: it leaves AC and FC alone on the tool's
     directions, and the nullspace keeps its control with every axis in AC or FC (w1 = 0).
 
@@ -163,86 +72,21 @@ class PostureTask(Task):
     use too. When the environment stops the tool (a peg in its bore, a disc on the plate), the reaction
     cancels exactly what the command meant for the tool and the arm moves by N qdd_d alone; with the
     kinematic inverse, a blocked Cartesian command leaks through the dynamics into the nullspace, and a
-    peg held in its bore under an unreachable target drove the arm through it at its joint speed limits."""
+    peg held in its bore under an unreachable target drove the arm through it at its joint speed limits.
+    The term is built by :meth:`StackedTasks.assemble_a
+    <services.controller.stacked_tasks.StackedTasks.assemble_a>`."""
 
     def __init__(self, joint_task: JointPostureTask, weight: float):
         self.joint_task = joint_task
         self.base_weight = float(weight)
 
-    def target(self, ctx):
-        return self.joint_task.qdd_d  # filled by JointPostureTask.add_to earlier in the same step
 
-    def weight(self, ctx):
-        m = ctx.model
-        return self.base_weight * nullspace_inertia(m.B, m.J, m.Lam)
-
-
-class IdleAxisAcceleration(Task):
-    """QP 24a: ||J qdd||^2_{w2 + w3}: on the axes AC and FC own, the QP adds no Cartesian acceleration of
-    its own (the wrench f* of QP 24b drives them; f_adm already cancels Jdot dq). Target 0, weight
-    J^T (w2 + w3) J in W (eq. 8 rotates the diagonal)."""
-
-    def jacobian(self, ctx):
-        return ctx.model.J
-
-    def target(self, ctx):
-        return np.zeros(6)
-
-    def weight(self, ctx):
-        return ctx.w[1] + ctx.w[2]
-
-
-class WrenchTask(Task):
-    """A task of QP 24b, weighted in the acceleration its wrench gives the tool:
-    ||Lambda^-1 (f - f_target)||^2_W (Lambda^-1 = J B^-1 J^T, eq. 12). Subclasses give ``wrench``."""
-
-    def wrench(self, ctx) -> np.ndarray:
-        raise NotImplementedError
-
-    def jacobian(self, ctx):
-        return ctx.model.Lam_inv
-
-    def target(self, ctx):
-        return ctx.model.Lam_inv @ self.wrench(ctx)
-
-
-class IdleAxisWrench(WrenchTask):
-    """QP 24b: ||Lambda^-1 f||^2_{w1}: on the axes IK owns, no wrench (the acceleration of QP 24a drives
-    them)."""
-
-    def wrench(self, ctx):
-        return np.zeros(6)
-
-    def weight(self, ctx):
-        return ctx.w[0]
-
-
-class Tikhonov(Task):
-    """lambda ||x||^2: keeps the Hessians of both QPs positive definite when all tasks of an axis are off
-    (paper III-A: 'the resulting QP Hessians are regularized'), so that variable goes to 0."""
-
-    def __init__(self, weight: float, n: int):
-        self._w = float(weight)
-        self._zero = np.zeros(n)
-
-    def target(self, ctx):
-        return self._zero
-
-    def weight(self, ctx):
-        return self._w
-
-    def add_to(self, H, c, ctx):
-        H.flat[:: H.shape[0] + 1] += self._w
-
-
-class AdmittanceTask(WrenchTask):
-    """AC task of eq. 1/24b: ||f - f_adm||^2_{w2} (in the metric of :class:`WrenchTask`). Target so that the
-    closed loop is eq. 17,
-    Lambda_d xdd + C_d xdot = f_ext:
-      'consistent': f_adm = Lambda (Lambda_d^-1 (f_ext - C_d xdot) - Jdot dq) - f_ext
-      'printed'   : f_adm = (Lambda Lambda_d^-1 - I) f_ext - (C_d J + Lambda Jdot) dq        (eq. 18)
-    (equal when Lambda = Lambda_d; with the printed form the steady velocity is
-    Lambda Lambda_d^-1 F / C_d)."""
+class AdmittanceTask:
+    """AC task of eq. 1/24b, ||f - f_adm||^2_{w2} (weighted in Lambda^-1 f, see
+    :mod:`services.controller.stacked_tasks`), its target such that the closed loop is eq. 17,
+    Lambda_d xdd + C_d xdot = f_ext. Holds Lambda_d^-1, C_d and the form of f_adm (``form``,
+    "consistent" or "printed" eq. 18; :meth:`StackedTasks.assemble_b
+    <services.controller.stacked_tasks.StackedTasks.assemble_b>` computes f_adm into ``f_adm``)."""
 
     def __init__(self, lambda_d_lin, lambda_d_rot, cd_lin, cd_rot, form: str = "consistent"):
         self.lambda_d_inv = 1.0 / np.array([lambda_d_lin] * 3 + [lambda_d_rot] * 3)
@@ -250,24 +94,12 @@ class AdmittanceTask(WrenchTask):
         self.form = form
         self.f_adm = np.zeros(6)
 
-    def wrench(self, ctx):
-        m = ctx.model
-        if self.form == "consistent":
-            u = self.lambda_d_inv * (ctx.f_ext - self.cd * m.xdot) - m.Jdqd
-            np.dot(m.Lam, u, out=self.f_adm)
-            self.f_adm -= ctx.f_ext
-        else:
-            np.dot(m.Lam, self.lambda_d_inv * ctx.f_ext - m.Jdqd, out=self.f_adm)
-            self.f_adm -= ctx.f_ext + self.cd * m.xdot
-        return self.f_adm
 
-    def weight(self, ctx):
-        return ctx.w[1]
-
-
-class ContactForceTask(WrenchTask):
-    """FC task of eq. 1/24b: ||f - f_ctc||^2_{w3} (in the metric of :class:`WrenchTask`);
-    eq. 20: f_ctc = D (s * f_d^L), f_d^L in [0, bar f_d] (eq. 21).
+class ContactForceTask:
+    """FC task of eq. 1/24b, ||f - f_ctc||^2_{w3} (weighted in Lambda^-1 f, see
+    :mod:`services.controller.stacked_tasks`); eq. 20: f_ctc = D (s * f_d^L), f_d^L in [0, bar f_d]
+    (eq. 21). :meth:`update_local` gives f_ctc^L; :meth:`StackedTasks.assemble_b
+    <services.controller.stacked_tasks.StackedTasks.assemble_b>` rotates it to ``f_ctc`` (D).
 
     SIGN CONVENTION (the one place): f_d^L >= 0 is a magnitude per local axis; the direction s_i = +-1 is
     chosen so that f_ctc presses AGAINST the sensed contact, i.e. opposite to the measured environment
@@ -311,28 +143,6 @@ class ContactForceTask(WrenchTask):
     def reset(self) -> None:
         self.sign[:] = self.default_sign
         self.correction[:] = 0.0
-
-    def wrench(self, ctx):
-        """f_ctc as computed by :meth:`update` this step (the controller calls update first: the contact
-        state it finds also decides whether the friction cone is imposed)."""
-        return self.f_ctc
-
-    def target(self, ctx):
-        """The acceleration FC asks of each axis, decoupled from the rest of the contact wrench:
-        Lambda^-1 (f_ctc - f_env) + D diag(Lambda_L^-1) f_env^L (Lambda_L^-1 = D^T Lambda^-1 D).
-        In contact the pressed axis cannot accelerate, so its normal force balances everything that
-        would accelerate it; Lambda^-1's off-diagonal terms let the tangential reaction (the friction
-        of a sliding disc, ~7 N turning with each circle) and the contact moments push on it too.
-        Cancelling those terms leaves f_env^L_i = -f_ctc^L_i on an axis FC owns alone; the axis's own
-        reaction (Lambda_L^-1)_ii f_env^L_i stays, since that is the force FC regulates."""
-        m = ctx.model
-        target = m.Lam_inv @ (self.f_ctc - ctx.f_env)
-        R = m.R
-        for b in (0, 1):
-            block = m.Lam_inv[3 * b:3 * b + 3, 3 * b:3 * b + 3]
-            own = np.einsum("ik,ij,jk->k", R, block, R) * ctx.f_env_L[3 * b:3 * b + 3]  # diag(R^T A R)
-            target[3 * b:3 * b + 3] += R @ own
-        return target
 
     def update_local(self, f_env_L: np.ndarray, f_d_L: np.ndarray, xdot_L: np.ndarray) -> np.ndarray:
         """Contact state, pressing directions and f_ctc^L = s * (f_d^L + correction) - |s| c_f xdot^L (eq. 20
@@ -378,18 +188,6 @@ class ContactForceTask(WrenchTask):
         corr += err
         np.minimum(corr, f_d_L, out=corr)
         np.maximum(corr, -f_d_L, out=corr)
-
-    def update(self, ctx) -> np.ndarray:
-        """Contact state, pressing directions and f_ctc of eq. 20 for this step."""
-        R = ctx.model.R
-        xdot = ctx.model.xdot
-        self.update_local(ctx.f_env_L, ctx.f_d_L, np.concatenate((R.T @ xdot[:3], R.T @ xdot[3:])))
-        self.f_ctc[:3] = R @ self.f_ctc_L[:3]
-        self.f_ctc[3:] = R @ self.f_ctc_L[3:]
-        return self.f_ctc
-
-    def weight(self, ctx):
-        return ctx.w[2]
 
 
 def tangential_friction(f_env_L, mu: float, contact_force: float) -> tuple[int, ...]:

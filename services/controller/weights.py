@@ -1,5 +1,5 @@
-"""Task weights (paper section III-A): per-axis local weights, their rotation to W (eq. 8), input
-sanitizing, and the smooth blend toward the safe weights when the agents are stale.
+"""Task weights (paper section III-A): per-axis local weights, the diagonals of their rotation to W
+(eq. 8), input sanitizing, and the smooth blend toward the safe weights when the agents are stale.
 
 Layout: ``weights_L`` is 6x3, row = local axis (x y z rx ry rz), column = task (w1 IK, w2 AC, w3 FC);
 each row sums to 1. ``f_d_L`` (6) are the agents' contact-force magnitudes, in [0, bar f_d] (eq. 21).
@@ -44,39 +44,18 @@ def task_activation(weights, off_level: float):
     return a / (a[..., 0:1] + a[..., 1:2] + a[..., 2:3])
 
 
-def rotate_diag_weight(R: np.ndarray, w_diag_L: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """Eq. 8: w = D diag(w^L) D^T with D = blockdiag(R, R) (eq. 3), R = W_R_L = W_R_E.
+def world_weight_diagonals(R: np.ndarray, w_blocks_L: np.ndarray, RR: np.ndarray | None = None) -> np.ndarray:
+    """The diagonals (3x6: w1, w2, w3) of the world weights of eq. 8, w = D diag(w^L) D^T with
+    D = blockdiag(R, R) (eq. 3), R = W_R_L = W_R_E: per 3-block, diag(R diag(d) R^T)_j = sum_k R_jk^2 d_k,
+    i.e. (R * R) d. ``w_blocks_L`` (6x3): rows (task, block) of the local diagonals, weights_L.T.reshape(6, 3)
+    (:attr:`StackedTasks.wT6 <services.controller.stacked_tasks.StackedTasks.wT6>`); ``RR``: a 3x3 buffer.
 
-    The result is block-diagonal (two 3x3 blocks R diag(.) R^T), symmetric and PSD, and has the same
-    trace per block as w^L (the per-axis sums of the three tasks are preserved: sum_i w_i = D I D^T = I).
-    """
-    out = np.zeros((6, 6)) if out is None else out
-    out[:3, :3] = (R * w_diag_L[:3]) @ R.T
-    out[3:, 3:] = (R * w_diag_L[3:]) @ R.T
-    return out
-
-
-def rotate_all(R: np.ndarray, weights_L: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """The three world weights w1, w2, w3 (3x6x6) of eq. 8 from the 6x3 local table (one batched product:
-    same result as :func:`rotate_diag_weight` per task; the off-diagonal 3x3 blocks stay 0)."""
-    out = np.zeros((3, 6, 6)) if out is None else out
-    diags = weights_L.T.reshape(6, 3)  # rows: w1 lin, w1 ang, w2 lin, w2 ang, w3 lin, w3 ang
-    cols = R.T  # rows of R.T = columns r_k of R
-    outer = (cols[:, :, None] * cols[:, None, :]).reshape(3, 9)  # r_k r_k^T, k = 0..2
-    blocks = (diags @ outer).reshape(6, 3, 3)  # R diag(d) R^T = sum_k d_k r_k r_k^T
-    out[:, :3, :3] = blocks[0::2]
-    out[:, 3:, 3:] = blocks[1::2]
-    return out
-
-
-def to_local(R: np.ndarray, v_W: np.ndarray) -> np.ndarray:
-    """v^L = D^T v (eq. 2): a 6-vector (wrench or twist) from W axes to L axes."""
-    return np.concatenate((R.T @ v_W[:3], R.T @ v_W[3:]))
-
-
-def to_world(R: np.ndarray, v_L: np.ndarray) -> np.ndarray:
-    """v = D v^L (eq. 20): a 6-vector from L axes to W axes."""
-    return np.concatenate((R @ v_L[:3], R @ v_L[3:]))
+    The full w is block-diagonal, symmetric and PSD, with the same trace per block as w^L (the per-axis
+    sums of the three tasks are preserved: sum_i w_i = D I D^T = I). The controller never forms it: the
+    QPs use w through J^T w J = J_L^T diag(w^L) J_L with J_L = D^T J (StackedTasks), and only these
+    diagonals are reported (StepResult.weights_W_diag)."""
+    RR = np.multiply(R, R, out=RR)
+    return np.dot(w_blocks_L, RR.T).reshape(3, 6)
 
 
 def sanitize_weights(weights_L, fallback: np.ndarray) -> tuple[np.ndarray, int]:

@@ -1,5 +1,5 @@
 """The weight blend of QP 24 with the weights the agents' law really produces (softmax of eq. 29, never
-exactly 0 or 1): each task's effect scales with its weight (tasks.IdleAxisAcceleration/IdleAxisWrench),
+exactly 0 or 1): each task's effect scales with its weight (the idle-axis terms of stacked_tasks),
 and the law's off level is off (weights.task_activation)."""
 
 import numpy as np

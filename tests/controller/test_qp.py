@@ -75,25 +75,19 @@ def test_bad_inputs_are_counted_not_fatal(cfg):
 def test_contact_force_sign_convention(cfg):
     """f_ctc presses against the sensed contact: opposite to the environment's reaction, per local axis;
     below the contact threshold the last direction is kept (initially +z, the tool axis)."""
-    from services.controller.model import RobotModel
-    from services.controller.tasks import ContactForceTask, TaskContext
+    from services.controller.tasks import ContactForceTask
 
-    m = RobotModel(cfg.robot)
-    m.update(np.array(cfg.robot.q_ready), np.zeros(7))
-    ctx = TaskContext(m)
     fc = ContactForceTask(2.0, cfg.controller.fd_default_sign)
-    ctx.f_d_L[:] = [5.0, 5.0, 5.0, 0.0, 0.0, 0.0]
-    fc.update(ctx)
+    f_d_L, xdot_L = np.array([5.0, 5.0, 5.0, 0.0, 0.0, 0.0]), np.zeros(6)
+    fc.update_local(np.zeros(6), f_d_L, xdot_L)
     np.testing.assert_allclose(fc.f_ctc_L, [0, 0, 5, 0, 0, 0])  # no contact yet: along the tool only
-    ctx.f_env_L[:] = [-3.0, 4.0, -1.0, 0.0, 0.0, 0.0]  # reactions on x (-) and y (+); z below threshold
-    fc.update(ctx)
+    # reactions on x (-) and y (+); z below threshold
+    fc.update_local(np.array([-3.0, 4.0, -1.0, 0.0, 0.0, 0.0]), f_d_L, xdot_L)
     np.testing.assert_allclose(fc.f_ctc_L, [5, -5, 5, 0, 0, 0])
-    np.testing.assert_allclose(fc.f_ctc[:3], m.R @ fc.f_ctc_L[:3])  # eq. 20: f_ctc = D f_d^L
-    ctx.f_env_L[:] = 0.0  # contact lost: directions kept
-    fc.update(ctx)
+    fc.update_local(np.zeros(6), f_d_L, xdot_L)  # contact lost: directions kept
     np.testing.assert_allclose(fc.f_ctc_L, [5, -5, 5, 0, 0, 0])
-    ctx.f_env_L[:] = [0.0, 0.0, 3.0, 0.0, 0.0, 0.0]  # pulled forward along the tool axis (wall friction)
-    fc.update(ctx)
+    # pulled forward along the tool axis (wall friction)
+    fc.update_local(np.array([0.0, 0.0, 3.0, 0.0, 0.0, 0.0]), f_d_L, xdot_L)
     np.testing.assert_allclose(fc.f_ctc_L, [5, -5, 5, 0, 0, 0])  # the tool still presses forward
 
 
@@ -106,32 +100,12 @@ def test_non_finite_state_never_reaches_the_qps(cfg):
     assert (np.abs(r.tau) <= np.asarray(cfg.robot.tau_max)).all()
 
 
-def _reference_terms(cfg, ctl, q, dq, tau_ext, f_env, w_L, fd_L):
-    """H, c of QP 24a/24b by the tasks' own add_to (eq. 8 weights in W), for the controller's last step."""
-    from services.controller.model import RobotModel
-    from services.controller.tasks import TaskContext
-    from services.controller.weights import rotate_all
-
-    m = RobotModel(cfg.robot, cfg.controller.lambda_damping)
-    m.update(q, dq)
-    ctx = TaskContext(m)
-    ctx.p_d[:], ctx.R_d[:] = ctl.ctx.p_d, ctl.ctx.R_d
-    rotate_all(m.R, w_L, out=ctx.w)
-    ctx.refresh()
-    ctx.f_d_L[:] = fd_L
-    ctx.f_ext[:] = m.JTpinv @ tau_ext
-    ctx.f_env[:] = f_env
-    ctx.f_env_L[:] = np.concatenate((m.R.T @ f_env[:3], m.R.T @ f_env[3:]))
-    Ha, ca, Hb, cb = np.zeros((7, 7)), np.zeros(7), np.zeros((6, 6)), np.zeros(6)
-    for task in ctl.tasks_a:
-        task.add_to(Ha, ca, ctx)
-    for task in ctl.tasks_b:  # FC's f_ctc is the controller's (its sign state was updated in the step)
-        task.add_to(Hb, cb, ctx)
-    return Ha, ca, Hb, cb
-
-
 def test_stacked_tasks_equal_the_sum_of_the_tasks(cfg, rng):
-    """The fused hot path (StackedTasks) builds the same QP terms as the Pink-style task classes."""
+    """The production cost terms (StackedTasks, fused in L) are those of the Pink-style oracle
+    (reference_tasks: task by task in W, eq. 8's weights as full matrices), and so are the reported
+    diagonals of eq. 8 and FC's f_ctc = D f_ctc^L (eq. 20)."""
+    from reference_tasks import reference_terms
+
     for form in ("consistent", "printed"):
         ctl = QPController(cfg)
         ctl.ac.form = form
@@ -144,14 +118,15 @@ def test_stacked_tasks_equal_the_sum_of_the_tasks(cfg, rng):
             f_env = rng.normal(size=6) * 3.0
             w_L = rng.dirichlet([1.0, 1.0, 1.0], size=6)
             fd_L = rng.uniform(0.0, 3.0, 6)
-            x_d = (q0[:3] * 0.0 + [0.4, 0.1, 0.5], np.array([1.0, 0.0, 0.0, 0.0]))
+            x_d = (np.array([0.4, 0.1, 0.5]), np.array([1.0, 0.0, 0.0, 0.0]))
             r = ctl.step(q, dq, tau_ext, f_env, x_d, w_L, fd_L)
-            Ha, ca, Hb, cb = _reference_terms(cfg, ctl, q, dq, tau_ext, f_env, r.weights_L, r.f_d_L)
+            Ha, ca, Hb, cb, ctx = reference_terms(cfg, ctl, q, dq, tau_ext, f_env, r.weights_L)
             np.testing.assert_allclose(ctl.qp_a.H, Ha, rtol=1e-9, atol=1e-9)
             np.testing.assert_allclose(ctl.qp_a.c, ca, rtol=1e-9, atol=1e-9)
             np.testing.assert_allclose(ctl.qp_b.H, Hb, rtol=1e-9, atol=1e-12)
             np.testing.assert_allclose(ctl.qp_b.c, cb, rtol=1e-9, atol=1e-9)
-            np.testing.assert_allclose(r.f_ctc, ctl.fc.f_ctc)
+            np.testing.assert_allclose(r.weights_W_diag, np.diagonal(ctx.w, axis1=1, axis2=2), atol=1e-12)
+            np.testing.assert_allclose(r.f_ctc, ctx.f_ctc, atol=1e-12)
 
 
 def test_closed_form_shortcut_matches_piqp(rng):

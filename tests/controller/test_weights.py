@@ -4,16 +4,14 @@ import numpy as np
 import pinocchio as pin
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference_tasks import block_rotation, world_weights
 
 from services.controller.weights import (
     SAFE_WEIGHTS_L,
     WeightBlender,
-    rotate_all,
-    rotate_diag_weight,
     sanitize_fd,
     sanitize_weights,
-    to_local,
-    to_world,
+    world_weight_diagonals,
 )
 
 angles = st.lists(st.floats(-np.pi, np.pi), min_size=3, max_size=3)
@@ -23,29 +21,24 @@ raw = st.lists(st.floats(0.0, 1.0), min_size=18, max_size=18)
 @settings(max_examples=200, deadline=None)
 @given(angles, raw)
 def test_rotated_weights_symmetric_psd_and_sums_preserved(rpy, values):
+    """Eq. 8, w = D diag(w^L) D^T (the oracle's full matrices, reference_tasks.world_weights): symmetric,
+    PSD, the local sums kept; the controller's reported diagonals are those of w."""
     R = pin.utils.rpyToMatrix(*rpy)
     w_L = np.array(values).reshape(6, 3) + 1e-3
     w_L /= w_L.sum(axis=1, keepdims=True)
-    w = rotate_all(R, w_L)
+    w = world_weights(R, w_L)
+    D = block_rotation(R)
     for i in range(3):
         np.testing.assert_allclose(w[i], w[i].T, atol=1e-12)
         assert np.linalg.eigvalsh(w[i]).min() >= -1e-12
-        # same as the per-task formula, D diag(w^L) D^T with D = blockdiag(R, R)
-        D = np.kron(np.eye(2), R)
-        np.testing.assert_allclose(w[i], D @ np.diag(w_L[:, i]) @ D.T, atol=1e-12)
-        np.testing.assert_allclose(rotate_diag_weight(R, w_L[:, i]), w[i], atol=1e-12)
         # per-block trace (the sum of the local diagonal) preserved
         np.testing.assert_allclose(np.trace(w[i][:3, :3]), w_L[:3, i].sum(), atol=1e-12)
     # per-axis sums w1 + w2 + w3 = 1 on every local axis  <=>  sum of world weights = I
     np.testing.assert_allclose(w.sum(axis=0), np.eye(6), atol=1e-12)
     # local view back: D^T w D is diagonal with the local weights
     np.testing.assert_allclose(np.diag(D.T @ w[1] @ D), w_L[:, 1], atol=1e-12)
-
-
-def test_local_world_round_trip(rng):
-    R = pin.utils.rpyToMatrix(*rng.uniform(-3, 3, 3))
-    v = rng.normal(size=6)
-    np.testing.assert_allclose(to_local(R, to_world(R, v)), v, atol=1e-12)
+    diagonals = world_weight_diagonals(R, w_L.T.reshape(6, 3))
+    np.testing.assert_allclose(diagonals, np.diagonal(w, axis1=1, axis2=2), atol=1e-12)
 
 
 def test_sanitize_weights():
