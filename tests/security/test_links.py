@@ -21,6 +21,9 @@ from services.security.setup import write_profile
 
 pytestmark = pytest.mark.system  # a secured or a password router as a process
 
+# A refusal comes in well under a second (0.04-0.16 s measured with a CPU-bound process beside the
+# router on the shared 2-core machine): 10 s holds on a loaded machine, and still fails a link that
+# is left hanging until some timeout instead of being turned away.
 CONNECT_LIMIT_S = 10.0
 
 

@@ -1,7 +1,6 @@
 """The simulator as a process on the bus: lockstep, realtime pacing, bad commands."""
 
 import threading
-import time
 
 import numpy as np
 
@@ -99,12 +98,18 @@ def test_realtime_pacing_and_brake_without_controller(stack_cfg, router, service
     sim = services.start(["sim", "--scene", "empty", "--clock", "realtime"], router)
     sim.wait_for_line("realtime clock", 60)
     with Bus("test-watch", stack_cfg, health=False) as bus:
-        stamps = []
+        stamps = []  # (the sim's wall clock when it published the state, step, braking)
         bus.subscribe(bus.keys.joints, state_pb2.JointState,
-                      lambda m, _k: stamps.append((time.perf_counter(), m.stamp.step, m.braking)))
+                      lambda m, _k: stamps.append((m.stamp.wall_time, m.stamp.step, m.braking)))
         ok, msg = wait_health(bus, "sim", lambda m: m.late > 2000)
         assert ok, msg
+    # Steps per second of the sim's own wall clock (its stamps), not of this process's arrival
+    # times, which a loaded machine delays (919 steps/s measured that way with a CPU-bound process
+    # beside a paced sim). On its own clock the sim only falls behind by what it drops: a stall of
+    # more than RealtimePacer's max_catchup (20 steps). +-10 % leaves a tenth of the window (~1.9 s)
+    # to such stalls and still fails for an unpaced sim (as fast as it can step), a lockstep one
+    # (no step without a controller) or a wrong period (500 or 2000 steps/s).
     (t0, s0, _), (t1, s1, _) = stamps[len(stamps) // 4], stamps[-1]
     rate = (s1 - s0) / (t1 - t0)
-    assert 950 <= rate <= 1050, f"realtime pacing off: {rate:.0f} steps/s"
+    assert 900 <= rate <= 1100, f"realtime pacing off: {rate:.0f} steps/s"
     assert all(braking for _, _, braking in stamps[10:]), "no controller: the sim must brake"

@@ -75,29 +75,42 @@ def test_killing_the_controller_in_realtime_brakes_within_10_ms(tmp_path, stack_
     path = tmp_path / "realtime.yaml"
     path.write_text(yaml.safe_dump(config))
     env = {CONFIG_ENV_VAR: str(path)}
-    driven, braked = threading.Event(), threading.Event()
-    state = {"kill_step": None, "brake_step": None, "last": 0}
+    driven, seen = threading.Event(), threading.Condition()
+    state = {"killed": False, "last_command": -1, "braked": []}  # braked: states after the kill
+
+    def on_command(msg, _k):
+        with seen:
+            state["last_command"] = max(state["last_command"], msg.stamp.step)
 
     def on_joints(msg, _k):
-        state["last"] = msg.stamp.step
         if not msg.braking and msg.stamp.step > 200:
             driven.set()
-        if state["kill_step"] is not None and msg.braking and msg.stamp.step > state["kill_step"]:
-            if state["brake_step"] is None:
-                state["brake_step"] = msg.stamp.step
-            braked.set()
+        if state["killed"] and msg.braking:
+            with seen:
+                state["braked"].append(msg.stamp.step)
+                seen.notify_all()
+
+    def braked_since_last_command(steps: int) -> bool:
+        return any(step >= state["last_command"] + steps for step in state["braked"])
 
     with Bus("test-probe", stack_cfg, health=False) as bus:
+        bus.subscribe(bus.keys.cmd_torque, control_pb2.TorqueCommand, on_command)
         bus.subscribe(bus.keys.joints, state_pb2.JointState, on_joints)
         controller = services.start(["controller"], router, env)
         controller.wait_for_line("controller:", timeout=120)
         sim = services.start(["sim", "--scene", "peg_in_hole"], router, env)
         assert driven.wait(120), "the controller never drove the realtime sim"
-        state["kill_step"] = state["last"]  # the last step the sim published before the kill
+        state["killed"] = True
         kill(controller)
-        assert braked.wait(10), "the sim never braked after the controller died"
-    # hold_steps of held commands, then the brake: within 10 ms of sim time of the kill.
-    delay_ms = (state["brake_step"] - state["kill_step"]) * stack_cfg.clock.dt * 1e3
-    print(f"controller killed at step {state['kill_step']}: braking {delay_ms:.0f} ms of sim time later")
+        with seen:  # 50 steps braked past the last command: every command sent has arrived by then
+            assert seen.wait_for(lambda: braked_since_last_command(50), 10), \
+                "the sim never braked after the controller died"
+            last_command = state["last_command"]
+            brake_step = min(step for step in state["braked"] if step > last_command)
+    # hold_steps of held commands, then the brake: within 10 ms of sim time of the last command.
+    # Counted from the controller's last command, in sim steps: how late this probe sees the
+    # states on a loaded machine does not enter it.
+    delay_ms = (brake_step - last_command) * stack_cfg.clock.dt * 1e3
+    print(f"controller's last command for step {last_command}: braking {delay_ms:.0f} ms of sim time later")
     assert "realtime" in sim.output or "realtime" in controller.output, sim.output[-2000:]
     assert delay_ms <= 10.0 + stack_cfg.clock.dt * 1e3, delay_ms

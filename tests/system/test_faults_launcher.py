@@ -27,9 +27,15 @@ def nice_of(pid: int) -> int:
     return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
 
 
+# A killed process's token goes when its link closes: 20-265 ms measured for the seven faults with a
+# CPU-bound process beside the stack on the shared 2-core machine. 2 s holds under that load, and a
+# token that went only when its link's lease ran out (Zenoh's 10 s) fails it.
+DETECT_LIMIT_S = 2.0
+
+
 def check(res) -> None:
     where = f"{res.name}: {res.summary()}"
-    assert res.detect_s is not None and res.detect_s < 2.0, where
+    assert res.detect_s is not None and res.detect_s < DETECT_LIMIT_S, where
     assert res.rejoin_s is not None, where  # how fast (target 2 s): benchmarks/faults.py
     assert res.recover_s is not None, where
     assert res.worst.respected(), where
