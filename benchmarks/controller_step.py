@@ -94,7 +94,8 @@ def main() -> None:
     print(f"steps {args.steps}: step p50 {p50:.1f} us, p90 {np.percentile(times, 90):.1f} us, "
           f"p99 {p99:.1f} us, max {times.max():.1f} us")
     print(f"QP 24a p50 {qa50:.1f} us, QP 24b p50 {qb50:.1f} us, fallbacks {ctl.fallbacks}, "
-          f"torque projections {ctl.torque_projections}; machine: one small numpy op = {numpy_op_ns:.0f} ns, "
+          f"torque projections {ctl.torque_law.torque_projections}; "
+          f"machine: one small numpy op = {numpy_op_ns:.0f} ns, "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print(f"node messages (cmd/torque; controller/status every {decimation}th step; built + encoded) "
           f"p50 {np.median(encode):.1f} us, mean {encode.mean():.1f} us; "

@@ -2,7 +2,8 @@
 
 ``QPController(cfg).step(q, dq, tau_ext, f_env, x_d, weights_L, f_d_L)`` does, in order:
 model update (model.py) -> input sanitizing -> weights, safe blend, eq. 8 (weights.py) -> tasks (tasks.py)
--> QP 24a and 24b (qp.py) with the limits (limits.py) -> torque law eq. 4-7 (+ torque limits).
+-> QP 24a and 24b (qp.py) within the limits (limits.py, one interface: limit_interface.py) -> torque law
+eq. 4-7 (+ the command's limits, torque limits).
 Hot path: the task terms are built by ``stacked_tasks.StackedTasks`` (the same H, c as the task classes'
 add_to, in L where eq. 8 is diagonal, in a few large products); ``self.ctx`` keeps the target (p_d, R_d)
 and J^T w1 J; its world weights ``w`` and wrenches are not filled on the hot path.
@@ -21,15 +22,10 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from services.controller.limits import (
-    FrictionCone,
-    JointAccelerationLimit,
-    ToolSpeedLimit,
-    WrenchLimit,
-    scale_into_bounds,
-)
+from services.controller.limit_interface import COMMAND, QP_ACCELERATION, QP_WRENCH, LimitContext, LimitSet
+from services.controller.limits import FrictionCone, JointAccelerationLimit, ToolSpeedLimit, WrenchLimit
 from services.controller.model import RobotModel, quat_xyzw_to_rot, sensor_wrench_to_world
-from services.controller.qp import AccelerationQP, TorqueLimitQP, WrenchQP
+from services.controller.qp import AccelerationQP, WrenchQP
 from services.controller.stacked_tasks import StackedTasks
 from services.controller.step_result import StepResult
 from services.controller.tasks import (
@@ -43,6 +39,7 @@ from services.controller.tasks import (
     TaskContext,
     Tikhonov,
 )
+from services.controller.torque_law import TorqueLaw
 from services.controller.weights import (
     SAFE_WEIGHTS_L,
     WeightBlender,
@@ -84,20 +81,14 @@ class QPController:
         # the hot path: the same terms fused (the task objects stay the reference and hold the targets)
         self.stack = StackedTasks(*self.tasks_a, *self.tasks_b, n=n)
         m.xdot_out = self.stack.xdot  # the model writes xdot = J dq straight into the stack's row
-        kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel,
-                  active_set_iter=c.qp_active_set_iter)
+        self._qp_kw = kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel,
+                                active_set_iter=c.qp_active_set_iter)
         self.qp_a = AccelerationQP(n, **kw)
         self.qp_b_free = WrenchQP(cone=False, **kw)
-        self.qp_b_cone = WrenchQP(cone=True, **kw)
+        self.qp_b_rows = None  # QP 24b with its limits' rows (``_set_limits``)
         self.qp_b = self.qp_b_free  # the one used last step
-        self.qp_tau = TorqueLimitQP(n, **kw)
-        self.qp_speed = TorqueLimitQP(n, speed_row=True, **kw)
-        self.torque_projections = 0
         self.speed_limit = ToolSpeedLimit(c.tcp_speed_share * rc.tcp_speed_max, c.tcp_brake_acc, self.dt, n)
-        self.speed_limits = 0
-        for qp in (self.qp_b_free, self.qp_b_cone):
-            qp.x_l[:], qp.x_u[:] = self.wrench_limit.bounds()
-            qp.c = self.stack.c_b  # StackedTasks writes c of QP 24b there (one of the two is used per step)
+        self.qp_b_free.c = self.stack.c_b  # StackedTasks writes c of QP 24b there
         self.qp_b_free.unconstrained = self.stack.wrench_minimizer  # -H^-1 c without a factorization
         for qp in (self.qp_a, self.qp_b_free):  # their bounds change only through set_bounds
             qp.track_bounds = True
@@ -105,10 +96,6 @@ class QPController:
         self.off_level = activation_level(cfg)
         self.fd_max = np.asarray(c.fd_max, dtype=float)
         self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
-        # state of eq. 6-7 (reference for the current instant), counters
-        self._ref_qdd = np.zeros((3, n))  # [q*; dq*; qdd*]: eq. 6-7 advance in one product
-        self.ref = self._ref_qdd[:2]  # [q*; dq*] of eq. 6-7
-        self.q_star, self.dq_star = self.ref[0], self.ref[1]  # views
         # the step's inputs in one buffer [f_env (6), tau_ext, q, dq, q_d]: one finiteness sum over the first
         # four; its tail is the stack's [q; dq; q_d] of eq. 23
         self._inputs = np.zeros(6 + 4 * n)
@@ -117,34 +104,14 @@ class QPController:
         self._inputs[6 + 3 * n:] = self.stack.meas3[2]
         self.stack.meas3 = self._inputs[6 + n:].reshape(3, n)
         self._meas = self.stack.meas3[:2]  # [q; dq] (row 2 of meas3: q_d of eq. 23)
-        dev = c.qstar_max_dev
-        self._dev = np.array([[dev], [10.0 * dev]]) * np.ones((1, n))
-        self._neg_dev = -self._dev
-        self._gains = np.array([c.cp, c.cv])
-        dt = self.dt
-        self._phi_gam = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt]])  # ref <- [phi gam] [ref; qdd*]
-        self._qdd = np.zeros(n)
-        self._err = np.zeros((2, n))
-        self._err_x, self._err_xL = np.zeros((2, 6)), np.zeros((2, 6))  # J err in W, in L
-        self._err_x3, self._err_xL3 = self._err_x.reshape(4, 3), self._err_xL.reshape(4, 3)
-        self._ref_next = np.zeros((2, n))
-        self._tmp7 = np.zeros(n)
-        self._bounds_work = (np.zeros(n), np.zeros(n), np.zeros(6))  # limits.scale_into_bounds
-        self._a = np.zeros(n)
-        self._a_ext = np.zeros(n)
-        self._tau_rest = np.zeros(n)  # tau_ext - J^T f_ext
-        self._a_box = np.zeros(n)  # the clipped command before the speed row
+        self.torque_law = law = TorqueLaw(c, m, self.stack, self.dt, self.tau_max, self._meas,
+                                          self._in_tau_ext, kw)  # eq. 4-7, its reference state of eq. 6-7
         self._f_ope, self._f_ope_L = np.zeros(6), np.zeros(6)
         self._f_ope2, self._f_ope_L2 = self._f_ope.reshape(2, 3), self._f_ope_L.reshape(2, 3)
-        self._lo, self._hi = np.zeros(n), np.zeros(n)
-        self._lb_prev = self._ub_prev = None  # bounds arrays last copied into QP 24a (fast path: unchanged)
-        self._abs_tau = np.zeros(n)
-        self._have_ref = False
         self._have_xd = False
         self.fallbacks = 0
         self.power_violations = 0
         self.rejected = 0
-        self._tau = np.zeros(n)
         self._last_q = np.asarray(rc.q_ready, dtype=float)
         self._w_state = None  # the blender's weights_L array StackedTasks.set_weights last saw
         self._last_xd = self._last_w = self._last_fd = None  # identity caches of the inputs
@@ -155,16 +122,43 @@ class QPController:
         self._RdRt = np.zeros((3, 3))
         self._RR = np.zeros((3, 3))
         self._RRt = self._RR.T
+        self.limit_ctx = LimitContext(m, self._meas, law.a, law.a_ext)
+        self._set_limits([self.joint_limit, self.wrench_limit, *([self.cone] if c.friction_cone else []),
+                          self.speed_limit])
+
+    def add_limit(self, limit) -> None:
+        """One more safety limit (a :class:`~.limit_interface.Limit`), from the next step on."""
+        self._set_limits([*self.limits, limit])
+
+    def _set_limits(self, limits) -> None:
+        """The safety limits, one list; per stage a LimitSet, and QP 24b with rows sized to its limits'."""
+        n, stages = self.model.nv, (QP_ACCELERATION, QP_WRENCH, COMMAND)
+        for limit in limits:
+            if limit.stage not in stages:
+                raise ValueError(f"{type(limit).__name__}: unknown stage {limit.stage!r}")
+        self.limits = list(limits)
+
+        def of(stage):
+            return [limit for limit in self.limits if limit.stage == stage]
+
+        self.limits_a = LimitSet(QP_ACCELERATION, of(QP_ACCELERATION), n, max_rows=0)  # a box-only QP
+        self.limits_b = LimitSet(QP_WRENCH, of(QP_WRENCH), 6)
+        self.limits_command = LimitSet(COMMAND, of(COMMAND), n, max_rows=1, box=False)
+        rows = self.limits_b.n_rows
+        self.qp_b_rows = qb = WrenchQP(rows=rows, **self._qp_kw) if rows else None
+        if qb is not None:
+            qb.c = self.stack.c_b
 
     def reset(self) -> None:
         """Forget the integrated references, the target and the blend (counters are kept)."""
-        self._have_ref = False
+        self.torque_law.reset()
         self._have_xd = False
         self.blender.reset()
         self.fc.reset()
         self.qp_a.reset()
         self.qp_b_free.reset()
-        self.qp_b_cone.reset()
+        if self.qp_b_rows is not None:
+            self.qp_b_rows.reset()
 
     # ----------------------------------------------------------------------------------------------
     def _set_target(self, x_d) -> None:
@@ -213,7 +207,7 @@ class QPController:
         self._set_target(x_d)
         w_L, fd_L = self._weights(weights_L, f_d_L, fresh)
         self._vectors(tau_ext, f_env, f_env_in_sensor)
-        lb, ub, ok_a = self._solve_a(q, dq)
+        lb, ub, ok_a = self._solve_a()
         ok_b = self._solve_b(fd_L)
         tau, qdd_star, f_star, sat, clipped, slow = self._command(ok_a and ok_b, lb, ub)
         return self._result(t0, tau, qdd_star, f_star, w_L, fd_L, not (ok_a and ok_b), sat, clipped, slow)
@@ -284,32 +278,32 @@ class QPController:
         if sensor:  # f_env^L straight from the sensor reading (a constant map: same link)
             np.dot(m.sensor_to_local, f_env, out=st.f_env_L)
 
-    def _solve_a(self, q, dq):
-        """QP 24a with the joint limits' bounds; returns (lb, ub, solved)."""
-        m, qa, jl = self.model, self.qp_a, self.joint_limit
+    def _solve_a(self):
+        """QP 24a within the box of its limits (the joint limits); returns (lb, ub, solved)."""
+        m, qa, box = self.model, self.qp_a, self.limits_a
         self.stack.assemble_a(qa.H, qa.c, self.ctx.JtW1J, m.B, m.J, m.Lam)
-        lb, ub = jl.bounds(q, dq, self._meas)
-        if jl.fast_path:
-            if self._lb_prev is not lb or self._ub_prev is not ub:  # the same arrays hold +-ddq_max
-                qa.set_bounds(lb, ub)
-                self._lb_prev, self._ub_prev = lb, ub
-        else:
-            qa.set_bounds(lb, ub)
-            self._lb_prev = self._ub_prev = None
-        return lb, ub, qa.solve()
+        box.evaluate(self.limit_ctx)
+        if not box.unchanged:  # (the fast path of the joint limits: +-ddq_max, already set)
+            qa.set_bounds(box.lb, box.ub)
+        return box.lb, box.ub, qa.solve()
 
     def _solve_b(self, fd_L) -> bool:
-        """QP 24b; FC's contact state (found while assembling) decides whether the friction cone of
-        eq. 9 is imposed. Returns whether it solved."""
-        m, fc = self.model, self.fc
+        """QP 24b within its limits; FC's contact state (found while assembling) decides whether the
+        friction cone of eq. 9 gives rows (then the QP with rows is solved). Returns whether it solved."""
+        m, fc, lim = self.model, self.fc, self.limits_b
         qb = self.qp_b_free
-        self.stack.assemble_b(qb.H, m.R, m.Lam, m.Lam_inv, fd_L, m.Rt)  # H into the free QP (copied: cone)
-        if self.cfg.friction_cone and fc.in_contact[2] and fc.sign[2] != 0.0:
-            qb = self.qp_b_cone
+        self.stack.assemble_b(qb.H, m.R, m.Lam, m.Lam_inv, fd_L, m.Rt)  # H into the free QP (copied: rows)
+        self.limit_ctx.contact_normal_sign = fc.sign[2] if fc.in_contact[2] else 0.0
+        lim.evaluate(self.limit_ctx)
+        if not lim.unchanged:  # (the wrench limit's constant box: in the first period only)
+            qb.set_bounds(lim.lb, lim.ub)
+            if self.qp_b_rows is not None:
+                self.qp_b_rows.set_bounds(lim.lb, lim.ub)
+        if lim.has_rows:
+            qb = self.qp_b_rows
             qb.H[:] = self.qp_b_free.H
-            G, h_u = self.cone.update(m.R, True, fc.sign[2])
-            qb.G[:] = G
-            qb.h_u[:] = h_u
+            qb.G[:] = lim.G
+            qb.h_u[:] = lim.h
         self.qp_b = qb
         return qb.solve()
 
@@ -321,11 +315,12 @@ class QPController:
         if not solved:
             self.fallbacks += 1
             tau = self._fallback_torque()
-            self._have_ref = False
+            self.torque_law.reset()
             return tau, np.zeros(m.nv), np.zeros(6), False, False, False
         qdd_star, f_star = self.qp_a.x, self.qp_b.x
         np.dot(self._f_ope_L2, m.Rt, out=self._f_ope2)  # f_ope in W
-        tau, sat, clipped, slow = self._torque(qdd_star, f_star, lb, ub, self._f_ope)
+        tau, sat, clipped, slow = self.torque_law.torque(qdd_star, f_star, lb, ub, self._f_ope,
+                                                         self.limits_command, self.limit_ctx)
         return tau, qdd_star, f_star, sat, clipped, slow
 
     def _result(self, t0, tau, qdd_star, f_star, w_L, fd_L, fallback, sat, clipped, slow) -> StepResult:
@@ -350,105 +345,3 @@ class QPController:
             fallback=fallback, fallbacks=self.fallbacks, safe_share=self.blender.beta,
             dominant=st.dominant.copy(), rejected=self.rejected,
             torque_saturated=sat, accel_clipped=clipped, speed_limited=slow)
-
-    def _reanchor_off_ik(self, err: np.ndarray) -> None:
-        """Keep in ``err`` = [q* - q; dq* - dq] (rows) only what eq. 5 corrects: the IK share of the error.
-
-        Eq. 6-7 integrate qdd*, whose Cartesian acceleration is w1 (xdd_d - Jdot dq) per local axis: on the
-        axes AC and FC own, q* stays behind the motion the wrench f* drives, and eq. 5 would pull the tool
-        back there (a hand-guided tool slowed to 0.8 F / C_d). So err <- J^+ D diag(w1^L) D^T J err, with
-        J^+ = B^-1 J^T Lambda the dynamically consistent inverse of J (eq. 12): the reference is
-        re-anchored to the measured state along the other axes, in proportion to their share, and in the
-        nullspace of J, where eq. 5's weight w1 J is zero anyway (left in, the clamp below would turn a
-        nullspace drift into a Cartesian pull). Where w1 = 1 on every axis, only the metric changes."""
-        m, st = self.model, self.stack
-        C = self._err_x  # rows (J err)^T, then in L, scaled, back in W
-        np.dot(err, m.J.T, out=C)
-        np.dot(self._err_x3, m.R, out=self._err_xL3)
-        self._err_xL *= st.w1_row
-        np.dot(self._err_xL3, m.Rt, out=self._err_x3)
-        np.dot(C, m.JTpinv, out=err)
-
-    def _torque(self, qdd_star, f_star, lb, ub, f_ope) -> tuple[np.ndarray, bool, bool, bool]:
-        """Eq. 4: tau = B (qdd* + qdd_pd) + J^T f* + h + g;
-        eq. 5: qdd_pd = J^+ w1 J (c_v (dq* - dq) + c_p (q* - q)), J^+ = B^-1 J^T Lambda in place of the
-        printed J^T (whose Cartesian effect J J^T w1 J couples a rotation held by IK into a translation in
-        AC; see :meth:`_reanchor_off_ik`, which leaves exactly that error in ``err``).
-
-        Eq. 6-7 integrate qdd*: here (q*, dq*) is the reference for the current instant, and after use it is
-        advanced by qdd* to the next instant (eq. 6-7 with the index of the sample they describe).
-        Joint-limit layer: the robot's acceleration is the commanded one plus
-        a_ext = B^-1 (J^T f_ope + tau_ext - J^T f_ext), what the operator's measured push adds (f_ope =
-        f_ext - f_env in W, and what of tau_ext no tcp wrench explains); the commanded total
-        qdd* + qdd_pd + B^-1 J^T f* is held so that their sum stays within the Del Prete bounds (its part
-        that acts on the tool scaled, its nullspace part kept: :func:`limits.scale_into_bounds`): a hand
-        pushing a joint toward its limit is resisted. The environment's reaction f_env (the F/T sensor) is
-        left out: it stops motion rather than drives it, and fighting it beyond the command's own
-        +-ddq_max wedged the peg in its bore (88 of 100 trials instead of 95). Without a push this is
-        exactly eq. 4. If the tool tip would then go faster than the bound of
-        :class:`~services.controller.limits.ToolSpeedLimit`, the nearest acceleration within the bounds and
-        its row is taken (solved exactly); if the torque exceeds +-tau_max, the nearest one within all of
-        them, the torque limits too, by a small QP (:class:`TorqueLimitQP`). A speed row that cannot be
-        met this period is dropped (the other limits still hold); only if that fails is tau clipped (the
-        motors' limits always win).
-        """
-        m = self.model
-        meas = self._meas  # [q; dq], set at the start of the step
-        if not self._have_ref:
-            self.ref[:] = meas
-            self._have_ref = True
-        err = self._err  # [q* - q; dq* - dq], clamped to +-qstar_max_dev (x10 for velocity)
-        np.subtract(self.ref, meas, out=err)
-        self._reanchor_off_ik(err)
-        np.maximum(err, self._neg_dev, out=err)
-        np.minimum(err, self._dev, out=err)
-        np.add(meas, err, out=self.ref)
-        qdd, tmp = self._qdd, self._tmp7
-        np.dot(self._gains, err, out=qdd)  # eq. 5: J^+ w1 J (c_p (q*-q) + c_v (dq*-dq)), err re-anchored
-        qdd += qdd_star
-        np.dot(m.BinvJT, f_star, out=tmp)
-        qdd += tmp
-        a, a_ext, lo, hi = self._a, self._a_ext, self._lo, self._hi
-        np.dot(m.BinvJT, f_ope, out=a_ext)
-        # ... plus what of tau_ext no wrench at the tcp explains (near a singularity J^T loses directions:
-        # f_ext = J^{T+} tau_ext then misses up to several N of a hard push)
-        np.dot(m.J.T, self.stack.f_ext, out=self._tau_rest)
-        np.subtract(self._in_tau_ext, self._tau_rest, out=self._tau_rest)
-        a_ext += m.solve_inertia(self._tau_rest)
-        np.subtract(lb, a_ext, out=lo)  # bounds on the commanded part: lb <= a + a_ext <= ub
-        np.subtract(ub, a_ext, out=hi)
-        np.maximum(qdd, lo, out=a)
-        np.minimum(a, hi, out=a)
-        clipped = bool(np.count_nonzero(a != qdd))
-        if clipped:
-            scale_into_bounds(qdd, lo, hi, m.J, m.JTpinv, a, self._bounds_work)
-        limit = self.speed_limit
-        slow = limit.exceeded(m.xdot, m.J, m.Jdqd, a, a_ext)
-        if slow:  # the nearest acceleration within the bounds and the speed row (exact, no QP solver)
-            self.speed_limits += 1
-            self._a_box[:] = a
-            bound = limit.bound(m.xdot, m.J)
-            slow = limit.project_box(a, lo, hi, bound)
-        tau = self._tau
-        np.dot(m.B, a, out=tau)
-        tau += m.nle
-        np.abs(tau, out=self._abs_tau)
-        sat = bool(np.count_nonzero(self._abs_tau > self.tau_max))
-        if sat:
-            self.torque_projections += 1
-            a_cmd = self._a_box if slow else a  # the clipped command, before the speed row met in the box
-            qp = self.qp_speed
-            ok = slow and qp.project(a_cmd, lo, hi, m.B, m.nle, self.tau_max, limit.row, bound)
-            if not ok:  # no speed row, or not reachable within the torques: the other limits still hold
-                slow, qp = False, self.qp_tau
-                ok = qp.project(a_cmd, lo, hi, m.B, m.nle, self.tau_max)
-            if ok:
-                np.dot(m.B, qp.x, out=tau)
-                tau += m.nle
-            np.maximum(tau, -self.tau_max, out=tau)
-            np.minimum(tau, self.tau_max, out=tau)
-        # advance the reference to the next instant, eq. 6-7: ref <- phi ref + gam qdd*
-        self._ref_qdd[2] = qdd_star
-        np.dot(self._phi_gam, self._ref_qdd, out=self._ref_next)  # (np.dot into ref would overlap its input)
-        self.ref[:] = self._ref_next
-        return tau, sat, clipped, slow

@@ -1,19 +1,33 @@
-"""Constraints of QP 24 (paper section III-B), each a small class giving its bounds.
+"""The safety limits of the controller (paper section III-B), each a :class:`~.limit_interface.Limit`
+whose ``inequalities`` gives its part of one stage (QP 24a, QP 24b, or the command of eq. 4):
 
-- :class:`JointAccelerationLimit`: the q-ddot bounds of QP 24a from joint position, velocity and
+- :class:`JointAccelerationLimit` (QP 24a, box): the q-ddot bounds from joint position, velocity and
   acceleration limits by the invariance (viability) method of Del Prete, RA-L 2018 (paper ref. [26]).
-- :class:`WrenchLimit`: the box bounds of QP 24b (paper: +-20 N, +-5 N m).
-- :class:`FrictionCone`: the linearized friction cone U(mu) f <= 0 of eq. 9, in the local contact frame.
-- :class:`ToolSpeedLimit`: the bound on the tool tip's speed (``robot.tcp_speed_max``) as one
-  row on the commanded acceleration of the joint-limit layer (eq. 4).
+- :class:`WrenchLimit` (QP 24b, box): -f_max <= f <= f_max (paper: +-20 N, +-5 N m).
+- :class:`FrictionCone` (QP 24b, 4 rows in contact): the linearized friction cone U(mu) f <= 0 of
+  eq. 9, in the local contact frame.
+- :class:`ToolSpeedLimit` (command, 1 row when it binds): the bound on the tool tip's speed
+  (``robot.tcp_speed_max``) as one row on the commanded acceleration of eq. 4.
+
+And how the command of eq. 4 is brought within them after the QPs: :func:`scale_into_bounds` (the box)
+and :func:`project_into_box_and_row` (the box and a row).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from services.controller.limit_interface import (
+    COMMAND,
+    QP_ACCELERATION,
+    QP_WRENCH,
+    Inequalities,
+    Limit,
+    LimitContext,
+)
 
-class JointAccelerationLimit:
+
+class JointAccelerationLimit(Limit):
     """Acceleration bounds that keep every sampled state within the joint limits (Del Prete, RA-L 2018).
 
     With the next state q+ = q + dt dq + dt^2/2 qdd and dq+ = dq + dt qdd, four bound families:
@@ -28,7 +42,10 @@ class JointAccelerationLimit:
     If the state is not viable (pushed by an external force), the families are intersected in priority
     order acceleration > velocity > viability > position, each lower one yielding to the higher (the
     result is the admissible value nearest to the lower family: maximum braking).
+    As a :class:`Limit`: the box of QP 24a (:meth:`bounds` at the measured state).
     """
+
+    stage = QP_ACCELERATION
 
     def __init__(self, q_min, q_max, dq_max, ddq_max, dt: float):
         self.q_min = np.asarray(q_min, dtype=float)
@@ -81,6 +98,14 @@ class JointAccelerationLimit:
         self._t_q, self._t_dq, self._half_q = self._fast_tmp[0], self._fast_tmp[1], self._fast_half[0]
         self._neg_a_rev = -self._a[::-1]
         self._fast_for = None  # the (lo, hi, v) arrays _fast_mid/_fast_half were made from
+        self._ineq = Inequalities(self.lb, self.ub)
+
+    def inequalities(self, ctx: LimitContext) -> Inequalities:
+        """The box of QP 24a at the measured state; unchanged while the fast path holds (+-qdd_max)."""
+        was_fast = self.fast_path
+        self.bounds(ctx.q, ctx.dq, ctx.qdq)
+        self._ineq.unchanged = was_fast and self.fast_path
+        return self._ineq
 
     def _viability_into(self, DQ, LQ, out) -> None:
         """Upper bound of the viability family on the mirrored state (Del Prete's closed form) into ``out``:
@@ -183,24 +208,37 @@ class JointAccelerationLimit:
         return inside & up & down
 
 
-class WrenchLimit:
+class WrenchLimit(Limit):
     """Box bounds of QP 24b: -f_max <= f <= f_max [N, N m] on the world wrench f, as eq. 1 writes them."""
+
+    stage = QP_WRENCH
 
     def __init__(self, f_max):
         self.ub = np.asarray(f_max, dtype=float).copy()
         self.lb = -self.ub
+        self._ineq = Inequalities(self.lb, self.ub)
+        self._called = False
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.lb, self.ub
 
+    def inequalities(self, ctx: LimitContext) -> Inequalities:
+        """The constant box (unchanged from the second call on)."""
+        self._ineq.unchanged = self._called
+        self._called = True
+        return self._ineq
 
-class FrictionCone:
+
+class FrictionCone(Limit):
     """Eq. 9: U(mu) f <= 0, the 4-face pyramid of a single contact point [paper ref. 25].
 
     In the local contact frame L (tcp axes, normal = local z, pressing direction s = +-1 along it):
         +-f_x^L - mu s f_z^L <= 0,   +-f_y^L - mu s f_z^L <= 0.
     With f^L = R^T f (eq. 2) the constraint on the world wrench is G f <= 0, G = U_L blockdiag(R^T, R^T).
+    As a :class:`Limit`: 4 rows of QP 24b while the tool's z is in contact, none otherwise.
     """
+
+    stage, has_box, n_rows = QP_WRENCH, False, 4
 
     def __init__(self, mu: float):
         self.mu = float(mu)
@@ -208,6 +246,14 @@ class FrictionCone:
         self.h_u = np.zeros(4)
         self.h_l = np.full(4, -np.inf)
         self._U = np.zeros((4, 3))
+        self._ineq = Inequalities(G=self.G, h=self.h_u)
+
+    def inequalities(self, ctx: LimitContext) -> Inequalities | None:
+        """The cone's rows for the contact along the tool's z (``ctx.contact_normal_sign``), else None."""
+        if ctx.contact_normal_sign == 0.0:
+            return None
+        self.update(ctx.model.R, True, ctx.contact_normal_sign)
+        return self._ineq
 
     def update(self, R: np.ndarray, active: bool, normal_sign: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
         """(G, h_u) for this step; inactive -> G = 0, h_u = 1 (0 <= 1: the rows stay, the QP shape is fixed,
@@ -227,7 +273,7 @@ class FrictionCone:
         return self.G, self.h_u
 
 
-class ToolSpeedLimit:
+class ToolSpeedLimit(Limit):
     """The tool tip's linear speed held below ``v_lim``, whatever pushes it (an operator's hand can drive
     the admittance of eq. 17 at F / C_d, well past what a person next to the robot should meet).
 
@@ -238,7 +284,10 @@ class ToolSpeedLimit:
     where it is crossed):  dt u^T J_p a <= max(v_lim, u^T v - dt a_brake) - u^T (v + dt (J_p a_ext +
     (Jdot dq)_p)). A tool already faster than v_lim (from before the bound bit) is braked at ``a_brake``
     along u rather than asked to reach v_lim in one period.
+    As a :class:`Limit`: that row on the command of eq. 4 when ||v+|| > v_lim, none otherwise.
     """
+
+    stage, has_box, n_rows = COMMAND, False, 1
 
     def __init__(self, v_lim: float, a_brake: float, dt: float, n: int = 7):
         self.v_lim, self.a_brake, self.dt = float(v_lim), float(a_brake), float(dt)
@@ -246,6 +295,16 @@ class ToolSpeedLimit:
         self._drift = np.zeros(3)  # v + dt (J_p a_ext + (Jdot dq)_p): v+ at a = 0
         self._tmp = np.zeros(3)
         self.row = np.zeros(n)
+        self._h = np.zeros(1)
+        self._ineq = Inequalities(G=self.row.reshape(1, n), h=self._h)
+
+    def inequalities(self, ctx: LimitContext) -> Inequalities | None:
+        """The row (``row`` a <= bound) where the command ``ctx.a`` makes the tool too fast, else None."""
+        m = ctx.model
+        if not self.exceeded(m.xdot, m.J, m.Jdqd, ctx.a, ctx.a_ext):
+            return None
+        self._h[0] = self.bound(m.xdot, m.J)
+        return self._ineq
 
     def exceeded(self, xdot, J, Jdqd, a, a_ext) -> bool:
         """Predict v+ for ``a``; True when its norm exceeds v_lim (then :meth:`bound` gives the row)."""
@@ -270,36 +329,41 @@ class ToolSpeedLimit:
         return target - float(np.dot(u, self._drift))
 
     def project_box(self, a, lo, hi, bound: float) -> bool:
-        """The nearest a' to ``a`` (itself in the box) with lo <= a' <= hi and row^T a' <= bound, into ``a``
-        (the QP of the joint-limit layer without its torque rows, solved exactly): by the KKT conditions
-        a' = clip(a - lam row, lo, hi) for the lam >= 0 where row^T a' = bound. phi(lam) = row^T a'(lam)
-        is piecewise linear, non-increasing and convex: coordinate i moves at -row_i until it reaches
-        its bound at lam_i, so the slope is -(sum of row_i^2 over the coordinates still moving). The
-        kinks are walked in order (7 scalars: plain floats beat numpy calls here). False when even the
-        largest lam leaves the row unmet (a' is then the box corner that brakes the most)."""
-        g, x, low, high = self.row.tolist(), a.tolist(), lo.tolist(), hi.tolist()
-        phi = sum(gi * xi for gi, xi in zip(g, x, strict=True))
-        if phi <= bound:
-            return True
-        stops, slope = [], 0.0  # (lam_i, row_i^2) of the coordinates that move
-        for gi, xi, li, hi_ in zip(g, x, low, high, strict=True):
-            if gi != 0.0:
-                lam_i = (xi - li) / gi if gi > 0.0 else (xi - hi_) / gi
-                if lam_i > 0.0:
-                    stops.append((lam_i, gi * gi))
-                    slope += gi * gi
-        stops.sort()
-        lam, met = 0.0, False
-        for lam_i, g2 in stops:
-            phi_i = phi - slope * (lam_i - lam)
-            if phi_i <= bound:
-                lam, met = lam + (phi - bound) / slope, True
-                break
-            phi, lam, slope = phi_i, lam_i, slope - g2
-        else:
-            lam = stops[-1][0] if stops else 0.0
-        np.clip(a - lam * self.row, lo, hi, out=a)
-        return met
+        """:func:`project_into_box_and_row` with this limit's :attr:`row`."""
+        return project_into_box_and_row(a, lo, hi, self.row, bound)
+
+
+def project_into_box_and_row(a, lo, hi, row, bound: float) -> bool:
+    """The nearest a' to ``a`` (itself in the box) with lo <= a' <= hi and row^T a' <= bound, into ``a``
+    (the QP of the joint-limit layer without its torque rows, solved exactly): by the KKT conditions
+    a' = clip(a - lam row, lo, hi) for the lam >= 0 where row^T a' = bound. phi(lam) = row^T a'(lam)
+    is piecewise linear, non-increasing and convex: coordinate i moves at -row_i until it reaches
+    its bound at lam_i, so the slope is -(sum of row_i^2 over the coordinates still moving). The
+    kinks are walked in order (7 scalars: plain floats beat numpy calls here). False when even the
+    largest lam leaves the row unmet (a' is then the box corner that brakes the most)."""
+    g, x, low, high = row.tolist(), a.tolist(), lo.tolist(), hi.tolist()
+    phi = sum(gi * xi for gi, xi in zip(g, x, strict=True))
+    if phi <= bound:
+        return True
+    stops, slope = [], 0.0  # (lam_i, row_i^2) of the coordinates that move
+    for gi, xi, li, hi_ in zip(g, x, low, high, strict=True):
+        if gi != 0.0:
+            lam_i = (xi - li) / gi if gi > 0.0 else (xi - hi_) / gi
+            if lam_i > 0.0:
+                stops.append((lam_i, gi * gi))
+                slope += gi * gi
+    stops.sort()
+    lam, met = 0.0, False
+    for lam_i, g2 in stops:
+        phi_i = phi - slope * (lam_i - lam)
+        if phi_i <= bound:
+            lam, met = lam + (phi - bound) / slope, True
+            break
+        phi, lam, slope = phi_i, lam_i, slope - g2
+    else:
+        lam = stops[-1][0] if stops else 0.0
+    np.clip(a - lam * row, lo, hi, out=a)
+    return met
 
 
 def scale_into_bounds(qdd, lo, hi, J, JTpinv, out, work) -> None:

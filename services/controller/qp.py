@@ -274,12 +274,13 @@ class AccelerationQP(BoxQP):
 
 class WrenchQP(BoxQP):
     """QP 24b in f in R^6: H = w2 + w3 + Tikhonov; box +-f_max; with ``cone``, the 4 friction-cone rows of
-    eq. 9 (the controller keeps one box-only instance for free motion and one with the cone for contact,
-    each set up once: the box-only solve is ~25 % faster). Its H = D diag(d) D^T is inverted in closed form:
-    the controller sets ``unconstrained`` of the box-only one to ``StackedTasks.wrench_minimizer``."""
+    eq. 9, or with ``rows``, that many rows of its limits (the controller keeps one box-only instance for
+    free motion and one with the rows for contact, each set up once: the box-only solve is ~25 % faster).
+    Its H = D diag(d) D^T is inverted in closed form: the controller sets ``unconstrained`` of the
+    box-only one to ``StackedTasks.wrench_minimizer``."""
 
-    def __init__(self, cone: bool = True, **kw):
-        super().__init__(6, 4 if cone else 0, **kw)
+    def __init__(self, cone: bool = True, rows: int | None = None, **kw):
+        super().__init__(6, (4 if cone else 0) if rows is None else rows, **kw)
 
 
 class TorqueLimitQP(BoxQP):

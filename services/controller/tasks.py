@@ -26,7 +26,7 @@ weights held, V = 1/2 xdot^T Lambda xdot + 1/2 w1 e^T Lambda K_p e has dV/dt = -
 - w2 xdot^T Lambda Lambda_d^-1 C_d xdot + xdot^T (f_ext-terms) + w3 f_ctc^T xdot: every task term is a
 spring, a damper or the contact force, so the condition of Theorem 4 (f_ctc^T xdot <= 0) still
 suffices (FC's damping adds -c_f xdot^2 to it); eq. 5's feedback (J^+ w1 J (...), see
-``QPController._torque``) is scaled by w1.
+``TorqueLaw.torque``) is scaled by w1.
 
 All tasks read a :class:`TaskContext` filled once per step (model terms, world weights of eq. 8,
 measured wrenches), so quantities shared by several tasks (J^T w1 J) are computed once.
