@@ -16,9 +16,9 @@ processes over a loopback router, each with its default environments (the preset
 ``a3cqp rollout-worker`` starts them: an update sees ``workers`` times the in-process batch), against
 the in-process ``steps_per_s``; ``zenoh_same_batch_steps_per_s`` / ``zenoh_same_batch_ratio``: the
 same with ``num_envs / workers`` environments each, so that an update sees the in-process batch.
-That one is bounded by the machine, not the bus: a rollout's cost is TorchRL's per-step overhead,
-nearly independent of the number of environments, so four workers of a quarter of the batch pay it
-four times over on two cores (about 0.55 at best here).
+That one is bounded by the machine, not the bus: a rollout's cost is a per-step one (the small array
+operations of the environment and the policy), nearly independent of the number of environments, so
+four workers of a quarter of the batch pay it four times over on two cores (0.34 in one run here).
 
     .venv/bin/python benchmarks/train_throughput.py            # ≈ 3-4 min on the 2-core machine
 """

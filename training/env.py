@@ -49,8 +49,8 @@ class PointMassEnv(EnvBase):
         return list(range(start, start + self.num_envs))
 
     def _obs(self) -> dict:
-        c = self.core
-        return {"observation": c.actor_obs(), "critic_obs": c.critic_obs(), "s": c.s.clone()}
+        actor, critic = self.core.observations()
+        return {"observation": actor, "critic_obs": critic, "s": self.core.s.clone()}
 
     def _reset(self, tensordict=None, **kwargs):
         self.core.reset(self.next_seeds())
@@ -59,12 +59,16 @@ class PointMassEnv(EnvBase):
         return TensorDict({**self._obs(), "done": z, "terminated": z.clone(), "truncated": z.clone()},
                           batch_size=self.batch_size)
 
-    def _step(self, tensordict):
-        r, done = self.core.step(tensordict["action"])
+    def step_tensors(self, action) -> dict:
+        """One agent step of all environments on plain tensors: the ``next`` entries of a TorchRL
+        step (observation keys, ``reward``, done keys), without building a TensorDict."""
+        r, done = self.core.step(action)
         d = torch.full((self.num_envs, 1), bool(done))
-        return TensorDict({**self._obs(), "reward": r.unsqueeze(-1), "done": d,
-                           "terminated": torch.zeros_like(d), "truncated": d.clone()},
-                          batch_size=self.batch_size)
+        return {**self._obs(), "reward": r.unsqueeze(-1), "done": d,
+                "terminated": torch.zeros_like(d), "truncated": d.clone()}
+
+    def _step(self, tensordict):
+        return TensorDict(self.step_tensors(tensordict["action"]), batch_size=self.batch_size)
 
     def _set_seed(self, seed):
         self.seed_base, self.episode = int(seed or 0) * 1_000_003, 0

@@ -1,4 +1,4 @@
-"""The 1-DoF point mass of eq. 35 with its scenarios, batched in torch (no loop per environment).
+"""The 1-DoF point mass of eq. 35 with its scenarios, batched (no loop per environment).
 
 It is one local axis of the deployed controller (QP 24 with eq. 4; the per-axis closed loop in the
 docstring of :mod:`services.controller.tasks`), with the controller's own gains:
@@ -28,6 +28,11 @@ is drawn (free / contact / operator) and set up from the *current* state:
   go; on release ``x_d`` becomes the taught position (the current ``x``).
 All random numbers of an episode are drawn at reset from the environment's own scenario seed, so
 that any environment of a batch can be replayed alone (the scalar wrapper) bit for bit.
+
+Arrays: the state is kept in float64 numpy arrays, which cost a third of what torch costs per
+operation on [N] arrays (the law of :mod:`services.agents.law` runs on either, bit for bit alike);
+it is read and written as torch tensors (:class:`TorchView`: no copy), and ``step`` takes and
+returns torch tensors.
 """
 
 from __future__ import annotations
@@ -44,8 +49,31 @@ DTYPE = torch.float64   # the environment and the law on it run in float64
 CRITIC_EXTRA = 9        # privileged critic inputs beyond the actor's "law" features
 
 
+def as_array(value) -> np.ndarray:
+    """A torch tensor's numpy view (no copy), or ``value`` as an array."""
+    return value.detach().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
+
+
+class TorchView:
+    """An attribute stored as a numpy array in ``_<name>``, read as a torch tensor on the same memory
+    and written from a tensor or an array.  The arrays are replaced, never changed in place, so a
+    tensor once read keeps its values."""
+
+    def __set_name__(self, owner, name):
+        self.key = "_" + name
+
+    def __get__(self, obj, owner=None):
+        return self if obj is None else torch.from_numpy(obj.__dict__[self.key])
+
+    def __set__(self, obj, value):
+        obj.__dict__[self.key] = as_array(value)
+
+
 class PointMassBatch:
     """N point masses with the adaptation law; ``step(action)`` is one 100 Hz agent step."""
+
+    x, v, xd, fd, w_breve, s, f_env, f_ope = (TorchView() for _ in range(8))         # state
+    xw, kw, seg_type, hand_on, hand_x0, hand_d, hand_k, hand_end, u = (TorchView() for _ in range(9))  # scene
 
     def __init__(self, cfg, n: int, obs_mode: str = "law"):
         self.cfg, self.n, self.obs_mode = cfg, int(n), obs_mode
@@ -60,12 +88,12 @@ class PointMassBatch:
         self.substeps = cfg.clock.agent_decimation
         self.seg_len = max(1, round(self.tc.episode_s / self.tc.segments / self.p.dt))
         self.horizon = self.seg_len * self.tc.segments
-        z = torch.zeros(self.n, dtype=DTYPE)
-        self.x, self.v, self.xd, self.fd = z.clone(), z.clone(), z.clone(), z.clone()
-        self.w_breve = torch.zeros(self.n, 3, dtype=DTYPE)
+        z = np.zeros(self.n)
+        self._x, self._v, self._xd, self._fd = z.copy(), z.copy(), z.copy(), z.copy()
+        self._w_breve = np.zeros((self.n, 3))
         self.t = 0
         self.seeds = [0] * self.n
-        self.u = torch.zeros(self.n, 4 + self.tc.segments * N_UNIFORMS, dtype=DTYPE)
+        self._u = np.zeros((self.n, 4 + self.tc.segments * N_UNIFORMS))
 
     # ------------------------------------------------------------------ scenario
     @staticmethod
@@ -79,60 +107,80 @@ class PointMassBatch:
         if len(seeds) != self.n:
             raise ValueError(f"need {self.n} seeds, got {len(seeds)}")
         self.seeds = seeds
-        self.u = torch.as_tensor(np.stack([draw_scenario(s, self.tc.segments) for s in seeds]),
-                                 dtype=DTYPE)
-        z = torch.zeros(self.n, dtype=DTYPE)
-        self.x, self.v, self.xd = z.clone(), z.clone(), z.clone()
+        self._u = np.stack([draw_scenario(s, self.tc.segments) for s in seeds]).astype(np.float64)
+        z = np.zeros(self.n)
+        self._x, self._v, self._xd = z.copy(), z.copy(), z.copy()
         half = self.p.sigma_w / 2
         if self.tc.random_init:
-            self.w_breve = -half + 2 * half * self.u[:, 0:3]
-            self.fd = self.p.fd_max * self.u[:, 3]
+            self._w_breve = -half + 2 * half * self._u[:, 0:3]
+            self._fd = self.p.fd_max * self._u[:, 3]
         else:
-            self.w_breve = torch.as_tensor(self.p.w_breve0, dtype=DTYPE).expand(self.n, 3).clone()
-            self.fd = torch.full((self.n,), self.p.fd0, dtype=DTYPE)
+            self._w_breve = np.tile(np.asarray(self.p.w_breve0, dtype=np.float64), (self.n, 1))
+            self._fd = np.full(self.n, self.p.fd0, dtype=np.float64)
         self.t = 0
-        self.xw = torch.full((self.n,), 1.0, dtype=DTYPE)
-        self.kw = torch.full((self.n,), 1.0, dtype=DTYPE)
-        self.seg_type = torch.zeros(self.n, dtype=torch.long)
-        self.hand_on = torch.zeros(self.n, dtype=torch.bool)
-        self.hand_x0, self.hand_d = z.clone(), z.clone()
-        self.hand_k, self.hand_end = z.clone(), z.clone()
+        self._xw = np.full(self.n, 1.0)
+        self._kw = np.full(self.n, 1.0)
+        self._seg_type = np.zeros(self.n, dtype=np.int64)
+        self._hand_on = np.zeros(self.n, dtype=bool)
+        self._hand_x0, self._hand_d = z.copy(), z.copy()
+        self._hand_k, self._hand_end = z.copy(), z.copy()
         self._begin_segment(0)
-        self.f_env, self.f_ope = self._forces(self.x, self.v, 0.0)
-        self.s = law.normalize(self.xd - self.x, self.f_env, self.f_ope, self.p)
+        self._sense(0.0)
 
     def _begin_segment(self, k: int) -> None:
-        tc = self.tc
-        u = self.u[:, 4 + k * N_UNIFORMS: 4 + (k + 1) * N_UNIFORMS]
-        typ = torch.where(u[:, 0] < tc.p_free, FREE,
-                          torch.where(u[:, 0] < tc.p_free + tc.p_contact, CONTACT, OPERATOR))
+        tc, x = self.tc, self._x
+        u = self._u[:, 4 + k * N_UNIFORMS: 4 + (k + 1) * N_UNIFORMS]
+        typ = np.where(u[:, 0] < tc.p_free, FREE,
+                       np.where(u[:, 0] < tc.p_free + tc.p_contact, CONTACT, OPERATOR)).astype(np.int64)
         free, ctc, ope = typ == FREE, typ == CONTACT, typ == OPERATOR
-        xd_free = self.x + tc.free_jump * (2 * u[:, 1] - 1)
-        xw_ctc = self.x + self._lerp(u[:, 1], tc.contact_wall)
-        self.xd = torch.where(free, xd_free, torch.where(ctc, xw_ctc + self._lerp(u[:, 3], tc.contact_depth),
-                                                         self.xd))
-        self.xw = torch.where(free, xd_free + self._lerp(u[:, 2], tc.free_wall),
-                              torch.where(ctc, xw_ctc, self.x + 1.0))
-        self.kw = self._lerp(torch.where(free, u[:, 3], u[:, 4]), tc.wall_k)
-        self.hand_on = ope
-        self.hand_x0 = self.x.clone()
-        self.hand_d = torch.where(u[:, 5] < 0.5, -1.0, 1.0) * self._lerp(u[:, 1], tc.hand_d)
-        self.hand_k = self._lerp(u[:, 3], tc.hand_k)
-        self.hand_end = self._lerp(u[:, 4], tc.hand_hold)
-        self.seg_type = typ
+        xd_free = x + tc.free_jump * (2 * u[:, 1] - 1)
+        xw_ctc = x + self._lerp(u[:, 1], tc.contact_wall)
+        self._xd = np.where(free, xd_free, np.where(ctc, xw_ctc + self._lerp(u[:, 3], tc.contact_depth),
+                                                    self._xd))
+        self._xw = np.where(free, xd_free + self._lerp(u[:, 2], tc.free_wall),
+                            np.where(ctc, xw_ctc, x + 1.0))
+        self._kw = self._lerp(np.where(free, u[:, 3], u[:, 4]), tc.wall_k)
+        self._hand_on = ope
+        self._hand_x0 = x.copy()
+        self._hand_d = np.where(u[:, 5] < 0.5, -1.0, 1.0) * self._lerp(u[:, 1], tc.hand_d)
+        self._hand_k = self._lerp(u[:, 3], tc.hand_k)
+        self._hand_end = self._lerp(u[:, 4], tc.hand_hold)
+        self._seg_type = typ
         self.seg_t0 = self.t
 
     def _forces(self, x, v, tau: float):
-        """Contact and operator forces at time ``tau`` [s] into the segment."""
+        """Contact and operator forces at time ``tau`` [s] into the segment (torch tensors)."""
+        f_env, f_ope = self._forces_of(as_array(x), as_array(v), tau)
+        return torch.from_numpy(f_env), torch.from_numpy(f_ope)
+
+    def _forces_of(self, x: np.ndarray, v: np.ndarray, tau: float):
+        """:meth:`_forces` on arrays.  The penetration ``x - x_w`` is used only where positive (no
+        clamp needed)."""
         tc = self.tc
-        pen = (x - self.xw).clamp(min=0.0)
-        f_env = torch.where(pen > 0, -self.kw * pen - tc.wall_c * v, torch.zeros_like(x))
+        pen = x - self._xw
+        f_env = np.where(pen > 0, -self._kw * pen - tc.wall_c * v, 0.0)
         ramp = min(1.0, tau / tc.hand_ramp_s)
         vh = (1.0 / tc.hand_ramp_s) if tau < tc.hand_ramp_s else 0.0
-        xh = self.hand_x0 + self.hand_d * ramp
-        f_hand = self.hand_k * (xh - x) + tc.hand_c * (self.hand_d * vh - v)
-        f_ope = torch.where(self.hand_on, f_hand, torch.zeros_like(x))
+        xh = self._hand_x0 + self._hand_d * ramp
+        f_hand = self._hand_k * (xh - x) + tc.hand_c * (self._hand_d * vh - v)
+        f_ope = np.where(self._hand_on, f_hand, 0.0)
         return f_env, f_ope
+
+    def _force_model(self):
+        """The forces as a function on arrays: :meth:`_forces_of`, or the ``_forces`` set on this
+        instance (a hand-made force model, torch tensors in and out) when there is one."""
+        own = self.__dict__.get("_forces")
+        if own is None:
+            return self._forces_of
+
+        def forces(x, v, tau):
+            return tuple(as_array(f) for f in own(torch.from_numpy(x), torch.from_numpy(v), tau))
+        return forces
+
+    def _sense(self, tau: float) -> None:
+        """The forces at ``tau`` and eq. 26 from them."""
+        self._f_env, self._f_ope = self._force_model()(self._x, self._v, tau)
+        self._s = law.normalize(self._xd - self._x, self._f_env, self._f_ope, self.p)
 
     # ------------------------------------------------------------------ dynamics
     def activation(self, w):
@@ -144,48 +192,64 @@ class PointMassBatch:
 
         Returns ``(reward [N], done: bool)``; all environments end their episode together.
         """
-        self.w_breve, self.fd = law.integrate(self.w_breve, self.fd, action, self.p)
-        w = self.activation(law.weights(self.w_breve))
-        w1, w2, w3 = w[:, 0], w[:, 1], w[:, 2]
-        m, kp, kv = self.tc.mass, self.kp, self.kv
-        ratio, c_d = m / self.lambda_d, self.c_d
-        x, v = self.x, self.v
-        tau0 = (self.t - self.seg_t0) * self.p.dt
-        for j in range(self.substeps):
-            tau = tau0 + j * self.dt
-            f_env, f_ope = self._forces(x, v, tau)
-            f_ext = f_env + f_ope
-            u = (w1 * m * (kp * (self.xd - x) - kv * v) + w2 * (ratio - 1.0) * f_ext
-                 - w2 * ratio * c_d * v + w3 * (self.fd - self.c_f * v))
-            v = v + self.dt * (f_ext + u) / m
-            x = x + self.dt * v
-        self.x, self.v = x, v
+        self._w_breve, self._fd = law.integrate(self._w_breve, self._fd, as_array(action), self.p)
+        self._x, self._v = self._substeps(self.activation(law.weights(self._w_breve)))
         self.t += 1
         tau = (self.t - self.seg_t0) * self.p.dt
-        release = self.hand_on & (tau >= self.hand_end)
-        self.xd = torch.where(release, self.x, self.xd)           # x_d := the taught position
-        self.hand_on = self.hand_on & ~release
-        self.f_env, self.f_ope = self._forces(self.x, self.v, tau)
-        self.s = law.normalize(self.xd - self.x, self.f_env, self.f_ope, self.p)
-        r = law.reward(self.s, self.fd, self.p)
+        release = self._hand_on & (tau >= self._hand_end)
+        self._xd = np.where(release, self._x, self._xd)            # x_d := the taught position
+        self._hand_on = self._hand_on & ~release
+        self._sense(tau)
+        r = law.reward(self._s, self._fd, self.p)
         done = self.t >= self.horizon
         if not done and self.t % self.seg_len == 0:
             self._begin_segment(self.t // self.seg_len)
-            self.f_env, self.f_ope = self._forces(self.x, self.v, 0.0)
-            self.s = law.normalize(self.xd - self.x, self.f_env, self.f_ope, self.p)
-        return r, done
+            self._sense(0.0)
+        return torch.from_numpy(r), done
+
+    def _substeps(self, w: np.ndarray):
+        """``substeps`` of eq. 35 at ``clock.dt`` with the activations ``w`` [N, 3] held; the new
+        ``(x, v)``.  Factors constant over the sub-steps (``w1 Λ``, ``w2 (Λ/Λ_d - 1)``,
+        ``w2 (Λ/Λ_d) C_d``) are formed once, as the sum forms them first."""
+        forces, dt = self._force_model(), self.dt
+        m, kp, kv, c_f = self.tc.mass, self.kp, self.kv, self.c_f
+        ratio = m / self.lambda_d
+        w1, w2, w3 = w[:, 0], w[:, 1], w[:, 2]
+        ik, ac_f, ac_v = w1 * m, w2 * (ratio - 1.0), w2 * ratio * self.c_d
+        xd, fd, x, v = self._xd, self._fd, self._x, self._v
+        tau0 = (self.t - self.seg_t0) * self.p.dt
+        for j in range(self.substeps):
+            f_env, f_ope = forces(x, v, tau0 + j * dt)
+            f_ext = f_env + f_ope
+            u = ik * (kp * (xd - x) - kv * v) + ac_f * f_ext - ac_v * v + w3 * (fd - c_f * v)
+            v = v + dt * (f_ext + u) / m
+            x = x + dt * v
+        return x, v
 
     # ------------------------------------------------------------------ observations
     def actor_obs(self) -> torch.Tensor:
-        return law.actor_features(self.s, self.w_breve, self.fd, self.p, self.obs_mode)
+        return torch.from_numpy(self._actor_obs())
+
+    def _actor_obs(self) -> np.ndarray:
+        return law.actor_features(self._s, self._w_breve, self._fd, self.p, self.obs_mode)
+
+    def observations(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actor_obs(), critic_obs())``, the law's features computed once for both."""
+        base = law.actor_features(self._s, self._w_breve, self._fd, self.p, "law")
+        actor = base if self.obs_mode == "law" else self._actor_obs()
+        return torch.from_numpy(actor), torch.from_numpy(self._critic_obs(base))
 
     def critic_obs(self) -> torch.Tensor:
         """Privileged: the law state and what the agent cannot see (signed error, velocity, scene)."""
-        base = law.actor_features(self.s, self.w_breve, self.fd, self.p, "law")
-        onehot = torch.nn.functional.one_hot(self.seg_type, 3).to(DTYPE)
+        base = law.actor_features(self._s, self._w_breve, self._fd, self.p, "law")
+        return torch.from_numpy(self._critic_obs(base))
+
+    def _critic_obs(self, base: np.ndarray) -> np.ndarray:
+        x = self._x
+        onehot = np.eye(3)[self._seg_type]
         tau = (self.t - self.seg_t0) / self.seg_len
-        extra = torch.stack([
-            ((self.xd - self.x) / self.p.e_max).clamp(-3, 3), (self.v / 0.5).clamp(-3, 3),
-            ((self.xw - self.x) / 0.1).clamp(-3, 3), self.hand_on.to(DTYPE),
-            torch.full_like(self.x, tau), torch.full_like(self.x, self.t / self.horizon)], dim=-1)
-        return torch.cat([base, onehot, extra], dim=-1)
+        extra = np.stack([
+            ((self._xd - x) / self.p.e_max).clip(-3, 3), (self._v / 0.5).clip(-3, 3),
+            ((self._xw - x) / 0.1).clip(-3, 3), self._hand_on.astype(np.float64),
+            np.full_like(x, tau), np.full_like(x, self.t / self.horizon)], axis=-1)
+        return np.concatenate([base, onehot, extra], axis=-1)

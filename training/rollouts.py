@@ -19,7 +19,6 @@ import re
 import threading
 
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from a3cqp.v1 import train_pb2
 from services.agents import law
@@ -30,7 +29,8 @@ from services.common.config import load_config
 from services.common.lifecycle import stop_on_signals
 from training.distributed import encode_segment
 from training.env import PointMassEnv
-from training.trainer import PRESETS, actor_module
+from training.rollout_loop import collect, explore
+from training.trainer import PRESETS
 
 log = logging.getLogger("a3cqp.rollout")
 INDEX_STRIDE = 64          # at most this many workers get disjoint scenario seeds
@@ -94,10 +94,7 @@ class RolloutWorker:
                 self.cond.notify_all()
 
     def rollout(self):
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            ro = self.env.rollout(self.pre.n_steps, policy=actor_module(self.actor), tensordict=self.td,
-                                  auto_reset=False, break_when_any_done=False)
-        last = step_mdp(ro[..., -1])
+        ro, last = collect(self.env, explore(self.actor), self.pre.n_steps, self.td)
         self.td = self.env.reset() if bool(last["done"].any()) else last
         return ro
 

@@ -21,8 +21,7 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict.nn import TensorDictModule
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from torchrl.objectives import A2CLoss
 from torchrl.objectives.value import GAE
@@ -31,6 +30,7 @@ from services.agents import law
 from services.agents.policy import build, make_checkpoint, save_checkpoint
 from training.env import PointMassEnv
 from training.evaluate import actor_policy, evaluate
+from training.rollout_loop import collect, explore, tensordict_policy
 
 
 @dataclasses.dataclass
@@ -99,14 +99,16 @@ class Trainer:
                                         preset.shared)
         with torch.no_grad():
             self.actor.log_std.fill_(preset.log_std0)
-        critic_key = "critic_obs" if preset.privileged and not preset.shared else "observation"
+        self.critic_key = "critic_obs" if preset.privileged and not preset.shared else "observation"
         self.actor_td = actor_module(self.actor)
-        self.critic_td = ValueOperator(self.critic, in_keys=[critic_key])
+        self.explore = explore(self.actor)      # the same draws as actor_td's, on plain tensors
+        self.critic_td = ValueOperator(self.critic, in_keys=[self.critic_key])
         self.loss = A2CLoss(self.actor_td, self.critic_td, entropy_coeff=preset.entropy,
                             entropy_bonus=preset.entropy > 0, critic_coeff=preset.critic_coeff,
                             loss_critic_type="l2", functional=False)
-        self.gae = GAE(gamma=preset.gamma, lmbda=preset.lmbda, value_network=self.critic_td,
-                       average_gae=False)
+        # the values it needs come from values_for_gae: one critic call on the rollout's states and
+        # next states, as GAE's own (vmapped) call makes it, without its TensorDict stacking
+        self.gae = GAE(gamma=preset.gamma, lmbda=preset.lmbda, value_network=None, average_gae=False)
         self.opt = self._optimizer()
         self.steps, self.iters, self.history = 0, 0, []
         self.pretrained_version = 0     # > 0: started from a checkpoint (no imitation warm start)
@@ -137,34 +139,36 @@ class Trainer:
         return self.iters == 0 and not self.pretrained_version
 
     def _optimizer(self):
+        """Adam or RMSProp as the preset says; ``foreach``: one update over all the (small)
+        parameters at once, the same bits as the per-parameter loop in half its time."""
         p = self.pre
         if p.optimizer == "rmsprop":
             params = list({id(q): q for q in [*self.actor.parameters(), *self.critic.parameters()]}.values())
-            return torch.optim.RMSprop(params, lr=p.lr, alpha=p.rms_alpha, eps=p.rms_eps)
+            return torch.optim.RMSprop(params, lr=p.lr, alpha=p.rms_alpha, eps=p.rms_eps, foreach=True)
         actor_ids = {id(q) for q in self.actor.parameters()}
         critic_only = [q for q in self.critic.parameters() if id(q) not in actor_ids]
         return torch.optim.Adam([{"params": list(self.actor.parameters()), "lr": p.lr},
-                                 {"params": critic_only, "lr": p.lr_critic}])
+                                 {"params": critic_only, "lr": p.lr_critic}], foreach=True)
 
     # ------------------------------------------------------------------ rollouts
     def _rollout(self, policy):
-        with torch.no_grad():
-            ro = self.env.rollout(self.pre.n_steps, policy=policy, tensordict=self.td, auto_reset=False,
-                                  break_when_any_done=False)
-        last = step_mdp(ro[..., -1])
+        """``n_steps`` of every environment from where they stand, acting with ``policy`` (on plain
+        tensors, as :func:`training.rollout_loop.collect` takes it, or a TensorDict module); resets
+        them when their episode is over.  The rollout ``[envs, T]`` as ``EnvBase.rollout`` gives it."""
+        if isinstance(policy, TensorDictModuleBase):
+            policy = tensordict_policy(policy, self.env.batch_size)
+        ro, last = collect(self.env, policy, self.pre.n_steps, self.td)
         self.td = self.env.reset() if bool(last["done"].any()) else last
         self.steps += ro.numel()
         return ro
 
     def _rule_labelled_rollout(self, beta: float):
-        """DAgger: act with the rule (prob. beta per step) or the noisy actor; label with the rule."""
-        def policy(td):
-            with torch.no_grad():
-                mine = self.actor_td(td.clone())["action"].double().clamp(-1, 1)
-            rule = law.fig5_rule(td["s"])
-            use_rule = (torch.rand(td.batch_size[0], 1) < beta)
-            td["action"] = torch.where(use_rule, rule, mine)
-            return td
+        """DAgger: act with the rule (prob. beta per step) or the actor's mean; label with the rule."""
+        def policy(state):
+            mine = self.actor(state["observation"])[0].double().clamp(-1, 1)
+            rule = law.fig5_rule(state["s"])
+            use_rule = (torch.rand(rule.shape[0], 1) < beta)
+            return {"action": torch.where(use_rule, rule, mine)}
         return self._rollout(policy)
 
     # ------------------------------------------------------------------ phases
@@ -173,7 +177,7 @@ class Trainer:
         p = self.pre
         if p.bc_iters <= 0:
             return
-        opt = torch.optim.Adam(self.actor.parameters(), lr=p.bc_lr)
+        opt = torch.optim.Adam(self.actor.parameters(), lr=p.bc_lr, foreach=True)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, p.bc_iters, eta_min=p.bc_lr / 20)
         for i in range(p.bc_iters):
             beta = max(0.0, 1.0 - i / max(1, p.bc_iters // 2))
@@ -189,9 +193,7 @@ class Trainer:
             self._log({"phase": "imitate", "loss_bc": float(loss.detach())})
 
     def _a2c_iter(self, train_actor: bool = True) -> dict:
-        with set_exploration_type(ExplorationType.RANDOM):
-            ro = self._rollout(self.actor_td)
-        return self.a2c_update(ro, train_actor)
+        return self.a2c_update(self._rollout(self.explore), train_actor)
 
     def a2c_update(self, ro, train_actor: bool = True) -> dict:
         """One A2C update (GAE + ``A2CLoss``) on a rollout ``[envs, T]`` from the current actor
@@ -204,6 +206,7 @@ class Trainer:
         ro.set("critic_obs", ro["critic_obs"].float())
         ro.set(("next", "critic_obs"), ro["next", "critic_obs"].float())
         with torch.no_grad():
+            self.values_for_gae(ro)
             self.gae(ro)
         if p.norm_adv:
             adv = ro["advantage"]
@@ -225,6 +228,13 @@ class Trainer:
         out["mean_reward"] = float(ro["next", "reward"].mean()) / p.reward_scale
         out["phase"] = "a2c" if train_actor else "critic"
         return out
+
+    def values_for_gae(self, ro) -> None:
+        """``state_value`` and ``("next", "state_value")`` of a rollout: the critic on both at once."""
+        key = self.critic_key
+        values = self.critic(torch.stack([ro[key], ro["next", key]]))
+        ro.set("state_value", values[0])
+        ro.set(("next", "state_value"), values[1])
 
     def warmup_critic(self) -> None:
         for _ in range(self.pre.critic_warmup_iters):

@@ -128,3 +128,18 @@ def test_rule_beats_baselines(cfg):
     seeds = heldout_seeds(cfg, 16)
     res = {n: evaluate(cfg, baseline(n), seeds)["mean"] for n in ("rule", "ik", "zero")}
     assert res["rule"] > res["ik"] + 100 and res["rule"] > res["zero"] + 100, res
+
+
+def test_state_reads_as_tensors_that_keep_their_values(cfg):
+    """The state lives in numpy arrays read as torch tensors on their memory: a step replaces the
+    arrays, so what was read before it is unchanged; a tensor written in is read back."""
+    c = PointMassBatch(cfg, 2)
+    c.reset([5, 6])
+    x, s = c.x, c.s
+    x0, s0 = x.clone(), s.clone()
+    for _ in range(5):
+        c.step(torch.ones(2, 4, dtype=torch.float32))
+    assert x.dtype == DTYPE and c.seg_type.dtype == torch.long and c.hand_on.dtype == torch.bool
+    assert torch.equal(x, x0) and torch.equal(s, s0) and not torch.equal(c.x, x0)
+    c.xd = torch.tensor([0.25, -0.5], dtype=DTYPE)
+    assert c.xd.tolist() == [0.25, -0.5]
