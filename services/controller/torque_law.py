@@ -94,8 +94,8 @@ class TorqueLaw:
         limits (the Del Prete bounds; its part that acts on the tool scaled, its nullspace part kept:
         :func:`~services.controller.limits.scale_into_bounds`): a hand pushing a joint toward its limit is
         resisted. The environment's reaction f_env (the F/T sensor) is left out: it stops motion rather
-        than drives it, and fighting it beyond the command's own +-ddq_max wedged the peg in its bore (88
-        of 100 trials instead of 95). Without a push this is exactly eq. 4. If a limit of
+        than drives it, and fighting it beyond the command's own +-ddq_max wedges the peg in its bore (the
+        peg-in-hole campaign lost 7 of 100 trials to it). Without a push this is exactly eq. 4. If a limit of
         ``command_limits`` then gives a row (the tool tip would go faster than the bound of
         :class:`~services.controller.limits.ToolSpeedLimit`), the nearest acceleration within the bounds
         and the row is taken (solved exactly); if the torque exceeds +-tau_max, the nearest one within all
