@@ -219,9 +219,6 @@ class WrenchLimit(Limit):
         self._ineq = Inequalities(self.lb, self.ub)
         self._called = False
 
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.lb, self.ub
-
     def inequalities(self, ctx: LimitContext) -> Inequalities:
         """The constant box (unchanged from the second call on)."""
         self._ineq.unchanged = self._called
