@@ -9,6 +9,7 @@ import json
 import os
 import shutil
 import stat
+import time
 from pathlib import Path
 
 import pytest
@@ -33,6 +34,17 @@ def _secrets(profile: Path) -> list[bytes]:
 
 
 @pytest.mark.parametrize("auth", ["tls", "password"])
+def _wait_for_text(path: Path, text: str, timeout: float) -> bool:
+    """Whether ``text`` reaches the log ``path`` within ``timeout`` s: the launcher copies a service's
+    output into its log from a pipe, so a line printed before the service is healthy may land after."""
+    deadline = time.monotonic() + timeout
+    while text not in path.read_text():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
 def test_every_file_is_private_from_the_start(tmp_path, auth):
     old = os.umask(0)  # the worst umask: anything not created private would be world-writable
     try:
@@ -120,7 +132,7 @@ def test_a_secured_stack_hands_no_secret_to_its_processes(tmp_path):
         assert ENV_IDENTITY.encode() not in router_env  # the launcher's identity is not handed down
         log = (run_dir / "logs" / "dashboard.log")
         assert stat.S_IMODE(log.stat().st_mode) == 0o600
-        assert "serving on http://127.0.0.1:" in log.read_text()
+        assert _wait_for_text(log, "serving on http://127.0.0.1:", timeout=10.0)
     finally:
         launcher.stop(timeout=30)
     shutil.rmtree(profile)
