@@ -25,8 +25,13 @@ class TrainingConfig:
     # scenarios
     episode_s: float = param(10.0, 0.1, 600.0, doc="episode length [s]: 4 segments of 2.5 s")
     segments: int = param(4, 1, 100, doc="segments per episode, each free / contact / operator")
-    p_free: float = param(1 / 3, 0.0, 1.0, doc="probability of a free-motion segment")
-    p_contact: float = param(1 / 3, 0.0, 1.0, doc="probability of a contact segment (rest: operator)")
+    p_free: float = param(0.3, 0.0, 1.0, doc="probability of a free-motion segment")
+    p_contact: float = param(0.3, 0.0, 1.0, doc="probability of a contact segment")
+    p_contact_operator: float = param(0.15, 0.0, 1.0,
+                                      doc="probability of a contact segment in which the operator's hand "
+                                          "grabs the pressing tool and pulls it off the wall (the peg "
+                                          "disengaged by hand, a polishing disc lifted); the rest: "
+                                          "operator segments without contact")
     free_jump: float = param(0.08, 0.0, 1.0, doc="free motion: x_d jumps by up to ± this [m]")
     free_wall: list[float] = param([0.10, 0.18], 0.0, 10.0, doc="free: wall this far beyond x_d [m]")
     contact_wall: list[float] = param([0.03, 0.10], 0.0, 10.0, doc="contact: wall ahead [m]")
@@ -39,6 +44,12 @@ class TrainingConfig:
     hand_k: list[float] = param([1500.0, 3000.0], 1.0, 1e6, doc="hand grip stiffness [N/m]: a firm grip")
     hand_c: float = param(30.0, 0.0, 1e4, doc="hand grip damping [N s/m]")
     hand_ramp_s: float = param(0.3, 0.001, 10.0, doc="the hand reaches its pull distance in [s]")
+    grab_s: list[float] = param([0.8, 1.2], 0.0, 100.0,
+                                doc="contact+operator: the hand grabs the pressing tool this long into "
+                                    "the segment [s] (the tool has reached the wall by then)")
+    grab_hold: list[float] = param([0.8, 1.2], 0.0, 100.0,
+                                   doc="contact+operator: the hand pulls off the wall for [s], then "
+                                       "releases (x_d := the taught position); ends within the segment")
     random_init: bool = param(True, doc="random initial w̆ and f_d: exploration of the law's state")
     heldout_seed: int = param(1_000_000_000, 0, 2**62, doc="held-out evaluation scenario seeds start here")
     heldout_n: int = param(64, 1, 100000, doc="held-out evaluation scenarios")

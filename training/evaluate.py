@@ -7,7 +7,7 @@ import torch
 
 from services.agents import law
 from training.pointmass import DTYPE, PointMassBatch
-from training.scenario import CONTACT, FREE, OPERATOR
+from training.scenario import SEGMENT_TYPES
 
 IK_ACTION = (1.0, -1.0, -1.0, -1.0)
 
@@ -40,17 +40,16 @@ def evaluate(cfg, policy, seeds, obs_mode: str = "law") -> dict:
     core = PointMassBatch(cfg, len(seeds), obs_mode)
     core.reset(seeds)
     ret = torch.zeros(core.n, dtype=DTYPE)
-    by_type = torch.zeros(3, dtype=DTYPE)
+    by_type = torch.zeros(len(SEGMENT_TYPES), dtype=DTYPE)
     done = False
     while not done:
         typ = core.seg_type.clone()
         r, done = core.step(policy(core))
         ret += r
-        by_type += torch.stack([r[typ == k].sum() for k in (FREE, CONTACT, OPERATOR)])
+        by_type += torch.stack([r[typ == k].sum() for k in SEGMENT_TYPES])
     return {"returns": ret, "mean": float(ret.mean()), "std": float(ret.std()),
             "median": float(ret.median()),
-            "per_type": {"free": float(by_type[0]) / core.n, "contact": float(by_type[1]) / core.n,
-                         "operator": float(by_type[2]) / core.n}}
+            "per_type": {name: float(by_type[k]) / core.n for k, name in SEGMENT_TYPES.items()}}
 
 
 def compare(cfg, policies: dict, seeds) -> dict:
@@ -59,14 +58,16 @@ def compare(cfg, policies: dict, seeds) -> dict:
 
 
 def markdown_table(results: dict, ref: str = "rule") -> str:
-    lines = ["| policy | mean return | std | median | free | contact | operator | wins vs rule |",
-             "|---|---|---|---|---|---|---|---|"]
+    names = list(SEGMENT_TYPES.values())
+    lines = [f"| policy | mean return | std | median | {' | '.join(names)} | wins vs rule |",
+             "|---|---|---|---|" + "---|" * len(names) + "---|"]
     ref_r = results[ref]["returns"] if ref in results else None
     for name, r in results.items():
         wins = "" if ref_r is None or name == ref else f"{int((r['returns'] > ref_r).sum())}/{len(ref_r)}"
         pt = r["per_type"]
-        lines.append(f"| {name} | {r['mean']:.1f} | {r['std']:.1f} | {r['median']:.1f} | "
-                     f"{pt['free']:.1f} | {pt['contact']:.1f} | {pt['operator']:.1f} | {wins} |")
+        per_type = " | ".join(f"{pt[k]:.1f}" for k in names)
+        lines.append(f"| {name} | {r['mean']:.1f} | {r['std']:.1f} | {r['median']:.1f} | {per_type} "
+                     f"| {wins} |")
     return "\n".join(lines)
 
 

@@ -23,7 +23,16 @@ import numpy as np
 
 from services.agents import law
 from services.controller.weights import activation_level
-from training.scenario import CONTACT, FREE, N_UNIFORMS, OPERATOR, draw_scenario
+from training.scenario import (
+    CONTACT,
+    CONTACT_OPERATOR,
+    FREE,
+    N_UNIFORMS,
+    OPERATOR,
+    check_segment_mix,
+    draw_scenario,
+    segment_type,
+)
 
 
 def _lerp(u: float, lo_hi) -> float:
@@ -49,6 +58,7 @@ class PointMassNumpyEnv(gym.Env):
             raise ValueError(f"obs mode {obs_mode!r} is not one of {sorted(law.OBS_MODES)}")
         self.cfg, self.obs_mode = cfg, obs_mode
         self.tc = tc = cfg.training
+        check_segment_mix(tc)
         self.p = p = law.law_params(cfg, "x")
         c = cfg.controller
         self.dt, self.substeps = cfg.clock.dt, cfg.clock.agent_decimation
@@ -81,7 +91,7 @@ class PointMassNumpyEnv(gym.Env):
         self.t = 0
         self.xw, self.kw = 1.0, 1.0
         self.hand_on = False
-        self.hand_x0 = self.hand_d = self.hand_k = self.hand_end = 0.0
+        self.hand_x0 = self.hand_d = self.hand_k = self.hand_t0 = self.hand_end = 0.0
         self._begin_segment(0)
         self._sense(0.0)
         return self._obs(), {"scenario_seed": s}
@@ -89,21 +99,27 @@ class PointMassNumpyEnv(gym.Env):
     def _begin_segment(self, k: int) -> None:
         tc, x = self.tc, self.x
         u0, u1, u2, u3, u4, u5 = self.u[4 + k * N_UNIFORMS: 4 + (k + 1) * N_UNIFORMS]
-        typ = FREE if u0 < tc.p_free else CONTACT if u0 < tc.p_free + tc.p_contact else OPERATOR
+        typ = int(segment_type(u0, tc.p_free, tc.p_contact, tc.p_contact_operator))
         if typ == FREE:
             self.xd = x + tc.free_jump * (2 * u1 - 1)
             self.xw = self.xd + _lerp(u2, tc.free_wall)
-        elif typ == CONTACT:
+        elif typ in (CONTACT, CONTACT_OPERATOR):
             self.xw = x + _lerp(u1, tc.contact_wall)
             self.xd = self.xw + _lerp(u3, tc.contact_depth)
         else:
             self.xw = x + 1.0
         self.kw = _lerp(u3 if typ == FREE else u4, tc.wall_k)
-        self.hand_on = typ == OPERATOR
+        self.hand_on = typ in (OPERATOR, CONTACT_OPERATOR)
         self.hand_x0 = x
-        self.hand_d = (-1.0 if u5 < 0.5 else 1.0) * _lerp(u1, tc.hand_d)
         self.hand_k = _lerp(u3, tc.hand_k)
-        self.hand_end = _lerp(u4, tc.hand_hold)
+        if typ == CONTACT_OPERATOR:
+            self.hand_d = -_lerp(u5, tc.hand_d)                          # off the wall
+            self.hand_t0 = round(_lerp(u2, tc.grab_s) / self.p.dt) * self.p.dt    # on an agent step
+            self.hand_end = self.hand_t0 + _lerp(u4, tc.grab_hold)
+        else:
+            self.hand_d = (-1.0 if u5 < 0.5 else 1.0) * _lerp(u1, tc.hand_d)
+            self.hand_t0 = 0.0
+            self.hand_end = _lerp(u4, tc.hand_hold)
         self.seg_type = typ
         self.seg_t0 = self.t
 
@@ -112,10 +128,11 @@ class PointMassNumpyEnv(gym.Env):
         tc = self.tc
         pen = x - self.xw
         f_env = -self.kw * pen - tc.wall_c * v if pen > 0 else 0.0
-        if not self.hand_on:
+        held = tau - self.hand_t0                    # [s] since the hand grabbed (< 0: not yet)
+        if not self.hand_on or held < 0:
             return f_env, 0.0
-        ramp = min(1.0, tau / tc.hand_ramp_s)
-        vh = (1.0 / tc.hand_ramp_s) if tau < tc.hand_ramp_s else 0.0
+        ramp = min(1.0, held / tc.hand_ramp_s)
+        vh = (1.0 / tc.hand_ramp_s) if held < tc.hand_ramp_s else 0.0
         xh = self.hand_x0 + self.hand_d * ramp
         return f_env, self.hand_k * (xh - x) + tc.hand_c * (self.hand_d * vh - v)
 
@@ -168,6 +185,8 @@ class PointMassNumpyEnv(gym.Env):
         self.x, self.v = x, v
         self.t += 1
         tau = (self.t - self.seg_t0) * p.dt
+        if self.hand_on and self.hand_t0 == tau:         # the hand takes the tool where it is
+            self.hand_x0 = self.x
         if self.hand_on and tau >= self.hand_end:        # release: x_d := the taught position
             self.xd, self.hand_on = self.x, False
         self._sense(tau)

@@ -25,7 +25,10 @@ is drawn (free / contact / operator) and set up from the *current* state:
 - free: ``x_d`` jumps by ±``free_jump``; the wall moves to ``free_wall`` beyond ``x_d``;
 - contact: the wall is ``contact_wall`` ahead, ``x_d`` is ``contact_depth`` behind it;
 - operator: no wall (1 m away); the hand pulls ``hand_d`` (either way) for ``hand_hold`` s and lets
-  go; on release ``x_d`` becomes the taught position (the current ``x``).
+  go; on release ``x_d`` becomes the taught position (the current ``x``);
+- contact+operator: set up as contact; ``grab_s`` into the segment, with the tool pressing on the
+  wall, the hand grabs it where it is and pulls it ``hand_d`` off the wall for ``grab_hold`` s, then
+  lets go as in an operator segment (the peg disengaged by hand, a polishing disc lifted).
 All random numbers of an episode are drawn at reset from the environment's own scenario seed, so
 that any environment of a batch can be replayed alone (the scalar wrapper) bit for bit.
 
@@ -42,7 +45,17 @@ import torch
 
 from services.agents import law
 from services.controller.weights import activation_level, task_activation
-from training.scenario import CONTACT, FREE, N_UNIFORMS, OPERATOR, draw_scenario
+from training.scenario import (
+    CONTACT,
+    CONTACT_OPERATOR,
+    FREE,
+    N_UNIFORMS,
+    OPERATOR,
+    SEGMENT_FLAGS,
+    check_segment_mix,
+    draw_scenario,
+    segment_type,
+)
 
 DTYPE = torch.float64   # the environment and the law on it run in float64
 
@@ -73,11 +86,13 @@ class PointMassBatch:
     """N point masses with the adaptation law; ``step(action)`` is one 100 Hz agent step."""
 
     x, v, xd, fd, w_breve, s, f_env, f_ope = (TorchView() for _ in range(8))         # state
-    xw, kw, seg_type, hand_on, hand_x0, hand_d, hand_k, hand_end, u = (TorchView() for _ in range(9))  # scene
+    xw, kw, seg_type, hand_on, hand_x0, hand_d, hand_k, hand_t0, hand_end, u = (
+        TorchView() for _ in range(10))                                                      # scene
 
     def __init__(self, cfg, n: int, obs_mode: str = "law"):
         self.cfg, self.n, self.obs_mode = cfg, int(n), obs_mode
         self.tc = cfg.training
+        check_segment_mix(self.tc)
         self.p = law.law_params(cfg, "x")
         self.dt = cfg.clock.dt
         c = cfg.controller              # the deployed controller's gains: one source of truth
@@ -123,16 +138,16 @@ class PointMassBatch:
         self._seg_type = np.zeros(self.n, dtype=np.int64)
         self._hand_on = np.zeros(self.n, dtype=bool)
         self._hand_x0, self._hand_d = z.copy(), z.copy()
-        self._hand_k, self._hand_end = z.copy(), z.copy()
+        self._hand_k, self._hand_t0, self._hand_end = z.copy(), z.copy(), z.copy()
         self._begin_segment(0)
         self._sense(0.0)
 
     def _begin_segment(self, k: int) -> None:
         tc, x = self.tc, self._x
         u = self._u[:, 4 + k * N_UNIFORMS: 4 + (k + 1) * N_UNIFORMS]
-        typ = np.where(u[:, 0] < tc.p_free, FREE,
-                       np.where(u[:, 0] < tc.p_free + tc.p_contact, CONTACT, OPERATOR)).astype(np.int64)
-        free, ctc, ope = typ == FREE, typ == CONTACT, typ == OPERATOR
+        typ = segment_type(u[:, 0], tc.p_free, tc.p_contact, tc.p_contact_operator)
+        free, ope, pressed = typ == FREE, typ == OPERATOR, typ == CONTACT_OPERATOR
+        ctc = (typ == CONTACT) | pressed
         xd_free = x + tc.free_jump * (2 * u[:, 1] - 1)
         xw_ctc = x + self._lerp(u[:, 1], tc.contact_wall)
         self._xd = np.where(free, xd_free, np.where(ctc, xw_ctc + self._lerp(u[:, 3], tc.contact_depth),
@@ -140,11 +155,15 @@ class PointMassBatch:
         self._xw = np.where(free, xd_free + self._lerp(u[:, 2], tc.free_wall),
                             np.where(ctc, xw_ctc, x + 1.0))
         self._kw = self._lerp(np.where(free, u[:, 3], u[:, 4]), tc.wall_k)
-        self._hand_on = ope
+        self._hand_on = ope | pressed
         self._hand_x0 = x.copy()
-        self._hand_d = np.where(u[:, 5] < 0.5, -1.0, 1.0) * self._lerp(u[:, 1], tc.hand_d)
+        self._hand_d = np.where(pressed, -self._lerp(u[:, 5], tc.hand_d),          # off the wall
+                                np.where(u[:, 5] < 0.5, -1.0, 1.0) * self._lerp(u[:, 1], tc.hand_d))
         self._hand_k = self._lerp(u[:, 3], tc.hand_k)
-        self._hand_end = self._lerp(u[:, 4], tc.hand_hold)
+        grab = np.round(self._lerp(u[:, 2], tc.grab_s) / self.p.dt) * self.p.dt   # on an agent step
+        self._hand_t0 = np.where(pressed, grab, 0.0)
+        self._hand_end = np.where(pressed, grab + self._lerp(u[:, 4], tc.grab_hold),
+                                  self._lerp(u[:, 4], tc.hand_hold))
         self._seg_type = typ
         self.seg_t0 = self.t
 
@@ -159,11 +178,12 @@ class PointMassBatch:
         tc = self.tc
         pen = x - self._xw
         f_env = np.where(pen > 0, -self._kw * pen - tc.wall_c * v, 0.0)
-        ramp = min(1.0, tau / tc.hand_ramp_s)
-        vh = (1.0 / tc.hand_ramp_s) if tau < tc.hand_ramp_s else 0.0
+        held = tau - self._hand_t0                   # [s] since the hand grabbed (< 0: not yet)
+        ramp = np.clip(held / tc.hand_ramp_s, 0.0, 1.0)
+        vh = np.where((held >= 0) & (held < tc.hand_ramp_s), 1.0 / tc.hand_ramp_s, 0.0)
         xh = self._hand_x0 + self._hand_d * ramp
         f_hand = self._hand_k * (xh - x) + tc.hand_c * (self._hand_d * vh - v)
-        f_ope = np.where(self._hand_on, f_hand, 0.0)
+        f_ope = np.where(self._hand_on & (held >= 0), f_hand, 0.0)
         return f_env, f_ope
 
     def _force_model(self):
@@ -196,6 +216,9 @@ class PointMassBatch:
         self._x, self._v = self._substeps(self.activation(law.weights(self._w_breve)))
         self.t += 1
         tau = (self.t - self.seg_t0) * self.p.dt
+        grabs = self._hand_on & (self._hand_t0 == tau)
+        if grabs.any():                                             # the hand takes the tool where it is
+            self._hand_x0 = np.where(grabs, self._x, self._hand_x0)
         release = self._hand_on & (tau >= self._hand_end)
         self._xd = np.where(release, self._x, self._xd)            # x_d := the taught position
         self._hand_on = self._hand_on & ~release
@@ -246,7 +269,7 @@ class PointMassBatch:
 
     def _critic_obs(self, base: np.ndarray) -> np.ndarray:
         x = self._x
-        onehot = np.eye(3)[self._seg_type]
+        onehot = SEGMENT_FLAGS[self._seg_type]
         tau = (self.t - self.seg_t0) / self.seg_len
         extra = np.stack([
             ((self._xd - x) / self.p.e_max).clip(-3, 3), (self._v / 0.5).clip(-3, 3),

@@ -16,6 +16,7 @@ from training import numpy_env, pointmass
 from training.env import PointMassEnv
 from training.numpy_env import PointMassNumpyEnv
 from training.pointmass import DTYPE
+from training.scenario import SEGMENT_TYPES
 
 torch.set_num_threads(1)
 
@@ -62,13 +63,13 @@ def test_same_trajectory_for_the_same_actions(cfg):
     actions = torch.rand(1000, len(SEEDS), 4, generator=g, dtype=DTYPE) * 3 - 1.5   # some clipped
 
     types = _compare(cfg, SEEDS, lambda k, td: actions[k], episodes=2)
-    assert types == {pointmass.FREE, pointmass.CONTACT, pointmass.OPERATOR}
+    assert types == set(SEGMENT_TYPES)
 
 
 def test_same_trajectory_under_the_fig5_rule(cfg):
     """Bang-bang weights: the integrators at their bounds, real contact and hand-guided segments."""
-    types = _compare(cfg, SEEDS, lambda k, td: law.fig5_rule(td["s"]))
-    assert types == {pointmass.FREE, pointmass.CONTACT, pointmass.OPERATOR}
+    types = _compare(cfg, SEEDS, lambda k, td: law.fig5_rule(td["s"]), episodes=2)
+    assert types == set(SEGMENT_TYPES)
 
 
 def test_paper_observation_and_fixed_init(cfg):
@@ -79,9 +80,6 @@ def test_paper_observation_and_fixed_init(cfg):
 
 
 def test_scenario_draw_is_the_batched_one(cfg):
-    assert numpy_env.N_UNIFORMS == pointmass.N_UNIFORMS
-    assert (numpy_env.FREE, numpy_env.CONTACT, numpy_env.OPERATOR) == \
-        (pointmass.FREE, pointmass.CONTACT, pointmass.OPERATOR)
     assert np.array_equal(numpy_env.draw_scenario(12345, 4), pointmass.draw_scenario(12345, 4))
     e = PointMassNumpyEnv(cfg)
     assert (e.seg_len, e.horizon) == (pointmass.PointMassBatch(cfg, 1).seg_len,

@@ -143,3 +143,45 @@ def test_state_reads_as_tensors_that_keep_their_values(cfg):
     assert torch.equal(x, x0) and torch.equal(s, s0) and not torch.equal(c.x, x0)
     c.xd = torch.tensor([0.25, -0.5], dtype=DTYPE)
     assert c.xd.tolist() == [0.25, -0.5]
+
+
+def _contact_operator_seed(cfg) -> int:
+    """A scenario seed whose first segment is contact+operator."""
+    from training.scenario import CONTACT_OPERATOR, draw_scenario, segment_type
+    tc = cfg.training
+    return next(s for s in range(10_000) if segment_type(draw_scenario(s, tc.segments)[4], tc.p_free,
+                                                         tc.p_contact, tc.p_contact_operator)
+                == CONTACT_OPERATOR)
+
+
+def test_contact_operator_segment_grabs_the_pressing_tool_and_pulls_it_off(cfg):
+    """Under the Fig. 5 rule: the tool reaches the wall and presses (no hand yet); the hand grabs
+    it where it is (the hand's spring starts unstretched), then pulls it off the wall; on release
+    x_d is the taught position."""
+    from training.scenario import CONTACT_OPERATOR
+    c = PointMassBatch(cfg, 1)
+    c.reset([_contact_operator_seed(cfg)])
+    assert int(c.seg_type[0]) == CONTACT_OPERATOR and bool(c.hand_on[0])
+    t0, t_end, dt = float(c.hand_t0[0]), float(c.hand_end[0]), c.p.dt
+    assert cfg.training.grab_s[0] <= t0 <= cfg.training.grab_s[1] and t_end < c.seg_len * dt
+    rows = []
+    while c.t < c.seg_len - 1:
+        c.step(law.fig5_rule(c.s))
+        rows.append((c.t * dt, float(c.f_env[0]), float(c.f_ope[0]), float(c.x[0]), float(c.xd[0]),
+                     float(c.xw[0])))
+    before = [r for r in rows if t0 - 0.2 <= r[0] < t0]
+    assert all(r[1] < -1.0 and r[2] == 0.0 for r in before)              # pressing, no hand
+    at_grab = next(r for r in rows if r[0] >= t0)                          # taken where it is: no
+    tc = cfg.training                                                      # spring force, the ramp's damping
+    assert at_grab[2] == pytest.approx(tc.hand_c * float(c.hand_d[0]) / tc.hand_ramp_s, abs=1.0)
+    pulled = [r for r in rows if t0 + 0.5 <= r[0] < t_end]                 # off the wall, moved
+    assert all(r[1] == 0.0 and r[3] < r[5] for r in pulled)               # by the hand away from it
+    assert pulled[-1][3] < at_grab[3] + 0.5 * float(c.hand_d[0])
+    released = next(r for r in rows if r[0] >= t_end)
+    assert released[2] == 0.0 and released[4] == pytest.approx(released[3], abs=1e-3)
+
+
+def test_a_segment_mix_over_one_is_refused(cfg):
+    bad = load_config(overrides={"training": {"p_free": 0.5, "p_contact": 0.4, "p_contact_operator": 0.2}})
+    with pytest.raises(ValueError, match="p_contact_operator"):
+        PointMassBatch(bad, 1)
