@@ -30,6 +30,7 @@ from training.evaluate import (
     compare,
     corner_actions,
     corner_signs_ok,
+    evaluate,
     heldout_seeds,
     markdown_table,
 )
@@ -162,9 +163,13 @@ def _train_local(cfg, preset, args, out: Path, command: str, make_runner=None) -
     if args.fig4:
         hist = []
         for k in range(args.fig4):
-            tr, _ = train_one(cfg, preset, args.seed + k, args, out, make_runner)
+            tr, score = train_one(cfg, preset, args.seed + k, args, out, make_runner)
             hist.append(tr.history)
-        fig4(hist, out / "fig4.png")
+            print(f"seed {args.seed + k}: validation return {score:.1f}")
+        val = validation_seeds(cfg, args.val_n)
+        lines = {f"{name} (validation)": evaluate(cfg, baseline(b), val)["mean"]
+                 for name, b in (("Fig. 5 rule", "rule"), ("always-IK", "ik"))}
+        fig4(hist, out / "fig4.png", baselines=lines)
         print(f"wrote {out / 'fig4.png'}")
         return 0
     results = []
@@ -180,7 +185,7 @@ def _train_local(cfg, preset, args, out: Path, command: str, make_runner=None) -
             "torch": str(torch.__version__), "rollouts": args.rollouts}
     path = Path(args.export) if args.export else out / "policy.pt"
     best.save_policy(path, meta)
-    fig5(best.actor, cfg, out / "fig5.png")
+    fig5(best.actor, cfg, out)
     print(f"selected seed {seed} (validation {score:.1f}); wrote {path} and {export_path(path)}")
     table = heldout_table(cfg, best.actor, args.heldout_n)
     (out / "table.md").write_text(table + "\n")
@@ -201,7 +206,7 @@ def evaluate_main(argv=None) -> int:
     _common(ap)
     ap.add_argument("--policy", default=None, help="checkpoint (default: the config's agents.policy)")
     ap.add_argument("--n", type=int, default=None, help="held-out scenarios (default: config)")
-    ap.add_argument("--out", default=None, help="write fig5.png and table.md here")
+    ap.add_argument("--out", default=None, help="write the Fig. 5 PNGs and table.md here")
     ap.add_argument("--json", action="store_true", help="print one JSON line with the figures")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -216,7 +221,7 @@ def evaluate_main(argv=None) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        fig5(actor, cfg, out / "fig5.png")
+        fig5(actor, cfg, out)
         (out / "table.md").write_text(table + "\n")
     if args.json:
         print(json.dumps({"policy": path, "meta": ckpt.get("meta", {}), "corners": corners}))

@@ -88,6 +88,21 @@ def test_cli_train_writes_policy(tmp_path, cfg):
     out = tmp_path / "run"
     rc = train_main(["--preset", "a2c-only", "--steps", "3000", "--out", str(out), "--no-progress",
                      "--eval-every", "0", "--val-n", "4"])
-    assert rc == 0 and (out / "fig5.png").exists() and (out / "table.md").exists()
+    assert rc == 0 and (out / "table.md").exists()
+    for name in ("fig5.png", "fig5a_w1.png", "fig5b_w2.png", "fig5c_w3.png", "fig5d_fd.png"):
+        assert (out / name).stat().st_size > 10_000, name
     actor, _, _, ck = load_checkpoint(out / "policy.pt", expected_law=law.law_params(cfg, "x"))
     assert ck["meta"]["seed"] == 0 and "a3cqp train" in ck["meta"]["command"]
+
+
+def test_cli_fig4_draws_the_learning_curve_over_runs(tmp_path):
+    """``--fig4 N``: N runs, and Fig. 4 with a third panel, the validation return over training."""
+    import matplotlib.image
+
+    from training.cli import train_main
+    out = tmp_path / "fig4"
+    rc = train_main(["--preset", "a2c-only", "--fig4", "2", "--steps", "6400", "--out", str(out),
+                     "--no-progress", "--eval-every", "1", "--val-n", "2"])
+    assert rc == 0
+    height, width = matplotlib.image.imread(out / "fig4.png").shape[:2]
+    assert width > 3.5 * height                     # three panels: L1, L2 and the learning curve
