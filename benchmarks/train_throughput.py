@@ -7,20 +7,24 @@ of the plain numpy point mass, :class:`training.numpy_env.PointMassNumpyEnv`, in
 ``DummyVecEnv`` through ``make_vec_env``, as an SB3 user writes it; ``sb3_env``, ``sb3_n_envs``,
 ``sb3_version`` and ``numpy_env_steps_per_s`` (one numpy environment alone) describe it; null, with
 a message, when stable-baselines3 is not installed: the test extras install it), ``ratio_vs_sb3``
-(``steps_per_s`` over ``sb3_steps_per_s``) and ``seconds_to_quality`` (wall seconds of the default
-training, warm start included, until the validation return beats the better of the Fig. 5 rule and
-always-IK on 32 validation scenarios by 2 % (``quality_bar``), the bar of
-``training/policies/README.md``; null when not reached in ``--quality-budget`` s), and
+(``steps_per_s`` over ``sb3_steps_per_s``); learning from scratch (:mod:`training.quality`):
+``--quality-seeds`` runs of ``--quality-preset`` (no imitation, nothing of the rule), each given
+``--quality-budget`` wall seconds, with per seed ``seconds_to_quality_per_seed`` (when its
+validation return first beat the better of the Fig. 5 rule and always-IK by 2 %, ``quality_bar``;
+null: never) and ``heldout_per_seed`` (its best validation snapshot on the 64 held-out scenarios,
+against ``heldout_rule``), ``quality_seeds_beating_rule`` (seeds that did both) and
+``seconds_to_quality`` (the median over the seeds; null when most never got there); and
 ``zenoh_steps_per_s`` / ``zenoh_ratio``: A2C rounds with ``--workers`` `a3cqp rollout-worker`
-processes over a loopback router, each with its default environments (the preset's ``num_envs``, as
-``a3cqp rollout-worker`` starts them: an update sees ``workers`` times the in-process batch), against
+processes over a loopback router, each with its default environments (the preset's ``num_envs``,
+as ``a3cqp rollout-worker`` starts them: an update sees ``workers`` times the in-process batch), against
 the in-process ``steps_per_s``; ``zenoh_same_batch_steps_per_s`` / ``zenoh_same_batch_ratio``: the
 same with ``num_envs / workers`` environments each, so that an update sees the in-process batch.
 That one is bounded by the machine, not the bus: a rollout's cost is a per-step one (the small array
 operations of the environment and the policy), nearly independent of the number of environments, so
 four workers of a quarter of the batch pay it four times over on two cores (0.34 in one run here).
 
-    .venv/bin/python benchmarks/train_throughput.py            # ≈ 3-4 min on the 2-core machine
+    .venv/bin/python benchmarks/train_throughput.py            # ≈ 14 min on the 2-core machine
+    .venv/bin/python benchmarks/train_throughput.py --quality-budget 0  # throughput only, ≈ 3-4 min
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ from _common import REPO, router_process
 
 from services.common.config import load_config
 from training.cli import validation_seeds
-from training.evaluate import baseline, evaluate
+from training.quality import QUALITY_MARGIN, quality_bar, quality_run, summary_line
 from training.trainer import PRESETS, Trainer
 
 
@@ -148,27 +152,29 @@ def zenoh_throughput(cfg, workers: int, seconds: float, envs: int = 0):
     return sps
 
 
-QUALITY_MARGIN = 0.02   # "beats": by 2 % of the best baseline's |return|, not a tie within noise
-
-
-def seconds_to_quality(cfg, budget: float) -> tuple[float | None, float, float | None]:
-    """``(seconds, bar, validation return then)``: wall time of the default preset (seed 0, all
-    phases) until its validation return beats the better of the Fig. 5 rule and always-IK by
-    :data:`QUALITY_MARGIN`, checked every 50 iterations (the checks count in the time)."""
+def from_scratch_quality(cfg, preset_name: str, seeds: int, budget: float) -> dict:
+    """:func:`training.quality.quality_run` for ``seeds`` seeds of ``preset_name`` (32 validation
+    scenarios, the 64 held-out ones), one after the other; the figures of the last line."""
     val = validation_seeds(cfg, 32)
-    best = max(evaluate(cfg, baseline(b), val)["mean"] for b in ("rule", "ik"))
-    bar = best + QUALITY_MARGIN * abs(best)
-    tr = Trainer(cfg, PRESETS["default"], seed=0)
-    t0 = time.perf_counter()
-    tr.imitate()
-    tr.warmup_critic()
-    while time.perf_counter() - t0 < budget:
-        tr._log(tr._a2c_iter())
-        if tr.iters % 50 == 0:
-            score = tr.evaluate(val)["mean"]
-            if score > bar:
-                return time.perf_counter() - t0, bar, score
-    return None, bar, None
+    bar, base = quality_bar(cfg, val)
+    print(f"from scratch, preset {preset_name!r}, {seeds} seeds x {budget:.0f} s: quality bar "
+          f"(validation, best of rule {base['rule']:.1f} / always-IK {base['ik']:.1f} + "
+          f"{QUALITY_MARGIN:.0%}): {bar:.1f}")
+    rows = []
+    for k in range(seeds):
+        row = quality_run(cfg, PRESETS[preset_name], k, budget, val, bar)
+        row.pop("trainer")
+        rows.append(row)
+        print(summary_line(row), flush=True)
+    times = sorted(r["seconds_to_quality"] if r["seconds_to_quality"] is not None else float("inf")
+                   for r in rows)
+    median = times[len(times) // 2]
+    good = sum(r["beats_rule_heldout"] and r["seconds_to_quality"] is not None for r in rows)
+    return {"seconds_to_quality": None if median == float("inf") else median,
+            "seconds_to_quality_per_seed": [r["seconds_to_quality"] for r in rows],
+            "heldout_per_seed": [r["heldout_mean"] for r in rows], "heldout_rule": rows[0]["heldout_rule"],
+            "quality_seeds_beating_rule": good, "quality_seeds": seeds, "quality_preset": preset_name,
+            "quality_budget_s": budget, "quality_bar": round(bar, 1)}
 
 
 def main(argv=None) -> int:
@@ -176,7 +182,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="trainer timing window")
     ap.add_argument("--sb3-steps", type=int, default=20000)
     ap.add_argument("--quality-budget", type=float, default=120.0,
-                    help="seconds allowed to beat the rule and always-IK on validation (0: not measured)")
+                    help="wall seconds per seed of the from-scratch runs (0: not measured)")
+    ap.add_argument("--quality-seeds", type=int, default=5, help="from-scratch runs, one per seed")
+    ap.add_argument("--quality-preset", default="a2c-only", choices=sorted(PRESETS),
+                    help="the preset trained from scratch")
     ap.add_argument("--workers", type=int, default=4, help="zenoh rollout workers (0: not measured)")
     ap.add_argument("--zenoh-seconds", type=float, default=15.0, help="zenoh timing window")
     args = ap.parse_args(argv)
@@ -191,11 +200,8 @@ def main(argv=None) -> int:
     zsame = zenoh_throughput(cfg, args.workers, args.zenoh_seconds) if args.workers > 0 else None
     sps2 = trainer_throughput(cfg, args.seconds)          # again, after: the machine is shared
     sps = (sps + sps2) / 2
-    stq, bar, score = seconds_to_quality(cfg, args.quality_budget) if args.quality_budget > 0 else (None,) * 3
-    if bar is not None:
-        reached = (f"reached in {stq:.1f} s ({score:.1f})" if stq
-                   else f"not reached in {args.quality_budget:.0f} s")
-        print(f"quality bar (validation, best baseline + {QUALITY_MARGIN:.0%}): {bar:.1f}; {reached}")
+    quality = (from_scratch_quality(cfg, args.quality_preset, args.quality_seeds, args.quality_budget)
+               if args.quality_budget > 0 else {"seconds_to_quality": None})
     print(f"env only: {env_sps:.0f} steps/s; A2C training: {sps:.0f} steps/s (runs {sps2:.0f} and "
           f"{2 * sps - sps2:.0f}); SB3 A2C on {SB3_N_ENVS} numpy envs: "
           f"{'not measured' if sb3 is None else f'{sb3:.0f} steps/s'} (numpy env alone "
@@ -206,8 +212,7 @@ def main(argv=None) -> int:
                       "ratio_vs_sb3": None if not sb3 else round(sps / sb3, 2),
                       "sb3_env": "numpy", "sb3_n_envs": SB3_N_ENVS, "sb3_version": sb3_version(),
                       "numpy_env_steps_per_s": round(np_env_sps, 1),
-                      "seconds_to_quality": None if stq is None else round(stq, 1),
-                      "quality_bar": None if bar is None else round(bar, 1),
+                      **quality,
                       "zenoh_steps_per_s": None if zsps is None else round(zsps, 1),
                       "zenoh_ratio": None if zsps is None else round(zsps / sps, 3),
                       "zenoh_same_batch_steps_per_s": None if zsame is None else round(zsame, 1),
