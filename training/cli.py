@@ -5,7 +5,7 @@ Train (default preset, 3 seeds, best on validation scenarios exported)::
     a3cqp train --seed 0 --seeds 3 --time-budget 150 --out runs/default --export training/policies/default.pt
 
 Fig. 4 (5 quick runs)::  a3cqp train --fig4 5 --steps 300000 --out runs/fig4
-Evaluate::               a3cqp train evaluate --policy training/policies/default.pt   (or evaluate_main)
+Evaluate::               a3cqp policy-eval --policy training/policies/default.pt   (or evaluate_main)
 """
 
 from __future__ import annotations
@@ -201,7 +201,7 @@ def heldout_table(cfg, actor, n: int | None = None) -> str:
 
 
 def evaluate_main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="a3cqp train evaluate",
+    ap = argparse.ArgumentParser(prog="a3cqp policy-eval",
                                  description="held-out comparison of a policy with the baselines")
     _common(ap)
     ap.add_argument("--policy", default=None, help="checkpoint (default: the config's agents.policy)")
