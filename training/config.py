@@ -34,6 +34,10 @@ class TrainingConfig:
                                           "operator segments without contact")
     free_jump: float = param(0.08, 0.0, 1.0, doc="free motion: x_d jumps by up to ± this [m]")
     free_wall: list[float] = param([0.10, 0.18], 0.0, 10.0, doc="free: wall this far beyond x_d [m]")
+    retreat_jump: list[float] = param([0.06, 0.12], 0.0, 1.0,
+                                      doc="free, begun pressing on the wall: x_d this far off it, the wall "
+                                          "kept [m]; above 0.08 m (s_e > 0.8) eq. 30 prefers leaving "
+                                          "the wall to pressing at the force bound (α1 s_e > α3)")
     contact_wall: list[float] = param([0.03, 0.10], 0.0, 10.0, doc="contact: wall ahead [m]")
     contact_depth: list[float] = param([0.003, 0.010], 0.0, 1.0, doc="contact: x_d behind the wall [m]")
     wall_k: list[float] = param([2000.0, 8000.0], 1.0, 1e6, doc="wall stiffness [N/m]")

@@ -100,7 +100,10 @@ class PointMassNumpyEnv(gym.Env):
         tc, x = self.tc, self.x
         u0, u1, u2, u3, u4, u5 = self.u[4 + k * N_UNIFORMS: 4 + (k + 1) * N_UNIFORMS]
         typ = int(segment_type(u0, tc.p_free, tc.p_contact, tc.p_contact_operator))
-        if typ == FREE:
+        retreat = typ == FREE and x > self.xw           # pressing on the wall: it stays, x_d is off it
+        if retreat:
+            self.xd = x - _lerp(u1, tc.retreat_jump)
+        elif typ == FREE:
             self.xd = x + tc.free_jump * (2 * u1 - 1)
             self.xw = self.xd + _lerp(u2, tc.free_wall)
         elif typ in (CONTACT, CONTACT_OPERATOR):
@@ -108,7 +111,8 @@ class PointMassNumpyEnv(gym.Env):
             self.xd = self.xw + _lerp(u3, tc.contact_depth)
         else:
             self.xw = x + 1.0
-        self.kw = _lerp(u3 if typ == FREE else u4, tc.wall_k)
+        if not retreat:
+            self.kw = _lerp(u3 if typ == FREE else u4, tc.wall_k)
         self.hand_on = typ in (OPERATOR, CONTACT_OPERATOR)
         self.hand_x0 = x
         self.hand_k = _lerp(u3, tc.hand_k)

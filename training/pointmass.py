@@ -22,7 +22,10 @@ convention of :mod:`services.agents.law`).  The operator is a hand spring-damper
 
 Scenarios: an episode is ``segments`` segments; at the start of each, the type
 is drawn (free / contact / operator) and set up from the *current* state:
-- free: ``x_d`` jumps by ±``free_jump``; the wall moves to ``free_wall`` beyond ``x_d``;
+- free: ``x_d`` jumps by ±``free_jump``; the wall moves to ``free_wall`` beyond ``x_d``; when the
+  segment begins with the mass pressing on the wall, the wall stays and ``x_d`` jumps
+  ``retreat_jump`` off it (the peg leaving the hole for its approach pose: contact
+  with a large error, where IK must take over again);
 - contact: the wall is ``contact_wall`` ahead, ``x_d`` is ``contact_depth`` behind it;
 - operator: no wall (1 m away); the hand pulls ``hand_d`` (either way) for ``hand_hold`` s and lets
   go; on release ``x_d`` becomes the taught position (the current ``x``);
@@ -148,13 +151,15 @@ class PointMassBatch:
         typ = segment_type(u[:, 0], tc.p_free, tc.p_contact, tc.p_contact_operator)
         free, ope, pressed = typ == FREE, typ == OPERATOR, typ == CONTACT_OPERATOR
         ctc = (typ == CONTACT) | pressed
-        xd_free = x + tc.free_jump * (2 * u[:, 1] - 1)
+        retreat = free & (x > self._xw)             # pressing on the wall: the wall stays, the target
+        xd_free = np.where(retreat, x - self._lerp(u[:, 1], tc.retreat_jump),   # is off it
+                           x + tc.free_jump * (2 * u[:, 1] - 1))
         xw_ctc = x + self._lerp(u[:, 1], tc.contact_wall)
         self._xd = np.where(free, xd_free, np.where(ctc, xw_ctc + self._lerp(u[:, 3], tc.contact_depth),
                                                     self._xd))
-        self._xw = np.where(free, xd_free + self._lerp(u[:, 2], tc.free_wall),
-                            np.where(ctc, xw_ctc, x + 1.0))
-        self._kw = self._lerp(np.where(free, u[:, 3], u[:, 4]), tc.wall_k)
+        self._kw = np.where(retreat, self._kw, self._lerp(np.where(free, u[:, 3], u[:, 4]), tc.wall_k))
+        self._xw = np.where(retreat, self._xw, np.where(free, xd_free + self._lerp(u[:, 2], tc.free_wall),
+                                                        np.where(ctc, xw_ctc, x + 1.0)))
         self._hand_on = ope | pressed
         self._hand_x0 = x.copy()
         self._hand_d = np.where(pressed, -self._lerp(u[:, 5], tc.hand_d),          # off the wall

@@ -145,13 +145,16 @@ def test_state_reads_as_tensors_that_keep_their_values(cfg):
     assert c.xd.tolist() == [0.25, -0.5]
 
 
-def _contact_operator_seed(cfg) -> int:
-    """A scenario seed whose first segment is contact+operator."""
-    from training.scenario import CONTACT_OPERATOR, draw_scenario, segment_type
+def _seed_with(cfg, *types) -> int:
+    """A scenario seed whose first segments are of ``types``."""
+    from training.scenario import N_UNIFORMS, draw_scenario, segment_type
     tc = cfg.training
-    return next(s for s in range(10_000) if segment_type(draw_scenario(s, tc.segments)[4], tc.p_free,
-                                                         tc.p_contact, tc.p_contact_operator)
-                == CONTACT_OPERATOR)
+
+    def first(seed):
+        u = draw_scenario(seed, tc.segments)
+        return tuple(int(segment_type(u[4 + k * N_UNIFORMS], tc.p_free, tc.p_contact, tc.p_contact_operator))
+                     for k in range(len(types)))
+    return next(s for s in range(10_000) if first(s) == types)
 
 
 def test_contact_operator_segment_grabs_the_pressing_tool_and_pulls_it_off(cfg):
@@ -160,7 +163,7 @@ def test_contact_operator_segment_grabs_the_pressing_tool_and_pulls_it_off(cfg):
     x_d is the taught position."""
     from training.scenario import CONTACT_OPERATOR
     c = PointMassBatch(cfg, 1)
-    c.reset([_contact_operator_seed(cfg)])
+    c.reset([_seed_with(cfg, CONTACT_OPERATOR)])
     assert int(c.seg_type[0]) == CONTACT_OPERATOR and bool(c.hand_on[0])
     t0, t_end, dt = float(c.hand_t0[0]), float(c.hand_end[0]), c.p.dt
     assert cfg.training.grab_s[0] <= t0 <= cfg.training.grab_s[1] and t_end < c.seg_len * dt
@@ -185,3 +188,25 @@ def test_a_segment_mix_over_one_is_refused(cfg):
     bad = load_config(overrides={"training": {"p_free": 0.5, "p_contact": 0.4, "p_contact_operator": 0.2}})
     with pytest.raises(ValueError, match="p_contact_operator"):
         PointMassBatch(bad, 1)
+
+
+def test_a_free_segment_that_begins_in_contact_retreats_from_the_wall(cfg):
+    """Contact, then free: the wall stays where it is and x_d jumps off it (a large error while
+    pressing); IK takes the mass off the wall."""
+    from training.evaluate import IK_ACTION
+    from training.scenario import CONTACT, FREE
+    c = PointMassBatch(cfg, 1)
+    c.reset([_seed_with(cfg, CONTACT, FREE)])
+    fc = torch.tensor([[-1.0, -1.0, 1.0, 1.0]], dtype=DTYPE)
+    while c.t < c.seg_len - 1:
+        c.step(fc)
+    assert float(c.f_env[0]) < -1.0                                     # pressing at the segment's end
+    wall, k = float(c.xw[0]), float(c.kw[0])
+    c.step(fc)                                                          # the free segment begins
+    assert int(c.seg_type[0]) == FREE and (float(c.xw[0]), float(c.kw[0])) == (wall, k)
+    jump = float(c.x[0]) - float(c.xd[0])
+    assert cfg.training.retreat_jump[0] <= jump <= cfg.training.retreat_jump[1]
+    assert float(c.f_env[0]) < -1.0 and float(c.s[0, 0]) >= 0.6         # contact with a large error
+    for _ in range(100):
+        c.step(torch.tensor([IK_ACTION], dtype=DTYPE))
+    assert float(c.f_env[0]) == 0.0 and float(c.x[0]) < wall
