@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -60,6 +61,8 @@ class Preset:
     bc_epochs: int = 32         # gradient steps per imitation batch: 8 left the bang-bang rule
     #                             underfit (validation -123.9 vs the rule's -108.4), 32 reaches it (-108.7)
     critic_warmup_iters: int = 300
+    lr_schedule: str = "constant"  # actor lr decay over the run: constant, linear, cosine (schedule_lr)
+    lr_final: float = 0.1       # the decayed actor lr at the end, as a fraction of lr
 
 
 log = logging.getLogger("a3cqp.train")
@@ -72,6 +75,14 @@ PRESETS = {
                     log_std0=0.0, bc_iters=0, critic_warmup_iters=0),
     "default": Preset(),
     "a2c-only": Preset(bc_iters=0, critic_warmup_iters=0, lr=3e-4, log_std0=-0.5),
+    # From scratch (no imitation, no rule anywhere), A2C alone: a2c-only with a high actor lr (2e-3),
+    # cosine-decayed to 5 % over the run (Trainer.schedule_lr: steps or time budget, whichever is
+    # further).  At 3e-4 every seed settles into always-IK; a high rate lets some seeds learn the
+    # admittance switch under an operator's pull, constant 1e-3 then wrecks free/contact, and the
+    # decay keeps it.  NOT reliable: at 120 s on one core, 1 of 3 seeds beat the Fig. 5 rule on the
+    # held-out scenarios (1e-3: 0 of 5); always-IK is still the usual outcome.
+    "scratch": Preset(bc_iters=0, critic_warmup_iters=0, lr=2e-3, log_std0=-0.5, total_steps=7_000_000,
+                      lr_schedule="cosine", lr_final=0.05),
 }
 
 
@@ -236,6 +247,25 @@ class Trainer:
         ro.set("state_value", values[0])
         ro.set(("next", "state_value"), values[1])
 
+    def schedule_lr(self, progress: float) -> None:
+        """The actor's learning rate at ``progress`` ∈ [0, 1] of the run (env steps or time budget,
+        whichever is further): the preset's ``lr`` decayed to ``lr * lr_final`` as ``lr_schedule``
+        says (``constant``: no decay; ``linear``; ``cosine``). A high actor rate is what lets the
+        policy condition on the operator force before the integrators saturate into always-IK, and
+        the same rate later makes it jump between behaviours; the decay keeps the first and ends the
+        second. The critic's rate is left alone (it tracks the moving policy to the end)."""
+        p = self.pre
+        if p.lr_schedule == "constant" or p.optimizer != "adam":
+            return
+        x = min(max(float(progress), 0.0), 1.0)
+        if p.lr_schedule == "linear":
+            f = 1.0 - x
+        elif p.lr_schedule == "cosine":
+            f = 0.5 * (1.0 + math.cos(math.pi * x))
+        else:
+            raise ValueError(f"unknown lr_schedule {p.lr_schedule!r} (constant, linear, cosine)")
+        self.opt.param_groups[0]["lr"] = p.lr * (p.lr_final + (1.0 - p.lr_final) * f)
+
     def warmup_critic(self) -> None:
         for _ in range(self.pre.critic_warmup_iters):
             self._log(self._a2c_iter(train_actor=False))
@@ -260,8 +290,10 @@ class Trainer:
                 self.imitate()
             self.warmup_critic()
         while self.steps < total:
-            if time_budget_s is not None and time.perf_counter() - t0 > time_budget_s:
+            elapsed = time.perf_counter() - t0
+            if time_budget_s is not None and elapsed > time_budget_s:
                 break
+            self.schedule_lr(max(self.steps / total, elapsed / time_budget_s if time_budget_s else 0.0))
             self._log(self._a2c_iter())
             if callback is not None:
                 callback(self)
