@@ -184,7 +184,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quality-budget", type=float, default=120.0,
                     help="wall seconds per seed of the from-scratch runs (0: not measured)")
     ap.add_argument("--quality-seeds", type=int, default=5, help="from-scratch runs, one per seed")
-    ap.add_argument("--quality-preset", default="a2c-only", choices=sorted(PRESETS),
+    ap.add_argument("--quality-preset", default="scratch", choices=sorted(PRESETS),
                     help="the preset trained from scratch")
     ap.add_argument("--workers", type=int, default=4, help="zenoh rollout workers (0: not measured)")
     ap.add_argument("--zenoh-seconds", type=float, default=15.0, help="zenoh timing window")

@@ -215,7 +215,7 @@ def evaluate_main(argv=None) -> int:
     actor, _, _, ckpt = load_checkpoint(path, expected_law=law.law_params(cfg, "x"))
     table = heldout_table(cfg, actor, args.n)
     print(table)
-    corners = {name: corner_signs_ok(corner_actions(actor, cfg, w_breve=wb))
+    corners = {name: corner_signs_ok(corner_actions(actor, cfg, w_breve=wb), cfg)
                for name, wb in (("uniform w", (0.0, 0.0, 0.0)), ("initial w", cfg.agents.w_breve0))}
     print("Fig. 5 corner signs:", corners)
     if args.out:

@@ -71,25 +71,53 @@ def markdown_table(results: dict, ref: str = "rule") -> str:
     return "\n".join(lines)
 
 
-CORNERS = {  # (s_e, s_env, s_ope) and the Fig. 5 signs expected of (ẇ1, ẇ2, ẇ3, ḟ_d)
-    "operator": ((0.2, 0.0, 0.8), {1: +1}),
-    "contact": ((0.05, 0.8, 0.0), {2: +1, 3: +1}),
-    "free": ((0.9, 0.0, 0.0), {0: +1}),
-}
+def _grid(e, f_env, f_ope) -> tuple:
+    """The states ``(s_e, s_env, s_ope)`` of a grid over the given values of each."""
+    return tuple((a, b, c) for a in e for b in f_env for c in f_ope)
+
+
+CORNER_MARGIN = 0.5     # [reward per step] a region's winner leads eq. 30's other term by this much
+
+
+def fig5_corners(alpha) -> dict:
+    """The Fig. 5 regions ``{name: (states (s_e, s_env, s_ope), {action index: expected sign})}``
+    (actions ẇ1, ẇ2, ẇ3, ḟ_d) with eq. 30's weights ``alpha`` = (α1, α2, α3, α4).  The two regions
+    where contact meets something else keep only the states where eq. 30 itself decides, by
+    :data:`CORNER_MARGIN`: the target's error over the contact's reward (α1 s_e > α3 s_env) and the
+    operator's force over it (α2 s_ope > α3 s_env)."""
+    a1, a2, a3, _a4 = alpha
+    large_error = [s for s in _grid((0.9, 1.0), (0.4, 0.6, 0.8, 1.0), (0.0,))
+                   if a1 * s[0] - a3 * s[1] >= CORNER_MARGIN]
+    pulled_off = [s for s in _grid((0.0, 0.1, 0.2), (0.6, 0.8, 1.0), (0.6, 0.8, 1.0))
+                  if a2 * s[2] - a3 * s[1] >= CORNER_MARGIN]
+    return {
+        "operator": (((0.2, 0.0, 0.8),), {1: +1}),                       # AC: follow the hand
+        "contact": (((0.05, 0.8, 0.0),), {2: +1, 3: +1}),                # FC, and press harder
+        "free": (((0.9, 0.0, 0.0),), {0: +1}),                           # IK: reach the target
+        # IK can rise in contact when the error is large (section V: "the robot can cease
+        # interaction"): the peg leaving the hole for its approach pose
+        "contact, large error": (tuple(large_error), {0: +1}),
+        # the operator pulls the pressing tool off (Fig. 7 D, the peg disengaged by hand): AC rises
+        # and FC does not press against the hand
+        "contact+operator": (tuple(pulled_off), {1: +1, 2: -1}),
+    }
 
 
 @torch.no_grad()
 def corner_actions(actor, cfg, w_breve=(0.0, 0.0, 0.0), fd: float = 0.0) -> dict:
-    """The actor's mean action at the Fig. 5 corner states (law state ``w_breve``, ``fd``)."""
+    """The actor's mean actions ``[states, 4]`` in each Fig. 5 region (law state ``w_breve``, ``fd``)."""
     p = law.law_params(cfg, "x")
     out = {}
-    for name, (s, _signs) in CORNERS.items():
-        feat = law.actor_features(torch.tensor(s, dtype=DTYPE), torch.tensor(w_breve, dtype=DTYPE),
-                                  torch.tensor(fd, dtype=DTYPE), p, actor.obs_mode)
-        out[name] = [float(v) for v in actor.act(feat)]
+    for name, (states, _signs) in fig5_corners(p.alpha).items():
+        s = torch.tensor(states, dtype=DTYPE)
+        feat = law.actor_features(s, torch.tensor(w_breve, dtype=DTYPE).expand(len(s), 3),
+                                  torch.full((len(s),), float(fd), dtype=DTYPE), p, actor.obs_mode)
+        out[name] = actor.act(feat).tolist()
     return out
 
 
-def corner_signs_ok(actions: dict) -> dict:
-    return {name: all((actions[name][i] > 0) == (sg > 0) for i, sg in CORNERS[name][1].items())
-            for name in CORNERS}
+def corner_signs_ok(actions: dict, cfg) -> dict:
+    """Per region: whether every state's action has the expected signs."""
+    corners = fig5_corners(law.law_params(cfg, "x").alpha)
+    return {name: all((a[i] > 0) == (sg > 0) for a in actions[name] for i, sg in corners[name][1].items())
+            for name in corners}

@@ -61,6 +61,9 @@ class Preset:
     bc_epochs: int = 32         # gradient steps per imitation batch: 8 left the bang-bang rule
     #                             underfit (validation -123.9 vs the rule's -108.4), 32 reaches it (-108.7)
     critic_warmup_iters: int = 300
+    bc_skip_contact_operator: bool = True   # imitate the rule only where it reads Fig. 5 unambiguously:
+    #   not where contact and an operator's force meet (the rule presses on there; which task wins is
+    #   left to A2C, which learns to yield: contact+operator return -158 against the rule's -168)
     lr_schedule: str = "constant"  # actor lr decay over the run: constant, linear, cosine (schedule_lr)
     lr_final: float = 0.1       # the decayed actor lr at the end, as a fraction of lr
 
@@ -184,7 +187,8 @@ class Trainer:
 
     # ------------------------------------------------------------------ phases
     def imitate(self) -> None:
-        """Warm start: regress the actor's mean onto the Fig. 5 rule on visited states."""
+        """Warm start: regress the actor's mean onto the Fig. 5 rule on visited states (but those
+        where contact and an operator meet, ``bc_skip_contact_operator``)."""
         p = self.pre
         if p.bc_iters <= 0:
             return
@@ -193,6 +197,8 @@ class Trainer:
         for i in range(p.bc_iters):
             beta = max(0.0, 1.0 - i / max(1, p.bc_iters // 2))
             ro = self._rule_labelled_rollout(beta).reshape(-1)
+            if p.bc_skip_contact_operator:
+                ro = ro[~law.fig5_rule_contested(ro["s"])]
             target = law.fig5_rule(ro["s"]).float()
             for _ in range(p.bc_epochs):
                 loc, _ = self.actor(ro["observation"])

@@ -209,6 +209,10 @@ def actor_features(s, w_breve, fd, p: LawParams, mode: str = "law"):
     return xp.concat([s, weights(xp.asarray(w_breve)), _fd_normalized(fd, p, xp)[..., None]])
 
 
+RULE_OPERATOR, RULE_OPERATOR_CONTACT = 0.1, 0.3   # the rule's AC: s_ope above, s_env below
+RULE_CONTACT, RULE_ERROR = 0.05, 0.5               # its FC: s_env above, s_e below
+
+
 def fig5_rule(s):
     """The hand-written rule that reads the paper's Fig. 5 (bang-bang), batched: the baseline.
 
@@ -221,9 +225,18 @@ def fig5_rule(s):
     ik = xp.asarray([1.0, -1.0, -1.0, -1.0])
     ac = xp.asarray([-1.0, 1.0, -1.0, -1.0])
     fc = xp.asarray([-1.0, -1.0, 1.0, 1.0])
-    op = ((fo > 0.1) & (fe < 0.3))[..., None]
-    ct = ((fe > 0.05) & (e < 0.5))[..., None]
+    op = ((fo > RULE_OPERATOR) & (fe < RULE_OPERATOR_CONTACT))[..., None]
+    ct = ((fe > RULE_CONTACT) & (e < RULE_ERROR))[..., None]
     return xp.where(op, ac, xp.where(ct, fc, ik))
+
+
+def fig5_rule_contested(s):
+    """Where the rule presses on (FC) against an operator's force: contact and an operator together,
+    which the paper's Fig. 5 does not settle (AC rises only with a low f_env, FC only with a low
+    f_ope).  The trainer's warm start does not imitate the rule there."""
+    xp = backend(s)
+    s = xp.asarray(s)
+    return (s[..., 2] > RULE_OPERATOR) & (s[..., 1] >= RULE_OPERATOR_CONTACT)
 
 
 class AdapterOutput(NamedTuple):

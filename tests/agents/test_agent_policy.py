@@ -108,5 +108,5 @@ def test_shipped_policy_fig5_corner_signs(cfg):
     actor, _, _, _ = load_checkpoint(SHIPPED, expected_law=law.law_params(cfg, "x"))
     for wb in ((0.0, 0.0, 0.0), tuple(cfg.agents.w_breve0)):
         acts = corner_actions(actor, cfg, w_breve=wb, fd=0.0)
-        ok = corner_signs_ok(acts)
+        ok = corner_signs_ok(acts, cfg)
         assert all(ok.values()), (wb, acts)
