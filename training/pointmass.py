@@ -184,12 +184,15 @@ class PointMassBatch:
         pen = x - self._xw
         f_env = np.where(pen > 0, -self._kw * pen - tc.wall_c * v, 0.0)
         held = tau - self._hand_t0                   # [s] since the hand grabbed (< 0: not yet)
-        ramp = np.clip(held / tc.hand_ramp_s, 0.0, 1.0)
-        vh = np.where((held >= 0) & (held < tc.hand_ramp_s), 1.0 / tc.hand_ramp_s, 0.0)
+        grabbed = held >= 0
+        holding = self._hand_on & grabbed
+        if not holding.any():
+            return f_env, np.zeros_like(f_env)
+        ramp = np.minimum(np.maximum(held / tc.hand_ramp_s, 0.0), 1.0)
+        vh = np.where(grabbed & (held < tc.hand_ramp_s), 1.0 / tc.hand_ramp_s, 0.0)
         xh = self._hand_x0 + self._hand_d * ramp
         f_hand = self._hand_k * (xh - x) + tc.hand_c * (self._hand_d * vh - v)
-        f_ope = np.where(self._hand_on & (held >= 0), f_hand, 0.0)
-        return f_env, f_ope
+        return f_env, np.where(holding, f_hand, 0.0)
 
     def _force_model(self):
         """The forces as a function on arrays: :meth:`_forces_of`, or the ``_forces`` set on this
