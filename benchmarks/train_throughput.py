@@ -43,6 +43,7 @@ from _common import REPO, router_process
 
 from services.common.config import load_config
 from training.cli import validation_seeds
+from training.figures import fig4
 from training.quality import QUALITY_MARGIN, quality_bar, quality_run, summary_line
 from training.trainer import PRESETS, Trainer
 
@@ -152,20 +153,25 @@ def zenoh_throughput(cfg, workers: int, seconds: float, envs: int = 0):
     return sps
 
 
-def from_scratch_quality(cfg, preset_name: str, seeds: int, budget: float) -> dict:
+def from_scratch_quality(cfg, preset_name: str, seeds: int, budget: float, fig4_path=None) -> dict:
     """:func:`training.quality.quality_run` for ``seeds`` seeds of ``preset_name`` (32 validation
-    scenarios, the 64 held-out ones), one after the other; the figures of the last line."""
+    scenarios, the 64 held-out ones), one after the other; the figures of the last line.
+    ``fig4_path``: also draw the runs' Fig. 4 (losses and learning curve) there."""
     val = validation_seeds(cfg, 32)
     bar, base = quality_bar(cfg, val)
     print(f"from scratch, preset {preset_name!r}, {seeds} seeds x {budget:.0f} s: quality bar "
           f"(validation, best of rule {base['rule']:.1f} / always-IK {base['ik']:.1f} + "
           f"{QUALITY_MARGIN:.0%}): {bar:.1f}")
-    rows = []
+    rows, histories = [], []
     for k in range(seeds):
         row = quality_run(cfg, PRESETS[preset_name], k, budget, val, bar)
-        row.pop("trainer")
+        histories.append(row.pop("trainer").history)
         rows.append(row)
         print(summary_line(row), flush=True)
+    if fig4_path:
+        fig4(histories, fig4_path, baselines={"Fig. 5 rule (validation)": base["rule"],
+                                              "always-IK (validation)": base["ik"]})
+        print(f"wrote {fig4_path}")
     times = sorted(r["seconds_to_quality"] if r["seconds_to_quality"] is not None else float("inf")
                    for r in rows)
     median = times[len(times) // 2]
@@ -186,6 +192,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quality-seeds", type=int, default=5, help="from-scratch runs, one per seed")
     ap.add_argument("--quality-preset", default="scratch", choices=sorted(PRESETS),
                     help="the preset trained from scratch")
+    ap.add_argument("--fig4", default=None, help="write the from-scratch runs' Fig. 4 to this PNG")
     ap.add_argument("--workers", type=int, default=4, help="zenoh rollout workers (0: not measured)")
     ap.add_argument("--zenoh-seconds", type=float, default=15.0, help="zenoh timing window")
     args = ap.parse_args(argv)
@@ -200,8 +207,8 @@ def main(argv=None) -> int:
     zsame = zenoh_throughput(cfg, args.workers, args.zenoh_seconds) if args.workers > 0 else None
     sps2 = trainer_throughput(cfg, args.seconds)          # again, after: the machine is shared
     sps = (sps + sps2) / 2
-    quality = (from_scratch_quality(cfg, args.quality_preset, args.quality_seeds, args.quality_budget)
-               if args.quality_budget > 0 else {"seconds_to_quality": None})
+    quality = (from_scratch_quality(cfg, args.quality_preset, args.quality_seeds, args.quality_budget,
+                                    args.fig4) if args.quality_budget > 0 else {"seconds_to_quality": None})
     print(f"env only: {env_sps:.0f} steps/s; A2C training: {sps:.0f} steps/s (runs {sps2:.0f} and "
           f"{2 * sps - sps2:.0f}); SB3 A2C on {SB3_N_ENVS} numpy envs: "
           f"{'not measured' if sb3 is None else f'{sb3:.0f} steps/s'} (numpy env alone "
