@@ -91,9 +91,9 @@ def fig5(actor, cfg, out_dir, n: int = 9, w_breve=(0.0, 0.0, 0.0), fd: float = 0
         return sc
 
     for i, (letter, key, title) in enumerate(FIG5_PANELS):
-        fig = plt.figure(figsize=(5, 4.4))
+        fig = plt.figure(figsize=(5.8, 4.6))
         sc = panel(fig, (1, 1, 1), i, f"Fig. 5{letter}: {title}")
-        fig.colorbar(sc, ax=fig.axes, shrink=0.7, label="action")
+        fig.colorbar(sc, ax=fig.axes, shrink=0.7, pad=0.16, label="action")
         paths.append(out_dir / f"fig5{letter}_{key}.png")
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
