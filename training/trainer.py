@@ -5,9 +5,12 @@ Presets:
   gradient clip λ_ζ, entropy λ_β, value λ_v = 0.5, γ = 0.99, n-step returns (GAE λ = 1), one shared
   network on the 3 inputs of eq. 26.  Kept for reference: it learns nothing measurable here.
 - ``default`` — what learns (docs/training.md): actor on eq. 26 + the agent's own law state, a
-  privileged critic, a warm start by imitating the Fig. 5 rule (DAgger-style labels), a critic
-  warm-up on the frozen actor, then A2C fine-tuning (Adam, GAE 0.95, normalized advantages, reward
-  scale 0.1) with selection of the best of ``--seeds`` on validation scenarios (never the held-out ones).
+  privileged critic, a warm start by imitating the Fig. 5 rule (DAgger-style labels) except where
+  contact and an operator meet, a critic warm-up on the frozen actor, then A2C fine-tuning (Adam,
+  GAE 0.95, normalized advantages, reward scale 0.1) with selection of the best of ``--seeds`` on
+  validation scenarios (never the held-out ones).
+- ``a2c-only`` and ``scratch`` — A2C from the reward alone (no imitation); ``scratch`` is the best
+  recipe found for it, and it does not reliably reach the rule (docs/training.md).
 
 Each environment step is a 100 Hz agent step of all ``num_envs`` environments (one "step" each).
 """
