@@ -24,7 +24,7 @@ class TrainingConfig:
                             "almost 3x too stiff and Λ/Λ_d - 1 = +1 instead of -0.28")
     # scenarios
     episode_s: float = param(10.0, 0.1, 600.0, doc="episode length [s]: 4 segments of 2.5 s")
-    segments: int = param(4, 1, 100, doc="segments per episode, each free / contact / operator")
+    segments: int = param(4, 1, 100, doc="segments per episode (types: p_*)")
     p_free: float = param(0.3, 0.0, 1.0, doc="probability of a free-motion segment")
     p_contact: float = param(0.3, 0.0, 1.0, doc="probability of a contact segment")
     p_contact_operator: float = param(0.15, 0.0, 1.0,

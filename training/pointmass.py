@@ -21,7 +21,7 @@ convention of :mod:`services.agents.law`).  The operator is a hand spring-damper
 ``f_ope = k_h (x_h - x) + c_h (ẋ_h - ẋ)`` whose position ramps ``d`` away from the grab point.
 
 Scenarios: an episode is ``segments`` segments; at the start of each, the type
-is drawn (free / contact / operator) and set up from the *current* state:
+is drawn (free / contact / operator / contact+operator) and set up from the *current* state:
 - free: ``x_d`` jumps by ±``free_jump``; the wall moves to ``free_wall`` beyond ``x_d``; when the
   segment begins with the mass pressing on the wall, the wall stays and ``x_d`` jumps
   ``retreat_jump`` off it (the peg leaving the hole for its approach pose: contact
