@@ -33,7 +33,6 @@ def _secrets(profile: Path) -> list[bytes]:
     return found
 
 
-@pytest.mark.parametrize("auth", ["tls", "password"])
 def _wait_for_text(path: Path, text: str, timeout: float) -> bool:
     """Whether ``text`` reaches the log ``path`` within ``timeout`` s: the launcher copies a service's
     output into its log from a pipe, so a line printed before the service is healthy may land after."""
@@ -45,6 +44,7 @@ def _wait_for_text(path: Path, text: str, timeout: float) -> bool:
     return True
 
 
+@pytest.mark.parametrize("auth", ["tls", "password"])
 def test_every_file_is_private_from_the_start(tmp_path, auth):
     old = os.umask(0)  # the worst umask: anything not created private would be world-writable
     try:
