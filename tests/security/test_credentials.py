@@ -9,7 +9,6 @@ import json
 import os
 import shutil
 import stat
-import time
 from pathlib import Path
 
 import pytest
@@ -31,17 +30,6 @@ def _secrets(profile: Path) -> list[bytes]:
             text = path.read_bytes()
             found.append(b"".join(text.split(b"-----")[2].split()) if b"-----" in text else text.strip())
     return found
-
-
-def _wait_for_text(path: Path, text: str, timeout: float) -> bool:
-    """Whether ``text`` reaches the log ``path`` within ``timeout`` s: the launcher copies a service's
-    output into its log from a pipe, so a line printed before the service is healthy may land after."""
-    deadline = time.monotonic() + timeout
-    while text not in path.read_text():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 @pytest.mark.parametrize("auth", ["tls", "password"])
@@ -112,10 +100,12 @@ def test_a_secured_stack_hands_no_secret_to_its_processes(tmp_path):
     launcher = ServiceProcess(
         ["up", "-f", str(REPO / "deploy/compose.secure.yaml"), "dashboard", "--router", endpoint,
          "--set", f"SECURE_DIR={profile}", "--set", f"DASHBOARD_PORT={free_tcp_port()}",
-         "--run-dir", str(run_dir), "--quiet"],
+         "--run-dir", str(run_dir)],
         endpoint, env={ENV_IDENTITY: str(profile / "panda" / "monitor"), "A3CQP_MODE": "client"})
     try:
         launcher.wait_for_line("services healthy", timeout=90)
+        # the launcher echoes a service's line after writing and flushing it to the service's log
+        launcher.wait_for_line("dashboard: serving on http://127.0.0.1:", timeout=30)
         state = json.loads((run_dir / "state.json").read_text())
         pids = {name: s["pid"] for name, s in state["services"].items()}
         secrets = _secrets(profile)
@@ -132,7 +122,7 @@ def test_a_secured_stack_hands_no_secret_to_its_processes(tmp_path):
         assert ENV_IDENTITY.encode() not in router_env  # the launcher's identity is not handed down
         log = (run_dir / "logs" / "dashboard.log")
         assert stat.S_IMODE(log.stat().st_mode) == 0o600
-        assert _wait_for_text(log, "serving on http://127.0.0.1:", timeout=10.0)
+        assert "serving on http://127.0.0.1:" in log.read_text()
     finally:
         launcher.stop(timeout=30)
     shutil.rmtree(profile)
