@@ -11,7 +11,6 @@ Evaluate::               a3cqp policy-eval --policy training/policies/default.pt
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import shlex
@@ -25,6 +24,7 @@ from services.agents import law
 from services.agents.policy import export_path, load_checkpoint
 from services.common.config import load_config
 from training.evaluate import (
+    BestOnValidation,
     actor_policy,
     baseline,
     compare,
@@ -60,30 +60,23 @@ def train_one(cfg, preset, seed: int, args, out: Path | None, make_runner=None) 
     state_path = out / f"state_seed{seed}.pt" if out else None
     if args.resume and state_path and state_path.exists():
         tr.load_state(state_path)
-    val = validation_seeds(cfg, args.val_n)
-    best = {"score": -float("inf"), "actor": None, "iter": 0}
-
-    def consider(t: Trainer) -> None:
-        score = t.evaluate(val)["mean"]
-        t.history[-1]["val_return"] = score
-        if score > best["score"]:
-            best.update(score=score, actor=copy.deepcopy(t.actor.state_dict()), iter=t.iters)
+    best = BestOnValidation(cfg, validation_seeds(cfg, args.val_n))
 
     def callback(t: Trainer) -> None:
         if args.eval_every and t.iters % args.eval_every == 0:
-            consider(t)
+            best.check(t)
             if state_path:
                 t.save_state(state_path)
 
     runner = make_runner(tr) if make_runner else tr
     runner.run(total_steps=args.steps, time_budget_s=args.time_budget, callback=callback)
-    consider(tr)
-    if args.select and best["actor"] is not None:
-        tr.actor.load_state_dict(best["actor"])
+    best.check(tr)
+    if args.select and best.actor is not None:
+        tr.actor.load_state_dict(best.actor)
     if out:
         tr.write_csv(out / f"log_seed{seed}.csv")
         tr.save_state(state_path)
-    return tr, best["score"] if args.select else tr.history[-1]["val_return"]
+    return tr, best.score if args.select else tr.history[-1]["val_return"]
 
 
 def train_main(argv=None) -> int:

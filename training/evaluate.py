@@ -3,6 +3,8 @@ and policies, with the same batched point mass as training."""
 
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from services.agents import law
@@ -50,6 +52,23 @@ def evaluate(cfg, policy, seeds, obs_mode: str = "law") -> dict:
     return {"returns": ret, "mean": float(ret.mean()), "std": float(ret.std()),
             "median": float(ret.median()),
             "per_type": {name: float(by_type[k]) / core.n for k, name in SEGMENT_TYPES.items()}}
+
+
+class BestOnValidation:
+    """The best snapshot of a run on validation scenarios: :meth:`check` scores the trainer's actor
+    (its mean action) on ``seeds``, writes the score as ``val_return`` into the trainer's last
+    history row and keeps the actor's state when it is the best so far (``score``, ``actor``)."""
+
+    def __init__(self, cfg, seeds):
+        self.cfg, self.seeds = cfg, seeds
+        self.score, self.actor = -float("inf"), None
+
+    def check(self, trainer) -> float:
+        score = trainer.evaluate(self.seeds)["mean"]
+        trainer.history[-1]["val_return"] = score
+        if score > self.score:
+            self.score, self.actor = score, copy.deepcopy(trainer.actor.state_dict())
+        return score
 
 
 def compare(cfg, policies: dict, seeds) -> dict:

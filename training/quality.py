@@ -16,10 +16,9 @@ scenarios never steer the run), and records
 
 from __future__ import annotations
 
-import copy
 import time
 
-from training.evaluate import baseline, evaluate, heldout_seeds
+from training.evaluate import BestOnValidation, baseline, evaluate, heldout_seeds
 
 QUALITY_MARGIN = 0.02   # "beats": by 2 % of the best baseline's |return|, not a tie within noise
 
@@ -37,17 +36,14 @@ def quality_run(cfg, preset, seed: int, budget_s: float, val_seeds, bar: float, 
     from training.trainer import Trainer
 
     tr = Trainer(cfg, preset, seed=seed, progress=progress)
-    best = {"score": -float("inf"), "actor": None}
-    first = {"t": None}
+    best = BestOnValidation(cfg, val_seeds)
+    first = None
     t0 = time.perf_counter()
 
     def check(t) -> None:
-        score = t.evaluate(val_seeds)["mean"]
-        t.history[-1]["val_return"] = score
-        if score > best["score"]:
-            best.update(score=score, actor=copy.deepcopy(t.actor.state_dict()))
-        if first["t"] is None and score > bar:
-            first["t"] = time.perf_counter() - t0
+        nonlocal first
+        if best.check(t) > bar and first is None:
+            first = time.perf_counter() - t0
 
     def callback(t) -> None:
         if t.iters % check_every == 0:
@@ -56,12 +52,12 @@ def quality_run(cfg, preset, seed: int, budget_s: float, val_seeds, bar: float, 
     tr.run(total_steps=10**12, time_budget_s=budget_s, callback=callback)
     check(tr)
     wall = time.perf_counter() - t0
-    tr.actor.load_state_dict(best["actor"])
+    tr.actor.load_state_dict(best.actor)
     held = heldout_seeds(cfg, heldout_n)
     mine = tr.evaluate(held)["mean"]
     rule = evaluate(cfg, baseline("rule"), held)["mean"]
-    return {"seed": seed, "seconds_to_quality": None if first["t"] is None else round(first["t"], 1),
-            "validation_best": round(best["score"], 1), "heldout_mean": round(mine, 1),
+    return {"seed": seed, "seconds_to_quality": None if first is None else round(first, 1),
+            "validation_best": round(best.score, 1), "heldout_mean": round(mine, 1),
             "heldout_rule": round(rule, 1), "beats_rule_heldout": mine > rule,
             "env_steps": tr.steps, "wall_s": round(wall, 1), "trainer": tr}
 
