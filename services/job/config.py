@@ -48,6 +48,18 @@ class PegJobConfig:
                                     "move): the peg meets the rim at this speed, and in a rigid contact "
                                     "the impact scales with it (12 trials: 0.02 m/s min-jerk 80-170 N at "
                                     "1 kHz, 0.02 constant 78-101 N, 0.01 constant 42-48 N)")
+    align_depth: float = param(0.002, 0.0, 0.05,
+                               doc="with the tip this far below the nominal mouth, the job's target yields "
+                                   "to the sensed side force and moment (services/job/accommodation.py) [m]")
+    align_gain: float = param(5e-4, 0.0, 0.1,
+                              doc="target shift rate per newton of side force [m/(N s)]: IK's ~3 kN/m "
+                                  "gives the side force a time constant of ~0.6 s; 0 = off")
+    align_gain_rot: float = param(0.02, 0.0, 10.0,
+                                  doc="target tilt rate per newton-metre of tilting moment [rad/(N m s)]; 0 = off")
+    align_max_shift: float = param(0.003, 0.0, 0.02,
+                                   doc="the shift's bound [m]: the hole's offset and the bore's tilt over "
+                                       "its depth (1 mm + 30 mm x tan 3.7 deg)")
+    align_max_tilt_deg: float = param(6.0, 0.0, 20.0, doc="the tilt's bound [deg]: the bore's tilt and more")
     insert_timeout_s: float = param(20.0, 1.0, 600.0, doc="insertion phase longer than this = failure")
     approach_error_mm: float = param(12.3, 0.0, 40.0,
                                      doc="mean error of the taught approach pose in x-y [mm]: each cycle "

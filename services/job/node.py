@@ -104,11 +104,16 @@ class JobNode:
                 self.job = make_job(self.name, self.cfg, tcp, self.fixture, self.tolerance,
                                     None if self.approach_error is None else error[:2], rng)
                 self.trial += 1
+            state = None
             if not self.running:
                 target, phase = tcp, "stopped"
             else:
                 f_ope = float(np.linalg.norm(msg.f_ope_local[:3]))
-                state = self.job.update(msg.stamp.sim_time, tcp, f_ope, abs(msg.f_env_local[2]))
+                extra = {}
+                if getattr(self.job, "senses_wrench", False):  # the sensed wrench, L -> W axes
+                    f_l = np.asarray(msg.f_env_local, dtype=float).reshape(2, 3)
+                    extra["f_env"] = np.concatenate([quat_rotate(msg.pose.quaternion, v) for v in f_l])
+                state = self.job.update(msg.stamp.sim_time, tcp, f_ope, abs(msg.f_env_local[2]), **extra)
                 for ev in state.events:
                     self._event(EVENT_KINDS[ev.kind], ev.phase, ev.reason, step, ev.duration_s,
                                 msg.stamp.sim_time)
@@ -117,7 +122,10 @@ class JobNode:
             out.stamp.step, out.stamp.sim_time = step, msg.stamp.sim_time
             out.pose.position.extend(np.asarray(target, dtype=float).tolist())
             approaching = phase in ("home", "approach")
-            out.pose.quaternion.extend((self.quat_approach if approaching else self.quat).tolist())
+            quat = self.quat_approach if approaching else self.quat
+            if state is not None:
+                quat = quat_multiply(state.tilt, quat)
+            out.pose.quaternion.extend(quat.tolist())
             self.pub_target.put(out)
         self.bus.set_step(step, msg.stamp.sim_time)
 

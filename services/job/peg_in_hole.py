@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.common.trajectory import Polyline, Segment, linear, min_jerk
+from services.job.accommodation import Accommodation
 from services.job.hand import OperatorHand
 
 
@@ -36,6 +37,7 @@ class JobState:
     phase: str
     target: np.ndarray
     events: list[Event] = field(default_factory=list)
+    tilt: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))  # xyzw, W, from the left
 
 
 def approach_error(rng: np.random.Generator, peg_cfg) -> tuple[float, float]:
@@ -48,6 +50,7 @@ def approach_error(rng: np.random.Generator, peg_cfg) -> tuple[float, float]:
 
 class PegInHoleJob:
     name = "peg-in-hole"
+    senses_wrench = True  # update() takes the sensed wrench (the accommodation in the bore)
 
     def __init__(self, job_cfg, mouth, home, axis=(0.0, 0.0, 1.0), approach_tolerance: float | None = None,
                  approach_error=(0.0, 0.0), rng: np.random.Generator | None = None):
@@ -64,6 +67,7 @@ class PegInHoleJob:
         self.approach = self._approach_pose(approach_error)
         self.bottom = self.mouth - self.pcfg.insert_target_depth * self.axis
         self.hand = OperatorHand(job_cfg.guide_force, job_cfg.release_s)
+        self.accommodation = Accommodation(self.pcfg, self.axis)
         self.cycle = 0
         self.attempts = 0       # insertions begun in this cycle
         self.disengagements = 0
@@ -80,9 +84,11 @@ class PegInHoleJob:
         self.segment = Segment(start, goal, speed, t, profile=profile) if goal is not None else None
         events.append(Event("phase", phase, **event))
 
-    def update(self, t: float, tcp, f_ope_norm: float = 0.0, f_env_axial: float = 0.0) -> JobState:
-        """One tick: the tool tip ``tcp``, the sensed operator force |f_ope| and the sensed contact
-        force along the tool axis |f_env^L_z| [N]."""
+    def update(self, t: float, tcp, f_ope_norm: float = 0.0, f_env_axial: float = 0.0,
+               f_env=None) -> JobState:
+        """One tick: the tool tip ``tcp``, the sensed operator force |f_ope|, the sensed contact
+        force along the tool axis |f_env^L_z| [N] and, for the accommodation in the bore, the sensed
+        environment wrench ``f_env`` (6, W axes at the tcp; None: no accommodation)."""
         tcp = np.asarray(tcp, dtype=float)
         events: list[Event] = []
         c, pc = self.cfg, self.pcfg
@@ -136,13 +142,28 @@ class PegInHoleJob:
         if self.phase in timed and elapsed > c.phase_timeout_s:
             events.append(Event("failure", self.phase, reason=f"{self.phase} timeout", duration_s=elapsed))
             self._enter("done", t, None, c.speed, tcp, events)
-        return JobState(self.phase, self._target(t, tcp), events)
+        self._accommodate(t, tcp, f_env)
+        return JobState(self.phase, self._target(t, tcp), events, self.accommodation.quaternion())
+
+    def _accommodate(self, t: float, tcp, f_env) -> None:
+        """In the bore (the tip ``align_depth`` below the mouth), the target yields to the side
+        wrench; out of it, the accommodation is kept while the peg is near (insert, inserted) and
+        forgotten once the robot moves off in free space."""
+        acc = self.accommodation
+        if self.phase in ("return", "retract", "home"):
+            acc.reset()
+        elif f_env is not None and self.phase in ("insert", "inserted", "disengage") \
+                and self.depth(tcp) > self.pcfg.align_depth:
+            acc.update(t, f_env)
+        else:
+            acc.hold()
 
     def _target(self, t: float, tcp) -> np.ndarray:
+        shift = self.accommodation.shift if self.phase in ("insert", "inserted") else 0.0
         if self.segment is not None:
-            return self.segment.at(t)
+            return self.segment.at(t) + shift
         if self.phase in ("done", "inserted"):
-            return self.hold
+            return self.hold + shift
         return tcp  # disengage: the operator leads, x_d follows the tool
 
     def _approach_pose(self, error) -> np.ndarray:
