@@ -243,7 +243,12 @@ def fig6(rows: list[dict], path: Path) -> None:
     for ax, key, unit in ((axes[0], "translation_misalignment_mm", "mm"),
                           (axes[1], "rotation_misalignment_deg", "°")):
         groups = [[r[key] for r in rows if r["success"] == s and not math.isnan(r[key])] for s in (1, 0)]
-        ax.boxplot([g or [np.nan] for g in groups], tick_labels=["success", "failure"])
+        ax.boxplot([g or [np.nan] for g in groups],
+                   tick_labels=[f"{name} ({len(g)})"
+                                for name, g in zip(("success", "failure"), groups, strict=True)])
+        for position, g in enumerate(groups, start=1):
+            if not g:  # an empty group draws nothing: say so
+                ax.text(position, 0.5, "none", transform=ax.get_xaxis_transform(), ha="center", color="0.4")
         ax.set_title(key.replace("_", " ").replace(" mm", "").replace(" deg", ""))
         ax.set_ylabel(unit)
     fig.tight_layout()

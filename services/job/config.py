@@ -55,7 +55,8 @@ class PegJobConfig:
                               doc="target shift rate per newton of side force [m/(N s)]: IK's ~3 kN/m "
                                   "gives the side force a time constant of ~0.6 s; 0 = off")
     align_gain_rot: float = param(0.02, 0.0, 10.0,
-                                  doc="target tilt rate per newton-metre of tilting moment [rad/(N m s)]; 0 = off")
+                                  doc="target tilt rate per newton-metre of tilting moment "
+                                      "[rad/(N m s)]; 0 = off")
     align_max_shift: float = param(0.003, 0.0, 0.02,
                                    doc="the shift's bound [m]: the hole's offset and the bore's tilt over "
                                        "its depth (1 mm + 30 mm x tan 3.7 deg)")

@@ -3,9 +3,11 @@
 home -> approach (above the believed hole, plus the cycle's approach error; switch on within the
 lenient approach tolerance) -> insert (x_d goes down onto the fixture where the peg is, across to the
 believed bore axis while FC presses, then down it: the peg meets the rim as misaligned as the
-approach left it) -> success when the tip is ``success_depth`` below the mouth -> inserted (x_d
-holds; the job waits for the operator) -> disengage (the operator's hand pulls the peg out: the
-agents hand the pulled axes to AC, x_d follows the tool) -> on release, return to the approach pose
+approach left it; in the bore the target yields to the sensed side force and moment, so the peg
+follows the real bore's axis, :mod:`services.job.accommodation`) -> success when the tip is
+``success_depth`` below the mouth -> inserted (x_d holds; the job waits for the operator) ->
+disengage (the operator's hand pulls the peg out: the agents hand the pulled axes to AC, x_d
+follows the tool) -> on release, return to the approach pose
 (IK) -> insert again; after ``insertions`` insertions and disengagements, home, for ``cycles``
 cycles.  An insertion is timed from the first sensed contact to the success depth.  A job (re)started
 with the peg already in the bore goes on from there (:meth:`PegInHoleJob.in_bore`).  If no operator
