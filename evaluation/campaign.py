@@ -11,9 +11,11 @@ past its sim-time limit).  Lanes run side by side when the machine allows.
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 import time
 from pathlib import Path
+from statistics import NormalDist
 
 import numpy as np
 
@@ -46,6 +48,25 @@ class TrialSpec:
     belief: tuple[float, float, float, float, float] | None = None  # where the job believes it (None: offset)
 
 
+TILT_STRATA = 10  # each block of this many consecutive trials draws its hole tilts one per stratum
+
+
+def stratified_tilts(n: int, seed: int, peg_cfg) -> list[float]:
+    """The hole tilts [rad] of a campaign's ``n`` trials: |N(tilt_deg, tilt_sd_deg)| drawn by blocks
+    of ``TILT_STRATA`` consecutive trials, one per probability stratum of the normal in each block
+    (a Latin-hypercube draw), in a seeded order. The distribution is the simulator's; the strata make
+    100 trials reproduce its spread (seed 0's plain draws had 3.65 ± 0.38°, 16 % low). Trial i's tilt
+    depends only on the seed and i, not on ``n``, so the first trials of a campaign are the same in a
+    shorter one."""
+    rng = np.random.default_rng([seed, 2])
+    normal = NormalDist(peg_cfg.tilt_deg, peg_cfg.tilt_sd_deg)
+    tilts = []
+    while len(tilts) < n:
+        strata = (rng.permutation(TILT_STRATA) + rng.uniform(size=TILT_STRATA)) / TILT_STRATA
+        tilts += [math.radians(abs(normal.inv_cdf(min(max(u, 1e-12), 1 - 1e-12)))) for u in strata]
+    return tilts[:n]
+
+
 def _polar(rng, radius: float) -> tuple[float, float]:
     angle = rng.uniform(0, 2 * np.pi)
     return radius * np.cos(angle), radius * np.sin(angle)
@@ -53,19 +74,23 @@ def _polar(rng, radius: float) -> tuple[float, float]:
 
 def draw_trials(n: int, seed: int, cfg, conditions: str = "paper") -> list[TrialSpec]:
     """Seeded trials. ``paper``: the hole is not where the job believes. It is clamped as the
-    simulator draws it (``sim.peg.position_error``, ``tilt_deg``) and the job knows only the nominal
-    pose; the taught approach pose is off by ``job.peg.approach_error_mm``, so the peg meets the
-    fixture as misaligned as Table VI's touch-downs. ``known-hole``: the job is told the hole's true
+    simulator draws it (``sim.peg.position_error``, ``tilt_deg``; the tilts stratified,
+    :func:`stratified_tilts`) and the job knows only the nominal pose; the taught approach pose is
+    off by ``job.peg.approach_error_mm``, so the peg meets the fixture as misaligned as Table VI's
+    touch-downs. ``known-hole``: the job is told the hole's true
     pose (offset in a disc, tilt up to ``max_tilt_deg``) and re-orients the peg before touch-down."""
     if conditions not in CONDITIONS:
         raise ValueError(f"conditions {conditions!r}: one of {CONDITIONS}")
     ev, peg = cfg.job.eval, cfg.job.peg
     rng = np.random.default_rng(seed)
+    tilts = stratified_tilts(n, seed, cfg.sim.peg)
     trials = []
     for i in range(n):
         tolerance = rng.uniform(ev.tolerance_min, ev.tolerance_max)
         if conditions == "paper":
-            offset, belief = seeded_hole_offset(cfg.sim.peg, rng), (0.0,) * 5
+            dx, dy, dz, tilt_x, tilt_y = seeded_hole_offset(cfg.sim.peg, rng)  # its tilt's direction
+            phi = math.atan2(tilt_y, tilt_x)
+            offset, belief = (dx, dy, dz, tilts[i] * math.cos(phi), tilts[i] * math.sin(phi)), (0.0,) * 5
             error = approach_error(rng, peg)
             error_tilt = (0.0, 0.0)
         else:

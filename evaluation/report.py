@@ -127,9 +127,12 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
     conditions = ev.conditions
     peg, hole = cfg.robot.peg_diameter * 1e3, cfg.sim.peg.hole_diameter * 1e3
     if conditions == "paper":
+        from evaluation.campaign import TILT_STRATA
+
         clamp, taught = cfg.sim.peg, cfg.job.peg
         ours = (f"the hole clamped up to {clamp.position_error * 1e3:.1f} mm off and tilted "
-                f"by a seeded {clamp.tilt_deg} ± {clamp.tilt_sd_deg}° (normal) from the nominal pose the "
+                f"by a seeded {clamp.tilt_deg} ± {clamp.tilt_sd_deg}° (normal, stratified by blocks of "
+                f"{TILT_STRATA} trials) from the nominal pose the "
                 f"job knows; the taught approach {taught.approach_error_mm} ± "
                 f"{taught.approach_error_sd_mm} mm off; "
                 f"{cfg.job.peg.insertions} insertions per trial, the operator service pulling the peg "

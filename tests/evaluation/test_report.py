@@ -2,6 +2,7 @@
 
 import csv
 import math
+from statistics import NormalDist
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from evaluation.campaign import (
     fc_force_error_pct,
     fixture_pose,
     polish_row,
+    stratified_tilts,
 )
 from services.common.config import load_config
 
@@ -81,6 +83,22 @@ def test_paper_trials_hide_the_hole_and_draw_table_vi_misalignments():
     assert abs(tilt.mean() - 3.66) < 0.1 and abs(tilt.std() - 0.45) < 0.1
     assert abs(error.mean() - 12.3) < 0.8 and abs(error.std() - 4.24) < 0.8
     assert all(t.approach_error[2:] == (0.0, 0.0) for t in trials)
+
+
+def test_campaign_tilts_are_stratified_and_a_shorter_campaign_has_the_same_first_trials():
+    """Each block of ten trials draws one tilt per stratum of the normal, so 100 trials reproduce
+    its spread for any seed (a plain draw's sample spread strays by 7 % (1 s.d.) at 100 trials)."""
+    peg = load_config().sim.peg
+    for seed in range(20):
+        tilt = np.degrees(stratified_tilts(100, seed, peg))
+        assert abs(tilt.mean() / peg.tilt_deg - 1) < 0.02
+        assert abs(tilt.std(ddof=1) / peg.tilt_sd_deg - 1) < 0.15
+    block = np.degrees(stratified_tilts(10, 0, peg))  # one per decile of N(3.66, 0.45)
+    deciles = np.array([NormalDist(peg.tilt_deg, peg.tilt_sd_deg).inv_cdf(k / 10) for k in range(1, 10)])
+    assert sorted(np.searchsorted(deciles, block)) == list(range(10))
+    assert stratified_tilts(12, 3, peg) == stratified_tilts(100, 3, peg)[:12]
+    cfg = load_config()
+    assert draw_trials(12, 0, cfg) == draw_trials(100, 0, cfg)[:12]
 
 
 def test_polishing_row_metrics():

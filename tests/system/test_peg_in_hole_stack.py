@@ -8,7 +8,10 @@ import threading
 from stack_helpers import REPO, start_stack
 
 from a3cqp.v1 import control_pb2, job_pb2, state_pb2
+from evaluation.campaign import TrialSpec
+from evaluation.evaluate import run_controller
 from services.common.bus import Bus
+from services.common.config import load_config
 
 
 def _dominant_task(status) -> int:
@@ -78,21 +81,19 @@ def test_eval_command_writes_table_and_figures(tmp_path):
 
 
 def test_a_peg_that_wedged_in_a_tilted_bore_follows_it_in(tmp_path):
-    """Trial 11 of seed 0: the hole tilted 3.7° and 0.9 mm off where the job believes it, the peg
-    touching down 11.9 mm off the axis. Held at the believed axis and orientation, the peg wedged
-    9–12 mm deep and timed out; with the job's target yielding to the sensed side wrench in the bore
-    (services/job/accommodation.py) it goes in."""
+    """A trial of an earlier campaign: the hole tilted 3.68° and 0.97 mm off where the job believes
+    it, the peg touching down 11.9 mm off the bore's axis. Held at the believed axis and orientation,
+    the peg wedged 9–12 mm deep and timed out; with the job's target yielding to the sensed side
+    wrench in the bore (services/job/accommodation.py) it goes in."""
     config = tmp_path / "a3cqp.yaml"
     source = (REPO / "services/common/a3cqp.yaml").read_text()
     config.write_text(source + "\njob:\n  peg:\n    insertions: 1\n  eval:\n    trial_sim_s: 25.0\n")
-    out = tmp_path / "eval"
-    result = subprocess.run([sys.executable, "-m", "services.cli", "--config", str(config), "eval",
-                             "peg-in-hole", "--trials", "12", "--only", "11", "--seed", "0",
-                             "--out", str(out), "--no-progress"],
-                            cwd=REPO, capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    [row] = list(csv.DictReader(open(out / "trials.csv")))
-    assert row["trial"] == "11" and float(row["rotation_misalignment_deg"]) > 3.5, row
-    assert float(row["translation_misalignment_mm"]) > 10.25, row  # on the rim, off the bore
-    assert row["success"] == "1", row
-    assert float(row["insertion_time_s"]) < 10.0, row  # the insertion timeout is 20 s
+    cfg = load_config(str(config))
+    trial = TrialSpec(index=0, seed=11, offset=(-0.000944, 0.000242, 0.0, -0.064256, 0.001041),
+                      tolerance=0.013951, approach_error=(0.002921, -0.012770, 0.0, 0.0),
+                      belief=(0.0,) * 5)
+    [row] = run_controller(cfg, "adaptive", [trial], tmp_path / "eval", 1, False)
+    assert row["rotation_misalignment_deg"] > 3.5, row
+    assert row["translation_misalignment_mm"] > 10.25, row  # on the rim, off the bore
+    assert row["success"] == 1 and row["disengagements"] == 1, row
+    assert row["insertion_time_s"] < 10.0, row  # the insertion timeout is 20 s
