@@ -222,14 +222,16 @@ def polishing_comparison(results: dict[str, list[dict]]) -> str:
 def comparison(results: dict[str, list[dict]]) -> str:
     lines = ["# Controllers compared on the same trials", "",
              "| controller | success (Wilson 95 %) | median insertion [s] | disengagements "
-             "| operator effort disengaging [N] | peak contact force, 1 kHz / 10 ms mean [N] "
+             "| operator effort disengaging [N] | time to disengage [s] "
+             "| peak contact force, 1 kHz / 10 ms mean [N] "
              "| joints' speed, of the limit | stability-power violations |",
-             "|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, rows in results.items():
         s = summary(rows)
         lines.append(f"| {name} | {s['successes']}/{s['attempts']} ({100 * s['success_rate']:.0f} %, "
                      f"{100 * s['success_rate_low']:.0f}–{100 * s['success_rate_high']:.0f} %) "
                      f"| {s['median_insertion_s']:.2f} | {s['disengagements']} | {s['operator_effort']} "
+                     f"| {s['disengage']} "
                      f"| {s['peak_contact_force_n']:.1f} / {s['peak_contact_force_10ms_n']:.1f} "
                      f"| {100 * s['joint_speed_share_max']:.0f} % | {s['power_violations']} |")
     return "\n".join(lines) + "\n"
