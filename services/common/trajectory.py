@@ -76,10 +76,10 @@ def quat_rotate(q, v) -> np.ndarray:
     return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
 
 
-def tilt_quaternion(tilt_x: float, tilt_y: float) -> np.ndarray:
-    """xyzw quaternion of a rotation by the vector (tilt_x, tilt_y, 0) [rad] (axis-angle)."""
-    angle = float(np.hypot(tilt_x, tilt_y))
+def rotation_quaternion(rotvec) -> np.ndarray:
+    """xyzw quaternion of the rotation by the vector ``rotvec`` (3) [rad] (axis-angle)."""
+    rotvec = np.asarray(rotvec, dtype=float)
+    angle = float(np.linalg.norm(rotvec))
     if angle < 1e-12:
         return np.array([0.0, 0.0, 0.0, 1.0])
-    axis = np.array([tilt_x, tilt_y, 0.0]) / angle
-    return np.array([*(np.sin(angle / 2) * axis), np.cos(angle / 2)])
+    return np.array([*(np.sin(angle / 2) * rotvec / angle), np.cos(angle / 2)])

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from services.common.trajectory import rotation_quaternion
+
 
 class Accommodation:
     def __init__(self, cfg, axis):
@@ -49,10 +51,7 @@ class Accommodation:
 
     def quaternion(self) -> np.ndarray:
         """The tilt as an xyzw quaternion (W), to multiply onto the target orientation from the left."""
-        angle = float(np.linalg.norm(self.tilt))
-        if angle < 1e-12:
-            return np.array([0.0, 0.0, 0.0, 1.0])
-        return np.array([*(np.sin(angle / 2) * self.tilt / angle), np.cos(angle / 2)])
+        return rotation_quaternion(self.tilt)
 
 
 def _bounded(v: np.ndarray, limit: float) -> np.ndarray:

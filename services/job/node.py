@@ -18,7 +18,7 @@ from a3cqp.v1 import control_pb2, job_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.lifecycle import stop_on_signals
-from services.common.trajectory import quat_multiply, quat_rotate, tilt_quaternion
+from services.common.trajectory import quat_multiply, quat_rotate, rotation_quaternion
 from services.job.peg_in_hole import PegInHoleJob
 from services.job.polishing import PolishingJob
 
@@ -99,7 +99,7 @@ class JobNode:
                 # The tool keeps its start orientation, tilted like the fixture.
                 self.quat = quat_multiply(self.fixture[1], np.array(msg.pose.quaternion))
                 error = np.zeros(4) if self.approach_error is None else self.approach_error
-                self.quat_approach = quat_multiply(tilt_quaternion(*error[2:]), self.quat)
+                self.quat_approach = quat_multiply(rotation_quaternion((*error[2:], 0.0)), self.quat)
                 rng = np.random.default_rng([self.cfg.job.seed, msg.episode])
                 self.job = make_job(self.name, self.cfg, tcp, self.fixture, self.tolerance,
                                     None if self.approach_error is None else error[:2], rng)
