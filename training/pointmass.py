@@ -38,7 +38,8 @@ that any environment of a batch can be replayed alone (the scalar wrapper) bit f
 Arrays: the state is kept in float64 numpy arrays, which cost a third of what torch costs per
 operation on [N] arrays (the law of :mod:`services.agents.law` runs on either, bit for bit alike);
 it is read and written as torch tensors (:class:`TorchView`: no copy), and ``step`` takes and
-returns torch tensors.
+returns torch tensors.  The sub-steps of eq. 35 and the forces are compiled (:mod:`training.eq35`):
+as array operations they were the largest share of a training iteration.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ import torch
 
 from services.agents import law
 from services.controller.weights import activation_level, task_activation
+from training import eq35
 from training.scenario import (
     CONTACT,
     CONTACT_OPERATOR,
@@ -89,8 +91,8 @@ class PointMassBatch:
     """N point masses with the adaptation law; ``step(action)`` is one 100 Hz agent step."""
 
     x, v, xd, fd, w_breve, s, f_env, f_ope = (TorchView() for _ in range(8))         # state
-    xw, kw, seg_type, hand_on, hand_x0, hand_d, hand_k, hand_t0, hand_end, u = (
-        TorchView() for _ in range(10))                                                      # scene
+    xw, kw, seg_type, hand_on, hand_x0, hand_d, hand_k, hand_t0, hand_end, u, push = (
+        TorchView() for _ in range(11))                                                      # scene
 
     def __init__(self, cfg, n: int, obs_mode: str = "law"):
         self.cfg, self.n, self.obs_mode = cfg, int(n), obs_mode
@@ -102,6 +104,8 @@ class PointMassBatch:
         self.kp, self.kv = c.kp, 2.0 * float(np.sqrt(c.kp))
         self.lambda_d, self.c_d = c.lambda_d_lin, c.cd_lin
         self.c_f = c.fc_damping_lin
+        self.gains = eq35.Gains(self.tc.mass, self.kp, self.kv, self.c_f, self.tc.mass / self.lambda_d,
+                                self.c_d)
         self.off_level = activation_level(cfg) or None  # the controller's task_activation level
         self.substeps = cfg.clock.agent_decimation
         self.seg_len = max(1, round(self.tc.episode_s / self.tc.segments / self.p.dt))
@@ -142,6 +146,7 @@ class PointMassBatch:
         self._hand_on = np.zeros(self.n, dtype=bool)
         self._hand_x0, self._hand_d = z.copy(), z.copy()
         self._hand_k, self._hand_t0, self._hand_end = z.copy(), z.copy(), z.copy()
+        self._push = z.copy()               # no scenario pushes; hand-made test situations do
         self._begin_segment(0)
         self._sense(0.0)
 
@@ -172,42 +177,15 @@ class PointMassBatch:
         self._seg_type = typ
         self.seg_t0 = self.t
 
-    def _forces(self, x, v, tau: float):
-        """Contact and operator forces at time ``tau`` [s] into the segment (torch tensors)."""
-        f_env, f_ope = self._forces_of(as_array(x), as_array(v), tau)
-        return torch.from_numpy(f_env), torch.from_numpy(f_ope)
-
-    def _forces_of(self, x: np.ndarray, v: np.ndarray, tau: float):
-        """:meth:`_forces` on arrays.  The penetration ``x - x_w`` is used only where positive (no
-        clamp needed)."""
+    def scene(self) -> eq35.Scene:
+        """The scenario's force model now, for :mod:`training.eq35`."""
         tc = self.tc
-        pen = x - self._xw
-        f_env = np.where(pen > 0, -self._kw * pen - tc.wall_c * v, 0.0)
-        held = tau - self._hand_t0                   # [s] since the hand grabbed (< 0: not yet)
-        grabbed = held >= 0
-        holding = self._hand_on & grabbed
-        if not holding.any():
-            return f_env, np.zeros_like(f_env)
-        ramp = np.minimum(np.maximum(held / tc.hand_ramp_s, 0.0), 1.0)
-        vh = np.where(grabbed & (held < tc.hand_ramp_s), 1.0 / tc.hand_ramp_s, 0.0)
-        xh = self._hand_x0 + self._hand_d * ramp
-        f_hand = self._hand_k * (xh - x) + tc.hand_c * (self._hand_d * vh - v)
-        return f_env, np.where(holding, f_hand, 0.0)
-
-    def _force_model(self):
-        """The forces as a function on arrays: :meth:`_forces_of`, or the ``_forces`` set on this
-        instance (a hand-made force model, torch tensors in and out) when there is one."""
-        own = self.__dict__.get("_forces")
-        if own is None:
-            return self._forces_of
-
-        def forces(x, v, tau):
-            return tuple(as_array(f) for f in own(torch.from_numpy(x), torch.from_numpy(v), tau))
-        return forces
+        return eq35.Scene(self._xw, self._kw, self._hand_on, self._hand_t0, self._hand_x0, self._hand_d,
+                          self._hand_k, self._push, tc.wall_c, tc.hand_c, tc.hand_ramp_s)
 
     def _sense(self, tau: float) -> None:
         """The forces at ``tau`` and eq. 26 from them."""
-        self._f_env, self._f_ope = self._force_model()(self._x, self._v, tau)
+        self._f_env, self._f_ope = eq35.forces(self._x, self._v, tau, self.scene())
         self._s = law.normalize(self._xd - self._x, self._f_env, self._f_ope, self.p)
 
     # ------------------------------------------------------------------ dynamics
@@ -239,23 +217,11 @@ class PointMassBatch:
         return torch.from_numpy(r), done
 
     def _substeps(self, w: np.ndarray):
-        """``substeps`` of eq. 35 at ``clock.dt`` with the activations ``w`` [N, 3] held; the new
-        ``(x, v)``.  Factors constant over the sub-steps (``w1 Λ``, ``w2 (Λ/Λ_d - 1)``,
-        ``w2 (Λ/Λ_d) C_d``) are formed once, as the sum forms them first."""
-        forces, dt = self._force_model(), self.dt
-        m, kp, kv, c_f = self.tc.mass, self.kp, self.kv, self.c_f
-        ratio = m / self.lambda_d
-        w1, w2, w3 = w[:, 0], w[:, 1], w[:, 2]
-        ik, ac_f, ac_v = w1 * m, w2 * (ratio - 1.0), w2 * ratio * self.c_d
-        xd, fd, x, v = self._xd, self._fd, self._x, self._v
+        """``substeps`` of eq. 35 at ``clock.dt`` with the activations ``w`` [N, 3] held
+        (:func:`training.eq35.substeps`); the new ``(x, v)``."""
         tau0 = (self.t - self.seg_t0) * self.p.dt
-        for j in range(self.substeps):
-            f_env, f_ope = forces(x, v, tau0 + j * dt)
-            f_ext = f_env + f_ope
-            u = ik * (kp * (xd - x) - kv * v) + ac_f * f_ext - ac_v * v + w3 * (fd - c_f * v)
-            v = v + dt * (f_ext + u) / m
-            x = x + dt * v
-        return x, v
+        return eq35.substeps(self._x, self._v, self._xd, self._fd, w, tau0, self.dt, self.substeps,
+                             self.gains, self.scene())
 
     # ------------------------------------------------------------------ observations
     def actor_obs(self) -> torch.Tensor:

@@ -92,7 +92,7 @@ def test_ik_only_converges(cfg):
 def test_ac_only_complies_with_constant_force(cfg):
     f = 5.0
     c = _still(cfg, wb=(-3.0, 3.0, -3.0))
-    c._forces = lambda x, v, tau: (torch.zeros_like(x), torch.full_like(x, f))
+    c.push = torch.full((1,), f, dtype=DTYPE)        # the wall is 1 m away: f_env = 0
     for _ in range(100):
         c.step(HOLD)
     w = _activation(c, c.w_breve)
@@ -104,7 +104,7 @@ def test_ac_only_complies_with_constant_force(cfg):
     assert v_term == pytest.approx(f / c_d, rel=1e-12)
     assert v_ref == pytest.approx(v_term, rel=0.01) and float(c.x[0]) > 0.8 * v_term   # 1 s of push
     ik = _still(cfg, wb=(3.0, -3.0, -3.0))
-    ik._forces = c._forces
+    ik.push = c.push
     for _ in range(100):
         ik.step(HOLD)
     assert float(ik.x[0]) < 0.01            # the stiff robot fights the same force

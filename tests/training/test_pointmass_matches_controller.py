@@ -63,9 +63,7 @@ def _pointmass(cfg, w_breve, fd=0.0, xw=1.0, push=0.0):
     pm.hand_on = torch.zeros(1, dtype=torch.bool)
     pm.w_breve = torch.tensor([w_breve], dtype=DTYPE)
     pm.fd = torch.tensor([fd], dtype=DTYPE)
-    if push:
-        wall = pm._forces
-        pm._forces = lambda x, v, tau: (wall(x, v, tau)[0], torch.full_like(x, push))
+    pm.push = torch.tensor([push], dtype=DTYPE)
     return pm
 
 
