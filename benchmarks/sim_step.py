@@ -1,4 +1,4 @@
-"""Simulator step cost: one sim-loop iteration = step(tau) + joint_state() + ft_wrench().
+"""Simulator step cost: one sim-loop iteration = what the sim node computes per step.
 
 Three worlds, each held still by a constant torque:
 
@@ -13,7 +13,11 @@ Three worlds, each held still by a constant torque:
 
 Each round times, on the same world and with the same torque, ``--steps`` iterations of
 
-* the sim loop: ``world.step(tau)``, ``world.joint_state()``, ``world.ft_wrench()``;
+* the sim loop, as :meth:`services.sim.node.SimNode.publish_state` reads the world: ``world.step(tau)``
+  and ``world.readings()`` (joint state, ``tau_ext`` and the F/T reading) every step, ``world.truth()``
+  every ``clock.truth_decimation`` steps (the node's ``truth/<scene>`` rate; the ``empty`` scene has
+  none) and the scene's poses every ``clock.scene_decimation`` steps (publication itself, over the
+  bus, is ``bus_rtt.py``'s);
 * the bare step: ``world.step(tau)`` alone (torque clamp, joint friction, one joint-state read,
   ``stepSimulation``): the ratio loop / bare is the cost of the sensing;
 * PyBullet's own step: ``setJointMotorControlArray`` + ``stepSimulation`` with that torque, the least
@@ -66,10 +70,16 @@ def _insert_peg(world) -> np.ndarray:
 
 
 def _loop(world, tau, steps: int) -> None:
+    clock = world.cfg.clock
+    truth = world.scene_name != "empty"
     for _ in range(steps):
         world.step(tau)
-        world.joint_state()
-        world.ft_wrench()
+        world.readings()
+        k = world.step_count
+        if truth and k % clock.truth_decimation == 0:
+            world.truth()
+        if k % clock.scene_decimation == 0:
+            world.scene_poses()
 
 
 def _bare(world, tau, steps: int) -> None:

@@ -22,6 +22,9 @@ same with ``num_envs / workers`` environments each, so that an update sees the i
 That one is bounded by the machine, not the bus: a rollout's cost is a per-step one (the small array
 operations of the environment and the policy), nearly independent of the number of environments, so
 four workers of a quarter of the batch pay it four times over on two cores (0.34 in one run here).
+``steps_per_s_by_envs``: the same in-process figure with the default preset's batch changed to
+each of ``--envs-scaling`` environments (nothing else: the preset that learns keeps its 64), for
+the trade-off between batch and throughput.
 
     .venv/bin/python benchmarks/train_throughput.py            # ≈ 14 min on the 2-core machine
     .venv/bin/python benchmarks/train_throughput.py --quality-budget 0  # throughput only, ≈ 3-4 min
@@ -59,8 +62,12 @@ def env_throughput(cfg, n=64, steps=300) -> float:
     return n * steps / (time.perf_counter() - t0)
 
 
-def trainer_throughput(cfg, seconds: float) -> float:
+def trainer_throughput(cfg, seconds: float, num_envs: int | None = None) -> float:
+    """Env steps/s of A2C iterations (rollout and update) of the default preset, or of the same
+    preset with ``num_envs`` environments."""
     pre = dataclasses.replace(PRESETS["default"], bc_iters=0, critic_warmup_iters=0)
+    if num_envs:
+        pre = dataclasses.replace(pre, num_envs=num_envs)
     tr = Trainer(cfg, pre, seed=0)
     tr._a2c_iter()
     s0, t0 = tr.steps, time.perf_counter()
@@ -195,6 +202,9 @@ def main(argv=None) -> int:
     ap.add_argument("--fig4", default=None, help="write the from-scratch runs' Fig. 4 to this PNG")
     ap.add_argument("--workers", type=int, default=4, help="zenoh rollout workers (0: not measured)")
     ap.add_argument("--zenoh-seconds", type=float, default=15.0, help="zenoh timing window")
+    ap.add_argument("--envs-scaling", default="128,256",
+                    help="also time the trainer with these numbers of environments (comma-separated; "
+                         "empty: not measured): a rollout's cost is per step, nearly independent of N")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = load_config()
@@ -207,13 +217,17 @@ def main(argv=None) -> int:
     zsame = zenoh_throughput(cfg, args.workers, args.zenoh_seconds) if args.workers > 0 else None
     sps2 = trainer_throughput(cfg, args.seconds)          # again, after: the machine is shared
     sps = (sps + sps2) / 2
+    by_envs = {pre.num_envs: round(sps, 1)}
+    for n in (int(v) for v in args.envs_scaling.split(",") if v.strip()):
+        by_envs[n] = round(trainer_throughput(cfg, args.seconds, n), 1)
     quality = (from_scratch_quality(cfg, args.quality_preset, args.quality_seeds, args.quality_budget,
                                     args.fig4) if args.quality_budget > 0 else {"seconds_to_quality": None})
     print(f"env only: {env_sps:.0f} steps/s; A2C training: {sps:.0f} steps/s (runs {sps2:.0f} and "
           f"{2 * sps - sps2:.0f}); SB3 A2C on {SB3_N_ENVS} numpy envs: "
           f"{'not measured' if sb3 is None else f'{sb3:.0f} steps/s'} (numpy env alone "
           f"{np_env_sps:.0f}); zenoh x{args.workers}: {zsps} ({pre.num_envs} envs each), "
-          f"{zsame} ({max(1, pre.num_envs // max(1, args.workers))} envs each)")
+          f"{zsame} ({max(1, pre.num_envs // max(1, args.workers))} envs each); by environments "
+          f"(the default preset's batch changed only): {by_envs}")
     print(json.dumps({"steps_per_s": round(sps, 1), "env_steps_per_s": round(env_sps, 1),
                       "sb3_steps_per_s": None if sb3 is None else round(sb3, 1),
                       "ratio_vs_sb3": None if not sb3 else round(sps / sb3, 2),
@@ -224,7 +238,7 @@ def main(argv=None) -> int:
                       "zenoh_ratio": None if zsps is None else round(zsps / sps, 3),
                       "zenoh_same_batch_steps_per_s": None if zsame is None else round(zsame, 1),
                       "zenoh_same_batch_ratio": None if zsame is None else round(zsame / sps, 3),
-                      "workers": args.workers}))
+                      "workers": args.workers, "steps_per_s_by_envs": by_envs}))
     return 0
 
 
