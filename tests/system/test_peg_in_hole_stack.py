@@ -65,17 +65,17 @@ def test_eval_command_writes_table_and_figures(tmp_path):
     config.write_text(source + "\njob:\n  peg:\n    insertions: 1\n  eval:\n    trial_sim_s: 20.0\n")
     out = tmp_path / "eval"
     result = subprocess.run([sys.executable, "-m", "services.cli", "--config", str(config), "eval",
-                             "peg-in-hole", "--trials", "2", "--seed", "3", "--out", str(out),
+                             "peg-in-hole", "--trials", "3", "--seed", "3", "--out", str(out),
                              "--no-progress"], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     rows = list(csv.DictReader(open(out / "trials.csv")))
-    assert [int(r["trial"]) for r in rows] == [0, 1]
+    assert [int(r["trial"]) for r in rows] == [0, 1, 2]
     assert {"seed", "success", "insertion_time_s", "translation_misalignment_mm",
             "rotation_misalignment_deg"} <= set(rows[0])
     assert all(r["success"] == "1" and r["disengagements"] == "1" for r in rows), rows
     assert all(float(r["rotation_misalignment_deg"]) > 2.0 for r in rows), rows
     table = (out / "table6.md").read_text()
-    assert "| this project | 2 | 2 | 100.0 % (" in table and "| Conditions | |" in table
+    assert "| this project | 3 | 3 | 100.0 % (" in table and "| Conditions | |" in table
     for figure in ("fig6_misalignment.png", "fig7_trial0.png"):
         assert (out / figure).stat().st_size > 10_000
 
