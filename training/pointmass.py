@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from numba import njit
 
 from services.agents import law
 from services.controller.weights import activation_level, task_activation
@@ -113,6 +114,7 @@ class PointMassBatch:
         z = np.zeros(self.n)
         self._x, self._v, self._xd, self._fd = z.copy(), z.copy(), z.copy(), z.copy()
         self._w_breve = np.zeros((self.n, 3))
+        self._w = self._w_of = None             # eq. 29e of _w_breve, once per array (_weights)
         self.t = 0
         self.seeds = [0] * self.n
         self._u = np.zeros((self.n, 4 + self.tc.segments * N_UNIFORMS))
@@ -199,7 +201,7 @@ class PointMassBatch:
         Returns ``(reward [N], done: bool)``; all environments end their episode together.
         """
         self._w_breve, self._fd = law.integrate(self._w_breve, self._fd, as_array(action), self.p)
-        self._x, self._v = self._substeps(self.activation(law.weights(self._w_breve)))
+        self._x, self._v = self._substeps(self.activation(self._weights()))
         self.t += 1
         tau = (self.t - self.seg_t0) * self.p.dt
         grabs = self._hand_on & (self._hand_t0 == tau)
@@ -223,30 +225,52 @@ class PointMassBatch:
         return eq35.substeps(self._x, self._v, self._xd, self._fd, w, tau0, self.dt, self.substeps,
                              self.gains, self.scene())
 
+    def _weights(self) -> np.ndarray:
+        """eq. 29e of the current ``w̆``, computed once per ``w̆`` (the arrays are replaced, never
+        changed in place, so the same array means the same weights)."""
+        if self._w_of is not self._w_breve:
+            self._w, self._w_of = law.weights(self._w_breve), self._w_breve
+        return self._w
+
     # ------------------------------------------------------------------ observations
     def actor_obs(self) -> torch.Tensor:
         return torch.from_numpy(self._actor_obs())
 
-    def _actor_obs(self) -> np.ndarray:
-        return law.actor_features(self._s, self._w_breve, self._fd, self.p, self.obs_mode)
+    def _actor_obs(self, mode: str | None = None) -> np.ndarray:
+        return law.actor_features(self._s, self._w_breve, self._fd, self.p, mode or self.obs_mode,
+                                  w=self._weights())
 
     def observations(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(actor_obs(), critic_obs())``, the law's features computed once for both."""
-        base = law.actor_features(self._s, self._w_breve, self._fd, self.p, "law")
+        base = self._actor_obs("law")
         actor = base if self.obs_mode == "law" else self._actor_obs()
         return torch.from_numpy(actor), torch.from_numpy(self._critic_obs(base))
 
     def critic_obs(self) -> torch.Tensor:
         """Privileged: the law state and what the agent cannot see (signed error, velocity, scene)."""
-        base = law.actor_features(self._s, self._w_breve, self._fd, self.p, "law")
-        return torch.from_numpy(self._critic_obs(base))
+        return torch.from_numpy(self._critic_obs(self._actor_obs("law")))
 
     def _critic_obs(self, base: np.ndarray) -> np.ndarray:
-        x = self._x
-        onehot = SEGMENT_FLAGS[self._seg_type]
-        tau = (self.t - self.seg_t0) / self.seg_len
-        extra = np.stack([
-            ((self._xd - x) / self.p.e_max).clip(-3, 3), (self._v / 0.5).clip(-3, 3),
-            ((self._xw - x) / 0.1).clip(-3, 3), self._hand_on.astype(np.float64),
-            np.full_like(x, tau), np.full_like(x, self.t / self.horizon)], axis=-1)
-        return np.concatenate([base, onehot, extra], axis=-1)
+        """``[base, the segment's flags, the signed error, the velocity, the wall's distance, the
+        hand, the time into the segment and into the episode]`` (the last six clipped to ±3)."""
+        return _critic_features(base, SEGMENT_FLAGS, self._seg_type, self._xd, self._x, self._v, self._xw,
+                                self._hand_on, self.p.e_max, (self.t - self.seg_t0) / self.seg_len,
+                                self.t / self.horizon)
+
+
+@njit(cache=True)
+def _critic_features(base, flags, seg_type, xd, x, v, xw, hand_on, e_max, tau, episode_share):
+    """:meth:`PointMassBatch._critic_obs` in one pass over the environments (compiled)."""
+    n, nb, nf = base.shape[0], base.shape[1], flags.shape[1]
+    out = np.empty((n, nb + CRITIC_EXTRA))
+    for i in range(n):
+        out[i, :nb] = base[i]
+        out[i, nb:nb + nf] = flags[seg_type[i]]
+        k = nb + nf
+        out[i, k] = min(max((xd[i] - x[i]) / e_max, -3.0), 3.0)
+        out[i, k + 1] = min(max(v[i] / 0.5, -3.0), 3.0)
+        out[i, k + 2] = min(max((xw[i] - x[i]) / 0.1, -3.0), 3.0)
+        out[i, k + 3] = 1.0 if hand_on[i] else 0.0
+        out[i, k + 4] = tau
+        out[i, k + 5] = episode_share
+    return out

@@ -198,15 +198,17 @@ def reward(s, fd, p: LawParams):
     return -a1 * s[..., 0] - a2 * s[..., 2] + a3 * s[..., 1] - a4 * _fd_normalized(fd, p, xp)
 
 
-def actor_features(s, w_breve, fd, p: LawParams, mode: str = "law"):
-    """The policy input: ``s̃`` ("paper", eq. 26) or ``s̃, w, f_d/f̄_d`` ("law")."""
+def actor_features(s, w_breve, fd, p: LawParams, mode: str = "law", w=None):
+    """The policy input: ``s̃`` ("paper", eq. 26) or ``s̃, w, f_d/f̄_d`` ("law"); ``w``: the
+    weights of ``w_breve`` when the caller has them already (``weights(w_breve)``)."""
     if mode not in OBS_MODES:
         raise ValueError(f"obs mode {mode!r} is not one of {sorted(OBS_MODES)}")
     xp = backend(s, w_breve, fd)
     s = xp.asarray(s)
     if mode == "paper":
         return s
-    return xp.concat([s, weights(xp.asarray(w_breve)), _fd_normalized(fd, p, xp)[..., None]])
+    w = weights(xp.asarray(w_breve)) if w is None else xp.asarray(w)
+    return xp.concat([s, w, _fd_normalized(fd, p, xp)[..., None]])
 
 
 RULE_OPERATOR, RULE_OPERATOR_CONTACT = 0.1, 0.3   # the rule's AC: s_ope above, s_env below

@@ -19,6 +19,7 @@ import copy
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from services.agents.law import OBS_MODES, LawParams
@@ -45,6 +46,18 @@ def _mlp(n_in: int, hidden: tuple[int, ...]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def _linear(layer: nn.Linear, h: torch.Tensor) -> torch.Tensor:
+    return F.linear(h, layer.weight, layer.bias)
+
+
+def _trunk(trunk: nn.Sequential, h: torch.Tensor) -> torch.Tensor:
+    """``trunk(h)`` of an :func:`_mlp` with the layers' own operations, not their module calls: the
+    same result without the calls' overhead, which training pays at every rollout step."""
+    for layer in trunk:
+        h = _linear(layer, h) if isinstance(layer, nn.Linear) else torch.tanh(h)
+    return h
+
+
 class Actor(nn.Module):
     """π(a|s̃): mean ``tanh(head(trunk(s)))`` and ``exp(log_std)``."""
 
@@ -58,7 +71,7 @@ class Actor(nn.Module):
         self.log_std = nn.Parameter(torch.full((N_ACTIONS,), float(log_std0)))
 
     def forward(self, obs: torch.Tensor):
-        loc = torch.tanh(self.head(self.trunk(obs.float())))
+        loc = torch.tanh(_linear(self.head, _trunk(self.trunk, obs.float())))
         scale = self.log_std.clamp(-5.0, 1.0).exp().expand_as(loc)
         return loc, scale
 
@@ -86,7 +99,7 @@ class Critic(nn.Module):
         self.head = nn.Linear(tuple(hidden)[-1], 1)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.head(self.trunk(obs.float()))
+        return _linear(self.head, _trunk(self.trunk, obs.float()))
 
 
 def build(obs_mode: str = "law", hidden=(64, 64), critic_dim: int | None = None,
