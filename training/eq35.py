@@ -61,7 +61,7 @@ def _force_at(i, x, v, tau, xw, kw, hand_on, hand_t0, hand_x0, hand_d, hand_k, p
         vh = 1.0 / ramp_s if held < ramp_s else 0.0
         xh = hand_x0[i] + hand_d[i] * ramp
         f_ope = hand_k[i] * (xh - x) + hand_c * (hand_d[i] * vh - v)
-        return f_env, (f_ope + push[i] if push[i] != 0.0 else f_ope)
+        return f_env, (f_ope + push[i] if push[i] != 0.0 else f_ope)   # no push: f_ope's own bits
     return f_env, push[i]
 
 

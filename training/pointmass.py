@@ -251,8 +251,9 @@ class PointMassBatch:
         return torch.from_numpy(self._critic_obs(self._actor_obs("law")))
 
     def _critic_obs(self, base: np.ndarray) -> np.ndarray:
-        """``[base, the segment's flags, the signed error, the velocity, the wall's distance, the
-        hand, the time into the segment and into the episode]`` (the last six clipped to ±3)."""
+        """``[base, the segment's flags, the signed error, the velocity, the wall's distance (these
+        three scaled and clipped to ±3), the hand (0/1), the share of the segment and of the
+        episode gone]``."""
         return _critic_features(base, SEGMENT_FLAGS, self._seg_type, self._xd, self._x, self._v, self._xw,
                                 self._hand_on, self.p.e_max, (self.t - self.seg_t0) / self.seg_len,
                                 self.t / self.horizon)
