@@ -102,11 +102,9 @@ class PointMassBatch:
         self.p = law.law_params(cfg, "x")
         self.dt = cfg.clock.dt
         c = cfg.controller              # the deployed controller's gains: one source of truth
-        self.kp, self.kv = c.kp, 2.0 * float(np.sqrt(c.kp))
-        self.lambda_d, self.c_d = c.lambda_d_lin, c.cd_lin
-        self.c_f = c.fc_damping_lin
-        self.gains = eq35.Gains(self.tc.mass, self.kp, self.kv, self.c_f, self.tc.mass / self.lambda_d,
-                                self.c_d)
+        m = self.tc.mass
+        self.gains = eq35.Gains(m=m, kp=c.kp, kv=2.0 * float(np.sqrt(c.kp)), c_f=c.fc_damping_lin,
+                                ratio=m / c.lambda_d_lin, c_d=c.cd_lin)
         self.off_level = activation_level(cfg) or None  # the controller's task_activation level
         self.substeps = cfg.clock.agent_decimation
         self.seg_len = max(1, round(self.tc.episode_s / self.tc.segments / self.p.dt))
