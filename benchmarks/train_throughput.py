@@ -23,8 +23,8 @@ That one is bounded by the machine, not the bus: a rollout's cost is a per-step 
 operations of the environment and the policy), nearly independent of the number of environments, so
 four workers of a quarter of the batch pay it four times over on two cores (0.34 in one run here).
 ``steps_per_s_by_envs``: the same in-process figure with the default preset's batch changed to
-each of ``--envs-scaling`` environments (nothing else: the preset that learns keeps its 64), for
-the trade-off between batch and throughput.
+each of ``--envs-scaling`` environments (nothing else; the preset trains with 128), for the
+trade-off between batch and throughput.
 
     .venv/bin/python benchmarks/train_throughput.py            # ≈ 14 min on the 2-core machine
     .venv/bin/python benchmarks/train_throughput.py --quality-budget 0  # throughput only, ≈ 3-4 min
@@ -202,7 +202,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fig4", default=None, help="write the from-scratch runs' Fig. 4 to this PNG")
     ap.add_argument("--workers", type=int, default=4, help="zenoh rollout workers (0: not measured)")
     ap.add_argument("--zenoh-seconds", type=float, default=15.0, help="zenoh timing window")
-    ap.add_argument("--envs-scaling", default="128,256",
+    ap.add_argument("--envs-scaling", default="64,256",
                     help="also time the trainer with these numbers of environments (comma-separated; "
                          "empty: not measured): a rollout's cost is per step, nearly independent of N")
     args = ap.parse_args(argv)

@@ -2,7 +2,7 @@
 
 Train (default preset, 3 seeds, best on validation scenarios exported)::
 
-    a3cqp train --seed 0 --seeds 3 --time-budget 150 --out runs/default --export training/policies/default.pt
+    a3cqp train --seed 0 --seeds 5 --out runs/default --export training/policies/default.pt
 
 Fig. 4 (5 quick runs)::  a3cqp train --fig4 5 --steps 300000 --out runs/fig4
 Evaluate::               a3cqp policy-eval --policy training/policies/default.pt   (or evaluate_main)
@@ -84,7 +84,9 @@ def train_main(argv=None) -> int:
     _common(ap)
     ap.add_argument("--preset", choices=sorted(PRESETS), default="default")
     ap.add_argument("--seed", type=int, default=0, help="first seed")
-    ap.add_argument("--seeds", type=int, default=1, help="seeds to train, the best is kept")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="seeds to train; the best on validation among those with every Fig. 5 region "
+                         "right is kept")
     ap.add_argument("--steps", type=int, default=None, help="env steps per seed (preset default)")
     ap.add_argument("--time-budget", type=float, default=None, help="seconds per seed")
     ap.add_argument("--eval-every", type=int, default=150, help="validation every N iterations")
@@ -169,21 +171,50 @@ def _train_local(cfg, preset, args, out: Path, command: str, make_runner=None) -
     t0 = time.perf_counter()
     for k in range(args.seeds):
         tr, score = train_one(cfg, preset, args.seed + k, args, out, make_runner)
-        results.append((score, args.seed + k, tr))
-        print(f"seed {args.seed + k}: validation return {score:.1f}")
-    score, seed, best = max(results, key=lambda r: r[0])
+        wrong = fig5_regions_wrong(tr.actor, cfg)
+        results.append((score, args.seed + k, tr, wrong))
+        print(f"seed {args.seed + k}: validation return {score:.1f}; Fig. 5 regions "
+              f"{'wrong: ' + ', '.join(wrong) if wrong else 'all right'}")
+    score, seed, best, wrong = select_seed(results)
+    right = [r for r in results if not r[3]]
+    if not right:
+        print("no seed has every Fig. 5 region right: selected on validation alone")
     wall = time.perf_counter() - t0
     meta = {"command": command, "seed": seed, "preset": args.preset, "validation_return": score,
-            "seeds_tried": [r[1] for r in results], "wall_s": round(wall, 1), "env_steps": best.steps,
+            "seeds_tried": [r[1] for r in results], "seeds_fig5_right": [r[1] for r in right],
+            "wall_s": round(wall, 1), "env_steps": best.steps,
             "torch": str(torch.__version__), "rollouts": args.rollouts}
     path = Path(args.export) if args.export else out / "policy.pt"
     best.save_policy(path, meta)
     fig5(best.actor, cfg, out)
-    print(f"selected seed {seed} (validation {score:.1f}); wrote {path} and {export_path(path)}")
+    caveat = "" if right else ", Fig. 5 regions wrong: " + ", ".join(wrong)
+    print(f"selected seed {seed} (validation {score:.1f}{caveat}); wrote {path} and {export_path(path)}")
     table = heldout_table(cfg, best.actor, args.heldout_n)
     (out / "table.md").write_text(table + "\n")
     print(table)
     return 0
+
+
+def select_seed(results: list[tuple]):
+    """The run kept of ``results`` ``[(validation score, seed, trainer, Fig. 5 regions wrong)]``: the
+    best score among the runs with no region wrong, or among all when every run has one."""
+    right = [r for r in results if not r[3]]
+    return max(right or results, key=lambda r: r[0])
+
+
+def fig5_regions_wrong(actor, cfg) -> list[str]:
+    """The Fig. 5 regions (:func:`training.evaluate.fig5_corners`) where ``actor``'s mean action has
+    a wrong sign, at the uniform or the initial law state; empty when all are right.
+
+    A seed is selected on validation among those with every region right: the regions where contact
+    meets a large error or an operator's pull are a few states of an episode, so the point-mass
+    return hardly sees them, and they are where the whole-stack jobs hand the tool to IK (the peg
+    leaving the hole) and to AC (the operator pulling it out)."""
+    wrong = []
+    for wb in ((0.0, 0.0, 0.0), tuple(cfg.agents.w_breve0)):
+        ok = corner_signs_ok(corner_actions(actor, cfg, w_breve=wb), cfg)
+        wrong += [name for name, good in ok.items() if not good and name not in wrong]
+    return wrong
 
 
 def heldout_table(cfg, actor, n: int | None = None) -> str:

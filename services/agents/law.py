@@ -76,7 +76,9 @@ class _Torch:
         return self.torch.where(cond, a, b)
 
     def exp(self, x):
-        return self.torch.exp(x)
+        # numpy's exp, not torch's: the two libms differ in the last bit on some CPUs (AMD EPYC,
+        # AVX2), and the agents compute the law on numpy. The law is never differentiated.
+        return self.torch.from_numpy(NUMPY.exp(x.numpy()))
 
     def amax(self, x):
         return self.torch.amax(x, -1, keepdim=True)

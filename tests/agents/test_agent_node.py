@@ -16,7 +16,8 @@ from services.common.keys import AXES
 
 
 def observation(step, episode=1):
-    msg = agent_pb2.AgentObservation(e_x=[0.01] * 6, f_env=[0.0, 0.0, 5.0, 0, 0, 0], f_ope=[0.0] * 6,
+    # along z a contact of 16 N (s̃_env 0.8: the Fig. 5 contact region) with the tool 1 cm off
+    msg = agent_pb2.AgentObservation(e_x=[0.01] * 6, f_env=[0.0, 0.0, 16.0, 0, 0, 0], f_ope=[0.0] * 6,
                                      xdot=[0.0] * 6, episode=episode)
     msg.stamp.step = step
     return msg
