@@ -1,6 +1,6 @@
 """Command-line entries: ``train_main(argv)`` and ``evaluate_main(argv)`` (wired into ``a3cqp train``).
 
-Train (default preset, 3 seeds, best on validation scenarios exported)::
+Train (default preset, 5 seeds, the best on validation with every Fig. 5 region right exported)::
 
     a3cqp train --seed 0 --seeds 5 --out runs/default --export training/policies/default.pt
 
@@ -211,10 +211,15 @@ def fig5_regions_wrong(actor, cfg) -> list[str]:
     return hardly sees them, and they are where the whole-stack jobs hand the tool to IK (the peg
     leaving the hole) and to AC (the operator pulling it out)."""
     wrong = []
-    for wb in ((0.0, 0.0, 0.0), tuple(cfg.agents.w_breve0)):
-        ok = corner_signs_ok(corner_actions(actor, cfg, w_breve=wb), cfg)
+    for ok in fig5_signs(actor, cfg).values():
         wrong += [name for name, good in ok.items() if not good and name not in wrong]
     return wrong
+
+
+def fig5_signs(actor, cfg) -> dict:
+    """``{law state: {Fig. 5 region: signs right}}`` at the uniform and the initial law state."""
+    return {name: corner_signs_ok(corner_actions(actor, cfg, w_breve=wb), cfg)
+            for name, wb in (("uniform w", (0.0, 0.0, 0.0)), ("initial w", tuple(cfg.agents.w_breve0)))}
 
 
 def heldout_table(cfg, actor, n: int | None = None) -> str:
@@ -239,8 +244,7 @@ def evaluate_main(argv=None) -> int:
     actor, _, _, ckpt = load_checkpoint(path, expected_law=law.law_params(cfg, "x"))
     table = heldout_table(cfg, actor, args.n)
     print(table)
-    corners = {name: corner_signs_ok(corner_actions(actor, cfg, w_breve=wb), cfg)
-               for name, wb in (("uniform w", (0.0, 0.0, 0.0)), ("initial w", cfg.agents.w_breve0))}
+    corners = fig5_signs(actor, cfg)
     print("Fig. 5 corner signs:", corners)
     if args.out:
         out = Path(args.out)
