@@ -80,8 +80,8 @@ PRESETS = {
                     critic_coeff=0.5, gamma=0.99, lmbda=1.0, norm_adv=False, reward_scale=1.0,
                     log_std0=0.0, bc_iters=0, critic_warmup_iters=0),
     # 128 environments: a step's cost hardly depends on the batch (benchmarks/train_throughput.py,
-    # steps_per_s_by_envs), so a run of as many updates as 64 environments' takes 0.7x the time and
-    # averages each gradient over twice the states; 3 M steps are the 64-environment run's updates
+    # steps_per_s_by_envs: 1.4x the env steps/s of 64), so each update averages twice the states for
+    # 1.4x the time; 3 M steps keep the 64-environment run's 300 + 300 + 572 iterations
     "default": Preset(num_envs=128, total_steps=3_000_000),
     "a2c-only": Preset(bc_iters=0, critic_warmup_iters=0, lr=3e-4, log_std0=-0.5),
     # From scratch (no imitation, no rule anywhere), A2C alone: a2c-only with a high actor lr (2e-3),
