@@ -17,6 +17,7 @@ import shlex
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 
@@ -28,14 +29,22 @@ from training.evaluate import (
     actor_policy,
     baseline,
     compare,
-    corner_actions,
-    corner_signs_ok,
     evaluate,
+    fig5_regions_wrong,
+    fig5_signs,
     heldout_seeds,
     markdown_table,
 )
 from training.figures import fig4, fig5
 from training.trainer import PRESETS, Trainer
+
+
+class SeedRun(NamedTuple):
+    """One seed of a training command: its validation score, seed, trainer and wrong Fig. 5 regions."""
+    score: float
+    seed: int
+    trainer: Trainer
+    wrong: list[str]
 
 VALIDATION_OFFSET = -500_000_000   # validation scenarios: never the held-out ones, never training's
 
@@ -172,22 +181,22 @@ def _train_local(cfg, preset, args, out: Path, command: str, make_runner=None) -
     for k in range(args.seeds):
         tr, score = train_one(cfg, preset, args.seed + k, args, out, make_runner)
         wrong = fig5_regions_wrong(tr.actor, cfg)
-        results.append((score, args.seed + k, tr, wrong))
+        results.append(SeedRun(score, args.seed + k, tr, wrong))
         print(f"seed {args.seed + k}: validation return {score:.1f}; Fig. 5 regions "
               f"{'wrong: ' + ', '.join(wrong) if wrong else 'all right'}")
     score, seed, best, wrong = select_seed(results)
-    right = [r for r in results if not r[3]]
-    if not right:
+    if wrong:
         print("no seed has every Fig. 5 region right: selected on validation alone")
     wall = time.perf_counter() - t0
     meta = {"command": command, "seed": seed, "preset": args.preset, "validation_return": score,
-            "seeds_tried": [r[1] for r in results], "seeds_fig5_right": [r[1] for r in right],
+            "seeds_tried": [r.seed for r in results],
+            "seeds_fig5_right": [r.seed for r in results if not r.wrong],
             "wall_s": round(wall, 1), "env_steps": best.steps,
             "torch": str(torch.__version__), "rollouts": args.rollouts}
     path = Path(args.export) if args.export else out / "policy.pt"
     best.save_policy(path, meta)
     fig5(best.actor, cfg, out)
-    caveat = "" if right else ", Fig. 5 regions wrong: " + ", ".join(wrong)
+    caveat = ", Fig. 5 regions wrong: " + ", ".join(wrong) if wrong else ""
     print(f"selected seed {seed} (validation {score:.1f}{caveat}); wrote {path} and {export_path(path)}")
     table = heldout_table(cfg, best.actor, args.heldout_n)
     (out / "table.md").write_text(table + "\n")
@@ -195,31 +204,12 @@ def _train_local(cfg, preset, args, out: Path, command: str, make_runner=None) -
     return 0
 
 
-def select_seed(results: list[tuple]):
-    """The run kept of ``results`` ``[(validation score, seed, trainer, Fig. 5 regions wrong)]``: the
-    best score among the runs with no region wrong, or among all when every run has one."""
-    right = [r for r in results if not r[3]]
-    return max(right or results, key=lambda r: r[0])
-
-
-def fig5_regions_wrong(actor, cfg) -> list[str]:
-    """The Fig. 5 regions (:func:`training.evaluate.fig5_corners`) where ``actor``'s mean action has
-    a wrong sign, at the uniform or the initial law state; empty when all are right.
-
-    A seed is selected on validation among those with every region right: the regions where contact
-    meets a large error or an operator's pull are a few states of an episode, so the point-mass
-    return hardly sees them, and they are where the whole-stack jobs hand the tool to IK (the peg
-    leaving the hole) and to AC (the operator pulling it out)."""
-    wrong = []
-    for ok in fig5_signs(actor, cfg).values():
-        wrong += [name for name, good in ok.items() if not good and name not in wrong]
-    return wrong
-
-
-def fig5_signs(actor, cfg) -> dict:
-    """``{law state: {Fig. 5 region: signs right}}`` at the uniform and the initial law state."""
-    return {name: corner_signs_ok(corner_actions(actor, cfg, w_breve=wb), cfg)
-            for name, wb in (("uniform w", (0.0, 0.0, 0.0)), ("initial w", tuple(cfg.agents.w_breve0)))}
+def select_seed(results: list[SeedRun]) -> SeedRun:
+    """The run kept: the best validation score among the runs with no Fig. 5 region wrong
+    (:func:`training.evaluate.fig5_regions_wrong`, which says why), or among all when every run has
+    one."""
+    right = [r for r in results if not r.wrong]
+    return max(right or results, key=lambda r: r.score)
 
 
 def heldout_table(cfg, actor, n: int | None = None) -> str:

@@ -140,3 +140,24 @@ def corner_signs_ok(actions: dict, cfg) -> dict:
     corners = fig5_corners(law.law_params(cfg, "x").alpha)
     return {name: all((a[i] > 0) == (sg > 0) for a in actions[name] for i, sg in corners[name][1].items())
             for name in corners}
+
+
+def fig5_regions_wrong(actor, cfg) -> list[str]:
+    """The Fig. 5 regions (:func:`fig5_corners`) where ``actor``'s mean action has a wrong sign, at
+    the uniform or the initial law state; empty when all are right.
+
+    ``a3cqp train`` selects a seed on validation among those with every region right
+    (:func:`training.cli.select_seed`): the regions where contact
+    meets a large error or an operator's pull are a few states of an episode, so the point-mass
+    return hardly sees them, and they are where the whole-stack jobs hand the tool to IK (the peg
+    leaving the hole) and to AC (the operator pulling it out)."""
+    wrong = []
+    for ok in fig5_signs(actor, cfg).values():
+        wrong += [name for name, good in ok.items() if not good and name not in wrong]
+    return wrong
+
+
+def fig5_signs(actor, cfg) -> dict:
+    """``{law state: {Fig. 5 region: signs right}}`` at the uniform and the initial law state."""
+    return {name: corner_signs_ok(corner_actions(actor, cfg, w_breve=wb), cfg)
+            for name, wb in (("uniform w", (0.0, 0.0, 0.0)), ("initial w", tuple(cfg.agents.w_breve0)))}

@@ -96,12 +96,12 @@ def test_cli_train_writes_policy(tmp_path, cfg):
 
 
 def test_seed_selection_keeps_the_best_with_every_fig5_region_right():
-    from training.cli import select_seed
-    runs = [(-120.0, 0, "a", ["contact+operator"]), (-130.0, 1, "b", []), (-125.0, 2, "c", []),
-            (-140.0, 3, "d", [])]
-    assert select_seed(runs)[1] == 2                 # not seed 0: better on validation, a region wrong
-    wrong = [(-120.0, 0, "a", ["free"]), (-110.0, 1, "b", ["contact"])]
-    assert select_seed(wrong)[1] == 1                # none right: validation alone
+    from training.cli import SeedRun, select_seed
+    runs = [SeedRun(-120.0, 0, "a", ["contact+operator"]), SeedRun(-130.0, 1, "b", []),
+            SeedRun(-125.0, 2, "c", []), SeedRun(-140.0, 3, "d", [])]
+    assert select_seed(runs).seed == 2               # not seed 0: better on validation, a region wrong
+    wrong = [SeedRun(-120.0, 0, "a", ["free"]), SeedRun(-110.0, 1, "b", ["contact"])]
+    assert select_seed(wrong).seed == 1              # none right: validation alone
 
 
 def test_cli_fig4_draws_the_learning_curve_over_runs(tmp_path):

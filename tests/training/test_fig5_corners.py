@@ -31,7 +31,7 @@ def test_the_rule_presses_against_the_hand_and_nothing_else_is_wrong(cfg):
 
 
 def test_the_training_selection_names_the_regions_wrong_at_either_law_state(cfg):
-    from training.cli import fig5_regions_wrong
+    from training.evaluate import fig5_regions_wrong
     assert fig5_regions_wrong(_Fixed(law.fig5_rule), cfg) == ["contact+operator"]
     ac = torch.tensor([-1.0, 1.0, -1.0, -1.0], dtype=torch.float64)
     assert fig5_regions_wrong(_Fixed(lambda s: ac.expand(len(s), 4)), cfg) == [
