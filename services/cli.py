@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "secure": ("services.security.setup", "the secured profile: CA, one identity per process, ACL"),
     "sim": ("services.sim.node", "the PyBullet simulator of the Panda (1 kHz)"),
     "controller": ("services.controller.node", "the weighted QP controller (1 kHz)"),
+    "franka-sim": ("services.franka.sim_server", "franka-sim: a server speaking the FR3's FCI protocol"),
+    "recover": ("services.franka.recover", "recover a real arm after a fault, holding its pose"),
     "agent": ("services.agents.node", "one per-axis adaptation agent (100 Hz)"),
     "operator": ("services.operator.node", "scripted operator forces on link 7"),
     "job": ("services.job.node", "a job sequencer: peg-in-hole or polishing"),

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from a3cqp.v1 import agent_pb2, control_pb2, health_pb2, job_pb2, state_pb2, train_pb2
+from a3cqp.v1 import agent_pb2, control_pb2, health_pb2, job_pb2, robot_pb2, state_pb2, train_pb2
 
 ROOT = "a3cqp"
 AXES = ("x", "y", "z", "rx", "ry", "rz")
@@ -39,6 +39,10 @@ KEY_TABLE: dict[str, KeySpec] = {
     "job_target": KeySpec("job/target", job_pb2.JobTarget, "job -> controller", "100 Hz"),
     "job_event": KeySpec("job/event", job_pb2.JobEvent, "job -> all", "on change"),
     "job_control": KeySpec("job/control", job_pb2.JobControl, "eval, dashboard -> job", "on demand"),
+    "robot_status": KeySpec("robot/status", robot_pb2.RobotStatus, "controller (real arm) -> all", "10 Hz"),
+    "robot_fault": KeySpec("robot/fault", robot_pb2.RobotFault, "controller (real arm) -> all", "on change"),
+    "robot_control": KeySpec("robot/control", robot_pb2.RobotControl,
+                             "a3cqp recover, dashboard -> controller", "on demand"),
     "health": KeySpec("health/{service}", health_pb2.Health, "each service -> all", "1 Hz"),
     "rollouts": KeySpec("train/rollouts/{worker}", train_pb2.RolloutSegment,
                         "workers, agents -> trainer", "per segment"),

@@ -1,6 +1,8 @@
 """The one robot description that the simulator, the controller and the dashboard all load.
 
-It is the Panda of ``pybullet_data`` with the gripper taken off and, on the flange, the paper's
+It is the arm of ``robot.urdf`` (the Panda of ``pybullet_data``, or the FR3 of
+``services/common/robots/fr3`` on a real arm) with the gripper taken off and, on the flange
+(``robot.flange_link``), the paper's
 setup: a 6-axis F/T sensor (``ft_sensor``), the tool bolted to it (``tool``: a peg or a polishing
 disc) and a massless tool-centre-point link ``tcp`` at the tool tip.  Generating it from the
 config keeps the simulator's physics and the controller's Pinocchio model the same robot.
@@ -39,7 +41,7 @@ def tool_geometry(robot_cfg) -> tuple[float, float, float]:
     return robot_cfg.disc_diameter, robot_cfg.disc_length, robot_cfg.disc_mass
 
 
-def _cylinder_inertia(mass: float, radius: float, length: float) -> tuple[float, float]:
+def cylinder_inertia(mass: float, radius: float, length: float) -> tuple[float, float]:
     ixx = mass * (3 * radius**2 + length**2) / 12.0
     izz = mass * radius**2 / 2.0
     return ixx, izz
@@ -51,7 +53,7 @@ def _add_link(robot: ET.Element, name: str, mass: float, radius: float, length: 
     inertial = ET.SubElement(link, "inertial")
     ET.SubElement(inertial, "origin", xyz=f"0 0 {com_z}", rpy="0 0 0")
     mass = max(mass, 1e-4)
-    ixx, izz = _cylinder_inertia(mass, max(radius, 1e-3), max(length, 1e-3))
+    ixx, izz = cylinder_inertia(mass, max(radius, 1e-3), max(length, 1e-3))
     ET.SubElement(inertial, "mass", value=f"{mass}")
     ET.SubElement(inertial, "inertia", ixx=f"{ixx}", iyy=f"{ixx}", izz=f"{izz}",
                   ixy="0", ixz="0", iyz="0")
@@ -93,7 +95,7 @@ def build_urdf_text(robot_cfg) -> str:
     sensor_length = robot_cfg.sensor_length
     _add_link(robot, "ft_sensor", robot_cfg.sensor_mass, 0.0225, sensor_length,
               sensor_length / 2, "0.3 0.3 0.3 1")
-    _add_fixed_joint(robot, "ft_sensor_joint", "panda_link8", "ft_sensor", 0.0)
+    _add_fixed_joint(robot, "ft_sensor_joint", robot_cfg.flange_link, "ft_sensor", 0.0)
     _add_link(robot, TOOL_LINK, mass, diameter / 2, length, length / 2, "0.75 0.75 0.8 1")
     _add_fixed_joint(robot, SENSOR_JOINT, "ft_sensor", TOOL_LINK, sensor_length)
     _add_link(robot, TCP_LINK, 0.0, 0.0, 0.0, 0.0, None)
@@ -108,7 +110,8 @@ def urdf_path(robot_cfg, directory: str | os.PathLike | None = None) -> str:
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     directory = Path(directory or Path(tempfile.gettempdir()) / "a3cqp-urdf")
     directory.mkdir(parents=True, exist_ok=True)
-    path = directory / f"panda_{robot_cfg.tool}_{digest}.urdf"
+    arm = ET.fromstring(text).get("name", "robot")
+    path = directory / f"{arm}_{robot_cfg.tool}_{digest}.urdf"
     if not path.exists():
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(text)

@@ -52,6 +52,10 @@ class RobotConfig:
     ``flange_link``; the simulator mounts the same tool on its F/T sensor.
     """
 
+    kind: str = param("sim", choices=("sim", "franka"),
+                      doc="sim: the PyBullet Panda over the bus (state/joints, cmd/torque); franka: a "
+                          "Franka FR3 through libfranka, its 1 kHz loop inside the controller process "
+                          "(the franka section; docs/robot.md)")
     urdf: str = param("franka_panda/panda.urdf", doc="relative to pybullet_data, or absolute")
     n_joints: int = param(7, 7, 7, doc="arm joints driven in torque control")
     flange_link: str = param("panda_link8", doc="link the F/T sensor is bolted to")
@@ -63,6 +67,10 @@ class RobotConfig:
                                 doc="Panda joint velocity limits [rad/s] (datasheet)")
     ddq_max: list[float] = param([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0], 0.0, 50.0,
                                  doc="Panda joint acceleration limits [rad/s^2] (datasheet)")
+    armature: list[float] = param([], 0.0, 5.0, length=(0, 7),
+                                  doc="rotor inertia added to the diagonal of the model's B [kg m^2]; "
+                                      "empty = none (the PyBullet Panda simulates none; the FR3's: "
+                                      "franka.armature)")
     tcp_speed_max: float = param(0.5, 0.05, 3.0,
                                  doc="bound on the tool-tip speed [m/s] that the system must respect "
                                      "whatever fails or pushes (tests/system/test_faults*, "

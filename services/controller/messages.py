@@ -11,7 +11,8 @@ import math
 
 import pinocchio as pin
 
-from a3cqp.v1 import control_pb2
+from a3cqp.v1 import agent_pb2, control_pb2
+from services.controller.tasks import observed_f_env
 
 
 class ContactPeaks:
@@ -54,6 +55,17 @@ def torque_message(step: int, sim_time: float, r) -> control_pb2.TorqueCommand:
     cmd = control_pb2.TorqueCommand(tau=r.tau.tolist())
     cmd.stamp.step, cmd.stamp.sim_time = step, sim_time
     return cmd
+
+
+def observation_message(step: int, sim_time: float, r, c, episode) -> agent_pb2.AgentObservation:
+    """``agent/obs`` of a step's result ``r`` (``c``: the controller section): what the agents see of
+    the contact is ``observed_f_env`` unless ``c.agents_see_friction``."""
+    f_env = (r.f_env_L if c.agents_see_friction
+             else observed_f_env(r.f_env_L, c.mu, c.contact_force, c.fd_default_sign))
+    obs = agent_pb2.AgentObservation(e_x=r.e_x_L.tolist(), f_env=f_env.tolist(), f_ope=r.f_ope_L.tolist(),
+                                     xdot=r.xdot_L.tolist(), episode=episode)
+    obs.stamp.step, obs.stamp.sim_time = step, sim_time
+    return obs
 
 
 def status_message(step: int, sim_time: float, r, model, phase: str, episode, x_d,

@@ -25,10 +25,12 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 def build_model(robot_cfg) -> pin.Model:
-    """Pinocchio model of the generated URDF (gripperless Panda + F/T sensor + tool + tcp)."""
+    """Pinocchio model of the generated URDF (gripperless arm + F/T sensor + tool + tcp)."""
     model = pin.buildModelFromUrdf(urdf_path(robot_cfg))
     if model.nq != robot_cfg.n_joints:
         raise ValueError(f"expected {robot_cfg.n_joints} joints, the URDF has nq={model.nq}")
+    if len(robot_cfg.armature):
+        model.armature[:] = robot_cfg.armature  # crba adds it to B's diagonal
     return model
 
 

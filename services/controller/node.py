@@ -34,9 +34,8 @@ from services.common.codec import Rejected
 from services.common.config import load_config
 from services.common.keys import AXES
 from services.common.lifecycle import stop_on_signals
-from services.controller.answers import DelayedAnswers
-from services.controller.messages import ContactPeaks, status_message, torque_message
-from services.controller.tasks import observed_f_env
+from services.controller.answers import DelayedAnswers, agent_output_problem
+from services.controller.messages import ContactPeaks, observation_message, status_message, torque_message
 
 log = logging.getLogger("a3cqp.controller")
 AGENTS = tuple(f"agent-{axis}" for axis in AXES)
@@ -45,6 +44,10 @@ JOB = "job"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clock", choices=("lockstep", "realtime"), help="default: clock.mode")
+    parser.add_argument("--robot", choices=("sim", "franka"),
+                        help="sim: the simulator over the bus; franka: an FR3 through libfranka, the 1 kHz "
+                             "loop in this process (default: robot.kind)")
+    parser.add_argument("--robot-ip", help="the FR3's FCI address (default: franka.address)")
 
 
 class ControllerNode:
@@ -96,16 +99,6 @@ class ControllerNode:
             raise Rejected(f"answers step {msg.stamp.step}, not an observation of the last "
                            f"{self.answers.keep} sent")
 
-    def _agent_problem(self, msg, axis: str) -> str | None:
-        w = (msg.w1, msg.w2, msg.w3)
-        if msg.axis != axis:
-            return f"axis {msg.axis!r} on the key of agent {axis!r}"
-        if min(w) < 0.0 or abs(sum(w) - 1.0) > 1e-6:
-            return f"weights {w} are not on the simplex"
-        if not 0.0 <= msg.f_d <= self.fd_max[AXES.index(axis)]:
-            return f"f_d {msg.f_d:g} outside [0, controller.fd_max]"
-        return None
-
     # A refused answer is kept as None: the observation counts as answered (lockstep does not wait
     # for it), its value is not used (no new target; that agent's weights are not fresh).
     def _on_target(self, msg, key) -> None:
@@ -121,7 +114,7 @@ class ControllerNode:
 
     def _on_agent(self, msg, key) -> None:
         axis = key.split("/")[-2]
-        problem = self._agent_problem(msg, axis)
+        problem = agent_output_problem(msg, axis, self.fd_max)
         if problem:
             self.bus.reject(key, problem)
         with self.lock:
@@ -236,13 +229,7 @@ class ControllerNode:
         self.ft.pop(step, None)
 
     def _publish_obs(self, step: int, sim_time: float, r) -> None:
-        c = self.cfg.controller
-        f_env = (r.f_env_L if c.agents_see_friction
-                 else observed_f_env(r.f_env_L, c.mu, c.contact_force, c.fd_default_sign))
-        obs = agent_pb2.AgentObservation(e_x=r.e_x_L.tolist(), f_env=f_env.tolist(),
-                                         f_ope=r.f_ope_L.tolist(), xdot=r.xdot_L.tolist(),
-                                         episode=self.episode)
-        obs.stamp.step, obs.stamp.sim_time = step, sim_time
+        obs = observation_message(step, sim_time, r, self.cfg.controller, self.episode)
         self.answers.observation_sent(step, self.alive)
         self.pub_obs.put(obs)
 
@@ -259,9 +246,14 @@ class ControllerNode:
 
 
 def main(args) -> int:
-    cfg = load_config(args.config)
-    mode = args.clock or cfg.clock.mode
+    overrides = {"franka": {"address": args.robot_ip}} if args.robot_ip else None
+    cfg = load_config(args.config, overrides)
     stop = stop_on_signals()
+    if (args.robot or cfg.robot.kind) == "franka":
+        from services.franka.node import run
+
+        return run(cfg, stop)
+    mode = args.clock or cfg.clock.mode
     with Bus("controller", cfg, announce=False) as bus:
         node = ControllerNode(cfg, bus, mode)
         bus.announce()

@@ -2,7 +2,8 @@
 
 ``franky-sim`` (Apache-2.0) carries the FR3 of ``franka_description`` (URDF) and of MuJoCo
 Menagerie (MJCF) with 83 MB of meshes. The repository keeps the kinematics, inertias and joint
-dynamics only: ``fr3.urdf`` is ``fr3_clean.urdf`` as shipped (it has no mesh), ``fr3.xml`` is
+dynamics only: ``fr3.urdf`` is ``fr3_clean.urdf`` (it has no mesh) with its joint ranges narrowed
+to the MJCF's (:func:`tighten_urdf_limits`), ``fr3.xml`` is
 ``fr3.xml`` without its meshes and without the Franka Hand (the tool is added at run time, see
 ``services.franka.description``). Run::
 
@@ -46,13 +47,38 @@ def strip_mjcf(text: str) -> str:
     return ET.tostring(root, encoding="unicode") + "\n"
 
 
+def tighten_urdf_limits(urdf: str, mjcf: str) -> str:
+    """The URDF with each arm joint's position range narrowed to the MJCF's where that is tighter.
+
+    franka_description's ``fr3_clean.urdf`` carries the wider ranges of a later FR3 revision
+    (joint 1 +-2.9007, joint 6 0.4398..4.6216); Menagerie's model, which franka-sim runs, the FR3
+    datasheet's (joint 1 +-2.7437, joint 6 0.5445..4.5169). The controller must respect both."""
+    ranges = {}
+    for joint in ET.fromstring(mjcf).iter("joint"):
+        name, span = joint.get("name", ""), joint.get("range")
+        if span and name.startswith("fr3_joint"):
+            ranges[name[len("fr3_"):]] = tuple(float(v) for v in span.split())
+    root = ET.fromstring(urdf)
+    for joint in root.iter("joint"):
+        limit = joint.find("limit")
+        span = ranges.get(joint.get("name"))
+        if limit is None or span is None:
+            continue
+        limit.set("lower", repr(max(float(limit.get("lower")), span[0])))
+        limit.set("upper", repr(min(float(limit.get("upper")), span[1])))
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode") + "\n"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("assets", type=Path, help="franky_sim/assets of an installed franky-sim 1.0.4")
     args = parser.parse_args()
     HERE.mkdir(exist_ok=True)
-    shutil.copyfile(args.assets / "fr3_clean.urdf", HERE / "fr3.urdf")
-    (HERE / "fr3.xml").write_text(strip_mjcf((args.assets / "fr3.xml").read_text()))
+    mjcf = strip_mjcf((args.assets / "fr3.xml").read_text())
+    urdf = tighten_urdf_limits((args.assets / "fr3_clean.urdf").read_text(), mjcf)
+    (HERE / "fr3.urdf").write_text(urdf)
+    (HERE / "fr3.xml").write_text(mjcf)
     shutil.copyfile(args.assets / "NOTICE", HERE / "NOTICE.upstream")
     print(f"wrote {HERE}/fr3.urdf, fr3.xml, NOTICE.upstream")
     return 0

@@ -1,0 +1,76 @@
+"""Parameters of the real-arm backend: a Franka Research 3 driven through libfranka's FCI.
+
+The FR3's own figures (limits, rotor inertia) live here and replace the Panda's of the ``robot``
+section when ``robot.kind`` is ``franka`` (:func:`services.franka.description.fr3_robot_config`);
+everything else (the controller's gains, the agents, the jobs) is the same on either backend.
+"""
+
+from __future__ import annotations
+
+from services.common.config import param, section
+
+
+@section("franka")
+class FrankaConfig:
+    address: str = param("127.0.0.1", doc="the arm's FCI address (the Control box's shop-floor network "
+                                           "address on a real FR3, docs/robot.md; franka-sim: loopback)")
+    realtime: str = param("ignore", choices=("ignore", "enforce"),
+                          doc="libfranka's RealtimeConfig: 'enforce' needs a PREEMPT_RT kernel and the "
+                              "rights to run SCHED_FIFO (docs/robot.md); 'ignore' runs on any kernel")
+    dq_max: list[float] = param([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26], 0.0, 10.0,
+                                doc="FR3 joint velocity limits [rad/s] (datasheet; franka_description)")
+    ddq_max: list[float] = param([10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0], 0.0, 50.0,
+                                 doc="FR3 joint acceleration limits [rad/s^2] (datasheet)")
+    tau_max: list[float] = param([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0], 0.0, 100.0,
+                                 doc="FR3 joint torque limits [N m] (datasheet)")
+    armature: list[float] = param([0.195, 0.195, 0.195, 0.195, 0.074, 0.074, 0.074], 0.0, 5.0,
+                                  doc="rotor inertia added to the diagonal of B [kg m^2]: the armature of "
+                                      "the MJCF that franka-sim runs (Menagerie); franka_description's "
+                                      "URDF has none. Check it against your arm (docs/robot.md)")
+    tau_rate_max: float = param(1000.0, 1.0, 1000.0,
+                                doc="[N m/s] the FCI's torque-rate limit (libfranka: kMaxTorqueRate); the "
+                                    "command contract keeps every joint's change below "
+                                    "tau_rate_share of it per cycle")
+    tau_rate_share: float = param(0.9, 0.1, 1.0,
+                                  doc="share of tau_rate_max the commanded torque may change per second: "
+                                      "the rest is the margin for the cycles libfranka itself interpolates")
+    q_guard: float = param(0.005, 0.0, 0.1,
+                           doc="[rad] a measured joint closer than this to its URDF limit stops the motion "
+                               "(the controller's own bounds keep q_margin = controller.q_margin inside)")
+    dq_guard_share: float = param(0.95, 0.1, 1.0,
+                                  doc="a measured joint speed above this share of dq_max stops the motion "
+                                      "before the arm's own velocity reflex does")
+    # Collision behaviour (libfranka set_collision_behavior): the reflex stops the arm when the
+    # estimated external wrench exceeds the upper thresholds. The jobs press at most
+    # controller.fd_max (20 N) and an operator's hand adds up to sim.operator_max_force; the
+    # thresholds leave that and stop a real collision.
+    lower_torque_thresholds: list[float] = param([40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0], 0.0, 200.0,
+                                                 doc="[N m] joint contact detection (state flags only)")
+    upper_torque_thresholds: list[float] = param([60.0, 60.0, 54.0, 54.0, 30.0, 25.0, 20.0], 0.0, 200.0,
+                                                 doc="[N m] joint reflex: the arm stops above these")
+    lower_force_thresholds: list[float] = param([40.0, 40.0, 40.0, 15.0, 15.0, 15.0], 0.0, 200.0,
+                                                doc="[N, N m] Cartesian contact detection (flags only)")
+    upper_force_thresholds: list[float] = param([60.0, 60.0, 60.0, 20.0, 20.0, 20.0], 0.0, 200.0,
+                                                doc="[N, N m] Cartesian reflex: at most 60 N (libfranka's "
+                                                    "examples use 20-25 N; the jobs press 20 N, a hand "
+                                                    "pulls up to 30 N more). The simulated campaigns "
+                                                    "count their trials above these "
+                                                    "(trials_over_collision_threshold)")
+    auto_recover: bool = param(False,
+                               doc="after a fault, recover (automatic_error_recovery) and resume holding the "
+                                   "current pose without waiting for `a3cqp recover`; off: a person looks "
+                                   "first, as on a real cell")
+    auto_recover_max: int = param(3, 0, 100, doc="automatic recoveries in a row before it waits for a person")
+    recover_settle_s: float = param(0.2, 0.0, 5.0,
+                                    doc="[s] wait after automatic_error_recovery before torque control "
+                                        "restarts (the arm's brakes and state settle)")
+    ft_timeout_s: float = param(0.05, 0.002, 5.0,
+                                doc="[s] an F/T reading older than this is no measurement: the force tasks "
+                                    "(AC, FC) are off and the agents see zero contact (docs/robot.md)")
+    status_period_s: float = param(0.1, 0.01, 10.0, doc="robot/status publication period [s]")
+    warmup_cycles: int = param(100, 0, 10_000,
+                               doc="cycles after a (re)start that success_rate_min ignores: libfranka's "
+                                   "rate counts the window before the loop ran")
+    publish_queue: int = param(4096, 16, 1_000_000,
+                               doc="1 kHz messages the loop hands to its publisher thread; when the bus "
+                                   "stalls the oldest are dropped (counted), the loop never waits")
