@@ -35,6 +35,10 @@ from services.ftsensor.sensor_health import HealthMirror
 
 log = logging.getLogger("a3cqp.ftsensor")
 HEALTH_SYNC_S = 0.1  # pynetft's counters are copied into the bus's this often (health goes at 1 Hz)
+# Records that arrive within this of the bias command are dropped: the sensor sampled some of them
+# before it got the command (those in flight, well under 1 ms on a sensor network; a test on
+# loopback saw them), and the controller must not see the unbiased offset for a step.
+BIAS_SETTLE_S = 0.02
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,7 +59,7 @@ class FtSensorNode:
         self.silent = True                # no reading published within silence_timeout_s
         self._silence_logged = False
         self._silent_from_ns = self.t0_ns
-        self._bias_ns = None if ft.bias_at_start else 0  # records that arrived before it are dropped
+        self._bias_ns = None if ft.bias_at_start else 0  # records that arrive before it are dropped
         self._synced_ns = 0
         bus.level("sensor/silent", lambda: float(self.silent))
         bus.level("sensor/silent_ms", self.silent_ms)
@@ -139,9 +143,10 @@ class FtSensorNode:
             self.client.bias()
         except pynetft.NotConnectedError:
             return  # not streaming (a restart of the stream under way): on the next record
-        self._bias_ns = time.monotonic_ns()
+        self._bias_ns = time.monotonic_ns() + round(BIAS_SETTLE_S * 1e9)
         self.bus.counters.add("sensor/bias")
-        log.info("ftsensor: bias command sent to the sensor (readings before it are dropped)")
+        log.info("ftsensor: bias command sent to the sensor (readings of the next %.0f ms are dropped)",
+                 BIAS_SETTLE_S * 1e3)
 
     def check_silence(self) -> None:
         now = time.monotonic_ns()
