@@ -250,7 +250,7 @@ def main(args) -> int:
     cfg = load_config(args.config, overrides)
     stop = stop_on_signals()
     if (args.robot or cfg.robot.kind) == "franka":
-        from services.franka.node import run
+        from services.controller.franka.node import run
 
         return run(cfg, stop)
     mode = args.clock or cfg.clock.mode

@@ -5,7 +5,7 @@ Menagerie (MJCF) with 83 MB of meshes. The repository keeps the kinematics, iner
 dynamics only: ``fr3.urdf`` is ``fr3_clean.urdf`` (it has no mesh) with its joint ranges narrowed
 to the MJCF's (:func:`tighten_urdf_limits`), ``fr3.xml`` is
 ``fr3.xml`` without its meshes and without the Franka Hand (the tool is added at run time, see
-``services.franka.description``). Run::
+``services.common.robots.fr3_description``). Run::
 
     python -m services.common.robots.make_fr3 /path/to/site-packages/franky_sim/assets
 """

@@ -26,7 +26,7 @@ import numpy as np
 from services.common.config import Config
 from services.common.robot_description import cylinder_inertia, tool_geometry
 
-FR3_DIR = Path(__file__).resolve().parents[1] / "common" / "robots" / "fr3"
+FR3_DIR = Path(__file__).resolve().with_name("fr3")
 FR3_URDF = FR3_DIR / "fr3.urdf"
 FR3_MJCF = FR3_DIR / "fr3.xml"
 FR3_FLANGE = "link8"            # franka_description: link7 + 0.107 m along its z, no rotation

@@ -1,7 +1,7 @@
 """Parameters of the real-arm backend: a Franka Research 3 driven through libfranka's FCI.
 
 The FR3's own figures (limits, rotor inertia) live here and replace the Panda's of the ``robot``
-section when ``robot.kind`` is ``franka`` (:func:`services.franka.description.fr3_robot_config`);
+section when ``robot.kind`` is ``franka`` (:func:`services.common.robots.fr3_description.fr3_robot_config`);
 everything else (the controller's gains, the agents, the jobs) is the same on either backend.
 """
 
@@ -71,6 +71,20 @@ class FrankaConfig:
     warmup_cycles: int = param(100, 0, 10_000,
                                doc="cycles after a (re)start that success_rate_min ignores: libfranka's "
                                    "rate counts the window before the loop ran")
+    loop_priority: int = param(80, 0, 99,
+                               doc="SCHED_FIFO priority of the loop's thread, the process's other threads "
+                                   "one below (0 = the normal scheduler). Needs root or CAP_SYS_NICE: "
+                                   "without, it says so once and runs at normal priority. Measured beside "
+                                   "the six agents and the job on 2 cores: normal priority 0.81 success "
+                                   "rate; the loop alone at 80 0.70 (its helpers, holding the "
+                                   "interpreter, were preempted)")
+    gil_switch_interval_s: float = param(0.0002, 1e-5, 0.005,
+                                         doc="[s] sys.setswitchinterval of the controller process: how "
+                                             "long another Python thread (the publisher, the bus's "
+                                             "callbacks) may hold the interpreter when the loop's "
+                                             "readOnce returns. CPython's 5 ms default cost the loop "
+                                             "30 % of its cycles beside one busy thread (success rate "
+                                             "0.70); 0.2 ms: 1.00")
     publish_queue: int = param(4096, 16, 1_000_000,
                                doc="1 kHz messages the loop hands to its publisher thread; when the bus "
                                    "stalls the oldest are dropped (counted), the loop never waits")

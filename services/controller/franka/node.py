@@ -1,6 +1,6 @@
 """The controller on a real arm: libfranka's loop in this process, everything else on the bus.
 
-:class:`FrankaNode` wires the bus to a :class:`~services.franka.loop.FrankaLoop`:
+:class:`FrankaNode` wires the bus to a :class:`~services.controller.franka.loop.FrankaLoop`:
 
 - in: ``agent/<axis>/out`` (validated as on the simulator: the axis, the simplex, f_d's bound, an
   observation this controller sent), ``job/target`` (within ``controller.target_max_distance``
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import sys
 import threading
 import time
 
@@ -23,8 +24,8 @@ from services.common.bus import Bus
 from services.common.codec import Rejected
 from services.common.keys import AXES
 from services.controller.answers import agent_output_problem
+from services.controller.franka.loop import FrankaLoop, LoopInputs, raise_priority
 from services.controller.messages import ContactPeaks, observation_message, status_message
-from services.franka.loop import FrankaLoop, LoopInputs
 
 log = logging.getLogger("a3cqp.franka")
 SCENE = "fr3"
@@ -166,9 +167,15 @@ class FrankaNode:
 
 def run(cfg, stop: threading.Event) -> int:
     """The controller process on a real arm, until ``stop``."""
-    from services.franka.description import franka_config
+    from services.common.robots.fr3_description import franka_config
 
     cfg = franka_config(cfg)
+    sys.setswitchinterval(cfg.franka.gil_switch_interval_s)  # the loop gets the interpreter back at once
+    # Every thread of this process (the bus's, the publisher) one step below the loop: a thread that holds
+    # the interpreter when the loop wakes is never preempted by the other services (priority inversion).
+    if raise_priority(max(cfg.franka.loop_priority - 1, 0)):
+        log.info("controller: SCHED_FIFO %d for the loop, %d for its helper threads",
+                 cfg.franka.loop_priority, cfg.franka.loop_priority - 1)
     with Bus("controller", cfg, announce=False) as bus:
         node = FrankaNode(cfg, bus)
         publisher = threading.Thread(target=node.publish_forever, args=(stop,), name="franka-publisher",

@@ -3,7 +3,7 @@
 franka-sim (PyPI, its own venv: it pins numpy 1.26.4; ``deploy/install.sh`` makes
 ``.venv/franka-sim``) simulates the arm in MuJoCo at 1 kHz and answers libfranka as the arm
 would, communication constraints and motion limits enforced. It runs the repository's FR3
-(:func:`services.franka.description.sim_mjcf_path`: the MJCF with the configured sensor and tool as
+(:func:`services.common.robots.fr3_description.sim_mjcf_path`: the MJCF with the configured sensor and tool as
 a load) and serves the FR3 URDF to libfranka's ``load_model``. libfranka always dials port 1337:
 one server per machine (its gripper server is off).
 
@@ -25,7 +25,7 @@ from pathlib import Path
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.lifecycle import stop_on_signals
-from services.franka.description import FR3_URDF, franka_config, sim_mjcf_path
+from services.common.robots.fr3_description import FR3_URDF, franka_config, sim_mjcf_path
 
 log = logging.getLogger("a3cqp.franka-sim")
 REPO = Path(__file__).resolve().parents[2]

@@ -2,7 +2,7 @@
 
 Each cycle: ``readOnce()`` -> the controller's step (the same :class:`QPController` as on the
 simulator) -> the command contract -> ``writeOnce(Torques)``. Its inputs (the agents' weights and
-f_d, the job's target, the F/T reading) are :class:`~services.franka.latest.LatestValue` s that the
+f_d, the job's target, the F/T reading) are :class:`~services.controller.franka.latest.LatestValue` s that the
 bus callbacks fill; its outputs go to ``publish`` (a bounded hand-off to a publisher thread), so the
 loop never waits on the bus.
 
@@ -20,6 +20,7 @@ A fault (a libfranka exception, a contract violation) ends the motion cleanly, i
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,8 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.common.keys import AXES
-from services.franka.contract import CommandContract, ContractViolation
-from services.franka.latest import LatestValue
+from services.controller.franka.contract import CommandContract, ContractViolation
+from services.controller.franka.latest import LatestValue
 
 log = logging.getLogger("a3cqp.franka")
 
@@ -90,6 +91,18 @@ def fold_force_control_into_ik(weights: np.ndarray, f_d: np.ndarray) -> tuple[np
     return out, np.zeros_like(f_d)
 
 
+def raise_priority(priority: int) -> bool:
+    """SCHED_FIFO at ``priority`` for the calling thread (and the threads it starts later), if allowed."""
+    if not priority:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as exc:
+        log.warning("franka: SCHED_FIFO priority %d not allowed (%s): normal priority", priority, exc)
+        return False
+    return True
+
+
 class FrankaLoop:
     """The loop and its recoveries; ``run(stop)`` returns when ``stop`` is set."""
 
@@ -126,7 +139,7 @@ class FrankaLoop:
         robot = f.Robot(fc.address, realtime)
         robot.set_collision_behavior(list(fc.lower_torque_thresholds), list(fc.upper_torque_thresholds),
                                      list(fc.lower_force_thresholds), list(fc.upper_force_thresholds))
-        from services.franka.description import tool_load
+        from services.common.robots.fr3_description import tool_load
 
         mass, com, inertia = tool_load(self.cfg.robot)
         robot.set_load(mass, com.tolist(), inertia.flatten(order="F").tolist())
@@ -239,6 +252,7 @@ class FrankaLoop:
     # -- the whole life --------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
         fig = self.figures
+        raise_priority(self.fcfg.loop_priority)
         while not stop.is_set():
             try:
                 if self.robot is None:
