@@ -245,7 +245,8 @@ class Lane:
             status = [s for s in self.status if s[0] == episode]
             truth = [t for t in self.truth if t.episode == episode]
             events = [e for e in self.events if e.episode == episode]
-            peaks = contact_peaks([(f, f10) for e, f, f10 in self.contact_force if e == episode])
+            peaks = contact_peaks([(f, f10) for e, f, f10 in self.contact_force if e == episode],
+                                  collision_threshold(self.cfg))
         if self.job == "polishing":
             return {**polish_row(spec, outcome, status, truth, events), **peaks}
         return {**trial_row(spec, outcome, status, truth, events, self.cfg.job.peg.insertions), **peaks}
@@ -258,16 +259,29 @@ def _ends_trial(job: str, event) -> bool:
     return event.kind == job_pb2.JobEvent.PHASE and event.phase == "done"
 
 
-def contact_peaks(peaks: list[tuple[float, float]]) -> dict:
+def collision_threshold(cfg) -> float:
+    """The real arm's translational collision-reflex threshold [N]: the largest of
+    ``franka.upper_force_thresholds[:3]`` (libfranka's set_collision_behavior; the FR3 stops when
+    its estimated external force exceeds it)."""
+    return float(max(cfg.franka.upper_force_thresholds[:3]))
+
+
+def contact_peaks(peaks: list[tuple[float, float]], threshold: float | None = None) -> dict:
     """The largest sensed contact force of a trial at every control step, and of its mean over 10
     steps (10 ms), from the (peak, 10 ms peak) that each ``controller/status`` carries for the steps
     it covers. PyBullet's contacts are rigid: a tool that stops within one step at speed v feels
     about Lambda v / dt for that step (3.6 kg at 35 mm/s: 126 N), which a real arm's joint and tool
-    compliance spreads over milliseconds; the 10 ms mean is the force that lasts."""
-    if not peaks:
-        return {"peak_contact_force_n": 0.0, "peak_contact_force_10ms_n": 0.0}
-    return {"peak_contact_force_n": round(max(p for p, _ in peaks), 3),
-            "peak_contact_force_10ms_n": round(max(p for _, p in peaks), 3)}
+    compliance spreads over milliseconds; the 10 ms mean is the force that lasts.
+
+    With ``threshold`` (:func:`collision_threshold`), ``over_collision_threshold`` is 1 when the 10 ms
+    peak exceeds it: a real FR3's collision reflex would have stopped the trial. The 10 ms peak, not
+    the 1 kHz one, because the reflex acts on the arm's filtered estimate of the external wrench
+    (from the joint torques, low-passed over milliseconds), not on one rigid-contact step."""
+    out = {"peak_contact_force_n": round(max((p for p, _ in peaks), default=0.0), 3),
+           "peak_contact_force_10ms_n": round(max((p for _, p in peaks), default=0.0), 3)}
+    if threshold is not None:
+        out["over_collision_threshold"] = int(out["peak_contact_force_10ms_n"] > threshold)
+    return out
 
 
 def polish_row(spec: TrialSpec, outcome, status: list, truth: list, events: list) -> dict:

@@ -7,7 +7,10 @@ controller on the same seeded trials plus ``DIR/comparison.md``.  ``polishing`` 
 ``trials.csv`` (contact force RMS error, time in contact, operator relocations followed),
 ``polishing.md`` and a Fig. 8-style ``fig8_trial0.png``.  Every process is real (router, sim,
 controller, six agents, job, operator over Zenoh, in lockstep), so the results are reproducible
-from the seed to within the few steps an operator's wrench may arrive late.
+from the seed to within the few steps an operator's wrench may arrive late.  Every trial is also
+judged against a real FR3's collision reflex (``over_collision_threshold``: its 10 ms contact-force
+peak above the largest of ``franka.upper_force_thresholds[:3]``, :func:`evaluation.campaign.contact_peaks`),
+and the tables and the JSON summary count ``trials_over_collision_threshold``.
 """
 
 from __future__ import annotations
@@ -125,11 +128,12 @@ def write_outputs(cfg, controller: str, rows: list[dict], out: Path, job: str) -
     """The table and figures; the trial-0 figure only when trial 0 ran here (a resumed one has no
     time series)."""
     from evaluation import report
+    from evaluation.campaign import collision_threshold
 
     first = rows[0] if rows and rows[0]["trial"] == 0 and rows[0]["_series"] else None
     if job == "polishing":
         report.write_csv(rows, out / "trials.csv", report.POLISH_FIELDS)
-        (out / "polishing.md").write_text(report.polishing_table(rows, controller))
+        (out / "polishing.md").write_text(report.polishing_table(rows, controller, collision_threshold(cfg)))
         if first:
             report.fig8(first, out / "fig8_trial0.png")
         return
@@ -145,7 +149,7 @@ def write_outputs(cfg, controller: str, rows: list[dict], out: Path, job: str) -
 
 def main(args) -> int:
     from evaluation import report
-    from evaluation.campaign import draw_trials
+    from evaluation.campaign import collision_threshold, draw_trials
 
     overrides = {"job": {"eval": {"conditions": args.conditions}}} if args.conditions else None
     cfg = load_config(args.config, overrides)
@@ -156,6 +160,7 @@ def main(args) -> int:
         if max(keep) >= args.trials:
             raise SystemExit(f"a3cqp eval: --only {args.only}: the campaign has trials 0..{args.trials - 1}")
         trials = [t for t in trials if t.index in keep]
+    threshold = collision_threshold(cfg)  # the real arm's reflex, franka.upper_force_thresholds
     controllers = args.compare.split(",") if args.compare else [args.controller]
     results = {}
     for controller in controllers:
@@ -163,14 +168,22 @@ def main(args) -> int:
         results[controller] = run_controller(cfg, controller, trials, out, args.parallel,
                                              not args.no_progress, args.job, args.resume)
         rows = results[controller]
-        print(report.polishing_table(rows, controller) if args.job == "polishing"
+        print(report.polishing_table(rows, controller, threshold) if args.job == "polishing"
               else report.table_vi(rows, cfg, controller))
     if args.compare:
-        text = (report.comparison if args.job == "peg-in-hole" else report.polishing_comparison)(results)
+        table = report.comparison if args.job == "peg-in-hole" else report.polishing_comparison
+        text = table(results, threshold)
         (args.out / "comparison.md").write_text(text)
         print(text)
     if args.job == "peg-in-hole":
-        summary = {name: {k: v for k, v in report.summary(rows).items() if not isinstance(v, str)}
+        summary = {name: {k: v for k, v in report.summary(rows, threshold).items() if not isinstance(v, str)}
                    for name, rows in results.items()}
         print(json.dumps(summary))
+    else:
+        print(json.dumps({name: {"peak_contact_force_10ms_n":
+                                     max((r["peak_contact_force_10ms_n"] for r in rows), default=0.0),
+                                 "trials_over_collision_threshold":
+                                     report.trials_over_collision_threshold(rows, threshold),
+                                 "collision_threshold_n": threshold}
+                          for name, rows in results.items()}))
     return 0

@@ -14,17 +14,19 @@ CSV_FIELDS = ("trial", "seed", "success", "insertions", "disengagements", "inser
               "translation2_misalignment_mm", "rotation2_misalignment_deg", "hole_dx_mm", "hole_dy_mm",
               "hole_tilt_deg", "approach_tolerance_mm", "approach_error_mm", "approach_tilt_deg",
               "disengage_time_s", "operator_effort_n", "peak_contact_force_n", "peak_contact_force_10ms_n",
-              "power_violations", "joint_speed_share_max", "fc_force_error_pct", "reason")
+              "over_collision_threshold", "power_violations", "joint_speed_share_max", "fc_force_error_pct",
+              "reason")
 PAPER = {"attempts": 26, "success_rate": 0.89, "insertion": "8.21 ± 0.24", "rotation": "3.66 ± 0.45",
          "translation": "12.30 ± 4.24"}
 
 
 POLISH_FIELDS = ("trial", "seed", "success", "force_rms_error_n", "time_in_contact", "relocations",
-                 "operator_effort_n", "peak_contact_force_n", "peak_contact_force_10ms_n", "power_violations",
-                 "joint_speed_share_max", "reason")
+                 "operator_effort_n", "peak_contact_force_n", "peak_contact_force_10ms_n",
+                 "over_collision_threshold", "power_violations", "joint_speed_share_max", "reason")
 
 
-INT_FIELDS = ("trial", "seed", "success", "insertions", "disengagements", "relocations", "power_violations")
+INT_FIELDS = ("trial", "seed", "success", "insertions", "disengagements", "relocations", "power_violations",
+              "over_collision_threshold")
 
 
 def write_csv(rows: list[dict], path: Path, fields: tuple = CSV_FIELDS) -> None:
@@ -87,7 +89,30 @@ def _finite_mean(values) -> float:
     return float(np.mean(values)) if values else math.nan
 
 
-def summary(rows: list[dict]) -> dict:
+def trials_over_collision_threshold(rows: list[dict], threshold: float | None = None) -> int:
+    """How many trials' 10 ms contact-force peak exceeded the real arm's collision threshold
+    (``over_collision_threshold``, :func:`evaluation.campaign.contact_peaks`); a row without the
+    column (a ``trials.csv`` from before it) is judged on its ``peak_contact_force_10ms_n`` against
+    ``threshold`` when one is given."""
+    count = 0
+    for r in rows:
+        over = r.get("over_collision_threshold")
+        if over is None and threshold is not None:
+            over = r.get("peak_contact_force_10ms_n", 0.0) > threshold
+        count += int(bool(over))
+    return count
+
+
+def _threshold_note(rows: list[dict], threshold: float | None) -> str:
+    """``N of M trials above the 60 N collision threshold`` for the tables."""
+    limit = f" {threshold:g} N" if threshold is not None else ""
+    return (f"{trials_over_collision_threshold(rows, threshold)} of {len(rows)} trials above the "
+            f"real arm's{limit} collision threshold")
+
+
+def summary(rows: list[dict], threshold: float | None = None) -> dict:
+    """The campaign's figures; with ``threshold`` (:func:`evaluation.campaign.collision_threshold`)
+    also ``collision_threshold_n`` beside ``trials_over_collision_threshold``."""
     ok = [r for r in rows if r["success"]]
     times = _insertion_times(rows)
     low, high = wilson(len(ok), len(rows))
@@ -110,6 +135,8 @@ def summary(rows: list[dict]) -> dict:
         "operator_effort": _mean_sd([r["operator_effort_n"] for r in rows]),
         "peak_contact_force_n": float(np.max([r["peak_contact_force_n"] for r in rows])) if rows else 0.0,
         "peak_contact_force_10ms_n": max((r["peak_contact_force_10ms_n"] for r in rows), default=0.0),
+        "trials_over_collision_threshold": trials_over_collision_threshold(rows, threshold),
+        **({"collision_threshold_n": float(threshold)} if threshold is not None else {}),
         "power_violations": int(sum(r["power_violations"] for r in rows)),
         "joint_speed_share_max": max((r.get("joint_speed_share_max", 0.0) for r in rows), default=0.0),
         "fc_force_error_pct": _nanmedian([r.get("fc_force_error_pct", math.nan) for r in rows]),
@@ -122,7 +149,10 @@ def _nanmedian(values) -> float:
 
 
 def table_vi(rows: list[dict], cfg, controller: str) -> str:
-    s = summary(rows)
+    from evaluation.campaign import collision_threshold
+
+    threshold = collision_threshold(cfg)
+    s = summary(rows, threshold)
     ev = cfg.job.eval
     conditions = ev.conditions
     peg, hole = cfg.robot.peg_diameter * 1e3, cfg.sim.peg.hole_diameter * 1e3
@@ -176,36 +206,47 @@ def table_vi(rows: list[dict], cfg, controller: str) -> str:
         f"(mean |f_ope|) {s['operator_effort']} N; time to disengage {s['disengage']} s.",
         "",
         f"Peak contact force {s['peak_contact_force_n']:.1f} N at 1 kHz, "
-        f"{s['peak_contact_force_10ms_n']:.1f} N over 10 ms; FC's force error in steady contact "
+        f"{s['peak_contact_force_10ms_n']:.1f} N over 10 ms ({_threshold_note(rows, threshold)}, "
+        "franka.upper_force_thresholds, on the 10 ms peak); FC's force error in steady contact "
         f"(median over trials) {s['fc_force_error_pct']:.1f} % of f_d; joints at most "
         f"{100 * s['joint_speed_share_max']:.0f} % of their speed limits.",
         "",
     ])
 
 
-def polishing_table(rows: list[dict], controller: str) -> str:
+def polishing_table(rows: list[dict], controller: str, threshold: float | None = None) -> str:
+    """The polishing campaign's table; ``threshold``: the real arm's collision threshold [N]
+    (:func:`evaluation.campaign.collision_threshold`), for the trials over it."""
     ok = [r for r in rows if r["success"]]
+    limit = f"{threshold:g} N " if threshold is not None else ""
     return "\n".join([
         f"# Polishing results ({controller})",
         "",
         "| Trials | Completed | Force RMS error in contact [N] | Time in contact | Relocations followed "
-        "| Operator effort guided, mean ‖f_ope‖ [N] | Peak contact force, 1 kHz / 10 ms mean [N] |",
-        "|---|---|---|---|---|---|---|",
+        "| Operator effort guided, mean ‖f_ope‖ [N] | Peak contact force, 1 kHz / 10 ms mean [N] "
+        f"| Trials over the {limit}collision threshold (10 ms peak) |",
+        "|---|---|---|---|---|---|---|---|",
         f"| {len(rows)} | {len(ok)} | {_mean_sd([r['force_rms_error_n'] for r in rows])} "
         f"| {_mean_sd([r['time_in_contact'] for r in rows])} | {sum(r['relocations'] for r in rows)} "
         f"| {_mean_sd([r['operator_effort_n'] for r in rows])} "
         f"| {max((r['peak_contact_force_n'] for r in rows), default=0.0):.1f} "
-        f"/ {max((r['peak_contact_force_10ms_n'] for r in rows), default=0.0):.1f} |",
+        f"/ {max((r['peak_contact_force_10ms_n'] for r in rows), default=0.0):.1f} "
+        f"| {trials_over_collision_threshold(rows, threshold)} |",
         "",
     ])
 
 
-def polishing_comparison(results: dict[str, list[dict]]) -> str:
+def _over_header(threshold: float | None) -> str:
+    limit = f"{threshold:g} N " if threshold is not None else ""
+    return f"trials over the {limit}collision threshold (10 ms)"
+
+
+def polishing_comparison(results: dict[str, list[dict]], threshold: float | None = None) -> str:
     lines = ["# Controllers compared on the same polishing trials", "",
              "| controller | completed | force RMS error in contact [N] | time in contact | relocations "
              "followed | operator effort guided [N] | peak contact force, 1 kHz / 10 ms mean [N] "
-             "| joints' speed, of the limit | stability-power violations |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             f"| {_over_header(threshold)} | joints' speed, of the limit | stability-power violations |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, rows in results.items():
         ok = sum(r["success"] for r in rows)
         lines.append(
@@ -214,25 +255,27 @@ def polishing_comparison(results: dict[str, list[dict]]) -> str:
             f"| {_mean_sd([r['operator_effort_n'] for r in rows])} "
             f"| {max(r['peak_contact_force_n'] for r in rows):.1f} / "
             f"{max(r['peak_contact_force_10ms_n'] for r in rows):.1f} "
+            f"| {trials_over_collision_threshold(rows, threshold)} "
             f"| {100 * max(r['joint_speed_share_max'] for r in rows):.0f} % "
             f"| {sum(r['power_violations'] for r in rows)} |")
     return "\n".join(lines) + "\n"
 
 
-def comparison(results: dict[str, list[dict]]) -> str:
+def comparison(results: dict[str, list[dict]], threshold: float | None = None) -> str:
     lines = ["# Controllers compared on the same trials", "",
              "| controller | success (Wilson 95 %) | median insertion [s] | disengagements "
              "| operator effort disengaging [N] | time to disengage [s] "
              "| peak contact force, 1 kHz / 10 ms mean [N] "
-             "| joints' speed, of the limit | stability-power violations |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             f"| {_over_header(threshold)} | joints' speed, of the limit | stability-power violations |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, rows in results.items():
-        s = summary(rows)
+        s = summary(rows, threshold)
         lines.append(f"| {name} | {s['successes']}/{s['attempts']} ({100 * s['success_rate']:.0f} %, "
                      f"{100 * s['success_rate_low']:.0f}–{100 * s['success_rate_high']:.0f} %) "
                      f"| {s['median_insertion_s']:.2f} | {s['disengagements']} | {s['operator_effort']} "
                      f"| {s['disengage']} "
                      f"| {s['peak_contact_force_n']:.1f} / {s['peak_contact_force_10ms_n']:.1f} "
+                     f"| {s['trials_over_collision_threshold']} "
                      f"| {100 * s['joint_speed_share_max']:.0f} % | {s['power_violations']} |")
     return "\n".join(lines) + "\n"
 

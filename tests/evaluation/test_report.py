@@ -11,6 +11,7 @@ from a3cqp.v1 import job_pb2
 from evaluation import report
 from evaluation.campaign import (
     TrialSpec,
+    collision_threshold,
     contact_peaks,
     draw_trials,
     fc_force_error_pct,
@@ -120,6 +121,41 @@ def test_contact_peaks_of_a_trial_are_the_largest_its_statuses_carry():
     peaks = contact_peaks([(20.0, 20.0), (120.0, 30.0), (25.0, 22.0)])
     assert peaks == {"peak_contact_force_n": 120.0, "peak_contact_force_10ms_n": 30.0}
     assert contact_peaks([])["peak_contact_force_n"] == 0.0
+
+
+def test_trials_over_the_collision_threshold_are_counted_on_the_10ms_peak(tmp_path):
+    cfg = load_config()
+    threshold = collision_threshold(cfg)
+    assert threshold == max(cfg.franka.upper_force_thresholds[:3]) == 60.0
+    # one 1 kHz step far above the threshold is a rigid-contact spike, not what the reflex sees
+    assert contact_peaks([(484.0, 59.9)], threshold)["over_collision_threshold"] == 0
+    assert contact_peaks([(40.0, 40.0), (120.0, 60.5)], threshold)["over_collision_threshold"] == 1
+    assert contact_peaks([], threshold)["over_collision_threshold"] == 0
+    trials = rows(4)
+    for row in trials:
+        peak = (row["peak_contact_force_n"], row["peak_contact_force_10ms_n"])
+        row.update(contact_peaks([peak], threshold))
+    assert report.summary(trials, threshold)["trials_over_collision_threshold"] == 0
+    over = dict(trials[1], **contact_peaks([(300.0, 99.0)], threshold))  # a synthetic trial over it
+    trials[1] = over
+    s = report.summary(trials, threshold)
+    assert s["trials_over_collision_threshold"] == 1 and s["collision_threshold_n"] == 60.0
+    assert s["peak_contact_force_10ms_n"] == 99.0
+    assert "(1 of 4 trials above the real arm's 60 N collision threshold" in report.table_vi(trials, cfg, "a")
+    text = report.comparison({"adaptive": trials}, threshold)
+    assert "trials over the 60 N collision threshold (10 ms)" in text and "| 300.0 / 99.0 | 1 |" in text
+    # the column survives the csv, and a csv from before it is judged on its 10 ms peak
+    report.write_csv(trials, tmp_path / "t.csv")
+    back = report.read_csv(tmp_path / "t.csv")
+    assert [r["over_collision_threshold"] for r in back] == [0, 1, 0, 0]
+    old = [{k: v for k, v in r.items() if k != "over_collision_threshold"} for r in back]
+    assert report.trials_over_collision_threshold(old, threshold) == 1
+    polish = [dict(r, force_rms_error_n=0.1, time_in_contact=1.0, relocations=3, joint_speed_share_max=0.3)
+              for r in trials]
+    table = report.polishing_table(polish, "adaptive", threshold)
+    assert "Trials over the 60 N collision threshold (10 ms peak) |" in table
+    assert table.splitlines()[4].endswith("| 1 |")
+    assert "| 300.0 / 99.0 | 1 | 30 % |" in report.polishing_comparison({"adaptive": polish}, threshold)
 
 
 def test_fc_force_error_counts_steady_fc_contact_only():
