@@ -4,6 +4,12 @@ It answers the controller's status every agent period (step ``k`` with ``k % 10 
 ``job/target`` stamped ``k`` (the controller applies it from ``k + 10``, like the agents' outputs,
 so lockstep runs are repeatable), and publishes ``job/event`` on every phase change, success and
 failure.  ``job/control`` starts, stops and resets it.  A new sim episode restarts the job.
+
+On a real arm, ``robot/fault`` pauses it: from a fault (``cleared=false``) on it sends no new motion
+(the target holds the tool where it is, as a STOP does; phase ``paused``) and says so on
+``job/event`` (INFO ``paused``, the fault's kind and detail); once the fault is cleared (the
+controller, recovered, holds the current pose until a target from there arrives) it starts its
+cycle afresh from the tool's current pose (INFO ``resumed``), towards the home it had.
 """
 
 from __future__ import annotations
@@ -14,7 +20,7 @@ import threading
 
 import numpy as np
 
-from a3cqp.v1 import control_pb2, job_pb2
+from a3cqp.v1 import control_pb2, job_pb2, robot_pb2
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.lifecycle import stop_on_signals
@@ -66,6 +72,8 @@ class JobNode:
         self.job = None
         self.quat = None
         self.running = True
+        self.home = None  # where the job started (a restart after a robot fault keeps it, and self.quat)
+        self.robot_fault = None  # the RobotFault that paused the job; None: not paused
         self.trial = 0
         self.lock = threading.Lock()
         self.pub_target = bus.publisher(bus.keys.job_target)
@@ -73,6 +81,26 @@ class JobNode:
         self._episode_seen = None
         bus.subscribe(bus.keys.controller_status, control_pb2.ControllerStatus, self._on_status)
         bus.subscribe(bus.keys.job_control, job_pb2.JobControl, self._on_control)
+        bus.subscribe(bus.keys.robot_fault, robot_pb2.RobotFault, self._on_robot_fault)
+
+    def _on_robot_fault(self, msg, _key) -> None:
+        with self.lock:
+            step, sim_time = msg.stamp.step, msg.stamp.sim_time
+            if not msg.cleared:
+                self.robot_fault = msg
+                errors = f" [{', '.join(msg.errors)}]" if msg.errors else ""
+                self._event(job_pb2.JobEvent.INFO, "paused",
+                            f"paused for the robot fault: {msg.kind or 'other'}: {msg.detail}{errors}",
+                            step, 0.0, sim_time)
+                return
+            was = self.robot_fault
+            self.robot_fault = None
+            # The controller restarted holding the pose where the fault left the tool: the cycle
+            # starts afresh from there (the next status), never from where the old plan was.
+            self.job = None
+            self._event(job_pb2.JobEvent.INFO, "resumed",
+                        "robot fault cleared" + (f" ({was.kind})" if was is not None else "")
+                        + ": the cycle restarts from the tool's current pose", step, 0.0, sim_time)
 
     def _on_control(self, msg, _key) -> None:
         with self.lock:
@@ -80,7 +108,7 @@ class JobNode:
                 self.running = False
                 self._event(job_pb2.JobEvent.INFO, "stopped", "stopped by job/control", 0, 0.0)
             elif msg.command in (job_pb2.JobControl.START, job_pb2.JobControl.RESET):
-                self.running, self.job = True, None
+                self.running, self.job, self.home = True, None, None
                 if msg.HasField("fixture"):
                     self.fixture = (np.array(msg.fixture.position), np.array(msg.fixture.quaternion))
                 self.tolerance = msg.approach_tolerance or None
@@ -94,19 +122,21 @@ class JobNode:
         with self.lock:
             tcp = np.array(msg.pose.position)
             if msg.episode != self._episode_seen:  # a new sim episode restarts the job
-                self._episode_seen, self.job = msg.episode, None
-            if self.job is None:
+                self._episode_seen, self.job, self.home = msg.episode, None, None
+            error = np.zeros(4) if self.approach_error is None else self.approach_error
+            if self.job is None and self.home is None:  # a start (not a restart after a robot fault)
+                self.home = tcp.copy()
                 # The tool keeps its start orientation, tilted like the fixture.
                 self.quat = quat_multiply(self.fixture[1], np.array(msg.pose.quaternion))
-                error = np.zeros(4) if self.approach_error is None else self.approach_error
                 self.quat_approach = quat_multiply(rotation_quaternion((*error[2:], 0.0)), self.quat)
+            if self.job is None:
                 rng = np.random.default_rng([self.cfg.job.seed, msg.episode])
-                self.job = make_job(self.name, self.cfg, tcp, self.fixture, self.tolerance,
+                self.job = make_job(self.name, self.cfg, self.home, self.fixture, self.tolerance,
                                     None if self.approach_error is None else error[:2], rng)
                 self.trial += 1
             state = None
-            if not self.running:
-                target, phase = tcp, "stopped"
+            if not self.running or self.robot_fault is not None:
+                target, phase = tcp, "stopped" if not self.running else "paused"
             else:
                 f_ope = float(np.linalg.norm(msg.f_ope_local[:3]))
                 extra = {}
@@ -125,6 +155,8 @@ class JobNode:
             quat = self.quat_approach if approaching else self.quat
             if state is not None:
                 quat = quat_multiply(state.tilt, quat)
+            elif phase == "paused":  # the tool held where it is, its orientation too
+                quat = np.array(msg.pose.quaternion)
             out.pose.quaternion.extend(quat.tolist())
             self.pub_target.put(out)
         self.bus.set_step(step, msg.stamp.sim_time)

@@ -1,4 +1,5 @@
-"""Bad input on every key the job subscribes to (``controller/status``, ``job/control``),
+"""Bad input on every key the job subscribes to (``controller/status``, ``job/control``,
+``robot/fault``),
 in process: the node's real handlers on an isolated bus.  Every sample is received or rejected (and
 counted in health) and the job answers the next good status with a finite target and a unit
 quaternion; every failure it reports says why."""
@@ -11,7 +12,7 @@ from bad_input import Capture, inject_accounted, isolated_bus
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from a3cqp.v1 import control_pb2, job_pb2
+from a3cqp.v1 import control_pb2, job_pb2, robot_pb2
 from services.common.config import load_config
 from services.job.node import JOBS, JobNode
 
@@ -40,6 +41,12 @@ class Job:
         msg.stamp.step = self.k
         return msg
 
+    def fault(self):
+        msg = robot_pb2.RobotFault(kind="reflex", detail="cartesian_reflex", errors=["cartesian_reflex_flag"],
+                                   step=self.k)
+        msg.stamp.step = self.k
+        return msg
+
     def tick(self) -> job_pb2.JobTarget:
         self.k += 10
         self.bus.inject(self.bus.keys.controller_status, self.status(self.k).SerializeToString())
@@ -61,7 +68,8 @@ def job(request):
 
 
 KEYS = {"controller_status": (control_pb2.ControllerStatus, Job.status),
-        "job_control": (job_pb2.JobControl, Job.control)}
+        "job_control": (job_pb2.JobControl, Job.control),
+        "robot_fault": (robot_pb2.RobotFault, Job.fault)}
 
 
 @pytest.mark.parametrize("name", list(KEYS))
@@ -71,5 +79,5 @@ def test_bad_samples_are_counted_and_the_job_answers_on(job, name, data):
     cls, valid = KEYS[name]
     key = getattr(job.bus.keys, name)
     inject_accounted(data, job.bus, key, cls, valid(job))
-    job.node.running = True  # a STOP is no bad input: go on
+    job.node.running, job.node.robot_fault = True, None  # a STOP or a fault is no bad input: go on
     job.tick()
