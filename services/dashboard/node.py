@@ -3,8 +3,8 @@
 Zenoh callbacks only store into :class:`~services.dashboard.state.LiveState`; one render thread
 samples it at ``dashboard.render_hz`` (``controller/status``, joints included, is decoded and
 validated there, at that rate) and updates the Viser scene and GUI.  GUI callbacks (Viser's thread
-pool) publish on the bus: ``job/control``, ``sim/control``, ``operator/wrench``; record and replay
-run as child processes.
+pool) publish on the bus: ``job/control``, ``sim/control``, ``operator/wrench``, ``robot/control``
+(Recover, on a real arm's fault); record and replay run as child processes.
 Viser serves its web client itself: no internet needed.
 """
 
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from a3cqp.v1 import control_pb2, health_pb2, job_pb2, state_pb2
+from a3cqp.v1 import control_pb2, health_pb2, job_pb2, robot_pb2, state_pb2
 from services.common import codec
 from services.common.bus import Bus
 from services.common.config import load_config
@@ -58,7 +58,7 @@ class Dashboard:
         self.last_status = None
         self.step, self.sim_time = 0, 0.0
         self._replot = threading.Event()
-        self._seen = {"status": 0, "scene": 0}
+        self._seen = {"status": 0, "scene": 0, "robot": 0}
         self._handle = None
         self._drag_anchor = None
         self._last_drag_put = 0.0
@@ -66,10 +66,13 @@ class Dashboard:
         self.pub_wrench = bus.publisher(keys.operator_wrench)
         self.pub_sim = bus.publisher(keys.sim_control)
         self.pub_job = bus.publisher(keys.job_control)
+        self.pub_robot = bus.publisher(keys.robot_control)
         bus.subscribe_raw(keys.controller_status, self.state.on_status_raw)
         bus.subscribe(keys.scene, state_pb2.ScenePoses, self.state.on_scene)
         bus.subscribe(keys.health("*"), health_pb2.Health, self.state.on_health)
         bus.subscribe(keys.job_event, job_pb2.JobEvent, self.state.on_event)
+        bus.subscribe(keys.robot_status, robot_pb2.RobotStatus, self.state.on_robot_status)
+        bus.subscribe(keys.robot_fault, robot_pb2.RobotFault, self.state.on_robot_fault)
         bus.watch_alive(self.state.on_alive)
         self._wire_controls()
 
@@ -91,6 +94,7 @@ class Dashboard:
             (p.btn_rec_stop.on_click, lambda _e: p.say(self.recorder.stop())),
             (p.btn_replay.on_click, lambda _e: self.start_replay(p.rec_file.value)),
             (p.btn_replay_stop.on_click, lambda _e: p.say(self.replayer.stop())),
+            (p.btn_recover.on_click, lambda _e: self.recover()),
         )
         for register, action in controls:
             register(self.login.guard(action, self._refused))
@@ -113,6 +117,17 @@ class Dashboard:
         _stamp(msg, self.step, self.sim_time)
         self.pub_job.put(msg)
         self.panels.say(f"job {name} sent ({msg.job})")
+
+    def recover(self) -> None:
+        """Ask the real arm's controller to recover from its fault (``a3cqp recover``'s message)."""
+        if self._refuse_unless("controller", "recover"):
+            self.panels.recover_note.content = "⚠ `controller` is not running: recover not sent."
+            return
+        self.pub_robot.put(robot_pb2.RobotControl(command="recover"))
+        text = (f"recover sent at {time.strftime('%H:%M:%S')}: waiting for the arm "
+                "(the notice goes once it runs again)")
+        self.panels.recover_note.content = text
+        self.panels.say(text)
 
     def reset_sim(self, scene: str, seed: int) -> None:
         if self._refuse_unless("sim", "sim reset"):
@@ -217,6 +232,9 @@ class Dashboard:
         if cseq != self._seen["scene"] and scene is not None:
             self._seen["scene"] = cseq
             self.scene3d.set_scene(scene)
+        if st.robot_seq != self._seen["robot"]:  # a fault shows at once, not at the next slow tick
+            self._seen["robot"] = st.robot_seq
+            self.panels.update_robot(*st.robot())
 
     def slow_tick(self) -> None:
         st = self.state
@@ -225,6 +243,7 @@ class Dashboard:
             events = list(st.events)
         self.panels.update_health(services, self.last_status, st.realtime_factor(), events)
         self.panels.update_availability(st.is_alive)
+        self.panels.update_robot(*st.robot())  # the status's age too
         text = f"{self.recorder.describe()}\n\n{self.replayer.describe()}"
         if self.panels.rec_status.content != text:
             self.panels.rec_status.content = text

@@ -1,10 +1,11 @@
-"""The GUI panel: per-axis uPlot charts, the health table and the controls."""
+"""The GUI panel: per-axis uPlot charts, the health table and the controls; on a real arm, the
+robot's panel (``robot/status``) and its fault notice with the Recover button (``robot/fault``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from services.dashboard.state import AXIS_CHOICES, axis_series
+from services.dashboard.state import AXIS_CHOICES, axis_series, fault_notice, robot_summary
 
 # the paper's phase colours: IK blue, AC green, FC red
 IK, AC, FC = "rgba(40, 90, 220, 1)", "rgba(30, 160, 60, 1)", "rgba(210, 40, 40, 1)"
@@ -38,6 +39,14 @@ class Panels:
         gui = server.gui
         gui.configure_theme(control_width="large", dark_mode=False)
         self.banner = gui.add_markdown("**a3cqp dashboard** · waiting for the bus…")
+        # A real arm only (robot/status, robot/fault): hidden on the simulator.
+        with gui.add_folder("⛔ Robot fault", visible=False) as self.fault_box:
+            self.fault_text = gui.add_markdown("")
+            self.btn_recover = gui.add_button("Recover", color="red",
+                                              hint="robot/control {recover}: the arm's automatic error "
+                                                   "recovery, then torque control holding the current pose")
+            self.recover_note = gui.add_markdown("")
+        self.robot_panel = gui.add_markdown("", visible=False)
         tabs = gui.add_tab_group()
         with tabs.add_tab("Plots"):
             self.axis = gui.add_dropdown("Local axis", AXIS_CHOICES, initial_value="z")
@@ -149,6 +158,17 @@ class Panels:
         if self.events.content != ev:
             self.events.content = ev
 
+    def update_robot(self, status, age_s: float | None, fault) -> None:
+        """The robot panel (hidden on the simulator) and the fault notice (shown until cleared)."""
+        summary = robot_summary(status, age_s)
+        _show(self.robot_panel, summary)
+        notice = fault_notice(fault, status)
+        if notice is None and self.fault_box.visible:
+            self.recover_note.content = ""
+        _show(self.fault_text, notice)
+        if self.fault_box.visible != (notice is not None):
+            self.fault_box.visible = notice is not None
+
     def update_availability(self, alive) -> None:
         """Controls whose service is down are disabled, and the panel says why."""
         notes = []
@@ -166,6 +186,14 @@ class Panels:
 
     def say(self, text: str) -> None:
         self.feedback.content = text
+
+
+def _show(handle, text: str | None) -> None:
+    """Show ``text`` in a markdown handle, or hide it for None (writes only what changed)."""
+    if text is not None and handle.content != text:
+        handle.content = text
+    if handle.visible != (text is not None):
+        handle.visible = text is not None
 
 
 def _kind(event) -> str:

@@ -2,8 +2,10 @@
 
 Bus callbacks only store: ``controller/status`` (100 Hz; it carries the joints too) keeps its
 latest raw payload, decoded and validated at the render rate (a sample costs a memcpy, not a
-protobuf parse); the slow ones (health, scene, job events) are decoded by the bus.
-Everything here is plain data under one lock: no Viser, no Zenoh, testable alone.
+protobuf parse); the slow ones (health, scene, job events, a real arm's ``robot/status`` and
+``robot/fault``) are decoded by the bus.
+Everything here is plain data under one lock: no Viser, no Zenoh, testable alone; so are the texts
+of the robot panel and the fault notice (:func:`robot_summary`, :func:`fault_notice`).
 """
 
 from __future__ import annotations
@@ -113,6 +115,10 @@ class LiveState:
     services: dict[str, ServiceInfo] = field(default_factory=dict)
     events: deque = field(default_factory=lambda: deque(maxlen=8))
     rtf_samples: deque = field(default_factory=lambda: deque(maxlen=64))   # (wall, sim_time)
+    robot_status: object = None     # last RobotStatus (a real arm only; None: the simulator)
+    robot_status_wall: float = 0.0
+    robot_fault: object = None      # the RobotFault not yet cleared (None: none)
+    robot_seq: int = 0              # bumped by either
 
     # -- writers (Zenoh threads) ----------------------------------------------------------------
     def on_status_raw(self, _key: str, data: bytes) -> None:
@@ -142,7 +148,26 @@ class LiveState:
         with self.lock:
             self.events.append(msg)
 
+    def on_robot_status(self, msg, _key: str) -> None:
+        with self.lock:
+            self.robot_status, self.robot_status_wall = msg, time.monotonic()
+            self.robot_seq += 1
+
+    def on_robot_fault(self, msg, _key: str) -> None:
+        """A fault shows until a ``cleared`` one arrives."""
+        with self.lock:
+            self.robot_fault = None if msg.cleared else msg
+            self.robot_seq += 1
+
     # -- readers ----------------------------------------------------------------------------------
+    def robot(self) -> tuple[object, float | None, object]:
+        """(last RobotStatus, its age in wall seconds, the active RobotFault): (None, None, None) on
+        the simulator."""
+        with self.lock:
+            status, fault = self.robot_status, self.robot_fault
+            age = time.monotonic() - self.robot_status_wall if status is not None else None
+        return status, age, fault
+
     def is_alive(self, name: str) -> bool:
         with self.lock:
             info = self.services.get(name)
@@ -166,3 +191,43 @@ class LiveState:
         if last_wall - first[0] <= 0:
             return None
         return (last_sim - first[1]) / (last_wall - first[0])
+
+
+ROBOT_STATUS_STALE_S = 3.0  # robot/status comes at 10 Hz: older than this, the panel says so
+STATE_MARK = {"running": "🟢 running", "fault": "🔴 **FAULT**", "recovering": "🟡 recovering",
+              "stopped": "⚪ stopped"}
+
+
+def robot_summary(status, age_s: float | None = None) -> str | None:
+    """The robot panel's text from the last ``robot/status``; None on the simulator (no status)."""
+    if status is None:
+        return None
+    s = status
+    state = STATE_MARK.get(s.state, f"`{s.state or '?'}`")
+    rate = f"{100 * s.success_rate:.1f} %"
+    if s.success_rate_min:
+        rate += f" (min {100 * s.success_rate_min:.1f} %)"
+    ft = "F/T ✓" if s.ft_available else "⚠ no F/T: force control off"
+    lines = [f"**robot** `{s.robot or '?'}` · {state}",
+             f"cycles {s.cycles} · libfranka success {rate} · compute p50 {s.compute_p50_us:.0f} µs / "
+             f"p99 {s.compute_p99_us:.0f} µs",
+             f"{ft} · faults {s.faults} · recoveries {s.recoveries}"
+             + (f" · torque limited {s.contract_limited}" if s.contract_limited else "")]
+    if age_s is not None and age_s > ROBOT_STATUS_STALE_S:
+        lines.insert(0, f"⚠ no robot/status for {age_s:.0f} s (is the controller running?)")
+    return "\n\n".join(lines)
+
+
+def fault_notice(fault, status=None) -> str | None:
+    """The fault notice: the active ``robot/fault`` (kind, detail, libfranka's errors), or, when the
+    dashboard came after the fault, the status's word that the arm is in fault; None: no fault."""
+    if fault is None:
+        if status is None or status.state != "fault":
+            return None
+        return ("### ⛔ ROBOT FAULT\n\nThe arm's loop is stopped (its fault came before this dashboard "
+                "started: see the controller's log). Clear the cause, then **Recover**.")
+    errors = ", ".join(f"`{e}`" for e in fault.errors) or "none reported"
+    return (f"### ⛔ ROBOT FAULT: {fault.kind or 'other'}\n\n{fault.detail or '(no detail)'}\n\n"
+            f"libfranka errors: {errors} · at cycle {fault.step}\n\n"
+            "The job holds the tool where it is. Clear the cause, then **Recover** "
+            "(or `a3cqp recover`).")

@@ -10,7 +10,7 @@ from bad_input import assert_accounted, bad_payloads, counts, decodes, isolated_
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from a3cqp.v1 import control_pb2, health_pb2, job_pb2, state_pb2
+from a3cqp.v1 import control_pb2, health_pb2, job_pb2, robot_pb2, state_pb2
 from services.common.config import load_config
 from services.dashboard.node import Dashboard
 
@@ -56,9 +56,20 @@ def health():
     return msg
 
 
+def robot_status():
+    return robot_pb2.RobotStatus(state="running", cycles=100, success_rate=0.99, compute_p50_us=100.0,
+                                 compute_p99_us=300.0, ft_available=True, robot="127.0.0.1")
+
+
+def robot_fault():
+    return robot_pb2.RobotFault(kind="reflex", detail="cartesian_reflex", errors=["cartesian_reflex_flag"],
+                                step=5)
+
+
 RAW = {"controller_status": (control_pb2.ControllerStatus, status)}
 DECODED = {"scene": (state_pb2.ScenePoses, scene), "job_event": (job_pb2.JobEvent, job_pb2.JobEvent),
-           "health": (health_pb2.Health, health)}
+           "health": (health_pb2.Health, health), "robot_status": (robot_pb2.RobotStatus, robot_status),
+           "robot_fault": (robot_pb2.RobotFault, robot_fault)}
 
 
 @pytest.mark.parametrize("name", list(RAW) + list(DECODED))

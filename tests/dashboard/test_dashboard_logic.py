@@ -1,13 +1,21 @@
-"""The dashboard's pure parts: plot history, per-axis series, force arrows, URDF paths, RTF."""
+"""The dashboard's pure parts: plot history, per-axis series, force arrows, URDF paths, RTF, the robot
+panel and the fault notice."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from a3cqp.v1 import control_pb2
+from a3cqp.v1 import control_pb2, robot_pb2
 from services.dashboard.scene3d import force_arrows, quat_to_rot, strip_package, xyzw_to_wxyz
-from services.dashboard.state import AXIS_CHOICES, History, LiveState, axis_series
+from services.dashboard.state import (
+    AXIS_CHOICES,
+    History,
+    LiveState,
+    axis_series,
+    fault_notice,
+    robot_summary,
+)
 
 
 def status(t: float, w_z=(0.2, 0.3, 0.5), dom_z=3) -> control_pb2.ControllerStatus:
@@ -101,3 +109,45 @@ def test_a_child_command_that_fails_says_why():
     text = child.describe()
     assert "FAILED (exit 2)" in text and "invalid choice" in text, text
     assert child.stop() == "recorder is not running"
+
+
+def robot_status(**kw) -> robot_pb2.RobotStatus:
+    fields = dict(state="running", cycles=123456, success_rate=0.998, success_rate_min=0.971,
+                  compute_p50_us=182.0, compute_p99_us=421.0, faults=1, recoveries=1, ft_available=True,
+                  robot="172.16.0.2")
+    return robot_pb2.RobotStatus(**{**fields, **kw})
+
+
+def test_the_robot_panel_says_the_loop_state_and_its_figures_and_is_hidden_on_the_simulator():
+    assert robot_summary(None) is None  # the simulator: no robot/status, no panel
+    text = robot_summary(robot_status(), age_s=0.1)
+    for part in ("`172.16.0.2`", "running", "cycles 123456", "libfranka success 99.8 % (min 97.1 %)",
+                 "p50 182 µs", "p99 421 µs", "F/T ✓", "faults 1", "recoveries 1"):
+        assert part in text, (part, text)
+    assert "no robot/status" not in text
+    assert "no F/T: force control off" in robot_summary(robot_status(ft_available=False))
+    assert "**FAULT**" in robot_summary(robot_status(state="fault"))
+    assert "recovering" in robot_summary(robot_status(state="recovering"))
+    assert "no robot/status for 12 s" in robot_summary(robot_status(), age_s=12.0)
+
+
+def test_a_fault_shows_a_notice_until_a_cleared_one_arrives():
+    st = LiveState()
+    assert st.robot() == (None, None, None) and fault_notice(None) is None
+    st.on_robot_status(robot_status(), "k")
+    status, age, fault = st.robot()
+    assert status.cycles == 123456 and 0.0 <= age < 5.0 and fault is None
+    assert fault_notice(fault, status) is None
+    seq = st.robot_seq
+    st.on_robot_fault(robot_pb2.RobotFault(kind="reflex", detail="cartesian_reflex: contact",
+                                           errors=["cartesian_reflex_flag", "force_controller_desired_force_"
+                                                   "tolerance_violation"], step=4242), "k")
+    assert st.robot_seq > seq
+    notice = fault_notice(st.robot()[2], status)
+    for part in ("ROBOT FAULT: reflex", "cartesian_reflex: contact", "`cartesian_reflex_flag`",
+                 "cycle 4242", "Recover"):
+        assert part in notice, (part, notice)
+    st.on_robot_fault(robot_pb2.RobotFault(cleared=True, detail="recovered"), "k")
+    assert st.robot()[2] is None and fault_notice(None, status) is None
+    # a dashboard started after the fault: the status says so
+    assert "ROBOT FAULT" in fault_notice(None, robot_status(state="fault"))
