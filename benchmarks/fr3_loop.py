@@ -41,10 +41,12 @@ from services.common.config import load_config  # noqa: E402
 from services.common.keys import AXES  # noqa: E402
 
 
-def start_fr3_stack(endpoint: str, job: str | None = "peg-in-hole", dashboard: bool = False) -> list:
+def start_fr3_stack(endpoint: str, job: str | None = "peg-in-hole", dashboard: bool = False,
+                    server_priority: int | None = None) -> list:
     """franka-sim, the controller on it, the agents, the job (and the dashboard), each ready."""
     env = {}
-    procs = [ServiceProcess(["franka-sim"], endpoint, env)]
+    server = ["franka-sim"] + ([] if server_priority is None else ["--priority", str(server_priority)])
+    procs = [ServiceProcess(server, endpoint, env)]
     procs[0].wait_for_line("listening on port 1337", timeout=120)
     controller = ["controller", "--robot", "franka", "--robot-ip", "127.0.0.1"]
     procs.append(ServiceProcess(controller, endpoint, env))
@@ -67,6 +69,7 @@ class Watch:
     def __init__(self, bus: Bus):
         self.robot: list = []
         self.errors: list[float] = []
+        self.safe: list[bool] = []
         self.faults: list = []
         self.first = threading.Event()
         bus.subscribe(bus.keys.robot_status, robot_pb2.RobotStatus, self._on_robot)
@@ -79,14 +82,15 @@ class Watch:
             self.first.set()
 
     def _on_status(self, msg, _key) -> None:
+        self.safe.append(msg.safe_weights)
         if len(msg.target.position) == 3:
             self.errors.append(float(np.linalg.norm(np.subtract(msg.target.position, msg.pose.position))))
 
 
-def measure(seconds: float, dashboard: bool) -> dict:
+def measure(seconds: float, dashboard: bool, server_priority: int | None) -> dict:
     cfg = load_config()
     with router_process() as endpoint:
-        procs = start_fr3_stack(endpoint, dashboard=dashboard)
+        procs = start_fr3_stack(endpoint, dashboard=dashboard, server_priority=server_priority)
         try:
             with Bus("fr3-bench", cfg, health=False, connect=[endpoint]) as bus:
                 watch = Watch(bus)
@@ -94,10 +98,11 @@ def measure(seconds: float, dashboard: bool) -> dict:
                     raise RuntimeError("the controller ran no cycle:\n" + procs[1].output)
                 start = len(watch.robot)
                 faults0 = len(watch.faults)
-                errors0 = len(watch.errors)
+                errors0, safe0 = len(watch.errors), len(watch.safe)
                 time.sleep(seconds)  # the measurement window itself
                 window = watch.robot[start:]
                 errors = np.array(watch.errors[errors0:]) * 1e3
+                safe = watch.safe[safe0:]
                 faults = [f for f in watch.faults[faults0:] if not f.cleared]
         finally:
             for proc in reversed(procs):
@@ -113,6 +118,8 @@ def measure(seconds: float, dashboard: bool) -> dict:
         "compute_p50_us": round(statistics.median(s.compute_p50_us for s in running), 1),
         "compute_p99_us": round(statistics.median(s.compute_p99_us for s in running), 1),
         "contract_limited": int(window[-1].contract_limited),
+        "agents_fresh_share": round(1.0 - float(np.mean(safe)), 3) if safe else 0.0,
+        "targets_share": round(len(errors) / max(len(safe), 1), 3),
         "tracking_error_p50_mm": round(float(np.percentile(errors, 50)), 2) if len(errors) else None,
         "tracking_error_p99_mm": round(float(np.percentile(errors, 99)), 2) if len(errors) else None,
         "cpus": os.cpu_count(),
@@ -123,8 +130,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--dashboard", action="store_true", help="also run the dashboard")
+    parser.add_argument("--server-priority", type=int, help="franka-sim's SCHED_FIFO priority "
+                                                             "(default: a3cqp franka-sim's)")
     args = parser.parse_args()
-    report(measure(args.seconds, args.dashboard))
+    report(measure(args.seconds, args.dashboard, args.server_priority))
     return 0
 
 

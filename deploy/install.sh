@@ -31,8 +31,19 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install --quiet -e ".[test]"
   touch "$stamp"
 fi
-.venv/bin/python -c "import zenoh, pinocchio, piqp, pybullet, torch, torchrl, viser, mcap, cryptography" 2>/dev/null \
+.venv/bin/python -c "import zenoh, pinocchio, piqp, pybullet, torch, torchrl, viser, mcap, cryptography, pylibfranka, pynetft" 2>/dev/null \
   || { echo "install: the environment does not import; remove .venv and retry" >&2; exit 1; }
+
+# franka-sim, a server speaking the FR3's FCI protocol (a3cqp franka-sim, tests/fr3): it pins
+# numpy 1.26.4, so it lives in a venv of its own.
+fsim=.venv/franka-sim
+if [ ! -x "$fsim/bin/run-franka-sim-server" ]; then
+  echo "install: creating $fsim (franka-sim 1.1.7)"
+  rm -rf "$fsim"
+  "$python" -m venv "$fsim"
+  "$fsim/bin/python" -m pip install --quiet --upgrade pip
+  "$fsim/bin/python" -m pip install --quiet "franka-sim==1.1.7"
+fi
 
 if [ "$with_test" = 1 ] && ! command -v chromium >/dev/null 2>&1; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then

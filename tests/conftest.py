@@ -29,6 +29,8 @@ SYSTEM_FIXTURES = frozenset({
     "stack_cfg",       # tests/conftest.py: the configuration pointing at `router`
     "secure_router",   # tests/security/conftest.py: the secured `a3cqp router`
     "connect",         # tests/security/conftest.py: Zenoh sessions on `secure_router`
+    "fr3_router",      # tests/fr3/conftest.py: a router beside franka-sim
+    "franka_sim",      # tests/fr3/conftest.py: `a3cqp franka-sim`, the FCI server on port 1337
 })
 SYSTEM_FOLDER = TESTS / "system"
 

@@ -55,14 +55,26 @@ def server_command(cfg) -> tuple[list[str], dict[str, str]]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=60.0,
                         help="seconds to wait for the server to listen")
+    parser.add_argument("--priority", type=int, default=70,
+                        help="SCHED_FIFO priority of the server (it stands for the arm's own controller, "
+                             "which has its own computer: below the controller's loop; 0 = normal)")
 
 
 def main(args) -> int:
     cfg = load_config(args.config)
     stop = stop_on_signals()
     command, env = server_command(cfg)
+    priority = args.priority
+
+    def realtime() -> None:  # in the child, before exec: every thread of the server inherits it
+        if priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            except OSError:
+                pass
+
     proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
+                            stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=realtime)
     ready = threading.Event()
 
     def relay() -> None:

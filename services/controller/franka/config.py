@@ -85,6 +85,10 @@ class FrankaConfig:
                                              "readOnce returns. CPython's 5 ms default cost the loop "
                                              "30 % of its cycles beside one busy thread (success rate "
                                              "0.70); 0.2 ms: 1.00")
+    joints_decimation: int = param(1, 1, 1000,
+                                   doc="state/joints every N cycles (1 = 1 kHz, as the simulator publishes "
+                                       "it); on the real arm no service needs it faster than the "
+                                       "dashboard and the recorder do")
     publish_queue: int = param(4096, 16, 1_000_000,
                                doc="1 kHz messages the loop hands to its publisher thread; when the bus "
                                    "stalls the oldest are dropped (counted), the loop never waits")

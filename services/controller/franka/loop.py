@@ -195,7 +195,8 @@ class FrankaLoop:
         r = self.ctrl.step(q, dq, tau_ext, wrench, self._target(), weights, f_d, fresh=fresh,
                            f_env_in_sensor=True)
         tau = self.contract.command(r.tau - self.ctrl.model.data.g)
-        self.publish(("joints", step, q, dq, tau_ext, tau))
+        if step % self.fcfg.joints_decimation == 0:
+            self.publish(("joints", step, q, dq, tau_ext, tau))
         if step % self.decimation == 0:
             m = self.ctrl.model
             self.publish(("step", step, r, q, m.oMf.copy(), self._phase, self._x_d))

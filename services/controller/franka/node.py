@@ -71,8 +71,9 @@ class FrankaNode:
     # -- bus -> loop ---------------------------------------------------------------------------
     def _check_answer(self, msg) -> None:
         if msg.stamp.step not in self.sent:
+            last = self.sent[-1] if self.sent else None
             raise Rejected(f"answers step {msg.stamp.step}, not one of the last {KEEP_OBSERVATIONS} "
-                           f"observations sent")
+                           f"observations sent (the last: {last})")
 
     def _on_agent(self, msg, key) -> None:
         axis = key.split("/")[-2]
