@@ -1,4 +1,9 @@
-"""``a3cqp up`` / ``down`` / ``ps`` / ``logs``: the stack of ``deploy/compose.yaml`` without Docker."""
+"""``a3cqp up`` / ``down`` / ``ps`` / ``logs``: the stack of ``deploy/compose.yaml`` without Docker.
+
+``a3cqp up --robot franka-sim`` / ``--robot franka --robot-ip ADDR [--ft-sensor HOST]`` runs the stack
+of ``deploy/compose.fr3.yaml`` instead (:func:`robot_stack`): the controller on an FR3 through
+libfranka, franka-sim's or a real one.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +16,9 @@ import time
 from pathlib import Path
 
 DEFAULT_RUN_DIR = Path("runs") / "stack"
+ROBOTS = ("sim", "franka-sim", "franka")
+FR3_COMPOSE = Path(__file__).resolve().parents[2] / "deploy" / "compose.fr3.yaml"
+FRANKA_SIM_ADDRESS = "127.0.0.1"  # franka-sim listens on this machine's loopback (port 1337)
 
 
 def _run_dir_argument(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +30,15 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("services", nargs="*", help="start only these (and what they depend on)")
     parser.add_argument("-f", "--file", type=Path, help="compose file (default: deploy/compose.yaml)")
     parser.add_argument("--profile", action="append", default=[], help="enable a compose profile")
+    parser.add_argument("--robot", choices=ROBOTS, default="sim",
+                        help="sim (default): the PyBullet simulator, deploy/compose.yaml; franka-sim: an "
+                             "FR3 in franka-sim on this machine; franka: a real FR3 (--robot-ip); both "
+                             "read deploy/compose.fr3.yaml (docs/robot.md)")
+    parser.add_argument("--robot-ip", metavar="ADDR",
+                        help="with --robot franka: the arm's FCI address (the Control's shop-floor network)")
+    parser.add_argument("--ft-sensor", metavar="HOST",
+                        help="with --robot franka: the ATI Net F/T's address; starts `a3cqp ftsensor` "
+                             "(without it: no F/T, force control off)")
     parser.add_argument("--router", help="router endpoint (default: bus.router_endpoint), "
                                          "e.g. tcp/127.0.0.1:7447")
     parser.add_argument("--hosts", metavar="NAME[,NAME]",
@@ -53,8 +70,10 @@ def main_up(args) -> int:
     router = args.router or cfg.bus.router_endpoint
     variables = dict(item.split("=", 1) for item in args.set)
     try:
+        compose_file, profiles, robot_variables = robot_stack(args)
+        variables.update(robot_variables)
         hosts = _names(args.hosts, "--hosts") if args.hosts is not None else ()
-        specs = load_compose(args.file, tuple(args.profile), tuple(args.services), variables, hosts)
+        specs = load_compose(compose_file, profiles, tuple(args.services), variables, hosts)
         connect = _connect(args, specs, hosts, router)
     except ComposeError as exc:
         print(f"a3cqp up: {exc}", file=sys.stderr)
@@ -112,6 +131,38 @@ def main_up(args) -> int:
         if bus is not None:
             bus.close()
     return code
+
+
+def robot_stack(args) -> tuple[Path | None, tuple[str, ...], dict[str, str]]:
+    """The compose file, the profiles and the variables of ``--robot`` / ``--robot-ip`` /
+    ``--ft-sensor`` (with ``-f``, that file).  ``--robot sim`` leaves ``deploy/compose.yaml`` as it is."""
+    from services.launcher.compose import ComposeError
+
+    robot = getattr(args, "robot", "sim") or "sim"
+    ip, ft = getattr(args, "robot_ip", None), getattr(args, "ft_sensor", None)
+    profiles = tuple(args.profile)
+    if robot == "sim":
+        if ip or ft:
+            flag = "--robot-ip" if ip else "--ft-sensor"
+            raise ComposeError(f"{flag} is for a real FR3: add --robot franka (the simulator has neither)")
+        return args.file, profiles, {}
+    if ft is not None and robot != "franka":
+        raise ComposeError("--ft-sensor is for a real FR3 (--robot franka): franka-sim has no F/T sensor")
+    if robot == "franka-sim":
+        if ip:
+            raise ComposeError(f"--robot-ip: franka-sim runs on this machine, at {FRANKA_SIM_ADDRESS}; "
+                               "for an arm at another address use --robot franka --robot-ip ADDR")
+        return args.file or FR3_COMPOSE, (*profiles, "franka-sim"), {"ROBOT_IP": FRANKA_SIM_ADDRESS}
+    if not ip or not ip.strip():
+        raise ComposeError("--robot franka needs --robot-ip ADDR, the arm's FCI address (docs/robot.md); "
+                           "or --robot franka-sim for the simulated FR3")
+    variables = {"ROBOT_IP": ip.strip()}
+    if ft is not None:
+        if not ft.strip():
+            raise ComposeError("--ft-sensor: give the Net F/T's address, e.g. --ft-sensor 192.168.1.1")
+        profiles += ("ft",)
+        variables["FT_SENSOR_HOST"] = ft.strip()
+    return args.file or FR3_COMPOSE, profiles, variables
 
 
 def _names(value: str, flag: str) -> tuple[str, ...]:

@@ -9,7 +9,11 @@ The file keeps to the Compose specification so that Docker Compose reads it too;
   service's own name), checked natively instead of running the healthcheck command;
 - ``x-a3cqp.local_command``: the command to run without Docker, when it differs;
 - ``x-a3cqp.host``: the host group (a name, or a list of names) the service runs on, for
-  ``a3cqp up --hosts robot`` / ``--hosts edge``: see :func:`load_compose`.
+  ``a3cqp up --hosts robot`` / ``--hosts edge``: see :func:`load_compose`;
+- ``x-a3cqp.after``: services to start (and wait healthy) first *when they are enabled*, a
+  ``depends_on`` on a service of a profile that may be off (deploy/compose.fr3.yaml: the controller
+  after ``franka-sim``). Compose's own ``depends_on`` on it would fail without the profile, and its
+  ``required: false`` is beyond Debian's docker-compose 1.29.
 
 ``restart`` (``no`` / ``on-failure`` / ``always``) and ``deploy.restart_policy`` (``delay``,
 ``max_attempts``) give the restart policy; ``depends_on`` (list or long form) the order.
@@ -54,6 +58,7 @@ class ServiceSpec:
     hosts: list[str] = field(default_factory=list)  # x-a3cqp.host; empty: not declared
     remote: bool = False  # runs on another host: only waited for (liveliness), never started here
     nice: int = 0  # from cpu_shares
+    after: list[str] = field(default_factory=list)  # x-a3cqp.after: depends_on when enabled
 
 
 def _duration(value, where: str) -> float:
@@ -177,6 +182,7 @@ def _expand(name: str, body: dict, base_env: dict[str, str]) -> list[ServiceSpec
             group=name,
             hosts=hosts,
             nice=nice,
+            after=_depends(ext.get("after"), f"{where}.x-a3cqp.after"),
         ))
     return specs
 
@@ -205,8 +211,12 @@ def load_compose(path: str | Path | None = None, profiles: tuple[str, ...] = (),
         raise ComposeError(f"{path}: needs a top-level `services:` mapping")
     specs: dict[str, ServiceSpec] = {}
     declared: set[str] = set()
+    entries = {str(name) for name in doc["services"]}
     for name, body in doc["services"].items():
         for spec in _expand(str(name), body, base_env or {}):
+            for dep in spec.after:
+                if dep not in entries:
+                    raise ComposeError(f"services.{name}.x-a3cqp.after: unknown service {dep!r}")
             declared.update(spec.hosts)
             if spec.profiles and not set(spec.profiles) & set(profiles):
                 continue
@@ -220,6 +230,8 @@ def load_compose(path: str | Path | None = None, profiles: tuple[str, ...] = (),
             if dep not in groups:
                 raise ComposeError(f"services.{spec.group}.depends_on: unknown service {dep!r}")
             resolved += groups[dep]
+        for dep in spec.after:  # only when enabled (its profile on)
+            resolved += [n for n in groups.get(dep, []) if n not in resolved]
         spec.depends_on = resolved
     local = set(specs)
     if hosts:
