@@ -133,6 +133,8 @@ class Config:
     source: str
 
     def __getattr__(self, name: str) -> Any:
+        if name.startswith("__") or name == "sections":  # unpickling (another process) asks before __init__
+            raise AttributeError(name)
         try:
             return self.sections[name]
         except KeyError:

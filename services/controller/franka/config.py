@@ -72,23 +72,23 @@ class FrankaConfig:
                                doc="cycles after a (re)start that success_rate_min ignores: libfranka's "
                                    "rate counts the window before the loop ran")
     loop_priority: int = param(80, 0, 99,
-                               doc="SCHED_FIFO priority of the loop's thread, the process's other threads "
-                                   "one below (0 = the normal scheduler). Needs root or CAP_SYS_NICE: "
-                                   "without, it says so once and runs at normal priority. Measured beside "
-                                   "the six agents and the job on 2 cores: normal priority 0.81 success "
-                                   "rate; the loop alone at 80 0.70 (its helpers, holding the "
-                                   "interpreter, were preempted)")
+                               doc="SCHED_FIFO priority of the loop's process (0 = the normal scheduler); "
+                                   "a3cqp franka-sim runs the simulated arm at 70, below it. Needs root or "
+                                   "CAP_SYS_NICE: without, it says so once and runs at normal priority. "
+                                   "Measured with the whole stack on 2 cores, 20 s: 0.97 median success "
+                                   "with franka-sim at normal priority (its 1 kHz fell to 610 Hz), 1.00 "
+                                   "with it at 70 (987 Hz)")
     gil_switch_interval_s: float = param(0.0002, 1e-5, 0.005,
-                                         doc="[s] sys.setswitchinterval of the controller process: how "
-                                             "long another Python thread (the publisher, the bus's "
-                                             "callbacks) may hold the interpreter when the loop's "
-                                             "readOnce returns. CPython's 5 ms default cost the loop "
-                                             "30 % of its cycles beside one busy thread (success rate "
-                                             "0.70); 0.2 ms: 1.00")
+                                         doc="[s] sys.setswitchinterval of the loop's process, whose only "
+                                             "other thread is the fault queue's feeder: how long that "
+                                             "one may hold the interpreter when readOnce returns "
+                                             "(CPython's 5 ms default cost a loop beside one busy thread "
+                                             "30 % of its cycles)")
     joints_decimation: int = param(1, 1, 1000,
                                    doc="state/joints every N cycles (1 = 1 kHz, as the simulator publishes "
                                        "it); on the real arm no service needs it faster than the "
                                        "dashboard and the recorder do")
     publish_queue: int = param(4096, 16, 1_000_000,
-                               doc="1 kHz messages the loop hands to its publisher thread; when the bus "
-                                   "stalls the oldest are dropped (counted), the loop never waits")
+                               doc="records in the shared ring from the loop to the bus side (4 s at "
+                                   "1 kHz); when the bus side falls behind the oldest are overwritten "
+                                   "(counted as publish_dropped), the loop never waits")

@@ -1,72 +1,45 @@
-"""libfranka's 1 kHz torque loop, hosted by the controller process (no bus inside).
+"""libfranka's 1 kHz torque loop (no bus here: :mod:`.loop_process` runs it in a process of its own).
 
 Each cycle: ``readOnce()`` -> the controller's step (the same :class:`QPController` as on the
 simulator) -> the command contract -> ``writeOnce(Torques)``. Its inputs (the agents' weights and
-f_d, the job's target, the F/T reading) are :class:`~services.controller.franka.latest.LatestValue` s that the
-bus callbacks fill; its outputs go to ``publish`` (a bounded hand-off to a publisher thread), so the
-loop never waits on the bus.
+f_d, the job's target, the F/T reading) are the latest values of the shared channel
+(:mod:`.shared`) that the bus side fills; its outputs go into the channel's ring. It never waits on
+the bus side.
 
 libfranka's torque command excludes gravity (the arm compensates it): the loop sends the
 controller's torque minus Pinocchio's g(q) of the same model (arm + sensor + tool, whose load is
-given to the arm with ``set_load``). ``tau_ext`` is the negated ``tau_ext_hat_filtered`` (libfranka
-reports the torque the robot exerts on its environment; the controller takes the one the
+given to the arm with ``set_load``). ``tau_ext`` is the negated ``tau_ext_hat_filtered``
+(libfranka reports the torque the robot exerts on its environment; the controller takes the one the
 environment exerts on the robot).
 
-A fault (a libfranka exception, a contract violation) ends the motion cleanly, is reported to
-``publish`` and waits for a recovery: ``recover`` (set by ``robot/control``) or, with
-``franka.auto_recover``, at once. A recovery restarts torque control holding the current pose.
+A fault (a libfranka exception, a contract violation) ends the motion cleanly, is reported through
+``events`` and waits for a recovery: the channel's recover flag (``robot/control``, ``a3cqp
+recover``) or, with ``franka.auto_recover``, at once. A recovery restarts torque control holding
+the current pose: targets the job sent before it are ignored.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
-import threading
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.common.keys import AXES
 from services.controller.franka.contract import CommandContract, ContractViolation
-from services.controller.franka.latest import LatestValue
+from services.controller.franka.shared import (
+    KIND_JOINTS,
+    KIND_STEP,
+    STATES,
+    STEP_LAYOUT,
+    SharedChannel,
+    pack,
+)
 
 log = logging.getLogger("a3cqp.franka")
-
-
-@dataclass
-class LoopInputs:
-    """What the bus gives the loop: the latest of each, none of them ever waited for."""
-
-    agents: dict = field(default_factory=lambda: {axis: LatestValue() for axis in AXES})  # (step, w1..f_d)
-    target: LatestValue = field(default_factory=LatestValue)  # (step, (pos, quat), phase)
-    ft: LatestValue = field(default_factory=LatestValue)  # wrench (6), sensor frame
-    recover: threading.Event = field(default_factory=threading.Event)
-
-
-@dataclass
-class LoopFigures:
-    """The loop's own figures, written by the loop, read by the publisher thread."""
-
-    cycles: int = 0
-    faults: int = 0
-    recoveries: int = 0
-    state: str = "stopped"
-    success_rate: float = 0.0
-    success_rate_min: float = 1.0  # since the last take_min()
-    ft_available: bool = False
-    compute_s: np.ndarray = field(default_factory=lambda: np.zeros(10_000))  # ring of the last cycles
-
-    def take_min(self) -> float:
-        value, self.success_rate_min = self.success_rate_min, 1.0
-        return value
-
-    def compute_percentiles_us(self) -> tuple[float, float]:
-        n = min(self.cycles, len(self.compute_s))
-        if n == 0:
-            return 0.0, 0.0
-        p50, p99 = np.percentile(self.compute_s[:n], [50, 99])
-        return float(p50 * 1e6), float(p99 * 1e6)
+_NO_TARGET = np.full(7, np.nan)
+_ZERO6 = np.zeros(6)
 
 
 def fault_kind(exc: BaseException) -> str:
@@ -104,15 +77,16 @@ def raise_priority(priority: int) -> bool:
 
 
 class FrankaLoop:
-    """The loop and its recoveries; ``run(stop)`` returns when ``stop`` is set."""
+    """The loop and its recoveries; :meth:`run` returns when the channel's stop flag is raised.
+    ``events(item)`` reports faults and recoveries (rare: a queue to the bus side)."""
 
-    def __init__(self, cfg, inputs: LoopInputs, publish, franka_module=None):
+    def __init__(self, cfg, channel: SharedChannel, events, franka_module=None):
         from services.controller.controller import QPController
 
         if franka_module is None:
             import pylibfranka as franka_module
         self.franka = franka_module
-        self.cfg, self.inputs, self.publish = cfg, inputs, publish
+        self.cfg, self.channel, self.events = cfg, channel, events
         self.fcfg = fc = cfg.franka
         self.ctrl = QPController(cfg)
         self.dt = cfg.clock.dt
@@ -120,27 +94,30 @@ class FrankaLoop:
         m = self.ctrl.model
         self.contract = CommandContract(cfg.robot.tau_max, fc.tau_rate_max, fc.tau_rate_share, self.dt,
                                         m.q_min, m.q_max, fc.q_guard, cfg.robot.dq_max, fc.dq_guard_share)
-        self.figures = LoopFigures()
         self.step = 0
         self.robot = None
         self._agent_key = None
         self._weights = np.tile([1.0, 0.0, 0.0], (6, 1))
         self._f_d = np.zeros(6)
         self._no_ft = fold_force_control_into_ik(self._weights, self._f_d)
+        self._target_seq = 0.0      # the last target slot read
+        self._target_floor = 0.0    # targets up to this sequence number were sent before the motion
         self._x_d = None
-        self._phase = ""
         self._ft_warned = False
+        self._recover_seen = channel.flag("recover")
         self._auto_recoveries = 0
+        self._cycle_in_motion = 0
+        self._min_epoch = 0.0
 
     # -- connection --------------------------------------------------------------------------
     def connect(self):
+        from services.common.robots.fr3_description import tool_load
+
         f, fc = self.franka, self.fcfg
         realtime = f.RealtimeConfig.kEnforce if fc.realtime == "enforce" else f.RealtimeConfig.kIgnore
         robot = f.Robot(fc.address, realtime)
         robot.set_collision_behavior(list(fc.lower_torque_thresholds), list(fc.upper_torque_thresholds),
                                      list(fc.lower_force_thresholds), list(fc.upper_force_thresholds))
-        from services.common.robots.fr3_description import tool_load
-
         mass, com, inertia = tool_load(self.cfg.robot)
         robot.set_load(mass, com.tolist(), inertia.flatten(order="F").tolist())
         self.robot = robot
@@ -148,42 +125,42 @@ class FrankaLoop:
                  fc.realtime, list(fc.upper_force_thresholds[:3]))
         return robot
 
-    # -- one motion ----------------------------------------------------------------------------
+    # -- the inputs, latest values of the channel ---------------------------------------------------
     def _agents_at(self, step: int) -> tuple[np.ndarray, np.ndarray, bool]:
         """The agents' weights and f_d (a new array only when an answer changed), and whether fresh."""
-        items = [latest.get() for latest in self.inputs.agents.values()]
-        if any(item is None for item in items):
+        rows = [SharedChannel.read_slot(slot) for slot in self.channel.agents]
+        if any(row is None for row in rows):
             return self._weights, self._f_d, False
-        answers = [value for _, value in items]
-        key = tuple(id(a) for a in answers)
+        key = tuple(row[0] for row in rows)
         if key != self._agent_key:
             self._agent_key = key
-            values = np.array([a[1:] for a in answers])
+            values = np.array([row[2:] for row in rows])
             self._weights, self._f_d = values[:, :3].copy(), values[:, 3].copy()
             self._no_ft = fold_force_control_into_ik(self._weights, self._f_d)
-        oldest = min(a[0] for a in answers)
+        oldest = min(row[1] for row in rows)
         return self._weights, self._f_d, step - oldest <= self.cfg.clock.agent_stale_steps + self.decimation
 
     def _target(self):
-        item = self.inputs.target.get()
-        if item is not None:
-            _, (_, x_d, phase) = item
-            self._x_d, self._phase = x_d, phase
+        row = SharedChannel.read_slot(self.channel.target)
+        if row is not None and row[0] != self._target_seq and row[0] > self._target_floor:
+            self._target_seq = row[0]
+            self._x_d = (row[2:5].copy(), row[5:9].copy())  # a new object: the controller validates it
         return self._x_d
 
     def _ft(self, now: float):
-        item = self.inputs.ft.get()
-        fresh = item is not None and now - item[0] <= self.fcfg.ft_timeout_s
-        self.figures.ft_available = fresh
+        row = SharedChannel.read_slot(self.channel.ft)
+        fresh = row is not None and now - row[1] <= self.fcfg.ft_timeout_s
+        self.channel.set_figure("ft_available", float(fresh))
         if not fresh and not self._ft_warned:
             log.warning("franka: no F/T measurement (none within %.0f ms): force control is off, the "
                         "agents see no contact", 1e3 * self.fcfg.ft_timeout_s)
         self._ft_warned = not fresh
-        return item[1] if fresh else None
+        return row[2:] if fresh else None
 
+    # -- one cycle, one motion ---------------------------------------------------------------------
     def cycle(self, state) -> np.ndarray:
         """The torque (gravity excluded) for one robot state; raises ContractViolation."""
-        fig, step = self.figures, self.step
+        channel, step = self.channel, self.step
         q, dq = np.array(state.q), np.array(state.dq)
         self.contract.check_state(q, dq)
         tau_ext = -np.array(state.tau_ext_hat_filtered)
@@ -192,47 +169,81 @@ class FrankaLoop:
         if wrench is None:
             weights, f_d = self._no_ft if fresh else (weights, f_d)
             wrench = _ZERO6
-        r = self.ctrl.step(q, dq, tau_ext, wrench, self._target(), weights, f_d, fresh=fresh,
-                           f_env_in_sensor=True)
+        x_d = self._target()
+        r = self.ctrl.step(q, dq, tau_ext, wrench, x_d, weights, f_d, fresh=fresh, f_env_in_sensor=True)
         tau = self.contract.command(r.tau - self.ctrl.model.data.g)
         if step % self.fcfg.joints_decimation == 0:
-            self.publish(("joints", step, q, dq, tau_ext, tau))
+            channel.put(KIND_JOINTS, step, np.concatenate((q, dq, tau_ext, tau)))
         if step % self.decimation == 0:
-            m = self.ctrl.model
-            self.publish(("step", step, r, q, m.oMf.copy(), self._phase, self._x_d))
-        rate = state.control_command_success_rate
-        fig.success_rate = rate
-        if self._cycle_in_motion > self.fcfg.warmup_cycles and rate < fig.success_rate_min:
-            fig.success_rate_min = rate
+            self._put_step(step, r, q, x_d)
+        self._success_rate(state.control_command_success_rate)
         return tau
 
-    def _motion(self, stop: threading.Event) -> None:
-        """One torque-control motion until ``stop`` or a fault (raised)."""
-        f, fig = self.franka, self.figures
+    def _put_step(self, step: int, r, q, x_d) -> None:
+        import pinocchio as pin
+
+        fields = {name: getattr(r, name) for name, _ in STEP_LAYOUT[:-3]}
+        fields.update(q=q, pose=pin.SE3ToXYZQUAT(self.ctrl.model.oMf),
+                      x_d=_NO_TARGET if x_d is None else np.concatenate(x_d))
+        self.channel.put(KIND_STEP, step, pack(STEP_LAYOUT, fields))
+
+    def _success_rate(self, rate: float) -> None:
+        channel = self.channel
+        channel.set_figure("success_rate", rate)
+        epoch = channel.figure("min_epoch")
+        if epoch != self._min_epoch:  # the bus side took the minimum: a new one starts
+            self._min_epoch = epoch
+            channel.set_figure("success_rate_min", 1.0)
+        if self._cycle_in_motion > self.fcfg.warmup_cycles and rate < channel.figure("success_rate_min"):
+            channel.set_figure("success_rate_min", rate)
+
+    def _set_state(self, state: str) -> None:
+        self.channel.set_figure("state", STATES.index(state))
+
+    def _stopping(self) -> bool:
+        return self.channel.flag("stop") > 0.0
+
+    def _warm_up(self, cycles: int = 200) -> None:
+        """Run the controller's step on the arm's current state before the motion starts: its first
+        calls (lazy imports, the QPs' first factorizations, cold caches) take tens of milliseconds,
+        which inside the motion would be lost cycles."""
+        state = self.robot.read_once()
+        q, dq = np.array(state.q), np.zeros(7)
+        for _ in range(cycles):
+            self.ctrl.step(q, dq, np.zeros(7), _ZERO6, None, self._weights, self._f_d)
+
+    def _motion(self) -> None:
+        """One torque-control motion until the stop flag or a fault (raised)."""
+        f, channel = self.franka, self.channel
+        self._warm_up()
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again: a full collection in the loop stays short
         self.ctrl.reset()
         self.contract.reset()
         self._x_d = None  # hold the current pose until the job sends a target from there
-        self.inputs.target.clear()
+        self._target_floor = self._target_seq = channel.target[0]
         control = self.robot.start_torque_control()
-        fig.state = "running"
+        self._set_state("running")
         self._cycle_in_motion = 0
-        ring = fig.compute_s
+        ring, figures = channel.compute, channel.figures
+        cycles_at = channel._fig["cycles"]
         try:
-            while not stop.is_set():
+            while not self._stopping():
                 state, _ = control.readOnce()
                 t0 = time.perf_counter()
                 tau = self.cycle(state)
                 command = f.Torques(tau.tolist())
-                ring[fig.cycles % len(ring)] = time.perf_counter() - t0
+                cycles = int(figures[cycles_at])
+                ring[cycles % len(ring)] = time.perf_counter() - t0
                 control.writeOnce(command)
-                fig.cycles += 1
+                figures[cycles_at] = cycles + 1
+                channel.set_figure("contract_limited", self.contract.limited)
                 self.step += 1
                 self._cycle_in_motion += 1
         except ContractViolation:
             self._stop_cleanly(control)
             raise
-        if stop.is_set():
-            self._stop_cleanly(control)
+        self._stop_cleanly(control)
 
     def _stop_cleanly(self, control) -> None:
         """Bring the command to zero within the rate limit, then finish the motion."""
@@ -242,37 +253,36 @@ class FrankaLoop:
                 control.readOnce()
                 tau, done = self.contract.stopping()
                 command = f.Torques(tau.tolist())
-                if done:
-                    command.motion_finished = True
-                    control.writeOnce(command)
-                    return
+                command.motion_finished = done
                 control.writeOnce(command)
+                if done:
+                    return
         except Exception as exc:  # the motion ended by itself (a reflex during the stop)
             log.warning("franka: the stop ended early: %s", exc)
 
     # -- the whole life --------------------------------------------------------------------------
-    def run(self, stop: threading.Event) -> None:
-        fig = self.figures
+    def run(self) -> None:
         raise_priority(self.fcfg.loop_priority)
-        while not stop.is_set():
+        channel = self.channel
+        while not self._stopping():
             try:
                 if self.robot is None:
                     self.connect()
-                self._motion(stop)
+                self._motion()
             except Exception as exc:  # a libfranka fault or the contract: report, wait, recover
-                if stop.is_set():
+                if self._stopping():
                     break
-                fig.faults += 1
-                fig.state = "fault"
+                channel.set_figure("faults", channel.figure("faults") + 1)
+                self._set_state("fault")
                 kind = fault_kind(exc)
                 log.error("franka: fault (%s) at cycle %d: %s", kind, self.step, exc)
-                self.publish(("fault", self.step, kind, str(exc), self._errors(), False))
+                self.events(("fault", self.step, kind, str(exc), self._errors(), False))
                 if kind == "connection":
                     self.robot = None
-                if not self._await_recovery(stop):
+                if not self._await_recovery():
                     break
-                self._recover(stop)
-        fig.state = "stopped"
+                self._recover()
+        self._set_state("stopped")
 
     def _errors(self) -> list[str]:
         """libfranka's active error flags, by name (empty if the arm cannot be read)."""
@@ -283,22 +293,25 @@ class FrankaLoop:
         names = [n for n in dir(errors) if not n.startswith("_")]
         return [n for n in names if getattr(errors, n, False) is True]
 
-    def _await_recovery(self, stop: threading.Event) -> bool:
+    def _await_recovery(self) -> bool:
         fc = self.fcfg
         if fc.auto_recover and self._auto_recoveries < fc.auto_recover_max:
             self._auto_recoveries += 1
-            return not stop.wait(fc.recover_settle_s)
+            time.sleep(fc.recover_settle_s)
+            return not self._stopping()
         log.info("franka: waiting for `a3cqp recover`")
-        while not stop.is_set():
-            if self.inputs.recover.wait(0.1):
-                self.inputs.recover.clear()
+        while not self._stopping():
+            requested = self.channel.flag("recover")
+            if requested != self._recover_seen:
+                self._recover_seen = requested
                 self._auto_recoveries = 0
                 return True
+            time.sleep(0.02)  # a person's command: 20 ms is immediate
         return False
 
-    def _recover(self, stop: threading.Event) -> None:
-        fig = self.figures
-        fig.state = "recovering"
+    def _recover(self) -> None:
+        channel = self.channel
+        self._set_state("recovering")
         try:
             if self.robot is None:
                 self.connect()
@@ -306,11 +319,8 @@ class FrankaLoop:
         except Exception as exc:
             log.error("franka: recovery failed: %s", exc)
             self.robot = None
-            stop.wait(self.fcfg.recover_settle_s)
+            time.sleep(self.fcfg.recover_settle_s)
             return
-        fig.recoveries += 1
+        channel.set_figure("recoveries", channel.figure("recoveries") + 1)
         log.info("franka: recovered; torque control restarts holding the current pose")
-        self.publish(("fault", self.step, "", "recovered", [], True))
-
-
-_ZERO6 = np.zeros(6)
+        self.events(("fault", self.step, "", "recovered", [], True))

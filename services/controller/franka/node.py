@@ -1,39 +1,56 @@
-"""The controller on a real arm: libfranka's loop in this process, everything else on the bus.
+"""The controller on a real arm: libfranka's loop in a process of its own, this one on the bus.
 
-:class:`FrankaNode` wires the bus to a :class:`~services.controller.franka.loop.FrankaLoop`:
+:class:`FrankaNode` is the bus side. It starts the loop's process (:mod:`.loop_process`) and
+links it through a shared channel (:mod:`.shared`):
 
 - in: ``agent/<axis>/out`` (validated as on the simulator: the axis, the simplex, f_d's bound, an
   observation this controller sent), ``job/target`` (within ``controller.target_max_distance``
   of the tool), ``state/ft`` (the F/T service, ``a3cqp ftsensor``) and ``robot/control``
-  (``a3cqp recover``), each into a lock-free latest value;
-- out, from a publisher thread fed by the loop: ``state/joints`` at 1 kHz (the keys the
-  simulator publishes, so the agents, jobs, dashboard and recorder work unchanged), ``agent/obs``
-  and ``controller/status`` at 100 Hz, ``robot/status`` at 10 Hz, ``robot/fault`` on change.
+  (``a3cqp recover``), each written into the channel as the latest value;
+- out: from the channel's ring, ``state/joints`` (the key the simulator publishes, so the agents,
+  jobs, dashboard and recorder work unchanged), ``agent/obs`` and ``controller/status`` at 100 Hz;
+  ``robot/status`` at 10 Hz and ``robot/fault`` on change.
+
+If the loop's process dies, this one publishes the fault and exits with an error (``a3cqp up``
+restarts the controller); if this one dies, the loop's process stops the motion cleanly.
 """
 
 from __future__ import annotations
 
-import collections
 import logging
-import sys
+import multiprocessing
+import queue
 import threading
 import time
+
+import numpy as np
+import pinocchio as pin
 
 from a3cqp.v1 import agent_pb2, job_pb2, robot_pb2, state_pb2
 from services.common.bus import Bus
 from services.common.codec import Rejected
 from services.common.keys import AXES
 from services.controller.answers import agent_output_problem
-from services.controller.franka.loop import FrankaLoop, LoopInputs, raise_priority
+from services.controller.franka.loop_process import loop_main
+from services.controller.franka.shared import (
+    JOINTS_LAYOUT,
+    KIND_JOINTS,
+    RECORD_HEAD,
+    STATES,
+    STEP_LAYOUT,
+    SharedChannel,
+    monotonic,
+    unpack,
+)
 from services.controller.messages import ContactPeaks, observation_message, status_message
 
 log = logging.getLogger("a3cqp.franka")
 SCENE = "fr3"
-KEEP_OBSERVATIONS = 8  # an answer must answer one of the last 8 observations sent (80 ms)
+DRAIN_PERIOD_S = 0.001
 
 
 class _ModelView:
-    """What status_message reads of the model, as it was at the step (the loop goes on)."""
+    """What status_message reads of the model, as it was at the step."""
 
     __slots__ = ("q", "oMf")
 
@@ -42,18 +59,23 @@ class _ModelView:
 
 
 class FrankaNode:
-    def __init__(self, cfg, bus: Bus, franka_module=None):
+    def __init__(self, cfg, bus: Bus):
         self.cfg, self.bus = cfg, bus
-        self.inputs = LoopInputs()
-        self.queue: collections.deque = collections.deque(maxlen=cfg.franka.publish_queue)
-        self.produced = 0
-        self.loop = FrankaLoop(cfg, self.inputs, self._hand_off, franka_module)
+        fc = cfg.franka
         self.dt = cfg.clock.dt
         self.episode = 1
-        self.sent: collections.deque = collections.deque(maxlen=KEEP_OBSERVATIONS)
+        self.channel = SharedChannel.create(fc.publish_queue)
+        self.events = multiprocessing.get_context("spawn").Queue()
+        self.process = None
+        self.tail = 0
+        self.phase = ""
+        keep = cfg.clock.agent_stale_steps // cfg.clock.agent_decimation + 2
+        self.sent: list[int] = []  # the observations sent, the last ``keep``
+        self.keep = keep
         self.tcp = None
         self.peaks = ContactPeaks(cfg.clock.agent_decimation)
         self.fd_max = cfg.controller.fd_max
+        self._slot_locks = {name: threading.Lock() for name in (*AXES, "target", "ft")}
         keys = bus.keys
         self.pub_joints = bus.publisher(keys.joints)
         self.pub_obs = bus.publisher(keys.agent_obs)
@@ -66,14 +88,23 @@ class FrankaNode:
             bus.subscribe(keys.agent_out(axis), agent_pb2.AgentOutput, self._on_agent,
                           check=self._check_answer)
         bus.subscribe(keys.robot_control, robot_pb2.RobotControl, self._on_control)
-        bus.level("publish_backlog", lambda: len(self.queue))
 
-    # -- bus -> loop ---------------------------------------------------------------------------
+    def start_loop(self) -> None:
+        self.process = multiprocessing.get_context("spawn").Process(
+            target=loop_main, name="a3cqp-franka-loop",
+            args=(self.cfg, self.channel.name, self.channel.ring, self.events, log.getEffectiveLevel()))
+        self.process.start()
+
+    # -- bus -> channel ------------------------------------------------------------------------
+    def _write(self, slot_name: str, slot: np.ndarray, values) -> None:
+        with self._slot_locks[slot_name]:
+            SharedChannel.write_slot(slot, values)
+
     def _check_answer(self, msg) -> None:
         if msg.stamp.step not in self.sent:
             last = self.sent[-1] if self.sent else None
-            raise Rejected(f"answers step {msg.stamp.step}, not one of the last {KEEP_OBSERVATIONS} "
-                           f"observations sent (the last: {last})")
+            raise Rejected(f"answers step {msg.stamp.step}, not one of the last {self.keep} observations "
+                           f"sent (the last: {last})")
 
     def _on_agent(self, msg, key) -> None:
         axis = key.split("/")[-2]
@@ -81,71 +112,92 @@ class FrankaNode:
         if problem:
             self.bus.reject(key, problem)
             return
-        self.inputs.agents[axis].set((msg.stamp.step, msg.w1, msg.w2, msg.w3, msg.f_d))
+        self._write(axis, self.channel.agents[AXES.index(axis)],
+                    (msg.stamp.step, msg.w1, msg.w2, msg.w3, msg.f_d))
 
     def _on_target(self, msg, key) -> None:
-        import numpy as np
-
         position = np.array(msg.pose.position)
         if self.tcp is not None:
             distance = float(np.linalg.norm(position - self.tcp))
             if distance > self.cfg.controller.target_max_distance:
                 self.bus.reject(key, f"target {distance:.2f} m from the tool")
                 return
-        self.inputs.target.set((msg.stamp.step, (position, np.array(msg.pose.quaternion)), msg.phase))
+        self.phase = msg.phase
+        self._write("target", self.channel.target, (msg.stamp.step, *position, *msg.pose.quaternion))
 
     def _on_ft(self, msg, _key) -> None:
-        import numpy as np
-
-        self.inputs.ft.set(np.array(msg.wrench[:]))
+        self._write("ft", self.channel.ft, (monotonic(), *msg.wrench))
 
     def _on_control(self, msg, key) -> None:
         if msg.command != "recover":
             self.bus.reject(key, f"unknown command {msg.command!r} (known: recover)")
             return
         log.info("franka: recover requested on the bus")
-        self.inputs.recover.set()
+        self.channel.raise_flag("recover")
 
-    # -- loop -> bus -----------------------------------------------------------------------------
-    def _hand_off(self, item) -> None:
-        self.queue.append(item)  # atomic; the oldest falls out when the publisher is behind
-        self.produced += 1
-
-    def publish_forever(self, stop: threading.Event) -> None:
-        """Drain the loop's hand-off into messages (this thread, never the loop's)."""
-        consumed = 0
+    # -- channel -> bus --------------------------------------------------------------------------
+    def serve(self, stop: threading.Event) -> int:
+        """Drain the channel into messages until ``stop`` (0) or the loop's process exits (1)."""
         next_status = time.monotonic()
-        queue, handlers = self.queue, {"joints": self._joints, "step": self._step, "fault": self._fault}
-        while not stop.is_set():
-            while queue:
-                item = queue.popleft()
-                consumed += 1
-                handlers[item[0]](*item[1:])
-            dropped = self.produced - consumed - len(queue)
-            if dropped > 0:
-                self.bus.counters.add("publish_dropped", dropped)
-                consumed += dropped
-            now = time.monotonic()
-            if now >= next_status:
-                next_status = now + self.cfg.franka.status_period_s
-                self._robot_status()
-            time.sleep(0.001)
+        try:
+            while not stop.is_set():
+                self._drain()
+                if not self.process.is_alive():
+                    self._drain()
+                    log.error("franka: the loop's process exited (code %s)", self.process.exitcode)
+                    self._fault(self.sent[-1] if self.sent else 0, "other",
+                                f"the loop's process exited with code {self.process.exitcode}", [], False)
+                    return 1
+                now = time.monotonic()
+                if now >= next_status:
+                    next_status = now + self.cfg.franka.status_period_s
+                    self._robot_status()
+                time.sleep(DRAIN_PERIOD_S)
+            return 0
+        finally:
+            self.channel.raise_flag("stop")
+            self.process.join(timeout=5.0)
+            if self.process.is_alive():
+                self.process.kill()
+                self.process.join()
+            self._drain()
+            self.channel.close()
 
-    def _joints(self, step, q, dq, tau_ext, tau) -> None:
-        msg = state_pb2.JointState(q=q.tolist(), dq=dq.tolist(), tau_ext=tau_ext.tolist(), tau=tau.tolist(),
-                                   episode=self.episode, scene=SCENE)
+    def _drain(self) -> None:
+        records, self.tail, lost = self.channel.take(self.tail)
+        if lost:
+            self.bus.counters.add("publish_dropped", lost)
+        for record in records:
+            step, row = int(record[2]), record[RECORD_HEAD:]
+            if record[1] == KIND_JOINTS:
+                self._joints(step, unpack(JOINTS_LAYOUT, row))
+            else:
+                self._step(step, unpack(STEP_LAYOUT, row))
+        while True:
+            try:
+                _, *event = self.events.get_nowait()
+            except queue.Empty:
+                break
+            self._fault(*event)
+
+    def _joints(self, step: int, j) -> None:
+        msg = state_pb2.JointState(q=j.q.tolist(), dq=j.dq.tolist(), tau_ext=j.tau_ext.tolist(),
+                                   tau=j.tau.tolist(), episode=self.episode, scene=SCENE)
         msg.stamp.step, msg.stamp.sim_time = step, step * self.dt
         self.pub_joints.put(msg)
         self.bus.set_step(step, step * self.dt)
 
-    def _step(self, step, r, q, oMf, phase, x_d) -> None:
+    def _step(self, step: int, r) -> None:
         sim_time = step * self.dt
+        oMf = pin.XYZQUATToSE3(r.pose)
         self.tcp = oMf.translation.copy()
         self.peaks.add(r.f_env_L)
-        self.sent.append(step)
+        self.sent = [*self.sent[-(self.keep - 1):], step]
+        x_d = None if np.isnan(r.x_d[0]) else (r.x_d[:3], r.x_d[3:])
         self.pub_obs.put(observation_message(step, sim_time, r, self.cfg.controller, self.episode))
-        self.pub_status.put(status_message(step, sim_time, r, _ModelView(q, oMf), phase, self.episode, x_d,
-                                           self.peaks.take()))
+        self.pub_status.put(status_message(step, sim_time, r, _ModelView(r.q, oMf), self.phase, self.episode,
+                                           x_d, self.peaks.take()))
+        self.bus.set_step(step, sim_time)
 
     def _fault(self, step, kind, detail, errors, cleared) -> None:
         msg = robot_pb2.RobotFault(kind=kind, detail=detail, errors=errors, cleared=cleared, step=step)
@@ -155,14 +207,20 @@ class FrankaNode:
         self._robot_status()
 
     def _robot_status(self) -> None:
-        fig = self.loop.figures
-        p50, p99 = fig.compute_percentiles_us()
+        ch = self.channel
+        cycles = int(ch.figure("cycles"))
+        n = min(cycles, len(ch.compute))
+        p50, p99 = (np.percentile(ch.compute[:n], [50, 99]) * 1e6) if n else (0.0, 0.0)
+        rate_min = ch.figure("success_rate_min")
+        ch.set_figure("min_epoch", ch.figure("min_epoch") + 1)  # the loop starts a new minimum
         msg = robot_pb2.RobotStatus(
-            state=fig.state, cycles=fig.cycles, success_rate=fig.success_rate,
-            success_rate_min=fig.take_min(), compute_p50_us=p50, compute_p99_us=p99, faults=fig.faults,
-            recoveries=fig.recoveries, ft_available=fig.ft_available,
-            contract_limited=self.loop.contract.limited, robot=self.cfg.franka.address)
-        msg.stamp.step, msg.stamp.sim_time = self.loop.step, self.loop.step * self.dt
+            state=STATES[int(ch.figure("state"))], cycles=cycles, success_rate=ch.figure("success_rate"),
+            success_rate_min=rate_min, compute_p50_us=float(p50), compute_p99_us=float(p99),
+            faults=int(ch.figure("faults")), recoveries=int(ch.figure("recoveries")),
+            ft_available=bool(ch.figure("ft_available")), contract_limited=int(ch.figure("contract_limited")),
+            robot=self.cfg.franka.address)
+        step = self.sent[-1] if self.sent else 0
+        msg.stamp.step, msg.stamp.sim_time = step, step * self.dt
         self.pub_robot.put(msg)
 
 
@@ -171,19 +229,10 @@ def run(cfg, stop: threading.Event) -> int:
     from services.common.robots.fr3_description import franka_config
 
     cfg = franka_config(cfg)
-    sys.setswitchinterval(cfg.franka.gil_switch_interval_s)  # the loop gets the interpreter back at once
-    # Every thread of this process (the bus's, the publisher) one step below the loop: a thread that holds
-    # the interpreter when the loop wakes is never preempted by the other services (priority inversion).
-    if raise_priority(max(cfg.franka.loop_priority - 1, 0)):
-        log.info("controller: SCHED_FIFO %d for the loop, %d for its helper threads",
-                 cfg.franka.loop_priority, cfg.franka.loop_priority - 1)
     with Bus("controller", cfg, announce=False) as bus:
         node = FrankaNode(cfg, bus)
-        publisher = threading.Thread(target=node.publish_forever, args=(stop,), name="franka-publisher",
-                                     daemon=True)
-        publisher.start()
+        node.start_loop()
         bus.announce()
-        log.info("controller: driving the FR3 at %s through libfranka", cfg.franka.address)
-        node.loop.run(stop)
-        publisher.join(timeout=2.0)
-    return 0
+        log.info("controller: driving the FR3 at %s through libfranka (the loop in process %d)",
+                 cfg.franka.address, node.process.pid)
+        return node.serve(stop)
