@@ -17,9 +17,11 @@ import argparse
 import logging
 import os
 import shutil
+import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 from services.common.bus import Bus
@@ -31,6 +33,7 @@ log = logging.getLogger("a3cqp.franka-sim")
 REPO = Path(__file__).resolve().parents[2]
 SERVER = "run-franka-sim-server"
 READY = "Server ready for new client connection"
+FCI_PORT = 1337
 ENV_SERVER = "FRANKA_SIM_SERVER"
 
 
@@ -60,8 +63,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "which has its own computer: below the controller's loop; 0 = normal)")
 
 
+def port_in_use(port: int = FCI_PORT) -> bool:
+    """Whether something on this machine already answers on the FCI port (on loopback)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.settimeout(0.5)
+        return probe.connect_ex(("127.0.0.1", port)) == 0
+
+
 def main(args) -> int:
     cfg = load_config(args.config)
+    if port_in_use():
+        log.error("franka-sim: port %d is in use: another franka-sim (or FCI server) runs on this machine; "
+                  "stop it first (libfranka always dials %d, so there can be one)", FCI_PORT, FCI_PORT)
+        return 1
     stop = stop_on_signals()
     command, env = server_command(cfg)
     priority = args.priority
@@ -87,11 +101,15 @@ def main(args) -> int:
 
     threading.Thread(target=relay, daemon=True).start()
     try:
-        if not ready.wait(args.timeout):
-            log.error("franka-sim: the server did not listen within %.0f s", args.timeout)
-            return 1
+        deadline = time.monotonic() + args.timeout
+        while not ready.wait(0.1):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                exited = proc.poll() is not None
+                log.error("franka-sim: the server %s", "exited (its output is above)" if exited
+                          else f"did not listen within {args.timeout:.0f} s")
+                return 1
         with Bus("franka-sim", cfg):
-            log.info("franka-sim: listening on port 1337 (FCI), model %s", env["FR3_MJCF"])
+            log.info("franka-sim: listening on port %d (FCI), model %s", FCI_PORT, env["FR3_MJCF"])
             stop.wait()
     finally:
         if proc.poll() is None:

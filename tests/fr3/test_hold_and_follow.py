@@ -43,7 +43,8 @@ def test_follows_the_job_with_the_agents_and_the_dashboard(franka_sim, fr3_route
     window = follow.wait_statuses(800, timeout=60)  # 8 s of the job
     moving = [s for s in window if len(s.target.position) == 3]
     assert len(moving) > 600
-    error_mm = np.array([np.linalg.norm(np.subtract(s.target.position, s.pose.position)) for s in moving]) * 1e3
+    error_mm = 1e3 * np.array([np.linalg.norm(np.subtract(s.target.position, s.pose.position))
+                               for s in moving])
     tcp = np.array([follow.tcp(s) for s in moving])
     assert np.linalg.norm(tcp - tcp[0], axis=1).max() > 0.02  # the job moved the tool by > 2 cm
     assert np.percentile(error_mm, 50) < TRACKING_P50_MM, np.percentile(error_mm, [50, 99])

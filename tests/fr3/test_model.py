@@ -128,7 +128,8 @@ def test_flange_and_tool_frames_are_pinned(sweep):
     served = pin.SE3(O_T_EE)
     assert np.linalg.norm(served.translation - link7.translation) < 1e-3
     assert np.linalg.norm(pin.log3(served.rotation @ link7.rotation.T)) < 2e-3
-    np.testing.assert_allclose((link7.inverse() * flange).translation, [0.0, 0.0, FLANGE_OFFSET_Z], atol=1e-12)
+    np.testing.assert_allclose((link7.inverse() * flange).translation, [0.0, 0.0, FLANGE_OFFSET_Z],
+                               atol=1e-12)
     np.testing.assert_allclose((link7.inverse() * flange).rotation, np.eye(3), atol=1e-12)
     length = cfg.robot.sensor_length + tool_geometry(cfg.robot)[1]
     np.testing.assert_allclose((flange.inverse() * tcp).translation, [0.0, 0.0, length], atol=1e-12)
