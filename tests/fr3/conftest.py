@@ -1,4 +1,4 @@
-"""One franka-sim server for the folder (libfranka always dials port 1337: the tests run one at a
+"""A franka-sim server per test module (libfranka always dials port 1337: the tests run one at a
 time), a router beside it, and a follower of the controller's messages.
 
 Every test here starts processes (franka-sim, the controller, agents): the folder is in the system
@@ -26,9 +26,10 @@ def fr3_router():
         proc.stop()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def franka_sim(fr3_router):
-    """``a3cqp franka-sim``: the FCI server on 127.0.0.1:1337, communication constraints enforced."""
+    """``a3cqp franka-sim``: the FCI server on 127.0.0.1:1337, communication constraints enforced;
+    one per test module (a module that starts its own, as ``a3cqp up`` does, finds the port free)."""
     proc = ServiceProcess(["franka-sim"], fr3_router)
     try:
         proc.wait_for_line("listening on port 1337", timeout=120)
