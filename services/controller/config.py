@@ -136,6 +136,16 @@ class ControllerConfig:
                              "shipped policy): open loop 0.18 N RMS over the circles, 10/s 0.04 N. The loop "
                              "with a contact of damping c is stable for k_i < c / Lambda (33/s at c = 100 "
                              "N s/m, Lambda 3 kg: at 30/s a stiff table rang): 10/s keeps a 3x margin")
+    fc_ki_max_speed: float = param(
+        0.005, 0.0, 1.0,
+        doc="[m/s] the force loop of fc_ki runs only while the tool stands along the pressed axis, "
+            "|xdot^L| at or below this (translational axes; 0 = always); moving faster, its correction "
+            "leaks back to 0. A peg sliding down the bore feels only the walls' 6-10 N of friction, and "
+            "the loop raised FC's press to 2 f_d = 40 N against it: the freed peg reached the bore's "
+            "bottom (or a jam) at 66-83 mm/s, 10 ms contact-force peaks 75-81 N there, over the FR3's "
+            "60 N reflex (franka.upper_force_thresholds). Gated: 33-49 mm/s, 39-48 N (whole stack, seed 0 "
+            "trials 98 and 63; docs/decisions/0014). A pressing tool stands (polishing's circles, the peg "
+            "on the rim): the loop runs there as before")
     fd_default_sign: list[float] = param([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], -1.0, 1.0,
                                          doc="pressing direction per L axis before any contact was sensed: "
                                              "along the tool axis (+z of the tcp), nothing elsewhere")

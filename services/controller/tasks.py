@@ -117,8 +117,11 @@ class ContactForceTask:
     """
 
     def __init__(self, contact_force: float, default_sign, mu: float | None = None, ki: float = 0.0,
-                 dt: float = 1e-3, damping=None, press_walls: bool = True):
+                 dt: float = 1e-3, damping=None, press_walls: bool = True, ki_max_speed: float = 0.0):
         self.contact_force = float(contact_force)
+        # the force loop runs only while the tool stands along the axis (translational axes; 0 = always)
+        self._still = np.array([ki_max_speed] * 3 + [np.inf] * 3) if ki_max_speed > 0 else None
+        self._standing = np.zeros(6, dtype=bool)
         self.damping = np.zeros(6) if damping is None else np.asarray(damping, dtype=float).copy()
         self._damped = bool(self.damping.any())
         self._drag = np.zeros(6)
@@ -159,7 +162,7 @@ class ContactForceTask:
                 for t in tangential_friction(f_env_L, self.mu, self.contact_force):
                     self.sign[t] = 0.0
         if self.ki_dt:
-            self._integrate(f_d_L)
+            self._integrate(f_d_L, xdot_L)
             np.add(f_d_L, self.correction, out=self._err)
             np.multiply(self.sign, self._err, out=self.f_ctc_L)
         else:
@@ -171,8 +174,11 @@ class ContactForceTask:
             self.f_ctc_L -= self._drag
         return self.f_ctc_L
 
-    def _integrate(self, f_d_L: np.ndarray) -> None:
-        """The force loop: on each axis FC owns alone (w3 = 1), in contact, with f_d > 0,
+    def _integrate(self, f_d_L: np.ndarray, xdot_L: np.ndarray | None = None) -> None:
+        """The force loop: on each axis FC owns alone (w3 = 1), in contact, with f_d > 0, where the
+        tool stands along it (|xdot^L| <= ``ki_max_speed``, when set: a tool sliding along the pressed
+        axis, a peg down a bore, feels only the walls' friction, and a loop that raised the press to
+        2 f_d against it drove the peg onto the bore's bottom at 80 mm/s),
         correction += k_i dt (f_d - |f_env|), held within +-f_d (the pressing force stays in [0, 2 f_d]);
         elsewhere the correction leaks back to 0 at the same rate (a blend keeps its in-between force; an
         integral there would drive any w3 > 0 to f_d). The model terms the open-loop f_ctc = f_d leaves
@@ -182,6 +188,9 @@ class ContactForceTask:
         np.greater_equal(self.share, 1.0, out=on)
         on &= self.in_contact
         on &= f_d_L > 0.0
+        if self._still is not None and xdot_L is not None:
+            np.less_equal(np.abs(xdot_L), self._still, out=self._standing)
+            on &= self._standing
         np.subtract(f_d_L, self._abs, out=err)  # self._abs = |f_env^L| of this step
         np.copyto(err, -corr, where=~on)
         err *= self.ki_dt
