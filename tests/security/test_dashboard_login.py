@@ -82,7 +82,7 @@ def test_dashboard_controls_publish_only_for_a_logged_in_client(secure_router, c
 
 
 @pytest.mark.parametrize("control", ["btn_start", "btn_reset_sim", "btn_push", "btn_rec", "btn_replay",
-                                     "handle_on"])
+                                     "handle_on", "btn_recover"])
 def test_every_control_is_guarded(control):
     """Each control's callback is the login's guard (checked without a server: fakes record it)."""
     from services.dashboard import node
@@ -100,7 +100,7 @@ def test_every_control_is_guarded(control):
 
     panels = SimpleNamespace(**{name: Control(name) for name in (
         "btn_start", "btn_stop", "btn_reset_job", "btn_reset_sim", "btn_push", "btn_release",
-        "handle_on", "btn_rec", "btn_rec_stop", "btn_replay", "btn_replay_stop")})
+        "handle_on", "btn_rec", "btn_rec_stop", "btn_replay", "btn_replay_stop", "btn_recover")})
     said = []
     panels.say = said.append
     dash = node.Dashboard.__new__(node.Dashboard)
