@@ -88,12 +88,18 @@ class FrankaNode:
             bus.subscribe(keys.agent_out(axis), agent_pb2.AgentOutput, self._on_agent,
                           check=self._check_answer)
         bus.subscribe(keys.robot_control, robot_pb2.RobotControl, self._on_control)
+        for figure in ("cycles", "success_rate", "faults", "contract_limited"):  # in health/controller too
+            bus.level(f"robot/{figure}", lambda name=figure: self._figure(name))
 
     def start_loop(self) -> None:
         self.process = multiprocessing.get_context("spawn").Process(
             target=loop_main, name="a3cqp-franka-loop",
             args=(self.cfg, self.channel.name, self.channel.ring, self.events, log.getEffectiveLevel()))
         self.process.start()
+
+    def _figure(self, name: str) -> float:
+        """A figure of the loop, 0 once the channel is closed (the health thread outlives it briefly)."""
+        return 0.0 if self.channel.figures is None else self.channel.figure(name)
 
     # -- bus -> channel ------------------------------------------------------------------------
     def _write(self, slot_name: str, slot: np.ndarray, values) -> None:
