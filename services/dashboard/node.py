@@ -4,7 +4,8 @@ Zenoh callbacks only store into :class:`~services.dashboard.state.LiveState`; on
 samples it at ``dashboard.render_hz`` (``controller/status``, joints included, is decoded and
 validated there, at that rate) and updates the Viser scene and GUI.  GUI callbacks (Viser's thread
 pool) publish on the bus: ``job/control``, ``sim/control``, ``operator/wrench``, ``robot/control``
-(Recover, on a real arm's fault); record and replay run as child processes.
+(Recover, on a real arm's fault); record and replay run as child processes.  ``--robot franka``
+shows the FR3 (:mod:`services.dashboard.fr3_view`) and its robot panel, without the sim's controls.
 Viser serves its web client itself: no internet needed.
 """
 
@@ -36,6 +37,10 @@ log = logging.getLogger("a3cqp.dashboard")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=8080, help="HTTP port of the web page")
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (0.0.0.0: the LAN)")
+    parser.add_argument("--robot", choices=("sim", "franka"),
+                        help="the arm shown: sim (the simulated Panda, with the sim's scene reset and "
+                             "operator push) or franka (the FR3, with the robot panel; franky-sim's "
+                             "meshes when it is installed) (default: robot.kind)")
 
 
 def _stamp(msg, step: int, sim_time: float) -> None:
@@ -44,15 +49,16 @@ def _stamp(msg, step: int, sim_time: float) -> None:
 
 class Dashboard:
     def __init__(self, cfg, bus: Bus, server, config_path: str | None = None,
-                 login: Login | None = None):
+                 login: Login | None = None, robot: str | None = None):
         self.cfg, self.bus, self.server = cfg, bus, server
+        self.robot = robot or cfg.robot.kind  # "sim" or "franka"
         self.login = login or Login(None)
         self.dcfg = cfg.dashboard
         self.config_path = config_path
         self.state = LiveState()
         self.history = History(self.dcfg.history)
-        self.scene3d = Scene3D(server, cfg, self.dcfg)
-        self.panels = Panels(server, self.dcfg, self)
+        self.scene3d = Scene3D(server, cfg, self.dcfg, robot=self.robot)
+        self.panels = Panels(server, self.dcfg, self, robot=self.robot)
         self.recorder = ChildCommand("recorder")
         self.replayer = ChildCommand("replay")
         self.last_status = None
@@ -104,6 +110,9 @@ class Dashboard:
                         "nothing was sent.")
 
     def _refuse_unless(self, service: str, what: str) -> bool:
+        if service == "sim" and self.robot != "sim":
+            self.panels.say(f"⚠ {what}: the FR3 (--robot franka) has no simulator on the bus: not sent.")
+            return True
         if self.state.is_alive(service):
             return False
         self.panels.say(f"⚠ {what}: `{service}` is not running, nothing would act: not sent.")
@@ -288,7 +297,8 @@ def main(args) -> int:
     with Bus("dashboard", cfg, announce=False) as bus:
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
         try:
-            dash = Dashboard(cfg, bus, server, config_path=args.config, login=login)
+            dash = Dashboard(cfg, bus, server, config_path=args.config, login=login,
+                             robot=getattr(args, "robot", None))
             bus.announce()
             print(f"dashboard: serving on http://{args.host}:{server.get_port()}"
                   + ("; controls need the access token" if login.required else ""), flush=True)

@@ -33,20 +33,28 @@ W_SCALE = {**X_SCALE, "y": {"auto": False, "range": (0.0, 1.05)}}
 PHASE_AXIS = {"scale": "phase", "show": False}
 
 
+ROBOT_WAITING = "**robot** FR3 · waiting for `robot/status` (the controller publishes it at 10 Hz)"
+
+
 class Panels:
-    def __init__(self, server, dcfg, actions):
+    """``robot``: ``sim`` (the scene reset and the operator push shown) or ``franka`` (a real arm or
+    franka-sim: those hidden, the robot panel shown from the start)."""
+
+    def __init__(self, server, dcfg, actions, robot: str = "sim"):
         self.server, self.dcfg, self.actions = server, dcfg, actions
+        self.sim = robot == "sim"
         gui = server.gui
         gui.configure_theme(control_width="large", dark_mode=False)
         self.banner = gui.add_markdown("**a3cqp dashboard** · waiting for the bus…")
-        # A real arm only (robot/status, robot/fault): hidden on the simulator.
+        # A real arm only (robot/status, robot/fault): hidden on the simulator; on the FR3 the robot
+        # panel shows from the start (waiting for robot/status).
         with gui.add_folder("⛔ Robot fault", visible=False) as self.fault_box:
             self.fault_text = gui.add_markdown("")
             self.btn_recover = gui.add_button("Recover", color="red",
                                               hint="robot/control {recover}: the arm's automatic error "
                                                    "recovery, then torque control holding the current pose")
             self.recover_note = gui.add_markdown("")
-        self.robot_panel = gui.add_markdown("", visible=False)
+        self.robot_panel = gui.add_markdown("" if self.sim else ROBOT_WAITING, visible=not self.sim)
         tabs = gui.add_tab_group()
         with tabs.add_tab("Plots"):
             self.axis = gui.add_dropdown("Local axis", AXIS_CHOICES, initial_value="z")
@@ -84,11 +92,12 @@ class Panels:
                 self.btn_start = gui.add_button("Start job", color="green")
                 self.btn_stop = gui.add_button("Stop job", color="red")
                 self.btn_reset_job = gui.add_button("Reset job")
-            with gui.add_folder("Scene"):
+            # the simulator's controls: hidden on the FR3 (nothing there would act on them)
+            with gui.add_folder("Scene", visible=self.sim) as self.scene_box:
                 self.scene = gui.add_dropdown("Scene", SCENES, initial_value=SCENES[0])
                 self.seed = gui.add_number("Seed", 0, min=0, step=1)
                 self.btn_reset_sim = gui.add_button("Reset sim to scene")
-            with gui.add_folder("Operator push"):
+            with gui.add_folder("Operator push", visible=self.sim) as self.push_box:
                 m = float(dcfg.push_max)
                 self.fx = gui.add_slider("Fx [N]", -m, m, 0.5, 0.0)
                 self.fy = gui.add_slider("Fy [N]", -m, m, 0.5, 0.0)
@@ -128,7 +137,8 @@ class Panels:
 
     def update_health(self, services: dict, status, rtf: float | None, events) -> None:
         rows = ["| service | alive | rate Hz | late | rejected | p99 µs |", "|---|---|---|---|---|---|"]
-        names = sorted(set(services) | {n for n in WATCHED if n != "recorder"},
+        expected = {n for n in WATCHED if n != "recorder" and (self.sim or n != "sim")}  # no sim on the FR3
+        names = sorted(set(services) | expected,
                        key=lambda n: (n not in WATCHED, WATCHED.index(n) if n in WATCHED else 0, n))
         for name in names:
             info = services.get(name)
@@ -161,6 +171,8 @@ class Panels:
     def update_robot(self, status, age_s: float | None, fault) -> None:
         """The robot panel (hidden on the simulator) and the fault notice (shown until cleared)."""
         summary = robot_summary(status, age_s)
+        if summary is None and not self.sim:
+            summary = ROBOT_WAITING
         _show(self.robot_panel, summary)
         notice = fault_notice(fault, status)
         if notice is None and self.fault_box.visible:
@@ -172,8 +184,10 @@ class Panels:
     def update_availability(self, alive) -> None:
         """Controls whose service is down are disabled, and the panel says why."""
         notes = []
-        for buttons, service in (((self.btn_start, self.btn_stop, self.btn_reset_job), "job"),
-                                 ((self.btn_reset_sim, self.btn_push, self.btn_release), "sim")):
+        groups = [((self.btn_start, self.btn_stop, self.btn_reset_job), "job")]
+        if self.sim:  # on the FR3 the sim's controls are hidden, not disabled
+            groups.append(((self.btn_reset_sim, self.btn_push, self.btn_release), "sim"))
+        for buttons, service in groups:
             up = alive(service)
             for b in buttons:
                 if b.disabled == up:

@@ -1,5 +1,5 @@
-"""The 3D view: the Panda from the sim's URDF, the scene boxes, x_d and the tcp as frames, and the
-f_env / f_ope / f* arrows at the tool tip."""
+"""The 3D view: the robot (the Panda from the sim's URDF, or the FR3 of :mod:`fr3_view`), the scene
+boxes, x_d and the tcp as frames, and the f_env / f_ope / f* arrows at the tool tip."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from services.common.robot_description import urdf_path
+from services.common.robots.fr3_description import franka_config
 
 log = logging.getLogger("a3cqp.dashboard")
 
@@ -73,11 +74,19 @@ def box_colour(name: str) -> tuple[int, int, int]:
 JOINTS_DEADBAND = 1e-4  # rad (a tenth of a millimetre at the tool): below it the robot is not redrawn
 
 
-class Scene3D:
-    """Scene nodes of one Viser server."""
+ROBOTS = ("sim", "franka")
 
-    def __init__(self, server, cfg, dcfg):
-        self.server, self.cfg, self.dcfg = server, cfg, dcfg
+
+class Scene3D:
+    """Scene nodes of one Viser server.  ``robot``: ``sim`` (the Panda of ``cfg.robot``) or ``franka``
+    (the FR3: ``franka_config(cfg).robot``, drawn with franky-sim's meshes or with primitives)."""
+
+    def __init__(self, server, cfg, dcfg, robot: str = "sim"):
+        if robot not in ROBOTS:
+            raise ValueError(f"robot must be one of {ROBOTS}, not {robot!r}")
+        self.server, self.cfg, self.dcfg, self.robot = server, cfg, dcfg, robot
+        self.robot_cfg = franka_config(cfg).robot if robot == "franka" else cfg.robot
+        self.robot_visuals = "meshes"  # the FR3: "franky-sim meshes" or "primitives"
         self.scene_name: str | None = None
         self.boxes: dict[str, object] = {}
         self._drawn_q: np.ndarray | None = None
@@ -87,7 +96,8 @@ class Scene3D:
         server.scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, -0.001))
         # The 3D robot (yourdfpy, trimesh, its meshes: seconds of CPU) loads in the background: the
         # dashboard serves and is healthy at once, the robot shows up when it is there.
-        self.urdf = None
+        self.urdf = None          # the ViserUrdf, once loaded
+        self.urdf_model = None    # its yourdfpy URDF (links, visuals)
         self.robot_error = None
         self.robot_loaded = threading.Thread(target=self._load_robot_in_background, daemon=True,
                                              name="dashboard-urdf")
@@ -114,18 +124,27 @@ class Scene3D:
             log.error("dashboard: no 3D robot (%s); install yourdfpy", exc)
             self.robot_error = f"no 3D robot: {exc}"
             return None
-        path = Path(urdf_path(self.cfg.robot))
         try:
+            path = Path(self._urdf_path())
             urdf = yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=True,
                                       filename_handler=lambda fname: strip_package(fname, path.parent))
         except Exception as exc:  # noqa: BLE001 - the rest of the dashboard still works
-            log.exception("dashboard: the URDF %s did not load", path)
+            log.exception("dashboard: the robot's URDF (--robot %s) did not load", self.robot)
             self.robot_error = f"no 3D robot: {exc!r}"
             return None
         self.robot_error = None
-        robot = ViserUrdf(self.server, urdf, root_node_name="/panda")
-        robot.update_cfg(np.asarray(self.cfg.robot.q_ready, dtype=float))
+        self.urdf_model = urdf
+        robot = ViserUrdf(self.server, urdf, root_node_name="/fr3" if self.robot == "franka" else "/panda")
+        robot.update_cfg(np.asarray(self.robot_cfg.q_ready, dtype=float))
         return robot
+
+    def _urdf_path(self) -> str:
+        if self.robot != "franka":
+            return urdf_path(self.robot_cfg)
+        from services.dashboard.fr3_view import display_urdf_path
+
+        path, self.robot_visuals = display_urdf_path(self.robot_cfg)
+        return path
 
     # -- updates (render thread) --------------------------------------------------------------
     def set_joints(self, q) -> None:

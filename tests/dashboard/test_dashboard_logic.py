@@ -151,3 +151,138 @@ def test_a_fault_shows_a_notice_until_a_cleared_one_arrives():
     assert st.robot()[2] is None and fault_notice(None, status) is None
     # a dashboard started after the fault: the status says so
     assert "ROBOT FAULT" in fault_notice(None, robot_status(state="fault"))
+
+
+# -- the FR3's view (services/dashboard/fr3_view.py) ---------------------------------------------------
+
+def _fr3_robot_cfg():
+    from services.common.config import load_config
+    from services.common.robots.fr3_description import franka_config
+
+    return franka_config(load_config()).robot
+
+
+def _rpy_matrix(rpy) -> np.ndarray:
+    r, p, y = rpy
+    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def test_the_fr3_primitives_run_along_each_segment_to_the_child_joint():
+    """Each link's light cylinder spans its origin -> its child joint (both ends checked through the
+    visual's URDF origin); each joint's dark one sits on its axis; link1 and link5, whose child
+    joint is at their origin, have the joint's only."""
+    import xml.etree.ElementTree as ET
+
+    from services.dashboard import fr3_view
+
+    text, kind = fr3_view.display_urdf_text(_fr3_robot_cfg(), assets=None)
+    assert kind == "primitives"
+    robot = ET.fromstring(text)
+    joints = {j.find("parent").get("link"): j for j in robot.iter("joint")
+              if j.find("child").get("link") in (*fr3_view.FR3_LINKS, "link8")}
+    for link in robot.iter("link"):
+        name = link.get("name")
+        if name not in fr3_view.FR3_LINKS:
+            continue
+        visuals = {v.get("name"): v for v in link.findall("visual")}
+        child = np.array([float(c) for c in joints[name].find("origin").get("xyz").split()])
+        if name in ("link1", "link5"):
+            assert list(visuals) == [f"{name}_joint"] and np.allclose(child, 0.0)
+        if name == "link0":
+            assert list(visuals) == ["link0_segment"]
+        if f"{name}_joint" in visuals:
+            origin = visuals[f"{name}_joint"].find("origin")
+            assert origin.get("xyz") == "0 0 0" and origin.get("rpy") == "0 0 0"
+        segment = visuals.get(f"{name}_segment")
+        if segment is not None:
+            origin, cylinder = segment.find("origin"), segment.find("geometry/cylinder")
+            centre = np.array([float(c) for c in origin.get("xyz").split()])
+            axis = _rpy_matrix([float(c) for c in origin.get("rpy").split()]) @ [0.0, 0.0, 1.0]
+            half = float(cylinder.get("length")) / 2
+            assert np.allclose(centre - half * axis, 0.0, atol=1e-8), name
+            assert np.allclose(centre + half * axis, child, atol=1e-8), name
+    assert sum(1 for v in robot.iter("visual") if v.get("name", "").endswith("_segment")) == 6
+
+
+def test_without_franky_sim_the_log_says_once_where_the_meshes_come_from(monkeypatch, caplog):
+    from services.dashboard import fr3_view
+
+    monkeypatch.setattr(fr3_view, "_said_no_meshes", False)
+    with caplog.at_level("INFO", logger="a3cqp.dashboard"):
+        for _ in range(2):
+            fr3_view.display_urdf_text(_fr3_robot_cfg(), assets=None)
+    said = [r.getMessage() for r in caplog.records if "franky-sim" in r.getMessage()]
+    assert len(said) == 1 and "primitives" in said[0] and "installed" in said[0]
+
+
+def test_franky_sim_is_found_by_its_spec_not_imported(tmp_path, monkeypatch):
+    from services.dashboard import fr3_view
+
+    monkeypatch.setattr(fr3_view.importlib.util, "find_spec", lambda _name: None)
+    assert fr3_view.franky_sim_assets() is None
+    monkeypatch.undo()
+    package = tmp_path / "franky_sim"
+    (package / "assets").mkdir(parents=True)
+    (package / "__init__.py").write_text("raise ImportError('franky_sim was imported')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert fr3_view.franky_sim_assets() is None  # the package without its fr3.urdf
+    (package / "assets" / "fr3.urdf").write_text("<robot name='fr3'/>\n")
+    assert fr3_view.franky_sim_assets() == package / "assets"
+    import sys
+
+    assert "franky_sim" not in sys.modules
+
+
+def test_franky_sims_visuals_are_taken_per_link_name_with_absolute_mesh_paths(tmp_path, caplog):
+    """``fr3_linkN`` (franky-sim) is our ``linkN``; relative and ``package://`` mesh paths are made
+    absolute; a named material is filled in from the robot's; a link it lacks, and a URDF with none
+    of our links, get primitives (the latter said in the log)."""
+    import xml.etree.ElementTree as ET
+
+    from services.dashboard import fr3_view
+
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "fr3.urdf").write_text(
+        '<robot name="fr3"><material name="white"><color rgba="1 1 1 1"/></material>'
+        '<link name="fr3_link0"><visual><geometry><mesh filename="meshes/link0_vis.dae"/></geometry>'
+        '<material name="white"/></visual><collision><geometry><mesh filename="meshes/c.stl"/>'
+        '</geometry></collision></link>'
+        '<link name="fr3_link4"><visual><origin xyz="0 0 0.1" rpy="0 0 0"/><geometry>'
+        '<mesh filename="package://franka_description/meshes/link4_vis.dae"/></geometry></visual></link>'
+        '<link name="fr3_hand"><visual><geometry><box size="1 1 1"/></geometry></visual></link></robot>')
+    (tmp_path / "meshes" / "link4_vis.dae").write_text("")
+    visuals = fr3_view.franky_visuals(tmp_path)
+    assert sorted(visuals) == ["link0", "link4"]
+    (v0,), (v4,) = visuals["link0"], visuals["link4"]
+    assert v0.find("geometry/mesh").get("filename") == str(tmp_path.resolve() / "meshes" / "link0_vis.dae")
+    assert v0.find("material/color").get("rgba") == "1 1 1 1"
+    assert v4.find("geometry/mesh").get("filename") == str(tmp_path.resolve() / "meshes" / "link4_vis.dae")
+    assert v4.find("origin").get("xyz") == "0 0 0.1"
+
+    text, kind = fr3_view.display_urdf_text(_fr3_robot_cfg(), assets=tmp_path)
+    robot = ET.fromstring(text)
+    link = {lk.get("name"): lk for lk in robot.iter("link")}
+    assert kind == "franky-sim meshes"
+    assert link["link0"].find("visual/geometry/mesh") is not None and link["link0"].find("collision") is None
+    assert link["link2"].find("visual/geometry/cylinder") is not None  # franky-sim has none: primitives
+
+    (tmp_path / "fr3.urdf").write_text('<robot name="other"><link name="base_link"/></robot>')
+    with caplog.at_level("WARNING", logger="a3cqp.dashboard"):
+        assert fr3_view.display_urdf_text(_fr3_robot_cfg(), assets=tmp_path)[1] == "primitives"
+    assert "none of the links" in caplog.text
+
+
+def test_the_dashboard_takes_robot_sim_or_franka():
+    import argparse
+
+    from services.dashboard.node import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.parse_args([]).robot is None  # robot.kind
+    assert parser.parse_args(["--robot", "franka"]).robot == "franka"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--robot", "panda"])

@@ -104,3 +104,76 @@ def test_the_recover_button_goes_through_the_login_guard(dash):
     dash.login.attempt(7, "secret")
     callback(click)
     assert [m.command for m in dash.pub_robot.items] == ["recover"]
+
+
+def test_on_the_simulator_the_sims_controls_show_and_grey_out_when_it_is_down(dash):
+    p = dash.panels
+    assert p.scene_box.visible and p.push_box.visible
+    dash.slow_tick()  # no sim alive here
+    assert p.btn_push.disabled and p.btn_reset_sim.disabled
+    assert "`sim` is not running" in p.control_note.content
+
+
+# -- the FR3: a3cqp dashboard --robot franka ------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def fr3_dash():
+    import viser
+
+    from services.dashboard import fr3_view
+
+    cfg = load_config()
+    bus = isolated_bus(cfg, "dashboard")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(fr3_view, "franky_sim_assets", lambda: None)  # primitives, franky-sim installed or not
+        dash = Dashboard(cfg, bus, server, robot="franka")
+        dash.scene3d.robot_loaded.join(60)
+    assert dash.scene3d.urdf is not None, dash.scene3d.robot_error
+    dash.pub_wrench, dash.pub_sim = Capture(), Capture()
+    yield dash
+    dash.close()
+    server.stop()
+    bus.close()
+
+
+def test_on_the_fr3_the_sims_controls_are_hidden_and_the_robot_panel_shown(fr3_dash):
+    p = fr3_dash.panels
+    assert not p.scene_box.visible and not p.push_box.visible
+    fr3_dash.tick()
+    fr3_dash.slow_tick()
+    assert p.robot_panel.visible and "waiting for `robot/status`" in p.robot_panel.content
+    assert "sim" not in p.control_note.content  # hidden, not greyed out with a note
+    assert "| sim |" not in p.health.content
+    inject(fr3_dash, "robot_status", status())
+    assert p.robot_panel.visible and "running" in p.robot_panel.content
+
+
+def test_on_the_fr3_the_sims_commands_send_nothing(fr3_dash):
+    fr3_dash.state.on_alive("sim", True)  # even with a process of that name on the bus
+    try:
+        assert not fr3_dash.push((5.0, 0.0, 0.0), 0.5)
+        fr3_dash.reset_sim("peg_in_hole", 0)
+    finally:
+        fr3_dash.state.on_alive("sim", False)
+    assert fr3_dash.pub_wrench.items == [] and fr3_dash.pub_sim.items == []
+    assert "no simulator" in fr3_dash.panels.feedback.content
+
+
+def test_the_fr3_moves_with_the_joints_the_controller_publishes(fr3_dash):
+    """controller/status carries the joints of state/joints (the FR3's 7 angles): the FR3 is drawn
+    at them."""
+    import numpy as np
+
+    from a3cqp.v1 import control_pb2
+
+    scene3d = fr3_dash.scene3d
+    assert "link4" in scene3d.urdf_model.link_map and scene3d.robot_visuals == "primitives"
+    for k, q in enumerate(([0.1, -0.6, 0.0, -2.2, 0.0, 1.6, 0.8], [0.5, -0.2, 0.3, -1.8, -0.4, 1.9, 0.1])):
+        msg = control_pb2.ControllerStatus(weights_local=[1.0, 0.0, 0.0] * 6, f_d=[0.0] * 6,
+                                           e_x_local=[0.0] * 6, f_env_local=[0.0] * 6,
+                                           f_ope_local=[0.0] * 6, f_star=[0.0] * 6,
+                                           dominant_task=[1] * 6, q=q)
+        msg.stamp.step, msg.stamp.sim_time = 100 + k, 0.1 + k
+        inject(fr3_dash, "controller_status", msg)
+        assert np.allclose(scene3d.urdf_model.cfg, q)
