@@ -97,7 +97,7 @@ services:
     <<: *service
     cpu_shares: 256
     x-a3cqp: {host: edge}
-    command: ["a3cqp", "dashboard", "--port", "${DASHBOARD_PORT:-8080}"]
+    command: ["a3cqp", "dashboard", "--robot", "franka", "--port", "${DASHBOARD_PORT:-8080}"]
     depends_on: {router: {condition: service_healthy}}
     ports: ["8080:8080"]
     healthcheck:
