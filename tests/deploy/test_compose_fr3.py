@@ -62,7 +62,7 @@ def test_robot_franka_sim_starts_franka_sim_before_the_controller(monkeypatch, t
     assert s["job"].command == ["a3cqp", "job", "peg-in-hole", "--cycles", "0"]
     assert s["agents-rz"].command == ["a3cqp", "agent", "--axis", "rz"] and s["agents-rz"].depends_on == [
         "controller"]
-    assert s["dashboard"].command == ["a3cqp", "dashboard", "--port", "8080"]
+    assert s["dashboard"].command == ["a3cqp", "dashboard", "--robot", "franka", "--port", "8080"]
     assert up.env["ROBOT_IP"] == "127.0.0.1"
     for spec in s.values():
         assert spec.restart == "on-failure", spec.name
