@@ -47,6 +47,11 @@ from services.controller.messages import ContactPeaks, observation_message, stat
 log = logging.getLogger("a3cqp.franka")
 SCENE = "fr3"
 DRAIN_PERIOD_S = 0.001
+# More records than this waiting (50 ms of the loop) and the bus side publishes only the newest step
+# record and the last joints: an observation the agents would answer late is of no use to the loop
+# (their answer would be stale), and the counters say what was skipped.
+CATCH_UP_RECORDS = 50
+CATCH_UP_JOINTS = 10
 
 
 class _ModelView:
@@ -173,6 +178,11 @@ class FrankaNode:
         records, self.tail, lost = self.channel.take(self.tail)
         if lost:
             self.bus.counters.add("publish_dropped", lost)
+        if len(records) > CATCH_UP_RECORDS:  # behind (a busy machine): the newest step, the last joints
+            steps = [r for r in records if r[1] != KIND_JOINTS][-1:]
+            joints = [r for r in records if r[1] == KIND_JOINTS][-CATCH_UP_JOINTS:]
+            self.bus.counters.add("publish_skipped", len(records) - len(steps) - len(joints))
+            records = sorted(steps + joints, key=lambda r: r[0])
         for record in records:
             step, row = int(record[2]), record[RECORD_HEAD:]
             if record[1] == KIND_JOINTS:
