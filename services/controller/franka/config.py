@@ -64,6 +64,16 @@ class FrankaConfig:
     recover_settle_s: float = param(0.2, 0.0, 5.0,
                                     doc="[s] wait after automatic_error_recovery before torque control "
                                         "restarts (the arm's brakes and state settle)")
+    answer_max_age_steps: int = param(200, 10, 10_000,
+                                      doc="[cycles] an agent's answer or a job target older than this (from "
+                                          "the observation it answers to the cycle that would use it) is "
+                                          "stale: the agents' weights blend to the safe ones, a target is "
+                                          "refused. The simulator's lockstep waits; a real arm does not, and "
+                                          "with the whole stack on 2 cores (franka-sim beside it) answers "
+                                          "came 70-400 ms late at times: at 60 ms (clock.agent_stale_steps "
+                                          "+ one period) 13-82 % of the 100 Hz steps had fresh weights. "
+                                          "The weights move over the 1-2 s of a task transition, so 200 ms "
+                                          "costs little")
     ft_timeout_s: float = param(0.05, 0.002, 5.0,
                                 doc="[s] an F/T reading older than this is no measurement: the force tasks "
                                     "(AC, FC) are off and the agents see zero contact (docs/robot.md)")

@@ -138,7 +138,7 @@ class FrankaLoop:
             self._weights, self._f_d = values[:, :3].copy(), values[:, 3].copy()
             self._no_ft = fold_force_control_into_ik(self._weights, self._f_d)
         oldest = min(row[1] for row in rows)
-        return self._weights, self._f_d, step - oldest <= self.cfg.clock.agent_stale_steps + self.decimation
+        return self._weights, self._f_d, step - oldest <= self.fcfg.answer_max_age_steps
 
     def _target(self):
         row = SharedChannel.read_slot(self.channel.target)

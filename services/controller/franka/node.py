@@ -74,7 +74,7 @@ class FrankaNode:
         self.process = None
         self.tail = 0
         self.phase = ""
-        keep = cfg.clock.agent_stale_steps // cfg.clock.agent_decimation + 2
+        keep = fc.answer_max_age_steps // cfg.clock.agent_decimation + 1
         self.sent: list[int] = []  # the observations sent, the last ``keep``
         self.keep = keep
         self.tcp = None
@@ -95,6 +95,7 @@ class FrankaNode:
         bus.subscribe(keys.robot_control, robot_pb2.RobotControl, self._on_control)
         for figure in ("cycles", "success_rate", "faults", "contract_limited"):  # in health/controller too
             bus.level(f"robot/{figure}", lambda name=figure: self._figure(name))
+        bus.level("publish_backlog", lambda: self._figure("head") - self.tail)  # records not yet published
 
     def start_loop(self) -> None:
         self.process = multiprocessing.get_context("spawn").Process(
