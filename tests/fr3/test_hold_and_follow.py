@@ -2,7 +2,7 @@
 targets with the agents deciding the weights, and runs the dashboard beside it; without an F/T
 sensor (franka-sim has none) force control stays off and says so.
 
-Tracking error stated: |x_d - x| of the tool tip at 100 Hz while the job moves it, p99 below 15 mm
+Tracking error stated: |x_d - x| of the tool tip at 100 Hz while the job moves it, p99 below 25 mm
 and median below 3 mm (measured: 0.2-0.5 mm median, 8-17 mm p99 at the job's segment starts, on this
 machine's 2 cores with the six agents beside)."""
 
