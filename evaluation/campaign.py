@@ -157,7 +157,8 @@ class Lane:
         self.events: list[job_pb2.JobEvent] = []
         self.truth: list[state_pb2.Truth] = []
         self.status: list[tuple] = []
-        self.contact_force: list[tuple[int, float, float]] = []  # (episode, 1 kHz peak, 10 ms peak) [N]
+        # (episode, 1 kHz peak [N], 10 ms peak [N], the job's phase)
+        self.contact_force: list[tuple[int, float, float, str]] = []
         keys = self.bus.keys
         self.pub_job = self.bus.publisher(keys.job_control)
         self.pub_sim = self.bus.publisher(keys.sim_control)
@@ -190,7 +191,8 @@ class Lane:
                   np.array(msg.e_x_local), np.array(msg.f_env_local), np.array(msg.f_ope_local),
                   msg.phase, msg.power_violations, np.array(msg.pose.position))
         with self.cond:
-            self.contact_force.append((msg.episode, msg.contact_force_peak, msg.contact_force_peak_10ms))
+            self.contact_force.append((msg.episode, msg.contact_force_peak, msg.contact_force_peak_10ms,
+                                       msg.phase))
             self.status.append(sample)
             self.episode = max(self.episode, msg.episode)
             self.cond.notify_all()
@@ -245,7 +247,7 @@ class Lane:
             status = [s for s in self.status if s[0] == episode]
             truth = [t for t in self.truth if t.episode == episode]
             events = [e for e in self.events if e.episode == episode]
-            peaks = contact_peaks([(f, f10) for e, f, f10 in self.contact_force if e == episode],
+            peaks = contact_peaks([c[1:] for c in self.contact_force if c[0] == episode],
                                   collision_threshold(self.cfg))
         if self.job == "polishing":
             return {**polish_row(spec, outcome, status, truth, events), **peaks}
@@ -266,19 +268,23 @@ def collision_threshold(cfg) -> float:
     return float(max(cfg.franka.upper_force_thresholds[:3]))
 
 
-def contact_peaks(peaks: list[tuple[float, float]], threshold: float | None = None) -> dict:
+def contact_peaks(peaks: list[tuple], threshold: float | None = None) -> dict:
     """The largest sensed contact force of a trial at every control step, and of its mean over 10
-    steps (10 ms), from the (peak, 10 ms peak) that each ``controller/status`` carries for the steps
-    it covers. PyBullet's contacts are rigid: a tool that stops within one step at speed v feels
-    about Lambda v / dt for that step (3.6 kg at 35 mm/s: 126 N), which a real arm's joint and tool
-    compliance spreads over milliseconds; the 10 ms mean is the force that lasts.
+    steps (10 ms), from the (peak, 10 ms peak[, the job's phase]) that each ``controller/status``
+    carries for the steps it covers; ``peak_contact_force_10ms_phase`` names the phase in which the
+    10 ms peak came (empty without phases). PyBullet's contacts are rigid: a tool that stops within
+    one step at speed v feels about Lambda v / dt for that step (3.6 kg at 35 mm/s: 126 N), which a
+    real arm's joint and tool compliance spreads over milliseconds; the 10 ms mean is the force that
+    lasts.
 
     With ``threshold`` (:func:`collision_threshold`), ``over_collision_threshold`` is 1 when the 10 ms
     peak exceeds it: a real FR3's collision reflex would have stopped the trial. The 10 ms peak, not
     the 1 kHz one, because the reflex acts on the arm's filtered estimate of the external wrench
     (from the joint torques, low-passed over milliseconds), not on one rigid-contact step."""
-    out = {"peak_contact_force_n": round(max((p for p, _ in peaks), default=0.0), 3),
-           "peak_contact_force_10ms_n": round(max((p for _, p in peaks), default=0.0), 3)}
+    out = {"peak_contact_force_n": round(max((p[0] for p in peaks), default=0.0), 3),
+           "peak_contact_force_10ms_n": round(max((p[1] for p in peaks), default=0.0), 3)}
+    at_peak = max(peaks, key=lambda p: p[1], default=())
+    out["peak_contact_force_10ms_phase"] = at_peak[2] if len(at_peak) > 2 else ""
     if threshold is not None:
         out["over_collision_threshold"] = int(out["peak_contact_force_10ms_n"] > threshold)
     return out

@@ -14,7 +14,8 @@ CSV_FIELDS = ("trial", "seed", "success", "insertions", "disengagements", "inser
               "translation2_misalignment_mm", "rotation2_misalignment_deg", "hole_dx_mm", "hole_dy_mm",
               "hole_tilt_deg", "approach_tolerance_mm", "approach_error_mm", "approach_tilt_deg",
               "disengage_time_s", "operator_effort_n", "peak_contact_force_n", "peak_contact_force_10ms_n",
-              "over_collision_threshold", "power_violations", "joint_speed_share_max", "fc_force_error_pct",
+              "peak_contact_force_10ms_phase", "over_collision_threshold", "power_violations",
+              "joint_speed_share_max", "fc_force_error_pct",
               "reason")
 PAPER = {"attempts": 26, "success_rate": 0.89, "insertion": "8.21 ± 0.24", "rotation": "3.66 ± 0.45",
          "translation": "12.30 ± 4.24"}
@@ -22,9 +23,11 @@ PAPER = {"attempts": 26, "success_rate": 0.89, "insertion": "8.21 ± 0.24", "rot
 
 POLISH_FIELDS = ("trial", "seed", "success", "force_rms_error_n", "time_in_contact", "relocations",
                  "operator_effort_n", "peak_contact_force_n", "peak_contact_force_10ms_n",
-                 "over_collision_threshold", "power_violations", "joint_speed_share_max", "reason")
+                 "peak_contact_force_10ms_phase", "over_collision_threshold", "power_violations",
+                 "joint_speed_share_max", "reason")
 
 
+TEXT_FIELDS = ("reason", "peak_contact_force_10ms_phase")
 INT_FIELDS = ("trial", "seed", "success", "insertions", "disengagements", "relocations", "power_violations",
               "over_collision_threshold")
 
@@ -51,7 +54,7 @@ def read_csv(path: Path) -> list[dict]:
     for raw in csv.DictReader(open(path, newline="")):
         row = {"_series": [], "_truth": []}
         for key, value in raw.items():
-            if key == "reason":
+            if key in TEXT_FIELDS:
                 row[key] = value
             elif key in INT_FIELDS:
                 row[key] = int(value) if value != "" else 0

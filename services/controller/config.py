@@ -127,6 +127,18 @@ class ControllerConfig:
                                       "and hit the wall at 118 N. Pressing 20 N on a 5 kN/m table "
                                       "(tests/controller/test_blend.py) rings from 800 on (600: +-0.05 N): "
                                       "400 keeps 2x")
+    fc_guard_speed: float = param(
+        0.01, 0.0, 0.5,
+        doc="[m/s] a guarded move along FC's pressed translational axes: moving faster than this, "
+            "fc_guard_damping per m/s of the excess adds to c_f (tasks.ContactForceTask._guard_drag; "
+            "0 = off). The job's own guarded speed (job.peg.insert_speed). A peg freed from the rim slid "
+            "down the bore at 25-40 mm/s under c_f alone and hit the bottom with 10 ms peaks of 45-68 N "
+            "(seed 0 trials 25, 32, 43, whole stack), over the real arm's 60 N reflex "
+            "(docs/decisions/0016)")
+    fc_guard_damping: float = param(
+        1200.0, 0.0, 5000.0,
+        doc="[N s/m] the guard's drag per m/s above fc_guard_speed: the peg then slides at about 15 mm/s. "
+            "Its discrete gain c dt / Lambda stays below 1 for Lambda down to 1.6 kg with c_f")
     fc_damping_rot: float = param(0.0, 0.0, 100.0,
                                   doc="c_f rotational [N m s/rad] of FC: the jobs never press a moment")
     fc_ki: float = param(10.0, 0.0, 100.0,

@@ -63,7 +63,7 @@ class QPController:
         self.ac = AdmittanceTask(c.lambda_d_lin, c.lambda_d_rot, c.cd_lin, c.cd_rot, c.ac_form)
         self.fc = ContactForceTask(c.contact_force, c.fd_default_sign, c.mu if c.fc_friction_aware else None,
                                    c.fc_ki, self.dt, [c.fc_damping_lin] * 3 + [c.fc_damping_rot] * 3,
-                                   c.fc_press_walls, c.fc_ki_max_speed)
+                                   c.fc_press_walls, c.fc_ki_max_speed, c.fc_guard_speed, c.fc_guard_damping)
         # the cost terms of QP 24a and 24b, from the tasks' gains and targets
         self.stack = StackedTasks(self.ik, self.jc, self.posture, self.ac, self.fc, c.tikhonov_qdd, n=n)
         m.xdot_out = self.stack.xdot  # the model writes xdot = J dq straight into the stack's row

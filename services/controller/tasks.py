@@ -117,13 +117,20 @@ class ContactForceTask:
     """
 
     def __init__(self, contact_force: float, default_sign, mu: float | None = None, ki: float = 0.0,
-                 dt: float = 1e-3, damping=None, press_walls: bool = True, ki_max_speed: float = 0.0):
+                 dt: float = 1e-3, damping=None, press_walls: bool = True, ki_max_speed: float = 0.0,
+                 guard_speed: float = 0.0, guard_damping: float = 0.0):
         self.contact_force = float(contact_force)
+        # the guarded speed: along a pressed translational axis, faster than guard_speed, a drag of
+        # guard_damping per m/s of the excess adds to c_f (0 = off)
+        self._guarded = guard_speed > 0.0 and guard_damping > 0.0
+        self._guard_speed = np.array([guard_speed] * 3 + [np.inf] * 3)
+        self._guard_damping = float(guard_damping)
+        self._excess = np.zeros(6)
         # the force loop runs only while the tool stands along the axis (translational axes; 0 = always)
         self._still = np.array([ki_max_speed] * 3 + [np.inf] * 3) if ki_max_speed > 0 else None
         self._standing = np.zeros(6, dtype=bool)
         self.damping = np.zeros(6) if damping is None else np.asarray(damping, dtype=float).copy()
-        self._damped = bool(self.damping.any())
+        self._damped = bool(self.damping.any()) or (guard_speed > 0.0 and guard_damping > 0.0)
         self._drag = np.zeros(6)
         self._pressed = np.zeros(6)  # |s|: the axes FC presses along
         self.mu = mu
@@ -169,10 +176,27 @@ class ContactForceTask:
             np.multiply(self.sign, f_d_L, out=self.f_ctc_L)
         if self._damped:  # only along the axes FC presses (a drag elsewhere reaches them through Lambda^-1)
             np.multiply(self.damping, xdot_L, out=self._drag)
+            if self._guarded:
+                self._drag += self._guard_drag(xdot_L)
             np.abs(self.sign, out=self._pressed)
             self._drag *= self._pressed
             self.f_ctc_L -= self._drag
         return self.f_ctc_L
+
+    def _guard_drag(self, xdot_L: np.ndarray) -> np.ndarray:
+        """A guarded move along the pressed axes: c_g sign(xdot) max(0, |xdot| - v_g) per translational
+        axis. A peg freed from the rim slides down its bore against only the walls' friction, at
+        (f_d - friction) / c_f = 25-40 mm/s with c_f alone, and meets the bore's bottom there: 10 ms
+        contact-force peaks of 45-68 N, over the real arm's 60 N reflex. With the guard it runs at
+        about v_g + (f_d - friction - c_f v_g) / (c_f + c_g). Below v_g (steady contact, a pressing
+        tool that rings) nothing changes."""
+        ex = self._excess
+        np.abs(xdot_L, out=ex)
+        ex -= self._guard_speed
+        np.maximum(ex, 0.0, out=ex)
+        ex *= self._guard_damping
+        np.copysign(ex, xdot_L, out=ex)
+        return ex
 
     def _integrate(self, f_d_L: np.ndarray, xdot_L: np.ndarray | None = None) -> None:
         """The force loop: on each axis FC owns alone (w3 = 1), in contact, with f_d > 0, where the

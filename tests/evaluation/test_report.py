@@ -118,9 +118,11 @@ def test_polishing_row_metrics():
 
 
 def test_contact_peaks_of_a_trial_are_the_largest_its_statuses_carry():
-    peaks = contact_peaks([(20.0, 20.0), (120.0, 30.0), (25.0, 22.0)])
-    assert peaks == {"peak_contact_force_n": 120.0, "peak_contact_force_10ms_n": 30.0}
+    peaks = contact_peaks([(20.0, 20.0, "approach"), (120.0, 30.0, "insert"), (25.0, 22.0, "inserted")])
+    assert peaks == {"peak_contact_force_n": 120.0, "peak_contact_force_10ms_n": 30.0,
+                     "peak_contact_force_10ms_phase": "insert"}
     assert contact_peaks([])["peak_contact_force_n"] == 0.0
+    assert contact_peaks([(20.0, 20.0)])["peak_contact_force_10ms_phase"] == ""
 
 
 def test_trials_over_the_collision_threshold_are_counted_on_the_10ms_peak(tmp_path):
