@@ -128,17 +128,18 @@ class ControllerConfig:
                                       "(tests/controller/test_blend.py) rings from 800 on (600: +-0.05 N): "
                                       "400 keeps 2x")
     fc_guard_speed: float = param(
-        0.01, 0.0, 0.5,
+        0.005, 0.0, 0.5,
         doc="[m/s] a guarded move along FC's pressed translational axes: moving faster than this, "
             "fc_guard_damping per m/s of the excess adds to c_f (tasks.ContactForceTask._guard_drag; "
-            "0 = off). The job's own guarded speed (job.peg.insert_speed). A peg freed from the rim slid "
-            "down the bore at 25-40 mm/s under c_f alone and hit the bottom with 10 ms peaks of 45-68 N "
-            "(seed 0 trials 25, 32, 43, whole stack), over the real arm's 60 N reflex "
-            "(docs/decisions/0016)")
+            "0 = off). A peg freed from the rim slid down the bore at 25-40 mm/s under c_f alone and hit "
+            "the bottom (or a jam) with 10 ms peaks of 45-68 N, over the real arm's 60 N reflex; guarded "
+            "at 10 mm/s 42-49 N, at 5 mm/s 36-38 N (seed 0 trials 25, 32, 43, whole stack; "
+            "docs/decisions/0016)")
     fc_guard_damping: float = param(
         1200.0, 0.0, 5000.0,
-        doc="[N s/m] the guard's drag per m/s above fc_guard_speed: the peg then slides at about 15 mm/s. "
-            "Its discrete gain c dt / Lambda stays below 1 for Lambda down to 1.6 kg with c_f")
+        doc="[N s/m] the guard's drag per m/s above fc_guard_speed: a freed peg then slides at about "
+            "10 mm/s, the job's own guarded descent (job.peg.insert_speed). Its discrete gain "
+            "(c_f + c_g) dt / Lambda stays at or below 1 for Lambda down to 1.6 kg")
     fc_damping_rot: float = param(0.0, 0.0, 100.0,
                                   doc="c_f rotational [N m s/rad] of FC: the jobs never press a moment")
     fc_ki: float = param(10.0, 0.0, 100.0,

@@ -41,7 +41,7 @@ def test_a_freed_tool_slides_at_about_the_guarded_speed():
 def test_below_the_guarded_speed_the_press_is_unchanged():
     c = load_config().controller
     f_env, f_d = np.array([0, 0, -20.0, 0, 0, 0]), np.array([0, 0, 20.0, 0, 0, 0])
-    for v in (0.0, 0.004, -0.009):
+    for v in (0.0, 0.004, -0.0049):
         xdot = np.array([0, 0, v, 0, 0, 0])
         plain = _fc(0.0, 0.0).update_local(f_env, f_d, xdot).copy()
         guarded = _fc(c.fc_guard_speed, c.fc_guard_damping).update_local(f_env, f_d, xdot)
