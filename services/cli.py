@@ -94,6 +94,9 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from services.common.lifecycle import die_with_spawner
+
+    die_with_spawner()  # a service of `a3cqp up` stops when its launcher dies, however it dies
     argv = sys.argv[1:] if argv is None else list(argv)
     selected = _selected(argv)
     if selected in PASSTHROUGH and selected in _available():

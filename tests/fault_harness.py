@@ -96,7 +96,8 @@ class LauncherStack:
         self.up: TimedProcess | None = None
         self.watch: Watch | None = None
 
-    def start(self, timeout: float = 240.0) -> None:
+    def up_args(self) -> list[str]:
+        """The ``a3cqp`` arguments of this stack's ``up``."""
         profiles = ["record", "operator"]
         args = ["--config", str(self.config_path), "up", *self.only,
                 "-f", str(compose_with_operator(self.tmp / "compose.yaml")), "--router", self.endpoint,
@@ -106,8 +107,11 @@ class LauncherStack:
             args += ["--set", var]
         for profile in profiles:
             args += ["--profile", profile]
+        return args
+
+    def start(self, timeout: float = 240.0) -> None:
         self.watch = Watch(self.cfg, self.scene)
-        self.up = TimedProcess(args, self.endpoint)
+        self.up = TimedProcess(self.up_args(), self.endpoint)
         self.up.wait_for_line("services healthy", timeout=timeout)
         # Driven: the controller commands the sim (not braking, past the first steps).
         if not self.watch.wait(lambda tl: any(not b[2] for b in tl.braking) and self.watch.last_step() > 200,

@@ -17,6 +17,7 @@ import argparse
 import logging
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -26,7 +27,7 @@ from pathlib import Path
 
 from services.common.bus import Bus
 from services.common.config import load_config
-from services.common.lifecycle import stop_on_signals
+from services.common.lifecycle import signal_on_parent_death, stop_on_signals
 from services.common.robots.fr3_description import FR3_URDF, franka_config, sim_mjcf_path
 
 log = logging.getLogger("a3cqp.franka-sim")
@@ -81,6 +82,7 @@ def main(args) -> int:
     priority = args.priority
 
     def realtime() -> None:  # in the child, before exec: every thread of the server inherits it
+        signal_on_parent_death(signal.SIGTERM)  # and it stops with this node, however the node dies
         if priority:
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))

@@ -63,6 +63,7 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
 def main_up(args) -> int:
     from services.common.bus import ENV_CONNECT, ENV_LISTEN, Bus, env_list
     from services.common.config import CONFIG_ENV_VAR, load_config
+    from services.common.lifecycle import on_first_signal
     from services.launcher.compose import ComposeError, load_compose
     from services.launcher.supervisor import LaunchError, Supervisor
 
@@ -87,6 +88,11 @@ def main_up(args) -> int:
               "so peers on other hosts cannot connect to them directly", file=sys.stderr)
     if args.config:
         env[CONFIG_ENV_VAR] = str(Path(args.config).resolve())
+    starts_router = any(s.command[:2] == ["a3cqp", "router"] and not s.remote for s in specs)
+    problem = already_running(args.run_dir, router if starts_router else None)
+    if problem:
+        print(f"a3cqp up: {problem}", file=sys.stderr)
+        return 1
     args.run_dir.mkdir(parents=True, exist_ok=True)
     supervisor = Supervisor(specs, args.run_dir, env, console=not args.quiet, connect=connect,
                             remote_timeout_s=args.remote_timeout)
@@ -95,11 +101,7 @@ def main_up(args) -> int:
         if spec.command[:2] == ["a3cqp", "router"]:
             spec.environment.setdefault(ENV_LISTEN, router)
 
-    def stop(*_):
-        supervisor.stopping.set()
-
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    on_first_signal(supervisor.stopping.set)
     bus = None
     code = 0
     try:
@@ -131,6 +133,47 @@ def main_up(args) -> int:
         if bus is not None:
             bus.close()
     return code
+
+
+def already_running(run_dir: Path, router: str | None) -> str | None:
+    """Why a new stack cannot start here, said at once: the stack of ``run_dir`` still runs (its
+    launcher, or services a hard-killed launcher left), or ``router``'s port is taken."""
+    state_file = run_dir / "state.json"
+    if state_file.exists():
+        try:
+            state = json.loads(state_file.read_text())
+        except (OSError, ValueError):
+            state = {}
+        launcher = state.get("launcher_pid")
+        if launcher != os.getpid() and _is_a3cqp(launcher):
+            return (f"a stack is already running from {run_dir} (launcher pid {launcher}); stop it with "
+                    f"`a3cqp down --run-dir {run_dir}` (or Ctrl-C in its terminal), or start another "
+                    "with its own --run-dir and --router")
+        services = state.get("services", {})
+        left = {name: s.get("pid") for name, s in services.items() if _is_a3cqp(s.get("pid"))}
+        if left:
+            listed = ", ".join(f"{name} (pid {pid})" for name, pid in left.items())
+            return (f"services of an earlier stack in {run_dir} still run without their launcher: {listed}; "
+                    f"`a3cqp down --run-dir {run_dir}` stops them")
+    if router is not None:
+        from services.common.net import endpoint_in_use
+
+        if endpoint_in_use(router):
+            return (f"the router's endpoint {router} is in use: another stack (`a3cqp ps` in its run "
+                    "directory), a zenohd, or another program holds it; stop it, or give this stack "
+                    "another --router")
+    return None
+
+
+def _is_a3cqp(pid) -> bool:
+    """Whether ``pid`` is a live process of this project (not a recycled pid of something else)."""
+    if not _pid_alive(pid):
+        return False
+    try:
+        cmdline = Path(f"/proc/{int(pid)}/cmdline").read_bytes()
+    except OSError:
+        return True  # no /proc (not Linux): alive is all that can be known
+    return b"services.cli" in cmdline or b"a3cqp" in cmdline
 
 
 def robot_stack(args) -> tuple[Path | None, tuple[str, ...], dict[str, str]]:

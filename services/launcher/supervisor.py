@@ -1,6 +1,8 @@
 """``a3cqp up``'s process supervisor: start in dependency order, wait healthy, restart, stop.
 
-Every service runs in its own process group (so a stop reaches its children too), its output is
+Every service runs in its own process group (so a stop reaches its children too) and gets a
+SIGTERM from the kernel when the supervisor dies (:mod:`services.common.lifecycle`: call
+:meth:`Supervisor.start` from a thread that outlives the service), its output is
 prefixed and coloured on the console and written to ``<run_dir>/logs/<service>.log``, and the
 state of the stack (pids, restarts) is kept in ``<run_dir>/state.json`` for ``ps``/``down``/``logs``.
 Health is the service's liveliness token on the bus, watched through the launcher's own session.
@@ -21,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.common.identity import ENV_IDENTITY
+from services.common.lifecycle import child_environment
 from services.launcher.compose import ServiceSpec
 
 COLOURS = ("\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[91m", "\033[92m", "\033[93m")
@@ -130,7 +133,8 @@ class Supervisor:
         # A service's identity (secured profile) comes from its own entry only, never from the
         # launcher's environment (the launcher's own identity) or --set.
         inherited = {k: v for k, v in {**os.environ, **self.env}.items() if k != ENV_IDENTITY}
-        env = {**inherited, **spec.environment, "PYTHONUNBUFFERED": "1"}
+        # the service dies with this thread's process (services.common.lifecycle)
+        env = child_environment({**inherited, **spec.environment, "PYTHONUNBUFFERED": "1"})
         log_file = os.fdopen(os.open(self.log_dir / f"{spec.name}.log",  # private: a log may hold
                                      os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600), "ab")  # a token
         running.process = subprocess.Popen(

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
 
 from services.common.config import load_config
+from services.common.lifecycle import on_first_signal
 from services.recorder.mcapio import RawMessage, RecordingError, read_all
 
 log = logging.getLogger("a3cqp.replay")
@@ -127,8 +127,7 @@ def main(args) -> int:
     with Bus(args.service, cfg, announce=False) as bus:
         pubs = {topic: bus.publisher(args.prefix + topic) for topic in topics_of(messages)}
         replayer = Replayer(messages, lambda topic, data: pubs[topic].put_bytes(data), args.speed)
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: replayer.stop.set())
+        on_first_signal(replayer.stop.set)
         bus.announce()
         matched = wait_for_routes(list(pubs.values()), cfg.recorder.replay_start_delay_s, replayer.stop)
         span = (messages[-1].publish_time - messages[0].publish_time) / 1e9

@@ -8,28 +8,18 @@ to zero within the rate limit, then ``motion_finished``).
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import signal
 import sys
 
+from services.common.lifecycle import signal_on_parent_death
 from services.controller.franka.loop import FrankaLoop
 from services.controller.franka.shared import SharedChannel
-
-PR_SET_PDEATHSIG = 1
-
-
-def _stop_with_the_parent() -> None:
-    """SIGTERM to this process when the bus side dies (Linux; a no-op elsewhere)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
 
 
 def loop_main(cfg, channel_name: str, ring: int, events, log_level: int) -> None:
     logging.basicConfig(level=log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    _stop_with_the_parent()
+    signal_on_parent_death(signal.SIGTERM)  # the bus side died: stop the motion cleanly
     sys.setswitchinterval(cfg.franka.gil_switch_interval_s)  # the events queue's feeder thread yields fast
     channel = SharedChannel.attach(channel_name, ring)
 
