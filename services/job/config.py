@@ -48,6 +48,13 @@ class PegJobConfig:
                                     "move): the peg meets the rim at this speed, and in a rigid contact "
                                     "the impact scales with it (12 trials: 0.02 m/s min-jerk 80-170 N at "
                                     "1 kHz, 0.02 constant 78-101 N, 0.01 constant 42-48 N)")
+    insert_max_lead: float = param(
+        0.002, 0.0005, 0.05,
+        doc="during insertion x_d leads the tip by at most this along the bore axis [m] (it goes on "
+            "across it): IK then presses the rim with at most Lambda K_p times it (~6.5 N) and, when "
+            "FC lets the axis go with the peg free, pulls it at most K_p lead / K_v (30 mm/s). A descent "
+            "that ran on while FC held the peg on the rim left x_d 11 mm below it, and IK drove the "
+            "freed peg onto the rim at 85 mm/s: 58-64 N over 10 ms (seed 0 trial 11, whole stack)")
     align_depth: float = param(0.002, 0.0, 0.05,
                                doc="with the tip this far below the nominal mouth, the job's target yields "
                                    "to the sensed side force and moment (services/job/accommodation.py) [m]")

@@ -162,11 +162,24 @@ class PegInHoleJob:
 
     def _target(self, t: float, tcp) -> np.ndarray:
         shift = self.accommodation.shift if self.phase in ("insert", "inserted") else 0.0
+        if self.phase == "insert" and self.segment is not None:
+            return self._lead_limited(self.segment.at(t), tcp) + shift
         if self.segment is not None:
             return self.segment.at(t) + shift
         if self.phase in ("done", "inserted"):
             return self.hold + shift
         return tcp  # disengage: the operator leads, x_d follows the tool
+
+    def _lead_limited(self, target, tcp) -> np.ndarray:
+        """The insertion's x_d no deeper than ``insert_max_lead`` below the tip along the bore axis
+        (across it, it goes on): while FC held the peg on the rim the descent ran on, up to 11 mm below
+        it, and when the peg came free above the bore and the agents handed the axis back to IK,
+        IK's spring drove it onto the rim at 85 mm/s (125 N at 1 kHz, 58-64 N over 10 ms, seed 0
+        trial 11)."""
+        lead = self.depth(target) - self.depth(tcp)
+        if lead > self.pcfg.insert_max_lead:
+            target = target + (lead - self.pcfg.insert_max_lead) * self.axis
+        return target
 
     def _approach_pose(self, error) -> np.ndarray:
         return self.mouth + self.pcfg.approach_height * self.axis + np.array([error[0], error[1], 0.0])

@@ -129,6 +129,26 @@ def test_peg_blocked_on_the_rim_times_out():
     assert failure.reason == "insertion timeout" and failure.phase == "insert"
 
 
+def test_the_insertion_target_leads_a_blocked_peg_by_at_most_the_lead_along_the_bore():
+    """A peg held on the rim above the mouth: x_d stays within ``insert_max_lead`` of the tip along
+    the bore axis (it went down to the bore's bottom before); across the axis it goes its way."""
+    cfg = load_config(overrides={"job": {"cycles": 1}})
+    job = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg))
+    lead = cfg.job.peg.insert_max_lead
+    rim_z = cfg.sim.peg.mouth_height + 0.001
+    tcp, leads, lateral = HOME.copy(), [], []
+    for k in range(3000):
+        state = job.update(k * 0.01, tcp)
+        target = np.array(state.target, dtype=float)
+        if state.phase == "insert":
+            leads.append(job.depth(target) - job.depth(tcp))
+            lateral.append(np.linalg.norm((target - job.mouth)[:2]))
+        tcp = tcp + 0.2 * (target - tcp)
+        tcp[2] = max(tcp[2], rim_z)  # the rim holds the tip
+    assert leads and max(leads) <= lead + 1e-9 and max(leads) > 0.5 * lead
+    assert lateral[-1] < 1e-3, "x_d did not stay on its way along the bore's axis"
+
+
 def test_lenient_tolerance_switches_before_the_approach_pose():
     cfg = load_config(overrides={"job": {"cycles": 1}})
     strict = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg), tolerance=0.001)
