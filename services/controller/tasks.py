@@ -130,7 +130,7 @@ class ContactForceTask:
         self._still = np.array([ki_max_speed] * 3 + [np.inf] * 3) if ki_max_speed > 0 else None
         self._standing = np.zeros(6, dtype=bool)
         self.damping = np.zeros(6) if damping is None else np.asarray(damping, dtype=float).copy()
-        self._damped = bool(self.damping.any()) or (guard_speed > 0.0 and guard_damping > 0.0)
+        self._damped = bool(self.damping.any()) or self._guarded
         self._drag = np.zeros(6)
         self._pressed = np.zeros(6)  # |s|: the axes FC presses along
         self.mu = mu

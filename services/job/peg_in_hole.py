@@ -123,8 +123,8 @@ class PegInHoleJob:
                                     duration_s=t - timed_from))
                 # x_d stops where it is: a step to the tool would release IK's push on the bore wall
                 # at once (one step at ~300 N in process)
-                self._enter("inserted", t, None, c.speed, self.segment.at(t), events,
-                            reason="waiting for the operator")
+                self._enter("inserted", t, None, c.speed, self._lead_limited(self.segment.at(t), tcp),
+                            events, reason="waiting for the operator")
             elif elapsed > pc.insert_timeout_s:
                 events.append(Event("failure", "insert", reason="insertion timeout", duration_s=elapsed))
                 self._retract(t, tcp, events)

@@ -149,6 +149,26 @@ def test_the_insertion_target_leads_a_blocked_peg_by_at_most_the_lead_along_the_
     assert lateral[-1] < 1e-3, "x_d did not stay on its way along the bore's axis"
 
 
+def test_the_target_does_not_jump_when_the_insertion_succeeds():
+    """A peg that lags x_d down the bore (FC's guarded slide): at the success depth x_d holds where
+    it was, the lead-limited target, not the descent's own point further down."""
+    cfg = load_config(overrides={"job": {"cycles": 1}})
+    job = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg))
+    tcp, last, jumps = HOME.copy(), None, []
+    for k in range(6000):
+        state = job.update(k * 0.01, tcp)
+        target = np.array(state.target, dtype=float)
+        if last is not None and state.phase == "inserted" and last[0] == "insert":
+            jumps.append(np.linalg.norm(target - last[1]))
+        last = (state.phase, target)
+        if state.phase == "inserted":
+            break
+        # the tip lags: it moves at most 4 mm/s toward x_d (a slow slide), so the descent runs ahead
+        step = target - tcp
+        tcp = tcp + step * min(1.0, 4e-5 / max(np.linalg.norm(step), 1e-12))
+    assert jumps and jumps[0] < 1e-3, jumps
+
+
 def test_lenient_tolerance_switches_before_the_approach_pose():
     cfg = load_config(overrides={"job": {"cycles": 1}})
     strict = make_job("peg-in-hole", cfg, HOME, nominal_fixture("peg-in-hole", cfg), tolerance=0.001)
