@@ -18,7 +18,6 @@ import logging
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -28,6 +27,7 @@ from pathlib import Path
 from services.common.bus import Bus
 from services.common.config import load_config
 from services.common.lifecycle import signal_on_parent_death, stop_on_signals
+from services.common.net import endpoint_in_use
 from services.common.robots.fr3_description import FR3_URDF, franka_config, sim_mjcf_path
 
 log = logging.getLogger("a3cqp.franka-sim")
@@ -64,16 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "which has its own computer: below the controller's loop; 0 = normal)")
 
 
-def port_in_use(port: int = FCI_PORT) -> bool:
-    """Whether something on this machine already answers on the FCI port (on loopback)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.settimeout(0.5)
-        return probe.connect_ex(("127.0.0.1", port)) == 0
-
-
 def main(args) -> int:
     cfg = load_config(args.config)
-    if port_in_use():
+    if endpoint_in_use(f"tcp/127.0.0.1:{FCI_PORT}"):
         log.error("franka-sim: port %d is in use: another franka-sim (or FCI server) runs on this machine; "
                   "stop it first (libfranka always dials %d, so there can be one)", FCI_PORT, FCI_PORT)
         return 1

@@ -27,13 +27,16 @@ def test_a_sigterm_that_lands_on_another_thread_stops_the_main_thread():
     """The kernel picks any thread for a process's signal; with a plain ``Event.wait()`` the main
     thread never ran the handler when a library thread got it (this script then hangs to its timeout)."""
     done = run_python("""
-        import signal, threading, time
+        import os, signal, threading, time
         from services.common.lifecycle import stop_on_signals
         stop = stop_on_signals()
+        main = threading.get_native_id()
         def other():
-            time.sleep(0.3)
+            wchan = f"/proc/self/task/{main}/wchan"
+            deadline = time.monotonic() + 10
+            while "futex" not in open(wchan).read() and time.monotonic() < deadline:
+                os.sched_yield()  # until the main thread blocks in stop.wait()
             signal.pthread_kill(threading.get_ident(), signal.SIGTERM)  # to this thread, not main
-            time.sleep(30)
         threading.Thread(target=other, daemon=True).start()
         t0 = time.monotonic()
         stop.wait()
@@ -61,7 +64,7 @@ def test_a_child_started_with_the_parent_variable_dies_with_its_parent():
     """A parent that starts a service child (``PARENT_ENV``) and is then SIGKILLed: the child gets
     SIGTERM from the kernel and stops cleanly."""
     parent = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
-        import os, subprocess, sys, time
+        import os, signal, subprocess, sys
         from services.common.lifecycle import child_environment
         child = subprocess.Popen([sys.executable, "-c",
                                   "from services.common.lifecycle import die_with_spawner, stop_on_signals;"
@@ -69,7 +72,7 @@ def test_a_child_started_with_the_parent_variable_dies_with_its_parent():
                                   "s.wait(); print('stopped cleanly', flush=True)"],
                                  env=child_environment(dict(os.environ)), stdout=sys.stdout)
         print(child.pid, flush=True)
-        time.sleep(60)
+        signal.pause()  # until the test kills this parent
     """)], cwd=REPO, stdout=subprocess.PIPE, text=True)
     try:
         child_pid = int(parent.stdout.readline())
