@@ -26,6 +26,7 @@ from services.common import codec
 from services.common.identity import ENV_IDENTITY, IdentityError, identity_from_env, transport_config
 from services.common.keys import Keys
 from services.common.memory import memory_levels
+from services.common.sequence import StreamCounter
 from services.common.stats import Counters, LoopTimer
 
 log = logging.getLogger("a3cqp.bus")
@@ -99,7 +100,8 @@ class RateLimitedLog:
 
 
 class TypedPublisher:
-    """Publishes protobuf messages of one type on one key."""
+    """Publishes protobuf messages of one type on one key, each sample sequenced
+    (:mod:`services.common.sequence`: a recorder detects every gap)."""
 
     def __init__(self, bus: Bus, key: str, express: bool):
         self.key = key
@@ -107,15 +109,17 @@ class TypedPublisher:
         self._counter = f"published/{key}"
         self._pub = bus.session.declare_publisher(
             key, congestion_control=zenoh.CongestionControl.BLOCK, express=express)
-        self._send, self._count = self._pub.put, bus.counters.add  # looked up once, not per put
+        self.stream = StreamCounter()
+        # looked up once, not per put
+        self._send, self._count, self._stamp = self._pub.put, bus.counters.add, self.stream.next_attachment
 
     def put(self, msg: Message) -> None:
-        self._send(msg.SerializeToString())
+        self._send(msg.SerializeToString(), attachment=self._stamp())
         self._count(self._counter)
 
     def put_bytes(self, data: bytes) -> None:
         """Publish an already-encoded payload (replay, fault injection tests)."""
-        self._send(data)
+        self._send(data, attachment=self._stamp())
         self._count(self._counter)
 
     def wait_matched(self, timeout: float) -> bool:
@@ -134,11 +138,12 @@ class TypedPublisher:
 
 
 class _Injected(NamedTuple):
-    """What :meth:`Bus.inject` hands a subscriber's handler: the two fields of a
-    :class:`zenoh.Sample` that the handlers read."""
+    """What :meth:`Bus.inject` hands a subscriber's handler: the fields of a
+    :class:`zenoh.Sample` that the handlers read (an injected sample is not sequenced)."""
 
     key_expr: zenoh.KeyExpr
     payload: zenoh.ZBytes
+    attachment: zenoh.ZBytes | None = None
 
 
 class Bus:
@@ -237,13 +242,18 @@ class Bus:
         self.counters.add(f"rejected/{key}")
         self._rejections.warning(f"reject:{key}", f"{self.service}: rejected sample on {key}: {reason}")
 
-    def subscribe_raw(self, key: str, callback: Callable[[str, bytes], None]):
-        """Receive every payload undecoded (recorder, bus tools)."""
+    def subscribe_raw(self, key: str, callback: Callable[..., None], *, attachment: bool = False):
+        """Receive every payload undecoded (recorder, bus tools): ``callback(key, payload)``, or
+        with ``attachment=True`` ``callback(key, payload, attachment_bytes_or_None)``."""
 
         def handler(sample: zenoh.Sample) -> None:
             key_str, payload = str(sample.key_expr), sample.payload.to_bytes()
             try:
-                callback(key_str, payload)
+                if attachment:
+                    extra = sample.attachment
+                    callback(key_str, payload, None if extra is None else extra.to_bytes())
+                else:
+                    callback(key_str, payload)
             except Exception as exc:  # noqa: BLE001
                 self.counters.add("errors/raw")
                 self._rejections.warning("error:raw", f"{self.service}: raw callback failed: {exc!r}")

@@ -24,6 +24,11 @@ class RecorderConfig:
                             doc="samples buffered between the Zenoh callback and the writer thread "
                                 "(~200 s of the full stack); a sample arriving on a full queue is "
                                 "a counted drop")
+    drain_quiet_s: float = param(0.2, 0.01, 5.0,
+                                 doc="a clean stop keeps receiving until nothing has arrived for this "
+                                     "long, so that the samples in flight reach the file")
+    drain_max_s: float = param(1.0, 0.0, 30.0,
+                               doc="... but at most this long (a stack still running never goes quiet)")
     stats_period_s: float = param(10.0, 0.5, 3600.0, doc="per-channel stats printed this often")
     replay_start_delay_s: float = param(2.0, 0.0, 30.0,
                                         doc="replay: wait at most this long for every publisher to "

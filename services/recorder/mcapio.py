@@ -8,7 +8,8 @@ and its dependencies, named with the message's full name (``a3cqp.v1.JointState`
 :func:`iter_records` reads a file in *file order* (the order the recorder received the samples),
 validating chunk CRCs.  A file cut short (a recorder killed by SIGKILL, a full disk) yields every
 message up to the last complete chunk and then reports the truncation; a file that is not MCAP, or
-whose content is damaged, raises :class:`RecordingError` with a one-line reason.
+whose content is damaged, raises :class:`RecordingError` with a one-line reason.  The gap records
+(:mod:`services.recorder.gaps`) met on the way are collected in :attr:`ReadResult.gaps`.
 """
 
 from __future__ import annotations
@@ -17,9 +18,10 @@ import os
 import struct
 import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from services.common.keys import ROOT, Keys
+from services.recorder.gaps import GAP_RECORD, Gap
 
 MESSAGE_ENCODING = "protobuf"
 SCHEMA_ENCODING = "protobuf"
@@ -69,6 +71,7 @@ class ReadResult:
     truncated: bool = False
     reason: str = ""
     summary: bool = False      # the file was closed cleanly (footer and summary present)
+    gaps: list[Gap] = field(default_factory=list)  # the samples the recorder knew it missed
 
 
 def _describe(exc: BaseException) -> str:
@@ -79,7 +82,7 @@ def _describe(exc: BaseException) -> str:
 def iter_records(path: str | os.PathLike, result: ReadResult | None = None) -> Iterator[RawMessage]:
     """Every message of ``path`` in file order; see the module docstring for damaged files."""
     from mcap.exceptions import EndOfFile, InvalidMagic, McapError
-    from mcap.records import Channel, Footer, Message, Schema
+    from mcap.records import Channel, Footer, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 
     result = result if result is not None else ReadResult()
@@ -127,6 +130,8 @@ def iter_records(path: str | os.PathLike, result: ReadResult | None = None) -> I
                 channels[record.id] = record
             elif isinstance(record, Footer):
                 result.summary = True
+            elif isinstance(record, Metadata) and record.name == GAP_RECORD:
+                result.gaps.append(Gap.from_metadata(record.metadata))
             elif isinstance(record, Message):
                 channel = channels.get(record.channel_id)
                 if channel is None:

@@ -11,6 +11,13 @@ in ``health/recorder``, like ``recorded/<key>`` and ``bytes/<key>``; the health'
 samples waiting now (``backlog``) and the most that ever waited (``backlog_peak``): a writer that
 falls behind (a machine short of CPU) shows there, and in the recorder's memory, before it drops.
 
+Every sample of the project's publishers carries its stream's sequence number: a hole in it, a
+sample lost anywhere between the publisher and the file, is a *gap* (:mod:`services.recorder.gaps`),
+written into the file as a ``Metadata`` record (topic, stream, from, to, count), counted
+(``lost/<key>``) and reported at stop: "N samples lost on K channels" or "nothing lost".  A clean
+stop drains first: it keeps receiving until nothing has arrived for ``recorder.drain_quiet_s`` (at
+most ``recorder.drain_max_s``), so that what was in flight is in the file.
+
 Times: ``publish_time`` is the wall clock at reception; ``log_time`` is the simulation time of the
 message's stamp, in ns.  The simulation time restarts at 0 on each reset of the simulator, so the
 recording keeps one *epoch* per episode: a channel whose stamp goes back starts the next epoch, whose
@@ -34,6 +41,8 @@ from dataclasses import dataclass, field
 
 from services.common.config import load_config
 from services.common.lifecycle import stop_on_signals
+from services.common.sequence import read_stamp
+from services.recorder.gaps import GAP_RECORD, Gap, GapTracker
 from services.recorder.mcapio import MESSAGE_ENCODING, SCHEMA_ENCODING, message_class, schema_data
 
 log = logging.getLogger("a3cqp.recorder")
@@ -59,6 +68,7 @@ class ChannelStats:
     messages: int = 0
     bytes: int = 0
     dropped: int = 0
+    lost: int = 0
 
 
 @dataclass
@@ -122,17 +132,22 @@ class Recorder:
         self.error: BaseException | None = None
         self.started_wall = 0.0
         self.backlog_peak = 0  # the most samples ever waiting for the writer
+        self.gaps = GapTracker(time.time_ns())
+        self._pending_gaps: list[Gap] = []  # written at the next chunk flush (a Metadata record
+        self._last_arrival = 0.0            # closes the chunk), monotonic time of the last sample
 
     # -- lifetime ----------------------------------------------------------------------------
     def start(self) -> Recorder:
+        self.gaps.started_ns = time.time_ns()
         self._open(self.path)
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
         self.started_wall = time.time()
         self.bus.level("backlog", self._queue.qsize)
         self.bus.level("backlog_peak", lambda: self.backlog_peak)
+        self.bus.level("lost", self.gaps.total_lost)
         for expr in self.key_exprs:
-            self._subs.append(self.bus.subscribe_raw(expr, self._on_sample))
+            self._subs.append(self.bus.subscribe_raw(expr, self._on_sample, attachment=True))
         return self
 
     def split(self) -> None:
@@ -141,8 +156,21 @@ class Recorder:
         ones after in the next."""
         self._queue.put(_SPLIT)
 
+    def drain(self) -> None:
+        """Go on receiving until nothing has arrived for ``drain_quiet_s`` (at most
+        ``drain_max_s``): the samples in flight when a clean stop began reach the file."""
+        quiet, deadline = self.rcfg.drain_quiet_s, time.monotonic() + self.rcfg.drain_max_s
+        idle = threading.Event()  # never set: a wait that no signal handler can cut short
+        while (now := time.monotonic()) < deadline:
+            left = self._last_arrival + quiet - now
+            if left <= 0:
+                return
+            idle.wait(min(left, deadline - now))
+
     def close(self) -> None:
-        """Stop receiving, write what is queued, close the file with its summary."""
+        """Drain, stop receiving, write what is queued, close the file with its summary."""
+        if self._subs:
+            self.drain()
         for sub in self._subs:
             try:
                 sub.undeclare()
@@ -173,6 +201,7 @@ class Recorder:
         self.paths.append(path)
 
     def _finish(self) -> None:
+        self._write_gaps()
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -185,9 +214,10 @@ class Recorder:
         log.info("recorder: went on in %s", self.paths[-1])
 
     # -- the Zenoh side: never blocks ----------------------------------------------------------
-    def _on_sample(self, key: str, payload: bytes) -> None:
+    def _on_sample(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        self._last_arrival = time.monotonic()
         try:
-            self._queue.put_nowait((key, payload, time.time_ns()))
+            self._queue.put_nowait((key, payload, time.time_ns(), attachment))
             waiting = len(self._queue.queue)  # no lock: a deque's length, read under the GIL
             if waiting > self.backlog_peak:
                 self.backlog_peak = waiting
@@ -220,6 +250,9 @@ class Recorder:
                 if item is not None:
                     dirty |= self._write(*item)
                 if time.monotonic() >= next_flush:
+                    if self._pending_gaps:
+                        self._write_gaps()
+                        dirty = False
                     if dirty:
                         self._writer.flush()
                         dirty = False
@@ -246,7 +279,28 @@ class Recorder:
             ch.channel_id = self._writer.register_channel(key, MESSAGE_ENCODING, schema_id)
         return ch
 
-    def _write(self, key: str, payload: bytes, wall_ns: int) -> bool:
+    def _write_gaps(self) -> None:
+        """The gaps noticed since the last flush, one Metadata record each (the first closes the
+        current chunk: they are written at a flush, not as they come)."""
+        for gap in self._pending_gaps:
+            self._writer.add_metadata(GAP_RECORD, gap.metadata())
+        self._pending_gaps.clear()
+
+    def _note_gap(self, key: str, attachment: bytes | None, wall_ns: int) -> int | None:
+        """Follow the sample's stream; its sequence number (None if it carries none)."""
+        stamp = read_stamp(attachment)
+        gap = self.gaps.observe(key, stamp, wall_ns)
+        if gap is not None:
+            self._pending_gaps.append(gap)
+            with self._lock:
+                self.stats.setdefault(key, ChannelStats()).lost += gap.count
+            self.bus.counters.add(f"lost/{key}", gap.count)
+            log.warning("recorder: %d sample(s) lost on %s (sequence %d to %d)", gap.count, key,
+                        gap.first, gap.last)
+        return None if stamp is None else stamp.sequence
+
+    def _write(self, key: str, payload: bytes, wall_ns: int, attachment: bytes | None = None) -> bool:
+        sequence = self._note_gap(key, attachment, wall_ns)
         ch = self._channel(key)
         if ch is None:
             self.unknown[key] = self.unknown.get(key, 0) + 1
@@ -263,8 +317,10 @@ class Recorder:
         stamped = msg.HasField("stamp") and 0.0 <= stamp.sim_time <= MAX_SIM_TIME_S
         sim_ns = round(stamp.sim_time * 1e9) if stamped else 0
         log_time = self._clock.log_time(ch, stamped, sim_ns, stamp.step)
-        self._writer.add_message(ch.channel_id, log_time=log_time, data=payload,
-                                 publish_time=wall_ns, sequence=ch.sequence)
+        # MCAP's sequence is the publisher's counter where the sample carries one (as the format
+        # intends), else the recorder's own count of the channel; both are 32-bit there.
+        self._writer.add_message(ch.channel_id, log_time=log_time, data=payload, publish_time=wall_ns,
+                                 sequence=(ch.sequence if sequence is None else sequence) & 0xFFFFFFFF)
         ch.sequence += 1
         with self._lock:
             st = self.stats.setdefault(key, ChannelStats())
@@ -283,12 +339,14 @@ class Recorder:
 
     def summary(self) -> str:
         with self._lock:
-            items = sorted((k, ChannelStats(s.messages, s.bytes, s.dropped)) for k, s in self.stats.items())
+            items = sorted((k, ChannelStats(s.messages, s.bytes, s.dropped, s.lost))
+                           for k, s in self.stats.items())
         width = max([len(k) for k, _ in items] + [5])
-        lines = [f"{'topic':<{width}}  {'messages':>9}  {'bytes':>11}  {'dropped':>7}"]
-        lines += [f"{k:<{width}}  {s.messages:>9}  {s.bytes:>11}  {s.dropped:>7}" for k, s in items]
+        lines = [f"{'topic':<{width}}  {'messages':>9}  {'bytes':>11}  {'dropped':>7}  {'lost':>6}"]
+        lines += [f"{k:<{width}}  {s.messages:>9}  {s.bytes:>11}  {s.dropped:>7}  {s.lost:>6}"
+                  for k, s in items]
         n, b, d = self.totals()
-        lines.append(f"{'total':<{width}}  {n:>9}  {b:>11}  {d:>7}")
+        lines.append(f"{'total':<{width}}  {n:>9}  {b:>11}  {d:>7}  {self.gaps.total_lost():>6}")
         for label, table in (("not in the key table (not written)", self.unknown),
                              ("undecodable (not written)", self.rejected)):
             lines += [f"{label}: {k} x{v}" for k, v in sorted(table.items())]
@@ -328,14 +386,14 @@ def main(args) -> int:
             if time.monotonic() >= next_stats:
                 n, b, d = recorder.totals()
                 print(f"a3cqp record: {n} messages, {b} bytes, {d} dropped, "
-                      f"{len(recorder.stats)} channels", flush=True)
+                      f"{recorder.gaps.total_lost()} lost, {len(recorder.stats)} channels", flush=True)
                 next_stats += period
         recorder.close()
         n, b, d = recorder.totals()
         print(recorder.summary(), flush=True)
         print(f"a3cqp record: closed {', '.join(recorder.paths)}: {n} messages, {b} bytes, {d} dropped, "
-              f"{time.time() - recorder.started_wall:.1f} s", flush=True)
+              f"{time.time() - recorder.started_wall:.1f} s; {recorder.gaps.verdict()}", flush=True)
     if recorder.error is not None:
         print(f"a3cqp record: writer failed: {recorder.error!r}", file=sys.stderr)
         return 1
-    return 1 if d else 0
+    return 1 if d or recorder.gaps.total_lost() else 0  # the recording is incomplete

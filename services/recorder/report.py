@@ -44,6 +44,7 @@ class Run:
     first_wall: int = 0
     last_wall: int = 0
     truncated: str = ""
+    lost: Counter = field(default_factory=Counter)     # topic -> samples the recorder missed
 
 
 def load_run(path: str) -> Run:
@@ -72,6 +73,8 @@ def load_run(path: str) -> Run:
             run.health[decoded.service or msg.topic.rsplit("/", 1)[-1]] = decoded
     if result.truncated:
         run.truncated = result.reason
+    for gap in result.gaps:
+        run.lost[gap.topic] += gap.count
     if not run.counts:
         raise RecordingError(f"{path}: the recording holds no message")
     return run
@@ -126,6 +129,8 @@ def summary_markdown(run: Run, path: str) -> str:
         ("statuses on safe weights", str(safe)),
         ("rejected samples (health)", str(rejected)),
         ("recorder drops (health)", str(dropped)),
+        ("samples lost (gaps in the publishers' sequence numbers)",
+         f"{sum(run.lost.values())} on {len(run.lost)} channel(s)" if run.lost else "nothing lost"),
     ]
     if run.truth:
         tr = run.truth[-1][1]

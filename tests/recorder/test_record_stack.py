@@ -110,13 +110,17 @@ def stack_recording(tmp_path_factory):
 
 def test_counts_per_channel_equal_the_publishers_counters(stack_recording):
     counts: dict[str, int] = {}
-    for msg in iter_records(stack_recording["path"]):
+    result = ReadResult()
+    for msg in iter_records(stack_recording["path"], result):
         counts[msg.topic] = counts.get(msg.topic, 0) + 1
     recorded = {k: v for k, v in counts.items() if "/health/" not in k}
     expected = {k: v for k, v in stack_recording["expected"].items() if v}
-    assert recorded == expected
+    missing = {k: (recorded.get(k, 0), n) for k, n in expected.items() if recorded.get(k, 0) != n}
+    assert recorded == expected, (missing, result.gaps)
     assert recorded["a3cqp/panda/state/joints"] > 2000  # a whole trial: home, approach, insertion (>= 2 s)
-    assert "0 dropped" in stack_recording["recorder"].wait_for_line("closed", timeout=1)
+    closed = stack_recording["recorder"].wait_for_line("closed", timeout=1)
+    assert "0 dropped" in closed and closed.endswith("nothing lost"), closed
+    assert result.gaps == []
 
 
 def test_every_message_decodes_with_the_standard_reader(stack_recording):

@@ -16,6 +16,7 @@ from a3cqp.v1 import control_pb2, health_pb2, job_pb2, state_pb2
 from services.common.config import load_config
 from services.common.keys import Keys
 from services.common.stats import Counters
+from services.common.sequence import Stamp, attachment
 from services.recorder.mcapio import ReadResult, RecordingError, iter_records, message_class
 from services.recorder.record import Recorder
 from services.recorder.replay import Replayer, schedule
@@ -32,7 +33,7 @@ class FakeBus:
     def level(self, name, read):
         self.levels[name] = read
 
-    def subscribe_raw(self, key, callback):
+    def subscribe_raw(self, key, callback, attachment=False):
         self.callback = callback
         return type("Sub", (), {"undeclare": lambda self: None})()
 
@@ -164,6 +165,35 @@ def test_full_queue_counts_drops(tmp_path):
         bus.callback(bus.keys.joints, _joints(k))
     assert rec.stats["a3cqp/panda/state/joints"].dropped == 7
     assert bus.counters.get("dropped/a3cqp/panda/state/joints") == 7
+
+
+def test_gaps_follow_each_stream_across_a_split(tmp_path):
+    bus = FakeBus()
+    path = tmp_path / "run.mcap"
+    rec = Recorder(bus, str(path), load_config().recorder).start()
+    old = Stamp(stream=1, declared_ns=rec.gaps.started_ns - 1, sequence=0)   # declared before
+    new = Stamp(stream=2, declared_ns=rec.gaps.started_ns + 1, sequence=0)   # declared after
+    for seq in (500, 501, 503):          # joined in its middle: 500 is not a gap, 502 is
+        bus.callback(bus.keys.joints, _joints(seq), attachment(old._replace(sequence=seq)))
+    rec.split()
+    for seq in (504, 510):               # the stream goes on in the next file: 505-509 missed
+        bus.callback(bus.keys.joints, _joints(seq), attachment(old._replace(sequence=seq)))
+    wrench = state_pb2.FtWrench().SerializeToString()
+    for seq in (1, 2, 2, 3):             # declared after the start: 0 missed; the second 2 is late
+        bus.callback(bus.keys.ft, wrench, attachment(new._replace(sequence=seq)))
+    bus.callback(bus.keys.ft, state_pb2.FtWrench().SerializeToString())  # not sequenced: not followed
+    rec.close()
+    first, second = ReadResult(), ReadResult()
+    list(iter_records(rec.paths[0], first))
+    list(iter_records(rec.paths[1], second))
+    assert [(g.first, g.last) for g in first.gaps] == [(502, 502)]
+    assert sorted((g.topic.rsplit("/", 1)[-1], g.first, g.last) for g in second.gaps) == [
+        ("ft", 0, 0), ("joints", 505, 509)]
+    assert rec.gaps.lost == {bus.keys.joints: 6, bus.keys.ft: 1} and rec.gaps.late == {bus.keys.ft: 1}
+    assert rec.gaps.verdict() == "7 samples lost on 2 channels"
+    assert bus.counters.get(f"lost/{bus.keys.joints}") == 6 and bus.levels["lost"]() == 7
+    table = {line.split()[0]: line.split()[1:] for line in rec.summary().splitlines()[1:]}
+    assert table[bus.keys.joints][-1] == "6" and table["total"][-1] == "7"   # the "lost" column
 
 
 def test_backlog_levels_show_a_writer_falling_behind(tmp_path):
