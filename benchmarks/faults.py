@@ -81,6 +81,7 @@ def main() -> int:
         "rejoin_within_2s": sum(v <= REJOIN_S for v in rejoins),
         "median_rejoin_s": round(statistics.median(rejoins), 2) if rejoins else None,
         "median_rejoin_over_cold_start": round(statistics.median(ratios), 2) if ratios else None,
+        "worst_rejoin_over_cold_start": round(max(ratios), 2) if ratios else None,
         "max_recover_s": round(max(r.recover_s or 0.0 for r in results), 2),
         "lockstep_brake_step": brakes.get("lockstep"),
         "realtime_brake_step": brakes.get("realtime"),

@@ -111,6 +111,14 @@ def main(argv: list[str] | None = None) -> int:
     mode_module = MODE_MODULES.get((args.command, getattr(args, "mode", None)))
     if mode_module is not None:
         args.run = importlib.import_module(mode_module).main
+    from services.common import standby
+
+    if standby.standing_by():  # started ahead of need by `a3cqp up`: prepare, then wait for the word
+        prepare = getattr(sys.modules[args.run.__module__], "prepare", None)
+        if prepare is not None:
+            prepare(args)
+        if not standby.wait_for_start():
+            return 0
     from services.common.config import ConfigError
 
     try:

@@ -37,6 +37,7 @@ FAULTS = ("agent", "agents", "operator", "job", "dashboard", "recorder", "contro
 TARGETS = {"agent": ("agents-z",), "agents": tuple(f"agents-{a}" for a in AXES)}  # else: the fault's name
 REJOIN_S = 2.0  # target: a restarted service is healthy this long after the launcher started it again
 _STARTED = re.compile(r"^(?:\x1b\[[0-9;]*m)?(\S+)\s+\|(?:\x1b\[0m)? started \(pid (\d+)\)")
+_STANDBY_READY = re.compile(r"\|(?:\x1b\[0m)? standby ready \(pid (\d+)\)")
 
 
 def token(service: str) -> str:
@@ -60,15 +61,18 @@ class TimedProcess(ServiceProcess):
 
     def __init__(self, *args, **kwargs):
         self.started: list[tuple[float, str, int]] = []
+        self.standbys_ready: set[int] = set()
         super().__init__(*args, **kwargs)
 
     def _read(self) -> None:
         for raw in self.proc.stdout:
             line = raw.decode(errors="replace").rstrip()
-            match = _STARTED.match(line)
+            match, ready = _STARTED.match(line), _STANDBY_READY.search(line)
             with self._line_event:
                 if match:
                     self.started.append((time.monotonic(), match.group(1), int(match.group(2))))
+                if ready:
+                    self.standbys_ready.add(int(ready.group(1)))
                 self.lines.append(line)
                 self._line_event.notify_all()
 
@@ -123,6 +127,25 @@ class LauncherStack:
 
         state = json.loads((self.run_dir / "state.json").read_text())
         return {name: s["pid"] for name, s in state["services"].items() if s.get("pid")}
+
+    def wait_standbys(self, timeout: float = 60.0) -> bool:
+        """Until every service has its warm standby ready (``a3cqp up`` prepares them one at a time
+        once the stack is up, and a new one after each restart): the steady state a fault meets."""
+        import json
+
+        def ready() -> bool:
+            state = json.loads((self.run_dir / "state.json").read_text())
+            pids = [s.get("standby_pid") for s in state["services"].values() if not s.get("remote")]
+            return all(pid in self.up.standbys_ready for pid in pids)
+
+        deadline = time.monotonic() + timeout
+        with self.up._line_event:
+            while not ready():
+                left = deadline - time.monotonic()
+                if left <= 0 or self.up.proc.poll() is not None:
+                    return False
+                self.up._line_event.wait(min(left, 0.5))
+        return True
 
     def kill(self, service: str) -> None:
         os.killpg(self.pids()[service], signal.SIGKILL)
@@ -220,6 +243,8 @@ def run_fault(stack: LauncherStack, fault: str, timeout: float = 60.0, in_phase:
     services = TARGETS.get(fault, (fault,))
     tokens = [token(s) for s in services]
     tl = watch.timeline
+    if not stack.wait_standbys():
+        res.notes.append("struck before every standby was ready")
     t0 = time.monotonic()
     if stack.busy_phase is not None and in_phase:
         busy = ("PHASE", stack.busy_phase)

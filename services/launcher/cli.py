@@ -57,6 +57,9 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="VAR=VALUE",
                         help="a variable for ${VAR} in the compose file and the services' environment")
     parser.add_argument("--quiet", action="store_true", help="log to files only, not to the console")
+    parser.add_argument("--no-standby", dest="standby", action="store_false",
+                        help="restart a failed service as a fresh process, without the warm standby "
+                             "kept beside it (one more idle process per service)")
     _run_dir_argument(parser)
 
 
@@ -95,7 +98,7 @@ def main_up(args) -> int:
         return 1
     args.run_dir.mkdir(parents=True, exist_ok=True)
     supervisor = Supervisor(specs, args.run_dir, env, console=not args.quiet, connect=connect,
-                            remote_timeout_s=args.remote_timeout)
+                            remote_timeout_s=args.remote_timeout, standby=args.standby)
     # The router listens where the others connect.
     for spec in specs:
         if spec.command[:2] == ["a3cqp", "router"]:
@@ -290,11 +293,12 @@ def add_ps_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main_ps(args) -> int:
     state = _state(args.run_dir)
-    print(f"{'SERVICE':<16} {'PID':>8} {'RUNNING':<8} {'STATUS':<14} RESTARTS")
+    print(f"{'SERVICE':<16} {'PID':>8} {'RUNNING':<8} {'STATUS':<14} {'RESTARTS':<8}  STANDBY")
     for name, service in state["services"].items():
         running = "yes" if _pid_alive(service.get("pid")) else "no"
+        standby = service.get("standby_pid")
         print(f"{name:<16} {service.get('pid') or '-':>8} {running:<8} {service['status']:<14} "
-              f"{service['restarts']}")
+              f"{service['restarts']:<8}  {standby if standby and _pid_alive(standby) else '-'}")
     return 0
 
 

@@ -8,6 +8,12 @@ state of the stack (pids, restarts) is kept in ``<run_dir>/state.json`` for ``ps
 Health is the service's liveliness token on the bus, watched through the launcher's own session.
 A *remote* service (one of another host, ``a3cqp up --hosts``) is never started: :meth:`bring_up`
 only waits for its token, and ``ps`` shows it as ``remote``.
+
+Restarts are warm: once a service that restarts on failure is healthy, the supervisor starts a
+*standby* of it (:mod:`services.common.standby`: the same command, imported and prepared, waiting on
+its stdin), one standby preparing at a time so that they do not all compete with the running stack
+for the CPU at once.  A restart hands the work to the standby (a fresh process when there is none)
+and a new standby follows once the service is healthy again.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.common.identity import ENV_IDENTITY
+from services.common import standby as standby_protocol
 from services.common.lifecycle import child_environment
 from services.launcher.compose import ServiceSpec
 
@@ -32,6 +39,7 @@ STOP_TIMEOUT_S = 8.0
 MAX_BACKOFF_S = 30.0
 STABLE_S = 60.0  # a service that ran this long before failing starts its restart backoff afresh
 POLL_S = 0.05
+STANDBY_FAILURES_MAX = 3  # a standby that keeps dying before its use is not started again
 
 
 class LaunchError(RuntimeError):
@@ -49,6 +57,10 @@ class Running:
     started_at: float = 0.0
     status: str = "created"
     reader: threading.Thread | None = field(default=None, repr=False)
+    standby: subprocess.Popen | None = None   # the next process of this service, waiting
+    standby_reader: threading.Thread | None = field(default=None, repr=False)
+    standby_ready: threading.Event = field(default_factory=threading.Event, repr=False)
+    standby_failures: int = 0
 
 
 def resolve_command(command: list[str], nice: int = 0) -> list[str]:
@@ -62,8 +74,10 @@ def resolve_command(command: list[str], nice: int = 0) -> list[str]:
 class Supervisor:
     def __init__(self, specs: list[ServiceSpec], run_dir: Path, env: dict[str, str], *,
                  console: bool = True, alive: set[str] | None = None,
-                 connect: list[str] | None = None, remote_timeout_s: float | None = None):
+                 connect: list[str] | None = None, remote_timeout_s: float | None = None,
+                 standby: bool = True):
         self.specs = specs
+        self.standby = standby  # keep a warm standby of each service that restarts on failure
         self.connect = list(connect or [])  # where the launcher's session reaches the router
         self.remote_timeout_s = remote_timeout_s  # None: a remote service's own start_period
         self.run_dir = Path(run_dir)
@@ -128,33 +142,80 @@ class Supervisor:
         self.wait_healthy(running)
 
     # -- processes ------------------------------------------------------------------------
-    def start(self, running: Running) -> None:
+    def _spawn(self, running: Running, standby: bool) -> tuple[subprocess.Popen, threading.Thread]:
+        """A process of the service with its output pumped to the console and its log."""
         spec = running.spec
         # A service's identity (secured profile) comes from its own entry only, never from the
         # launcher's environment (the launcher's own identity) or --set.
         inherited = {k: v for k, v in {**os.environ, **self.env}.items() if k != ENV_IDENTITY}
+        extra = {standby_protocol.ENV: "1"} if standby else {}
         # the service dies with this thread's process (services.common.lifecycle)
-        env = child_environment({**inherited, **spec.environment, "PYTHONUNBUFFERED": "1"})
+        env = child_environment({**inherited, **spec.environment, "PYTHONUNBUFFERED": "1", **extra})
         log_file = os.fdopen(os.open(self.log_dir / f"{spec.name}.log",  # private: a log may hold
                                      os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600), "ab")  # a token
-        running.process = subprocess.Popen(
+        process = subprocess.Popen(
             resolve_command(spec.command, spec.nice), env=env, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+            stderr=subprocess.STDOUT, stdin=subprocess.PIPE if standby else subprocess.DEVNULL,
+            start_new_session=True)
+        reader = threading.Thread(target=self._pump, args=(running, process, log_file), daemon=True)
+        reader.start()
+        return process, reader
+
+    def start(self, running: Running) -> None:
+        """Start the service: its standby takes over where there is one, else a fresh process."""
+        spec = running.spec
+        promoted = self._promote(running)
+        if not promoted:
+            running.process, running.reader = self._spawn(running, standby=False)
         running.started_at = time.monotonic()
         running.status = "starting"
-        running.reader = threading.Thread(target=self._pump, args=(running, log_file), daemon=True)
-        running.reader.start()
-        self._say(spec.name, f"started (pid {running.process.pid}): {' '.join(spec.command)}",
-                  running.colour)
+        self._say(spec.name, f"started (pid {running.process.pid}){' from its standby' if promoted else ''}: "
+                  f"{' '.join(spec.command)}", running.colour)
         self.save_state()
 
-    def _pump(self, running: Running, log_file) -> None:
+    def _promote(self, running: Running) -> bool:
+        """Hand the service's work to its standby, if it has a live one."""
+        standby, running.standby = running.standby, None
+        if standby is None or standby.poll() is not None:
+            return False
+        try:
+            standby.stdin.write(standby_protocol.START_WORD)
+            standby.stdin.close()
+        except OSError:  # it died just now
+            return False
+        running.process, running.reader = standby, running.standby_reader
+        return True
+
+    def _keep_standby(self, running: Running) -> None:
+        """Start the service's next standby once it is healthy (one preparing at a time)."""
+        spec = running.spec
+        if running.standby is not None and running.standby.poll() is not None:
+            code, running.standby = running.standby.returncode, None
+            running.standby_failures += 1
+            if running.standby_failures >= STANDBY_FAILURES_MAX:
+                self._say(spec.name, f"its standby exited ({code}) {running.standby_failures} times; "
+                          "restarts will start a fresh process", running.colour)
+        if (not self.standby or spec.remote or spec.restart == "no" or running.standby is not None
+                or running.status != "healthy" or running.standby_failures >= STANDBY_FAILURES_MAX
+                or self.stopping.is_set()):
+            return
+        if any(r.standby is not None and not r.standby_ready.is_set() for r in self.services.values()):
+            return  # another one is still preparing
+        running.standby_ready.clear()
+        running.standby, running.standby_reader = self._spawn(running, standby=True)
+        self.save_state()
+
+    def _pump(self, running: Running, process: subprocess.Popen, log_file) -> None:
         with log_file:
-            for line in running.process.stdout:
+            for line in process.stdout:
                 log_file.write(line)
                 log_file.flush()
+                text = line.decode(errors="replace").rstrip()
+                if text == standby_protocol.READY_LINE and process is running.standby:
+                    running.standby_ready.set()
+                    text = f"standby ready (pid {process.pid})"
                 if self.console:
-                    self._say(running.spec.name, line.decode(errors="replace").rstrip(), running.colour)
+                    self._say(running.spec.name, text, running.colour)
 
     def _say(self, name: str, text: str, colour: str) -> None:
         if not self.console:
@@ -168,6 +229,7 @@ class Supervisor:
         while not self.stopping.wait(POLL_S):
             for running in self.services.values():
                 self._check(running)
+                self._keep_standby(running)
 
     def _check(self, running: Running) -> None:
         proc, spec = running.process, running.spec
@@ -216,6 +278,15 @@ class Supervisor:
     def down(self) -> None:
         """Stop every service in reverse order: SIGTERM to its group, then SIGKILL."""
         self.stopping.set()
+        for running in self.services.values():  # a standby exits at the end of its stdin
+            standby, running.standby = running.standby, None
+            if standby is not None:
+                try:
+                    standby.stdin.close()
+                except OSError:
+                    pass
+                _signal_group(standby.pid, signal.SIGKILL)
+                standby.wait()
         for running in reversed(list(self.services.values())):
             proc = running.process
             if proc is None:
@@ -242,6 +313,7 @@ class Supervisor:
             "services": {
                 name: {
                     "pid": r.process.pid if r.process else None,
+                    "standby_pid": r.standby.pid if r.standby else None,
                     "status": r.status,
                     "restarts": r.restarts,
                     "log": str(self.log_dir / f"{name}.log"),

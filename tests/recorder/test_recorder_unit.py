@@ -15,8 +15,8 @@ from mcap_protobuf.decoder import DecoderFactory
 from a3cqp.v1 import control_pb2, health_pb2, job_pb2, state_pb2
 from services.common.config import load_config
 from services.common.keys import Keys
-from services.common.stats import Counters
 from services.common.sequence import Stamp, attachment
+from services.common.stats import Counters
 from services.recorder.mcapio import ReadResult, RecordingError, iter_records, message_class
 from services.recorder.record import Recorder
 from services.recorder.replay import Replayer, schedule
