@@ -1,8 +1,10 @@
 """``a3cqp``: one command line with a sub-command per service and per job.
 
 Each sub-command is registered here with its module; the module's ``add_arguments(parser)``
-declares its flags and its ``main(args)`` runs it.  Modules are imported only when their
-sub-command runs, so ``a3cqp --help`` stays fast.
+declares its flags and its ``main(args)`` runs it; its optional ``prepare(args)`` is the work a
+warm standby of the service does ahead of need (:mod:`services.common.standby`: imports that
+``main`` defers, nothing on the bus).  Modules are imported only when their sub-command runs, so
+``a3cqp --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -114,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     from services.common import standby
 
     if standby.standing_by():  # started ahead of need by `a3cqp up`: prepare, then wait for the word
-        prepare = getattr(sys.modules[args.run.__module__], "prepare", None)
+        module, suffix = sys.modules[args.run.__module__], args.command.replace("-", "_")
+        prepare = getattr(module, f"prepare_{suffix}", None) or getattr(module, "prepare", None)
         if prepare is not None:
             prepare(args)
         if not standby.wait_for_start():

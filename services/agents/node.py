@@ -248,6 +248,14 @@ def load_agent_policy(args, loader):
         return None
 
 
+def prepare(args) -> None:
+    """A standby's head start: the law and the policy's loaders."""
+    import services.agents.law  # noqa: F401
+    import services.agents.policy_bus  # noqa: F401
+    import services.agents.policy_format  # noqa: F401
+    import services.agents.runtime_policy  # noqa: F401
+
+
 def main(args) -> int:
     if args.mode not in MODES:
         print(f"a3cqp agent: mode {args.mode!r} (${MODE_ENV}) is not one of {MODES}", flush=True)

@@ -16,6 +16,12 @@ def add_router_arguments(parser: argparse.ArgumentParser) -> None:
                         help="JSON5/JSON file with extra router config (auth, access_control)")
 
 
+def prepare_router(args) -> None:
+    """A standby's head start: Zenoh and the configuration."""
+    import services.common.bus  # noqa: F401
+    import services.common.config  # noqa: F401
+
+
 def main_router(args) -> int:
     from services.common.bus import ENV_LISTEN, env_list, run_router
     from services.common.config import load_config

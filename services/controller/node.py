@@ -245,6 +245,13 @@ class ControllerNode:
                 self._try_step()
 
 
+def prepare(args) -> None:
+    """A standby's head start: the model's and the QPs' libraries (Pinocchio, PIQP)."""
+    import services.controller.controller  # noqa: F401
+    if (args.robot or load_config(args.config).robot.kind) == "franka":
+        import services.controller.franka.node  # noqa: F401
+
+
 def main(args) -> int:
     overrides = {"franka": {"address": args.robot_ip}} if args.robot_ip else None
     cfg = load_config(args.config, overrides)

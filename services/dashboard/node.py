@@ -288,6 +288,16 @@ class Dashboard:
                 child.stop()
 
 
+def prepare(args) -> None:
+    """A standby's head start: the web server's and the 3D robot's libraries."""
+    import viser  # noqa: F401
+    try:
+        import yourdfpy  # noqa: F401
+        from viser.extras import ViserUrdf  # noqa: F401
+    except ImportError:  # said in the log and the GUI when the robot loads
+        pass
+
+
 def main(args) -> int:
     import viser
 

@@ -28,8 +28,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from services.common.identity import ENV_IDENTITY
 from services.common import standby as standby_protocol
+from services.common.identity import ENV_IDENTITY
 from services.common.lifecycle import child_environment
 from services.launcher.compose import ServiceSpec
 

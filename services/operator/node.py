@@ -54,6 +54,11 @@ class OperatorNode:
         self.bus.set_step(msg.stamp.step, msg.stamp.sim_time)
 
 
+def prepare(args) -> None:
+    """A standby's head start: the scenario's module."""
+    import services.operator.scenario  # noqa: F401
+
+
 def main(args) -> int:
     from services.operator.scenario import Operator, ScenarioError, load
 

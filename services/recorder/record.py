@@ -365,6 +365,14 @@ def fresh_path(path: str) -> str:
     return f"{stem}.{n}{suffix}"
 
 
+def prepare(args) -> None:
+    """A standby's head start: the MCAP writer and the schemas' builder."""
+    import mcap.writer  # noqa: F401
+    import mcap_protobuf.schema  # noqa: F401
+
+    import services.common.bus  # noqa: F401
+
+
 def main(args) -> int:
     from services.common.bus import Bus
 
