@@ -14,6 +14,11 @@ torque limits and ``robot.tcp_speed_max`` held and the weights ramped smoothly t
 what was lost; how the job went on.  One more row kills the controller of a realtime run (router,
 sim, controller): the sim must brake within 10 ms of sim time.
 
+Each fault meets the steady state of a running stack: every service has its warm standby ready
+(``a3cqp up`` keeps one beside each service it restarts: imported and prepared, waiting), so the
+rejoin is the standby's take-over, beside the cold start (a fresh process as the stack came up);
+``worst_rejoin_over_cold_start`` is the largest ratio of the two over the rows (target <= 1.2).
+
     .venv/bin/python benchmarks/faults.py [--jobs peg-in-hole,polishing] [--faults agent,job,...]
                                           [--clock lockstep|realtime] [--out runs/faults.md]
 """
@@ -21,6 +26,10 @@ sim, controller): the sim must brake within 10 ms of sim time.
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
+import os
+import platform
 import statistics
 import sys
 import tempfile
@@ -49,6 +58,7 @@ def main() -> int:
     parser.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "faults.md")
     args = parser.parse_args()
+    started, load_before = datetime.datetime.now(), os.getloadavg()[0]
     results = []
     with tempfile.TemporaryDirectory(prefix="a3cqp-faults-") as tmp:
         for job in args.jobs.split(","):
@@ -63,9 +73,6 @@ def main() -> int:
         print(f"{'realtime':>12} controller {results[-1].summary()}", flush=True)
     table = markdown_table(results)
     print(table)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("# Fault injection (benchmarks/faults.py)\n\n" + table + "\n")
-    print(f"table written to {args.out}")
     ok = [r for r in results if r.ok]
     rejoins = [r.rejoin_s for r in results if r.rejoin_s is not None]
     ratios = [r.rejoin_s / r.cold_s for r in results if r.rejoin_s and r.cold_s]
@@ -73,7 +80,7 @@ def main() -> int:
     for r in results:
         if r.brake_steps is not None:
             brakes[r.clock] = max(brakes.get(r.clock, 0), r.brake_steps)
-    report({
+    figures = {
         "faults": len(results),
         "recovered": len(ok),
         "limits_respected": all(r.worst.respected() for r in results),
@@ -86,8 +93,23 @@ def main() -> int:
         "lockstep_brake_step": brakes.get("lockstep"),
         "realtime_brake_step": brakes.get("realtime"),
         "job_failures": sum(r.job_after.startswith("failed") for r in results),
-    })
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("# Fault injection (benchmarks/faults.py)\n\n" + conditions(started, load_before)
+                        + "\n\n" + table + "\n\n```json\n" + json.dumps(figures) + "\n```\n")
+    print(f"table written to {args.out}")
+    report(figures)
     return 0 if len(ok) == len(results) else 1
+
+
+def conditions(started: datetime.datetime, load_before: float) -> str:
+    """The machine the figures come from, for the table's header."""
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor() or "?")
+    minutes = (datetime.datetime.now() - started).total_seconds() / 60
+    return (f"Run {started:%Y-%m-%d %H:%M} for {minutes:.0f} min: {os.cpu_count()} cores ({cpu}), "
+            f"Python {platform.python_version()}, load average {load_before:.2f} before the run and "
+            f"{os.getloadavg()[0]:.2f} after it; `a3cqp up` with its warm standbys.")
 
 
 if __name__ == "__main__":

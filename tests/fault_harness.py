@@ -122,11 +122,12 @@ class LauncherStack:
                                timeout):
             raise AssertionError("the controller never drove the sim:\n" + self.up.output[-3000:])
 
-    def pids(self) -> dict[str, int]:
+    def pids(self, key: str = "pid") -> dict[str, int]:
+        """Each service's process (``key="standby_pid"``: its warm standby's)."""
         import json
 
         state = json.loads((self.run_dir / "state.json").read_text())
-        return {name: s["pid"] for name, s in state["services"].items() if s.get("pid")}
+        return {name: s[key] for name, s in state["services"].items() if s.get(key)}
 
     def wait_standbys(self, timeout: float = 60.0) -> bool:
         """Until every service has its warm standby ready (``a3cqp up`` prepares them one at a time

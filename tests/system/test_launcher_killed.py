@@ -56,10 +56,15 @@ def test_a_killed_launcher_leaves_no_service_and_a_new_one_comes_up(tmp_path):
         assert "a3cqp down --run-dir" in second.stderr
         assert stack.pids() == services, "the refused `a3cqp up` touched the running stack"
 
+        assert stack.wait_standbys()
+        standbys = stack.pids("standby_pid")
+        assert set(standbys) == set(services)
+
         os.kill(stack.up.proc.pid, signal.SIGKILL)
         ended: dict[int, float] = {}
-        left = still_running(services.values(), ORPHAN_LIMIT_S, ended)
+        left = still_running([*services.values(), *standbys.values()], ORPHAN_LIMIT_S, ended)
         names = {pid: name for name, pid in services.items()}
+        names.update({pid: f"{name} (standby)" for name, pid in standbys.items()})
         print("ended after the launcher's SIGKILL [s]:", {names[p]: t for p, t in sorted(ended.items())})
         assert not left, f"alive {ORPHAN_LIMIT_S} s after the launcher's SIGKILL: {[names[p] for p in left]}"
         stack.up.proc.wait(10)
