@@ -114,15 +114,19 @@ def main(argv: list[str] | None = None) -> int:
     if mode_module is not None:
         args.run = importlib.import_module(mode_module).main
     from services.common import standby
+    from services.common.config import ConfigError, load_config
 
     if standby.standing_by():  # started ahead of need by `a3cqp up`: prepare, then wait for the word
         module, suffix = sys.modules[args.run.__module__], args.command.replace("-", "_")
         prepare = getattr(module, f"prepare_{suffix}", None) or getattr(module, "prepare", None)
-        if prepare is not None:
-            prepare(args)
+        try:
+            load_config(args.config)  # its sections' modules and the YAML parser, imported
+            if prepare is not None:
+                prepare(args)
+        except ConfigError:
+            pass  # main says it, once started
         if not standby.wait_for_start():
             return 0
-    from services.common.config import ConfigError
 
     try:
         return int(args.run(args) or 0)

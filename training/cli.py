@@ -4,6 +4,10 @@ Train (default preset, 5 seeds, the best on validation with every Fig. 5 region 
 
     a3cqp train --seed 0 --seeds 5 --out runs/default --export training/policies/default.pt
 
+The mode policy from the reward alone (CMA-ES, 120 s a seed; ``training.search``)::
+
+    a3cqp train --preset search --seed 0 --seeds 5 --out runs/search --export runs/search/policy.npz
+
 Fig. 4 (5 quick runs)::  a3cqp train --fig4 5 --steps 300000 --out runs/fig4
 Evaluate::               a3cqp policy-eval --policy training/policies/default.pt   (or evaluate_main)
 """
@@ -36,7 +40,10 @@ from training.evaluate import (
     markdown_table,
 )
 from training.figures import fig4, fig5
+from training.search import ModeSearch, SearchPreset
 from training.trainer import PRESETS, Trainer
+
+SEARCH = "search"
 
 
 class SeedRun(NamedTuple):
@@ -66,6 +73,8 @@ def train_one(cfg, preset, seed: int, args, out: Path | None, make_runner=None) 
     tr = Trainer(cfg, preset, seed=seed, out_dir=out, progress=not args.no_progress)
     if getattr(args, "init_policy", None):
         tr.init_from(args.init_policy)
+    if getattr(args, "imitate", None):
+        tr.imitate_policy(args.imitate)
     state_path = out / f"state_seed{seed}.pt" if out else None
     if args.resume and state_path and state_path.exists():
         tr.load_state(state_path)
@@ -91,13 +100,15 @@ def train_one(cfg, preset, seed: int, args, out: Path | None, make_runner=None) 
 def train_main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="a3cqp train", description="A2C training of the adaptation policy")
     _common(ap)
-    ap.add_argument("--preset", choices=sorted(PRESETS), default="default")
+    ap.add_argument("--preset", choices=sorted([*PRESETS, SEARCH]), default="default",
+                    help=f"an A2C preset, or {SEARCH!r}: the mode policy by CMA-ES from the reward alone")
     ap.add_argument("--seed", type=int, default=0, help="first seed")
     ap.add_argument("--seeds", type=int, default=1,
                     help="seeds to train; the best on validation among those with every Fig. 5 region "
                          "right is kept")
     ap.add_argument("--steps", type=int, default=None, help="env steps per seed (preset default)")
-    ap.add_argument("--time-budget", type=float, default=None, help="seconds per seed")
+    ap.add_argument("--time-budget", type=float, default=None,
+                    help=f"seconds per seed ({SEARCH!r}: default {SearchPreset.seconds:.0f})")
     ap.add_argument("--eval-every", type=int, default=150, help="validation every N iterations")
     ap.add_argument("--val-n", type=int, default=64, help="validation scenarios")
     ap.add_argument("--heldout-n", type=int, default=None, help="held-out scenarios of the final table "
@@ -114,6 +125,9 @@ def train_main(argv=None) -> int:
     ap.add_argument("--init-policy", default=None,
                     help="start from this checkpoint (e.g. training/policies/default.pt) instead of the "
                          "imitation warm start: fine-tuning, with versions numbered above its own")
+    ap.add_argument("--imitate", default=None, metavar="POLICY",
+                    help="the warm start imitates this policy (a mode policy of --preset search: the "
+                         "whole pipeline from the reward alone) instead of the Fig. 5 rule")
     ap.add_argument("--lr", type=float, default=None, help="override the preset's actor lr")
     ap.add_argument("--rollouts", choices=("local", "zenoh"), default="local",
                     help="local: in-process environments; zenoh: segments of `a3cqp rollout-worker`s")
@@ -123,12 +137,14 @@ def train_main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = load_config(args.config)
+    command = "a3cqp train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    if args.preset == SEARCH:
+        return _search(cfg, args, command)
     preset = PRESETS[args.preset]
     if args.lr is not None:
         preset = dataclasses.replace(preset, lr=args.lr)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    command = "a3cqp train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     if args.rollouts == "zenoh":
         return _train_zenoh(cfg, preset, args, out, command)
     return _train_local(cfg, preset, args, out, command)
@@ -199,6 +215,48 @@ def _train_local(cfg, preset, args, out: Path, command: str, make_runner=None) -
     caveat = ", Fig. 5 regions wrong: " + ", ".join(wrong) if wrong else ""
     print(f"selected seed {seed} (validation {score:.1f}{caveat}); wrote {path} and {export_path(path)}")
     table = heldout_table(cfg, best.actor, args.heldout_n)
+    (out / "table.md").write_text(table + "\n")
+    print(table)
+    return 0
+
+
+def search_one(cfg, seed: int, args, out: Path | None) -> ModeSearch:
+    """One seed of the mode-policy search (resumed from its checkpoint in ``out`` with --resume)."""
+    preset = SearchPreset() if args.time_budget is None else SearchPreset(seconds=args.time_budget)
+    search = ModeSearch(cfg, preset, seed, validation_seeds(cfg, args.val_n), out,
+                        progress=not args.no_progress)
+    if args.resume and out and search.state_path().exists():
+        search.load_state(search.state_path())
+    search.run()
+    if out:
+        search.write_log(out / f"search_seed{seed}.jsonl")
+    return search
+
+
+def _search(cfg, args, command: str) -> int:
+    """``--preset search``: each seed's best snapshot on validation; the best seed is exported.
+    The Fig. 5 regions are measured and printed, never used to pick."""
+    from services.agents.mode_policy import save_mode_policy
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = []
+    for seed in range(args.seed, args.seed + args.seeds):
+        search = search_one(cfg, seed, args, out)
+        wrong = fig5_regions_wrong(search.policy(), cfg)
+        runs.append((search.best.score, seed, search, wrong))
+        print(f"seed {seed}: validation return {search.best.score:.1f} after {search.best.seconds:.0f} s "
+              f"(generation {search.best.generation}, {search.generation} run, {search.restart} restarts); "
+              f"Fig. 5 regions {'wrong: ' + ', '.join(wrong) if wrong else 'all right'}")
+    score, seed, best, wrong = max(runs, key=lambda r: r[0])
+    path = Path(args.export) if args.export else out / "policy.npz"
+    meta = {"command": command, "seed": seed, "preset": SEARCH, "validation_return": score,
+            "seeds_tried": [r[1] for r in runs], "fig5_regions_wrong": wrong,
+            "generations": best.generation, "seconds": round(best.elapsed, 1)}
+    save_mode_policy(path, best.policy(), law.law_params(cfg, "x"), meta=meta)
+    fig5(best.policy(), cfg, out)
+    print(f"selected seed {seed} (validation {score:.1f}); wrote {path}")
+    table = heldout_table(cfg, best.policy(), args.heldout_n)
     (out / "table.md").write_text(table + "\n")
     print(table)
     return 0

@@ -39,7 +39,14 @@ class TrainingConfig:
                                           "kept [m]; above 0.08 m (s_e > 0.8) eq. 30 prefers leaving "
                                           "the wall to pressing at the force bound (α1 s_e > α3)")
     contact_wall: list[float] = param([0.03, 0.10], 0.0, 10.0, doc="contact: wall ahead [m]")
-    contact_depth: list[float] = param([0.003, 0.010], 0.0, 1.0, doc="contact: x_d behind the wall [m]")
+    contact_depth: list[float] = param([0.0, 0.002], 0.0, 1.0,
+                                       doc="contact: x_d behind the wall [m], no deeper than a geometric "
+                                           "model's error (a plate or a bore known to within 2 mm), as a "
+                                           "job places it: the pressing has to come from FC, since IK's "
+                                           "spring over 2 mm presses at most Λ K_p × 2 mm ≈ 6.5 N (Λ K_p = "
+                                           "3240 N/m). With the target 3-10 mm behind the wall IK alone "
+                                           "pressed 4-23 N, and eq. 30 paid FC too little to be learned "
+                                           "from the reward (the rule's FC part scored below always-IK)")
     wall_k: list[float] = param([2000.0, 8000.0], 1.0, 1e6, doc="wall stiffness [N/m]")
     wall_c: float = param(150.0, 0.0, 1e4,
                           doc="wall damping while penetrated [N s/m]: ζ ≈ 0.56 at 5000 N/m on Λ = 3.6 kg")

@@ -15,19 +15,24 @@ IK_ACTION = (1.0, -1.0, -1.0, -1.0)
 
 
 def baseline(name: str):
-    """A policy ``core -> action [N, 4]`` by name: ``ik``, ``zero``, ``rule``."""
+    """A policy ``core -> action [N, 4]`` by name: ``ik``, ``zero``, ``rule``, ``rule-ac`` (the
+    rule's admittance part alone, IK everywhere else)."""
     if name == "ik":
         return lambda c: torch.tensor(IK_ACTION, dtype=DTYPE).expand(c.n, 4)
     if name == "zero":
         return lambda c: torch.zeros(c.n, 4, dtype=DTYPE)
     if name == "rule":
         return lambda c: law.fig5_rule(c.s)
-    raise ValueError(f"unknown baseline {name!r} (ik, zero, rule)")
+    if name == "rule-ac":
+        ik = torch.tensor(IK_ACTION, dtype=DTYPE)
+        return lambda c: torch.where(law.fig5_rule(c.s)[..., 1:2] > 0, law.fig5_rule(c.s), ik)
+    raise ValueError(f"unknown baseline {name!r} (ik, zero, rule, rule-ac)")
 
 
 def actor_policy(actor):
-    """The deterministic (mean) action of a trained actor, as a ``core -> action`` policy."""
-    return lambda c: actor.act(c.actor_obs())
+    """The deterministic action of a trained actor (its mean) or of a mode policy, as a
+    ``core -> action`` policy."""
+    return lambda c: torch.as_tensor(actor.act(c.actor_obs()), dtype=DTYPE)
 
 
 def heldout_seeds(cfg, n: int | None = None, offset: int = 0) -> list[int]:

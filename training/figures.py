@@ -78,7 +78,7 @@ def fig5(actor, cfg, out_dir, n: int = 9, w_breve=(0.0, 0.0, 0.0), fd: float = 0
     s = torch.stack([e.flatten(), fe.flatten(), fo.flatten()], dim=-1)
     feats = law.actor_features(s, torch.tensor(w_breve, dtype=DTYPE).expand(len(s), 3),
                                torch.full((len(s),), fd, dtype=DTYPE), p, actor.obs_mode)
-    a = actor.act(feats).numpy()
+    a = np.asarray(actor.act(feats))
     paths = []
 
     def panel(fig, where, i, title):

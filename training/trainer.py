@@ -34,6 +34,7 @@ from services.agents import law
 from services.agents.policy import build, make_checkpoint, save_checkpoint
 from training.env import PointMassEnv
 from training.evaluate import actor_policy, evaluate
+from training.pointmass import DTYPE
 from training.rollout_loop import collect, explore, tensordict_policy
 
 
@@ -132,7 +133,27 @@ class Trainer:
         self.opt = self._optimizer()
         self.steps, self.iters, self.history = 0, 0, []
         self.pretrained_version = 0     # > 0: started from a checkpoint (no imitation warm start)
-        self.td = self.env.reset()
+        self.teacher = None             # what the warm start imitates: None, the Fig. 5 rule; else
+        self.td = self.env.reset()      # a policy on the actor's features (imitate_policy)
+
+    def imitate_policy(self, path) -> None:
+        """Warm start by imitating the policy in ``path`` (a mode policy found from the reward by
+        ``a3cqp train --preset search``) instead of the Fig. 5 rule, everywhere: a pipeline that
+        never sees the rule.  Its features must be the preset's."""
+        from services.agents.policy_format import PolicyError
+        from services.agents.runtime_policy import load_runtime_policy
+
+        teacher, _law, _ckpt = load_runtime_policy(path, self.law)
+        if teacher.obs_mode != self.pre.obs_mode:
+            raise PolicyError(f"{path}: a policy on {teacher.obs_mode!r} features; the preset's actor "
+                              f"sees {self.pre.obs_mode!r}")
+        self.teacher = teacher
+
+    def _teacher_action(self, state) -> torch.Tensor:
+        """The warm start's label of each state: the teacher's action, or the Fig. 5 rule's."""
+        if self.teacher is None:
+            return law.fig5_rule(state["s"])
+        return torch.as_tensor(self.teacher.act(state["observation"].double().numpy()), dtype=DTYPE)
 
     def init_from(self, path) -> int:
         """Start from a policy checkpoint (fine-tuning, e.g. the shipped policy on the full system):
@@ -182,19 +203,21 @@ class Trainer:
         self.steps += ro.numel()
         return ro
 
-    def _rule_labelled_rollout(self, beta: float):
-        """DAgger: act with the rule (prob. beta per step) or the actor's mean; label with the rule."""
+    def _teacher_labelled_rollout(self, beta: float):
+        """DAgger: act with the teacher (prob. beta per step) or the actor's mean; label with the
+        teacher (the Fig. 5 rule unless :meth:`imitate_policy`)."""
         def policy(state):
             mine = self.actor(state["observation"])[0].double().clamp(-1, 1)
-            rule = law.fig5_rule(state["s"])
-            use_rule = (torch.rand(rule.shape[0], 1) < beta)
-            return {"action": torch.where(use_rule, rule, mine)}
+            taught = self._teacher_action(state)
+            use_teacher = (torch.rand(taught.shape[0], 1) < beta)
+            return {"action": torch.where(use_teacher, taught, mine)}
         return self._rollout(policy)
 
     # ------------------------------------------------------------------ phases
     def imitate(self) -> None:
-        """Warm start: regress the actor's mean onto the Fig. 5 rule on visited states (but those
-        where contact and an operator meet, ``bc_skip_contact_operator``)."""
+        """Warm start: regress the actor's mean onto the teacher on visited states; the Fig. 5
+        rule's but where contact and an operator meet (``bc_skip_contact_operator``), a learned
+        teacher's everywhere."""
         p = self.pre
         if p.bc_iters <= 0:
             return
@@ -202,10 +225,10 @@ class Trainer:
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, p.bc_iters, eta_min=p.bc_lr / 20)
         for i in range(p.bc_iters):
             beta = max(0.0, 1.0 - i / max(1, p.bc_iters // 2))
-            ro = self._rule_labelled_rollout(beta).reshape(-1)
-            if p.bc_skip_contact_operator:
+            ro = self._teacher_labelled_rollout(beta).reshape(-1)
+            if p.bc_skip_contact_operator and self.teacher is None:
                 ro = ro[~law.fig5_rule_contested(ro["s"])]
-            target = law.fig5_rule(ro["s"]).float()
+            target = self._teacher_action(ro).float()
             for _ in range(p.bc_epochs):
                 loc, _ = self.actor(ro["observation"])
                 loss = torch.nn.functional.mse_loss(loc, target)

@@ -32,6 +32,7 @@ FORMAT = "a3cqp-policy"
 FORMAT_VERSION = 1
 N_ACTIONS = 4
 HEADER_KEYS = ("format", "format_version", "version", "obs_mode", "hidden", "critic_dim", "shared", "law")
+OPTIONAL_HEADER_KEYS = ("kind",)  # absent: the trained actor; "modes": services.agents.mode_policy
 REQUIRED = ("version", "obs_mode", "hidden", "critic_dim", "shared", "law", "actor", "critic", "sha256")
 PARTS = ("actor", "critic")
 
@@ -79,7 +80,7 @@ def check_law(ckpt_law: LawParams, expected: LawParams, strict: bool = True) -> 
 
 
 def header_of(ckpt: dict) -> dict:
-    return {k: ckpt[k] for k in HEADER_KEYS}
+    return {**{k: ckpt[k] for k in HEADER_KEYS}, **{k: ckpt[k] for k in OPTIONAL_HEADER_KEYS if k in ckpt}}
 
 
 def validate_contents(ckpt, expected_law: LawParams | None = None, strict: bool = True) -> LawParams:

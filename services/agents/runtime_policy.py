@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from services.agents.law import OBS_MODES, LawParams
+from services.agents.mode_policy import KIND, ModePolicy
 from services.agents.policy_format import (
     N_ACTIONS,
     PolicyError,
@@ -69,8 +70,9 @@ class RuntimeActor:
 
 
 def load_runtime_policy(path, expected_law: LawParams | None = None, strict: bool = True
-                        ) -> tuple[RuntimeActor, LawParams, dict]:
-    """``(actor, law, checkpoint)`` from a runtime export (``.npz``) or, through torch, a ``.pt``."""
+                        ) -> tuple[RuntimeActor | ModePolicy, LawParams, dict]:
+    """``(actor, law, checkpoint)`` from a runtime export (``.npz``: a trained actor or a mode
+    policy) or, through torch, a ``.pt``."""
     path = Path(path)
     if path.suffix == ".pt":
         from services.agents.policy import load_checkpoint
@@ -79,4 +81,10 @@ def load_runtime_policy(path, expected_law: LawParams | None = None, strict: boo
         return RuntimeActor(actor.obs_mode, actor.hidden, actor.state_dict(), actor.version), law_p, ckpt
     ckpt = read_export(path)
     law_p = validate_contents(ckpt, expected_law, strict)
+    if ckpt.get("kind") == KIND:
+        actor = ckpt["actor"]
+        return (ModePolicy(ckpt["obs_mode"], actor.get("scores.weight", np.zeros(0)),
+                           actor.get("scores.bias", np.zeros(0)), ckpt["version"]), law_p, ckpt)
+    if ckpt.get("kind") is not None:
+        raise PolicyError(f"{path}: unknown policy kind {ckpt['kind']!r}")
     return RuntimeActor(ckpt["obs_mode"], ckpt["hidden"], ckpt["actor"], ckpt["version"]), law_p, ckpt

@@ -58,7 +58,7 @@ def test_value_loss_decreases_and_is_repeatable(cfg):
 def test_imitation_and_resume(tmp_path, cfg):
     pre = dataclasses.replace(SMALL, bc_iters=30, critic_warmup_iters=5)
     tr = Trainer(cfg, pre, seed=0)
-    ro = tr._rule_labelled_rollout(1.0)          # states visited by the rule
+    ro = tr._teacher_labelled_rollout(1.0)       # states visited by the rule
 
     def bc_error():
         return float(((tr.actor.act(ro["observation"]) - law.fig5_rule(ro["s"])) ** 2).mean())

@@ -1,0 +1,199 @@
+"""The mode policy found from the reward alone: CMA-ES on the point mass (``a3cqp train --preset search``).
+
+What is searched: the 24 parameters of a :class:`~services.agents.mode_policy.ModePolicy` on the
+seven ``law`` actor features (3 × 7 scores and 3 biases), all zero at the start (always IK).  Each
+generation, CMA-ES (``cma``, Hansen's implementation) proposes ``popsize`` candidates; each one
+acts, deterministically, over whole episodes of eq. 35's point mass on the same
+``scenarios`` scenarios (common random numbers: the candidates differ by their policy only), all
+in one batch (:class:`training.pointmass.PointMassBatch`); its fitness is its mean eq. 30 return.
+Nothing of the Fig. 5 rule enters: the rule is only a baseline of the evaluation.
+
+Why it learns where A2C does not (docs/training.md): a mode acts at full rate, so that a change of
+the chosen mode moves the law's integrators across their clip (±σ_w/2) within a second, and the
+return changes with it; the small rates that A2C explores around always-IK never cross it.
+
+Snapshots: every ``validate_every`` generations the distribution's mean and the generation's best
+are scored on the validation scenarios (:func:`training.cli.validation_seeds`, never the held-out
+ones), and the best so far is kept, as the trainer keeps its best on validation.  When CMA-ES stops
+(its own criteria: a flat fitness, a collapsed step size) it restarts with twice the population
+(IPOP), from zero, until the time budget is spent.  A checkpoint (the CMA-ES state, the best
+snapshot, the log) is written after each validation, and ``resume`` goes on from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pickle
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from services.agents.mode_policy import MODE_ACTIONS, ModePolicy, batched_modes, n_parameters
+from training.pointmass import DTYPE, PointMassBatch
+
+TRAINING_SEEDS = (0, 400_000_000)   # the scenarios a search draws from: below the validation and
+                                    # held-out seeds (training.evaluate.heldout_seeds)
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchPreset:
+    popsize: int = 24            # candidates per generation (CMA-ES's default for 24 parameters: 13)
+    sigma0: float = 1.0          # initial step size, in score units per feature
+    scenarios: int = 8           # common scenarios per generation
+    seconds: float = 120.0       # wall-clock budget
+    validate_every: int = 5      # generations between validation snapshots
+    restarts: int = 6            # IPOP restarts at most, each with twice the population
+    obs_mode: str = "law"
+
+
+@dataclasses.dataclass
+class Snapshot:
+    score: float = -float("inf")
+    theta: np.ndarray | None = None
+    generation: int = -1
+    seconds: float = 0.0
+
+
+class ModeSearch:
+    """CMA-ES over the mode policy; see the module docstring."""
+
+    def __init__(self, cfg, preset: SearchPreset, seed: int, validation: list[int],
+                 out_dir: Path | None = None, progress: bool = True):
+        import cma
+
+        self.cma, self.cfg, self.preset, self.seed = cma, cfg, preset, int(seed)
+        self.validation = list(validation)
+        self.out_dir = Path(out_dir) if out_dir else None
+        self.progress = progress
+        self.rng = np.random.default_rng(self.seed)
+        self.n_params = n_parameters(preset.obs_mode)
+        self.best = Snapshot()
+        self.history: list[dict] = []
+        self.generation, self.restart, self.popsize = 0, 0, preset.popsize
+        self.elapsed = 0.0
+        self.es = self._new_es()
+        self._batches: dict[int, PointMassBatch] = {}
+
+    def _new_es(self):
+        opts = {"popsize": self.popsize, "seed": self.seed * 1000 + self.restart + 1, "verbose": -9}
+        return self.cma.CMAEvolutionStrategy(np.zeros(self.n_params), self.preset.sigma0, opts)
+
+    # -- evaluation -------------------------------------------------------------------------------
+    def _batch(self, n: int) -> PointMassBatch:
+        if n not in self._batches:
+            self._batches[n] = PointMassBatch(self.cfg, n, self.preset.obs_mode)
+        return self._batches[n]
+
+    @torch.no_grad()
+    def returns(self, thetas: np.ndarray, seeds: list[int]) -> np.ndarray:
+        """Each candidate's mean episode return over ``seeds`` (every candidate on every seed)."""
+        thetas = np.asarray(thetas, dtype=np.float64)
+        k, m = len(thetas), len(seeds)
+        core = self._batch(k * m)
+        core.reset([s for _ in range(k) for s in seeds])
+        per_env = np.repeat(thetas, m, axis=0)
+        total = np.zeros(k * m)
+        done = False
+        while not done:
+            modes = batched_modes(per_env, core.actor_obs().numpy(), self.preset.obs_mode)
+            r, done = core.step(torch.from_numpy(MODE_ACTIONS[modes]).to(DTYPE))
+            total += r.numpy()
+        return total.reshape(k, m).mean(axis=1)
+
+    def validate(self, theta: np.ndarray) -> float:
+        return float(self.returns(theta[None], self.validation)[0])
+
+    # -- the search -------------------------------------------------------------------------------
+    def step(self) -> dict:
+        """One generation (and a restart when CMA-ES stops)."""
+        t0 = time.perf_counter()
+        seeds = self.rng.integers(*TRAINING_SEEDS, size=self.preset.scenarios).tolist()
+        xs = np.asarray(self.es.ask())
+        fitness = self.returns(xs, seeds)
+        self.es.tell(list(xs), (-fitness).tolist())
+        row = {"generation": self.generation, "restart": self.restart, "popsize": self.popsize,
+               "train_mean": float(fitness.mean()), "train_best": float(fitness.max()),
+               "sigma": float(self.es.sigma)}
+        if self.generation % self.preset.validate_every == 0:
+            for theta in (np.asarray(self.es.mean), xs[int(np.argmax(fitness))]):
+                score = self.validate(theta)
+                row["val_return"] = max(row.get("val_return", -float("inf")), score)
+                if score > self.best.score:
+                    self.best = Snapshot(score, theta.copy(), self.generation,
+                                         self.elapsed + time.perf_counter() - t0)
+        stop = self.es.stop()
+        if stop and self.restart < self.preset.restarts:
+            self.restart += 1
+            self.popsize *= 2
+            self.es = self._new_es()
+            row["restarted"] = ", ".join(sorted(stop))
+        self.generation += 1
+        self.elapsed += time.perf_counter() - t0
+        row["seconds"] = round(self.elapsed, 2)
+        row["best_val"] = self.best.score
+        self.history.append(row)
+        return row
+
+    def run(self, seconds: float | None = None, on_row=None) -> Snapshot:
+        """Generations until ``seconds`` (default: the preset's) of search are spent."""
+        budget = self.preset.seconds if seconds is None else seconds
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=round(budget), unit="s", desc=f"search seed {self.seed}", leave=False)
+        while self.elapsed < budget:
+            row = self.step()
+            if on_row is not None:
+                on_row(self, row)
+            if bar is not None:
+                bar.n = min(round(self.elapsed), round(budget))
+                bar.set_postfix(gen=row["generation"], best_val=f"{self.best.score:.1f}")
+                bar.refresh()
+            if "val_return" in row and self.out_dir is not None:
+                self.save_state(self.state_path())
+        if bar is not None:
+            bar.close()
+        if self.best.theta is None or not self.history or "val_return" not in self.history[-1]:
+            theta = np.asarray(self.es.mean)
+            score = self.validate(theta)
+            if score > self.best.score:
+                self.best = Snapshot(score, theta, self.generation, self.elapsed)
+        if self.out_dir is not None:
+            self.save_state(self.state_path())
+        return self.best
+
+    def policy(self, version: int = 1) -> ModePolicy:
+        """The best snapshot as a mode policy (all zeros, always IK, before any)."""
+        theta = self.best.theta if self.best.theta is not None else np.zeros(self.n_params)
+        return ModePolicy.from_vector(theta, self.preset.obs_mode, version)
+
+    # -- checkpoint -------------------------------------------------------------------------------
+    def state_path(self) -> Path:
+        return self.out_dir / f"search_seed{self.seed}.pkl"
+
+    def save_state(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        state = {"es": self.es, "rng": self.rng.bit_generator.state, "best": self.best,
+                 "np_random": np.random.get_state(),  # CMA-ES samples from numpy's global generator
+                 "history": self.history, "generation": self.generation, "restart": self.restart,
+                 "popsize": self.popsize, "elapsed": self.elapsed, "preset": dataclasses.asdict(self.preset)}
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(pickle.dumps(state))
+        tmp.replace(path)
+
+    def load_state(self, path: Path) -> None:
+        state = pickle.loads(Path(path).read_bytes())  # noqa: S301 - our own checkpoint file
+        if state["preset"] != dataclasses.asdict(self.preset):
+            raise ValueError(f"{path}: written by another search preset ({state['preset']})")
+        self.es, self.best, self.history = state["es"], state["best"], state["history"]
+        self.rng.bit_generator.state = state["rng"]
+        np.random.set_state(state["np_random"])
+        self.generation, self.restart = state["generation"], state["restart"]
+        self.popsize, self.elapsed = state["popsize"], state["elapsed"]
+
+    def write_log(self, path: Path) -> None:
+        path.write_text("\n".join(json.dumps(row) for row in self.history) + "\n")
