@@ -2,9 +2,14 @@
 
 Each *mode* is a task's full-rate action of the law (eq. 29: the rates of ``(w̆1, w̆2, w̆3, f_d)``
 at their bounds): IK ``(1, -1, -1, -1)``, AC ``(-1, 1, -1, -1)``, FC ``(-1, -1, 1, 1)``.  The
-policy scores the three from the actor features (:func:`services.agents.law.actor_features`) with
-one linear map, ``scores = W f + b`` (``W`` 3 × F, ``b`` 3), and acts with the best-scored mode;
-a tie goes to the first (all zeros: always IK).  The law is unchanged: a mode's action is an
+policy scores the three from the actor features f (:func:`services.agents.law.actor_features`)
+with one linear map of their score inputs φ(f), ``scores = W φ(f) + b`` (``W`` 3 × F, ``b`` 3),
+and acts with the best-scored mode; a tie goes to the first (all zeros: always IK).  φ takes the
+square root of the three normalized inputs of eq. 26 (the law state passes as it is): a contact
+that IK's spring alone presses with 1 N is s̃_env = 0.05, which a linear boundary separates from
+free motion (0) only with a large weight on it, a region that a search from zero rarely samples;
+its square root, 0.22, is in reach (measured: seeds 0 and 1 of the search learned FC in contact
+with φ, neither did without it; docs/training.md).  The law is unchanged: a mode's action is an
 ordinary rate in [-1, 1]⁴ that the integrators clip at their bounds.  A full-rate action crosses
 the integrators' clip (±σ_w/2) in one second, where a small rate would sit at it: the return is no
 longer flat around always-IK, and a search from the reward alone finds its way
@@ -27,6 +32,13 @@ MODE_NAMES = ("IK", "AC", "FC")
 MODE_ACTIONS = np.array([[1.0, -1.0, -1.0, -1.0],     # IK: w1 up, f_d released
                          [-1.0, 1.0, -1.0, -1.0],     # AC: w2 up, f_d released
                          [-1.0, -1.0, 1.0, 1.0]])     # FC: w3 up, f_d up
+
+
+def score_inputs(features) -> np.ndarray:
+    """φ: the square roots of s̃ = (s̃_e, s̃_env, s̃_ope), the rest of the features unchanged."""
+    f = np.array(features, dtype=np.float64)
+    f[..., :3] = np.sqrt(np.clip(f[..., :3], 0.0, None))
+    return f
 
 
 def mode_shapes(obs_mode: str) -> dict[str, tuple[int, ...]]:
@@ -67,7 +79,7 @@ class ModePolicy:
         return np.concatenate([self.weight.ravel(), self.bias])
 
     def scores(self, features) -> np.ndarray:
-        return np.asarray(features, dtype=np.float64) @ self.weight.T + self.bias
+        return score_inputs(features) @ self.weight.T + self.bias
 
     def modes(self, features) -> np.ndarray:
         """The index of the chosen mode (0 IK, 1 AC, 2 FC) per row of features."""
@@ -91,7 +103,7 @@ def batched_modes(thetas, features, obs_mode: str = "law") -> np.ndarray:
     rows, cols = mode_shapes(obs_mode)["scores.weight"]
     thetas = np.asarray(thetas, dtype=np.float64)
     w = thetas[:, :rows * cols].reshape(-1, rows, cols)
-    scores = np.einsum("nkf,nf->nk", w, np.asarray(features, dtype=np.float64)) + thetas[:, rows * cols:]
+    scores = np.einsum("nkf,nf->nk", w, score_inputs(features)) + thetas[:, rows * cols:]
     return np.argmax(scores, axis=-1)
 
 
