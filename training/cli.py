@@ -281,7 +281,9 @@ def evaluate_main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="a3cqp policy-eval",
                                  description="held-out comparison of a policy with the baselines")
     _common(ap)
-    ap.add_argument("--policy", default=None, help="checkpoint (default: the config's agents.policy)")
+    ap.add_argument("--policy", default=None,
+                    help="checkpoint (.pt) or runtime export (.npz, a mode policy too; default: the "
+                         "config's agents.policy)")
     ap.add_argument("--n", type=int, default=None, help="held-out scenarios (default: config)")
     ap.add_argument("--out", default=None, help="write the Fig. 5 PNGs and table.md here")
     ap.add_argument("--json", action="store_true", help="print one JSON line with the figures")
@@ -289,7 +291,12 @@ def evaluate_main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     cfg = load_config(args.config)
     path = args.policy or str(Path(__file__).resolve().parents[1] / cfg.agents.policy)
-    actor, _, _, ckpt = load_checkpoint(path, expected_law=law.law_params(cfg, "x"))
+    if Path(path).suffix == ".npz":   # a runtime export: a trained actor's or a mode policy
+        from services.agents.runtime_policy import load_runtime_policy
+
+        actor, _, ckpt = load_runtime_policy(path, law.law_params(cfg, "x"))
+    else:
+        actor, _, _, ckpt = load_checkpoint(path, expected_law=law.law_params(cfg, "x"))
     table = heldout_table(cfg, actor, args.n)
     print(table)
     corners = fig5_signs(actor, cfg)
