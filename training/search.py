@@ -12,11 +12,18 @@ Why it learns where A2C does not (docs/training.md): a mode acts at full rate, s
 the chosen mode moves the law's integrators across their clip (±σ_w/2) within a second, and the
 return changes with it; the small rates that A2C explores around always-IK never cross it.
 
+Lanes: ``lanes`` independent CMA-ES runs (their own seeds) take turns, one generation each, and
+at ``keep_best_after`` of the time budget only the lane with the best validation snapshot goes
+on.  One run from zero lands in a basin that presses in contact (FC) on most seeds and misses it on
+some (1 of 5 measured, held-out -343.5 against -115 to -117 for the other four); the good ones
+beat the rule within 7-22 s, so two lanes over the first half of 120 s keep that time well within
+the budget and leave a seed stuck only when both of its lanes are.
+
 Snapshots: every ``validate_every`` generations the distribution's mean and the generation's best
 are scored on the validation scenarios (:func:`training.cli.validation_seeds`, never the held-out
 ones), and the best so far is kept, as the trainer keeps its best on validation.  When CMA-ES stops
-(its own criteria: a flat fitness, a collapsed step size) it restarts with twice the population
-(IPOP), from zero, until the time budget is spent.  A checkpoint (the CMA-ES state, the best
+(its own criteria: a flat fitness, a collapsed step size) the lane restarts with twice the
+population (IPOP), from zero, until the time budget is spent.  A checkpoint (the CMA-ES state, the best
 snapshot, the log) is written after each validation, and ``resume`` goes on from it.
 """
 
@@ -45,7 +52,9 @@ class SearchPreset:
     scenarios: int = 8           # common scenarios per generation
     seconds: float = 120.0       # wall-clock budget
     validate_every: int = 5      # generations between validation snapshots
-    restarts: int = 6            # IPOP restarts at most, each with twice the population
+    restarts: int = 6            # IPOP restarts at most (all lanes), each with twice the population
+    lanes: int = 2               # independent runs taking turns ...
+    keep_best_after: float = 0.5  # ... until this share of the budget; then the best one alone
     obs_mode: str = "law"
 
 
@@ -72,13 +81,17 @@ class ModeSearch:
         self.n_params = n_parameters(preset.obs_mode)
         self.best = Snapshot()
         self.history: list[dict] = []
-        self.generation, self.restart, self.popsize = 0, 0, preset.popsize
-        self.elapsed = 0.0
-        self.es = self._new_es()
+        self.generation, self.restart = 0, 0
+        self.elapsed, self.budget = 0.0, preset.seconds
+        self.popsizes = [preset.popsize] * preset.lanes
+        self.lanes = [self._new_es(k) for k in range(preset.lanes)]
+        self.lane_best = [-float("inf")] * preset.lanes
+        self.active = list(range(preset.lanes))
         self._batches: dict[int, PointMassBatch] = {}
 
-    def _new_es(self):
-        opts = {"popsize": self.popsize, "seed": self.seed * 1000 + self.restart + 1, "verbose": -9}
+    def _new_es(self, lane: int):
+        seed = (self.seed * 1000 + self.restart) * 16 + lane + 1
+        opts = {"popsize": self.popsizes[lane], "seed": seed, "verbose": -9}
         return self.cma.CMAEvolutionStrategy(np.zeros(self.n_params), self.preset.sigma0, opts)
 
     # -- evaluation -------------------------------------------------------------------------------
@@ -110,25 +123,30 @@ class ModeSearch:
     def step(self) -> dict:
         """One generation (and a restart when CMA-ES stops)."""
         t0 = time.perf_counter()
+        if len(self.active) > 1 and self.elapsed >= self.preset.keep_best_after * self.budget:
+            self.active = [max(self.active, key=lambda k: self.lane_best[k])]
+        lane = self.active[self.generation % len(self.active)]
+        es = self.lanes[lane]
         seeds = self.rng.integers(*TRAINING_SEEDS, size=self.preset.scenarios).tolist()
-        xs = np.asarray(self.es.ask())
+        xs = np.asarray(es.ask())
         fitness = self.returns(xs, seeds)
-        self.es.tell(list(xs), (-fitness).tolist())
-        row = {"generation": self.generation, "restart": self.restart, "popsize": self.popsize,
-               "train_mean": float(fitness.mean()), "train_best": float(fitness.max()),
-               "sigma": float(self.es.sigma)}
-        if self.generation % self.preset.validate_every == 0:
-            for theta in (np.asarray(self.es.mean), xs[int(np.argmax(fitness))]):
+        es.tell(list(xs), (-fitness).tolist())
+        row = {"generation": self.generation, "lane": lane, "restart": self.restart,
+               "popsize": self.popsizes[lane], "train_mean": float(fitness.mean()),
+               "train_best": float(fitness.max()), "sigma": float(es.sigma)}
+        if (self.generation // len(self.active)) % self.preset.validate_every == 0:
+            for theta in (np.asarray(es.mean), xs[int(np.argmax(fitness))]):
                 score = self.validate(theta)
                 row["val_return"] = max(row.get("val_return", -float("inf")), score)
+                self.lane_best[lane] = max(self.lane_best[lane], score)
                 if score > self.best.score:
                     self.best = Snapshot(score, theta.copy(), self.generation,
                                          self.elapsed + time.perf_counter() - t0)
-        stop = self.es.stop()
+        stop = es.stop()
         if stop and self.restart < self.preset.restarts:
             self.restart += 1
-            self.popsize *= 2
-            self.es = self._new_es()
+            self.popsizes[lane] *= 2
+            self.lanes[lane] = self._new_es(lane)
             row["restarted"] = ", ".join(sorted(stop))
         self.generation += 1
         self.elapsed += time.perf_counter() - t0
@@ -139,7 +157,7 @@ class ModeSearch:
 
     def run(self, seconds: float | None = None, on_row=None) -> Snapshot:
         """Generations until ``seconds`` (default: the preset's) of search are spent."""
-        budget = self.preset.seconds if seconds is None else seconds
+        budget = self.budget = self.preset.seconds if seconds is None else seconds
         bar = None
         if self.progress:
             from tqdm import tqdm
@@ -158,7 +176,7 @@ class ModeSearch:
         if bar is not None:
             bar.close()
         if self.best.theta is None or not self.history or "val_return" not in self.history[-1]:
-            theta = np.asarray(self.es.mean)
+            theta = np.asarray(self.lanes[self.active[0]].mean)
             score = self.validate(theta)
             if score > self.best.score:
                 self.best = Snapshot(score, theta, self.generation, self.elapsed)
@@ -177,10 +195,11 @@ class ModeSearch:
 
     def save_state(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        state = {"es": self.es, "rng": self.rng.bit_generator.state, "best": self.best,
+        state = {"lanes": self.lanes, "rng": self.rng.bit_generator.state, "best": self.best,
                  "np_random": np.random.get_state(),  # CMA-ES samples from numpy's global generator
                  "history": self.history, "generation": self.generation, "restart": self.restart,
-                 "popsize": self.popsize, "elapsed": self.elapsed, "preset": dataclasses.asdict(self.preset)}
+                 "popsizes": self.popsizes, "lane_best": self.lane_best, "active": self.active,
+                 "elapsed": self.elapsed, "budget": self.budget, "preset": dataclasses.asdict(self.preset)}
         tmp = path.with_suffix(".tmp")
         tmp.write_bytes(pickle.dumps(state))
         tmp.replace(path)
@@ -189,11 +208,12 @@ class ModeSearch:
         state = pickle.loads(Path(path).read_bytes())  # noqa: S301 - our own checkpoint file
         if state["preset"] != dataclasses.asdict(self.preset):
             raise ValueError(f"{path}: written by another search preset ({state['preset']})")
-        self.es, self.best, self.history = state["es"], state["best"], state["history"]
+        self.lanes, self.best, self.history = state["lanes"], state["best"], state["history"]
         self.rng.bit_generator.state = state["rng"]
         np.random.set_state(state["np_random"])
         self.generation, self.restart = state["generation"], state["restart"]
-        self.popsize, self.elapsed = state["popsize"], state["elapsed"]
+        self.popsizes, self.lane_best, self.active = state["popsizes"], state["lane_best"], state["active"]
+        self.elapsed, self.budget = state["elapsed"], state["budget"]
 
     def write_log(self, path: Path) -> None:
         path.write_text("\n".join(json.dumps(row) for row in self.history) + "\n")

@@ -36,7 +36,7 @@ MODE_ACTIONS = np.array([[1.0, -1.0, -1.0, -1.0],     # IK: w1 up, f_d released
 
 def score_inputs(features) -> np.ndarray:
     """φ: the square roots of s̃ = (s̃_e, s̃_env, s̃_ope), the rest of the features unchanged."""
-    f = np.array(features, dtype=np.float64)
+    f = np.asarray(features).astype(np.float64)  # a copy (features may be a torch tensor)
     f[..., :3] = np.sqrt(np.clip(f[..., :3], 0.0, None))
     return f
 
