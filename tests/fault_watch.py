@@ -172,7 +172,15 @@ class Watch:
     def _on_command(self, msg, _key) -> None:
         tau = np.array(msg.tau)
         with self.cond:
-            self._command = max(self._command, msg.stamp.step)
+            step = msg.stamp.step
+            self._command = max(self._command, step)
+            braking = self.timeline.braking
+            # The sim's state and the controller's command come over two links, unordered: a
+            # command the sim applied may reach this probe after the state that braked (a killed
+            # controller's last ones, a loaded machine). It still counts as the last command.
+            if braking and braking[-1][2] and braking[-1][3] < step < braking[-1][1]:
+                t, braked_at, flag, _ = braking[-1]
+                braking[-1] = (t, braked_at, flag, step)
             if len(tau) == 7:
                 self._w().note("tau_cmd", float(np.max(np.abs(tau) / self.tau_max)),
                                (msg.stamp.step, self.phase))

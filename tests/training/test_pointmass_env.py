@@ -157,11 +157,13 @@ def _seed_with(cfg, *types) -> int:
     return next(s for s in range(10_000) if first(s) == types)
 
 
-def test_contact_operator_segment_grabs_the_pressing_tool_and_pulls_it_off(cfg):
+def test_contact_operator_segment_grabs_the_pressing_tool_and_pulls_it_off():
     """Under the Fig. 5 rule: the tool reaches the wall and presses (no hand yet); the hand grabs
     it where it is (the hand's spring starts unstretched), then pulls it off the wall; on release
-    x_d is the taught position."""
+    x_d is the taught position.  The target 2 mm behind the wall (the deepest of
+    ``training.contact_depth``): IK's spring touches it with over 1 N, so that the rule's FC presses."""
     from training.scenario import CONTACT_OPERATOR
+    cfg = load_config(overrides={"training": {"contact_depth": [0.002, 0.002]}})
     c = PointMassBatch(cfg, 1)
     c.reset([_seed_with(cfg, CONTACT_OPERATOR)])
     assert int(c.seg_type[0]) == CONTACT_OPERATOR and bool(c.hand_on[0])
