@@ -25,7 +25,11 @@ def baseline(name: str):
         return lambda c: law.fig5_rule(c.s)
     if name == "rule-ac":
         ik = torch.tensor(IK_ACTION, dtype=DTYPE)
-        return lambda c: torch.where(law.fig5_rule(c.s)[..., 1:2] > 0, law.fig5_rule(c.s), ik)
+
+        def ac_only(c):
+            rule = law.fig5_rule(c.s)
+            return torch.where(rule[..., 1:2] > 0, rule, ik)   # the rule where it raises w2
+        return ac_only
     raise ValueError(f"unknown baseline {name!r} (ik, zero, rule, rule-ac)")
 
 

@@ -109,14 +109,10 @@ def batched_modes(thetas, features, obs_mode: str = "law") -> np.ndarray:
 
 def mode_checkpoint(policy: ModePolicy, law, version: int = 1, meta: dict | None = None) -> dict:
     """The checkpoint of a mode policy (:mod:`services.agents.policy_format`, ``kind: "modes"``)."""
-    from services.agents.policy_format import FORMAT, FORMAT_VERSION, state_hash
+    from services.agents.policy_format import build_checkpoint
 
-    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "version": int(version),
-              "obs_mode": policy.obs_mode, "hidden": [], "critic_dim": None, "shared": False,
-              "law": law.as_dict(), "kind": KIND}
-    actor = policy.state_dict()
-    return {**header, "actor": actor, "critic": {}, "sha256": state_hash(actor, {}, header),
-            "meta": dict(meta or {})}
+    return build_checkpoint(policy.state_dict(), {}, law, version=version, obs_mode=policy.obs_mode,
+                            hidden=[], critic_dim=None, shared=False, meta=meta, kind=KIND)
 
 
 def save_mode_policy(path, policy: ModePolicy, law, version: int = 1, meta: dict | None = None) -> dict:

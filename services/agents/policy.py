@@ -24,15 +24,13 @@ from torch import nn
 
 from services.agents.law import OBS_MODES, LawParams
 from services.agents.policy_format import (
-    FORMAT,
-    FORMAT_VERSION,
     N_ACTIONS,
     PolicyError,
     arrays_from_records,
+    build_checkpoint,
     check_shapes,
     read_export,
     records_of,
-    state_hash,
     validate_contents,
     write_export,
 )
@@ -124,11 +122,8 @@ def make_checkpoint(actor: Actor, critic: Critic | None, law_params: LawParams, 
     shared = bool(critic is not None and critic.shared)
     critic_state = _own_state(critic, "trunk." if shared else None) if critic is not None else {}
     critic_dim = None if (critic is None or shared) else critic.trunk[0].in_features
-    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "version": int(version),
-              "obs_mode": actor.obs_mode, "hidden": list(actor.hidden), "critic_dim": critic_dim,
-              "shared": shared, "law": law_params.as_dict()}
-    return {**header, "actor": actor_state, "critic": critic_state,
-            "sha256": state_hash(actor_state, critic_state, header), "meta": dict(meta or {})}
+    return build_checkpoint(actor_state, critic_state, law_params, version=version, obs_mode=actor.obs_mode,
+                            hidden=actor.hidden, critic_dim=critic_dim, shared=shared, meta=meta)
 
 
 def export_path(path) -> Path:

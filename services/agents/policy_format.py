@@ -79,6 +79,16 @@ def check_law(ckpt_law: LawParams, expected: LawParams, strict: bool = True) -> 
         raise PolicyError("checkpoint law (σ_w, Δt, σ_f/f̄_d) does not match the config's")
 
 
+def build_checkpoint(actor_state: dict, critic_state: dict, law: LawParams, *, version: int, obs_mode: str,
+                     hidden, critic_dim, shared: bool, meta: dict | None = None, **extra) -> dict:
+    """A checkpoint dict: the header (``extra``: :data:`OPTIONAL_HEADER_KEYS`), the states, their hash."""
+    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "version": int(version),
+              "obs_mode": obs_mode, "hidden": list(hidden), "critic_dim": critic_dim,
+              "shared": bool(shared), "law": law.as_dict(), **extra}
+    return {**header, "actor": actor_state, "critic": critic_state,
+            "sha256": state_hash(actor_state, critic_state, header), "meta": dict(meta or {})}
+
+
 def header_of(ckpt: dict) -> dict:
     return {**{k: ckpt[k] for k in HEADER_KEYS}, **{k: ckpt[k] for k in OPTIONAL_HEADER_KEYS if k in ckpt}}
 

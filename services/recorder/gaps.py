@@ -57,6 +57,7 @@ class GapTracker:
 
     started_ns: int
     lost: dict[str, int] = field(default_factory=dict)     # per channel
+    total: int = 0                                         # over all channels (read by other threads)
     late: dict[str, int] = field(default_factory=dict)     # per channel
     _next: dict[tuple[str, int], int] = field(default_factory=dict)
 
@@ -76,10 +77,11 @@ class GapTracker:
             return None
         gap = Gap(topic, stamp.stream, expected, stamp.sequence - 1, at_ns)
         self.lost[topic] = self.lost.get(topic, 0) + gap.count
+        self.total += gap.count
         return gap
 
     def total_lost(self) -> int:
-        return sum(self.lost.values())
+        return self.total
 
     def verdict(self) -> str:
         """``"nothing lost"`` or ``"N samples lost on K channels"``."""

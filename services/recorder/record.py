@@ -68,7 +68,6 @@ class ChannelStats:
     messages: int = 0
     bytes: int = 0
     dropped: int = 0
-    lost: int = 0
 
 
 @dataclass
@@ -292,8 +291,6 @@ class Recorder:
         gap = self.gaps.observe(key, stamp, wall_ns)
         if gap is not None:
             self._pending_gaps.append(gap)
-            with self._lock:
-                self.stats.setdefault(key, ChannelStats()).lost += gap.count
             self.bus.counters.add(f"lost/{key}", gap.count)
             log.warning("recorder: %d sample(s) lost on %s (sequence %d to %d)", gap.count, key,
                         gap.first, gap.last)
@@ -339,12 +336,11 @@ class Recorder:
 
     def summary(self) -> str:
         with self._lock:
-            items = sorted((k, ChannelStats(s.messages, s.bytes, s.dropped, s.lost))
-                           for k, s in self.stats.items())
+            items = sorted((k, ChannelStats(s.messages, s.bytes, s.dropped)) for k, s in self.stats.items())
         width = max([len(k) for k, _ in items] + [5])
         lines = [f"{'topic':<{width}}  {'messages':>9}  {'bytes':>11}  {'dropped':>7}  {'lost':>6}"]
-        lines += [f"{k:<{width}}  {s.messages:>9}  {s.bytes:>11}  {s.dropped:>7}  {s.lost:>6}"
-                  for k, s in items]
+        lines += [f"{k:<{width}}  {s.messages:>9}  {s.bytes:>11}  {s.dropped:>7}  "
+                  f"{self.gaps.lost.get(k, 0):>6}" for k, s in items]
         n, b, d = self.totals()
         lines.append(f"{'total':<{width}}  {n:>9}  {b:>11}  {d:>7}  {self.gaps.total_lost():>6}")
         for label, table in (("not in the key table (not written)", self.unknown),

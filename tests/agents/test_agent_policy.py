@@ -77,7 +77,7 @@ def test_rejections(tmp_path, cfg, nets):
     small, _ = build("law", (8, 8), critic_dim=16)                           # shape mismatch
     ck = make_checkpoint(small, None, p)
     ck2 = dict(ck, hidden=[16, 16])
-    from services.agents.policy import state_hash
+    from services.agents.policy_format import state_hash
     hdr = {k: ck2[k] for k in ("format", "format_version", "version", "obs_mode", "hidden",
                                "critic_dim", "shared", "law")}
     ck2["sha256"] = state_hash(ck2["actor"], ck2["critic"], hdr)

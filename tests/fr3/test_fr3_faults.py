@@ -20,7 +20,7 @@ from services.common.robots.fr3_description import franka_config
 from services.controller.franka.loop import FrankaLoop
 from services.controller.franka.shared import SharedChannel
 
-STALL_S = 0.06  # the FCI aborts after 20 lost cycles (20 ms); franka-sim survived one 15 ms stall
+ABORT_LINE = "consecutive lost command cycles -- aborting the motion"  # franka-sim: the FCI gives up
 
 
 def test_a_stalled_loop_faults_and_recovers_holding_the_pose(franka_sim, fr3_router, services, follow):
@@ -29,9 +29,12 @@ def test_a_stalled_loop_faults_and_recovers_holding_the_pose(franka_sim, fr3_rou
     follow.wait(lambda: any(s.state == "running" and s.cycles > 1000 for s in follow.robot), 60,
                 "a running loop")
     before = follow.tcp(follow.wait_statuses(1, timeout=10)[0])
-    os.kill(loop_pid, signal.SIGSTOP)  # the fault itself: the loop's process does not run for 60 ms
-    time.sleep(STALL_S)
-    os.kill(loop_pid, signal.SIGCONT)
+    aborts = sum(ABORT_LINE in line for line in franka_sim.lines)
+    os.kill(loop_pid, signal.SIGSTOP)  # the fault itself: the loop's process does not run ...
+    try:   # ... until the FCI has lost 20 cycles (20 ms) and aborted the motion
+        franka_sim.wait_for_line(ABORT_LINE, timeout=10, count=aborts + 1)
+    finally:
+        os.kill(loop_pid, signal.SIGCONT)
     follow.wait(lambda: any(not f.cleared for f in follow.faults), 10, "robot/fault")
     fault = next(f for f in follow.faults if not f.cleared)
     assert fault.kind == "communication", fault
