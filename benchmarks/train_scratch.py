@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 from _common import REPO, report
 
+from services.agents.law import OBS_MODES
 from services.common.config import load_config
 from training.cli import validation_seeds
 from training.evaluate import (
@@ -41,6 +42,8 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0, help="first seed")
     ap.add_argument("--seconds", type=float, default=SearchPreset.seconds)
+    ap.add_argument("--obs-mode", default=SearchPreset.obs_mode, choices=sorted(OBS_MODES),
+                    help="the mode policy's features")
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "scratch")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -59,7 +62,7 @@ def main() -> int:
                 beat.append(round(search.best.seconds, 1))
 
         t0 = time.perf_counter()
-        search = ModeSearch(cfg, SearchPreset(seconds=args.seconds), seed, val, args.out / f"seed{seed}",
+        search = ModeSearch(cfg, SearchPreset(seconds=args.seconds, obs_mode=args.obs_mode), seed, val, args.out / f"seed{seed}",
                             progress=False)
         search.run(on_row=on_row)
         policy = search.policy()

@@ -36,7 +36,7 @@ def baseline(name: str):
 def actor_policy(actor):
     """The deterministic action of a trained actor (its mean) or of a mode policy, as a
     ``core -> action`` policy."""
-    return lambda c: torch.as_tensor(actor.act(c.actor_obs()), dtype=DTYPE)
+    return lambda c: torch.as_tensor(actor.act(c.actor_obs(actor.obs_mode)), dtype=DTYPE)
 
 
 def heldout_seeds(cfg, n: int | None = None, offset: int = 0) -> list[int]:

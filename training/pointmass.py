@@ -231,8 +231,9 @@ class PointMassBatch:
         return self._w
 
     # ------------------------------------------------------------------ observations
-    def actor_obs(self) -> torch.Tensor:
-        return torch.from_numpy(self._actor_obs())
+    def actor_obs(self, mode: str | None = None) -> torch.Tensor:
+        """The actor's features (``mode``: another observation mode than the batch's)."""
+        return torch.from_numpy(self._actor_obs(mode))
 
     def _actor_obs(self, mode: str | None = None) -> np.ndarray:
         return law.actor_features(self._s, self._w_breve, self._fd, self.p, mode or self.obs_mode,
