@@ -61,6 +61,17 @@ class TrainingConfig:
     grab_hold: list[float] = param([0.8, 1.2], 0.0, 100.0,
                                    doc="contact+operator: the hand pulls off the wall for [s], then "
                                        "releases (x_d := the taught position); ends within the segment")
+    p_pressing_axis: float = param(0.5, 0.0, 1.0,
+                                   doc="probability that an episode's axis is one FC presses along "
+                                       "(controller.fd_default_sign nonzero: the tool axis); the others "
+                                       "are one of the axes where FC holds zero force, undamped "
+                                       "(controller.fc_press_walls False; with it True, FC presses there "
+                                       "once a contact over controller.contact_force was sensed). The six "
+                                       "agents share one policy and five of their axes are of the second "
+                                       "kind: a point mass that pressed along every axis taught a policy "
+                                       "to take FC near its target with nothing sensed, which on those "
+                                       "axes lets the tool float (the peg's rotation axes left its tilt "
+                                       "uncorrected and its insertion took 8.8 s instead of 5.1 s)")
     random_init: bool = param(True, doc="random initial w̆ and f_d: exploration of the law's state")
     heldout_seed: int = param(1_000_000_000, 0, 2**62, doc="held-out evaluation scenario seeds start here")
     heldout_n: int = param(64, 1, 100000, doc="held-out evaluation scenarios")

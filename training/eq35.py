@@ -47,6 +47,7 @@ class Gains(NamedTuple):
     c_f: float              # FC's damping
     ratio: float            # Λ / Λ_d
     c_d: float              # C_d
+    contact_force: float    # the controller's contact threshold [N] (FC's direction, ``latch``)
 
 
 @njit(cache=True)
@@ -76,17 +77,21 @@ def _forces(x, v, tau, xw, kw, hand_on, hand_t0, hand_x0, hand_d, hand_k, push, 
 
 
 @njit(cache=True)
-def _substeps(x, v, xd, fd, w, tau0, dt, substeps, m, kp, kv, c_f, ratio, c_d, xw, kw, hand_on, hand_t0,
-              hand_x0, hand_d, hand_k, push, wall_c, hand_c, ramp_s):
+def _substeps(x, v, xd, fd, w, press, latch, tau0, dt, substeps, m, kp, kv, c_f, ratio, c_d, contact_force,
+              xw, kw, hand_on, hand_t0, hand_x0, hand_d, hand_k, push, wall_c, hand_c, ramp_s):
     n = x.shape[0]
     x_out, v_out = np.empty(n), np.empty(n)
     for i in range(n):
         # the factors constant over the sub-steps, formed once, as the sum forms them first
-        ik, ac_f, ac_v, w3 = w[i, 0] * m, w[i, 1] * (ratio - 1.0), w[i, 1] * ratio * c_d, w[i, 2]
+        ik, ac_f, ac_v = w[i, 0] * m, w[i, 1] * (ratio - 1.0), w[i, 1] * ratio * c_d
         xi, vi, xdi, fdi = x[i], v[i], xd[i], fd[i]
+        w3 = w[i, 2] * press[i]                             # FC's direction s (1.0: w3's own bits)
         for j in range(substeps):
             f_env, f_ope = _force_at(i, xi, vi, tau0 + j * dt, xw, kw, hand_on, hand_t0, hand_x0, hand_d,
                                      hand_k, push, wall_c, hand_c, ramp_s)
+            if latch[i] and -f_env > contact_force:          # a sensed contact sets s (against it: +1)
+                press[i], latch[i] = 1.0, False
+                w3 = w[i, 2]
             f_ext = f_env + f_ope
             u = ik * (kp * (xdi - xi) - kv * vi) + ac_f * f_ext - ac_v * vi + w3 * (fdi - c_f * vi)
             vi = vi + dt * (f_ext + u) / m                  # semi-implicit Euler
@@ -100,11 +105,16 @@ def forces(x: np.ndarray, v: np.ndarray, tau: float, scene: Scene) -> tuple[np.n
     return _forces(x, v, float(tau), *scene)
 
 
-def substeps(x: np.ndarray, v: np.ndarray, xd: np.ndarray, fd: np.ndarray, w: np.ndarray, tau0: float,
-             dt: float, n: int, gains: Gains, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+def substeps(x: np.ndarray, v: np.ndarray, xd: np.ndarray, fd: np.ndarray, w: np.ndarray, press: np.ndarray,
+             latch: np.ndarray, tau0: float, dt: float, n: int, gains: Gains,
+             scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """``n`` sub-steps of eq. 35 at ``dt`` from ``(x, v)`` with the activations ``w`` ``[N, 3]`` held,
     the first at ``tau0`` [s] into the segment; the new ``(x, v)``.
 
     ``Λ ẍ = f_ext + w1 Λ (K_p (x_d - x) - K_v ẋ) + w2 (Λ/Λ_d - 1) f_ext - w2 (Λ/Λ_d) C_d ẋ
-    + w3 (f_d - c_f ẋ)``, ``f_ext = f_env + f_ope``."""
-    return _substeps(x, v, xd, fd, np.ascontiguousarray(w), float(tau0), float(dt), int(n), *gains, *scene)
+    + w3 s (f_d - c_f ẋ)``, ``f_ext = f_env + f_ope``, ``s`` = ``press`` (FC's direction: 1 along a
+    pressing axis, 0 where FC holds zero force, as the controller's
+    :class:`~services.controller.tasks.ContactForceTask`); where ``latch`` is set, a contact over
+    ``contact_force`` turns ``s`` to 1 for good (``press`` and ``latch`` are updated in place)."""
+    return _substeps(x, v, xd, fd, np.ascontiguousarray(w), press, latch, float(tau0), float(dt), int(n),
+                     *gains, *scene)

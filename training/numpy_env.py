@@ -30,6 +30,7 @@ from training.scenario import (
     N_UNIFORMS,
     OPERATOR,
     check_segment_mix,
+    axis_kind,
     draw_scenario,
     segment_type,
 )
@@ -64,6 +65,7 @@ class PointMassNumpyEnv(gym.Env):
         self.dt, self.substeps = cfg.clock.dt, cfg.clock.agent_decimation
         self.mass, self.kp, self.kv = tc.mass, c.kp, 2.0 * float(np.sqrt(c.kp))
         self.ratio, self.c_d, self.c_f = tc.mass / c.lambda_d_lin, c.cd_lin, c.fc_damping_lin
+        self.contact_force, self.press_walls = c.contact_force, bool(c.fc_press_walls)
         level = activation_level(cfg)
         self.off = level * (1.0 + 1e-9) if level else None   # as weights.task_activation applies it
         self.seg_len = max(1, round(tc.episode_s / tc.segments / p.dt))
@@ -79,7 +81,10 @@ class PointMassNumpyEnv(gym.Env):
         s = int(seed) if seed is not None else int(self.np_random.integers(2**62))
         self.scenario_seed = s
         tc, p = self.tc, self.p
-        self.u = draw_scenario(s, tc.segments).tolist()
+        u = draw_scenario(s, tc.segments)
+        press, latch = axis_kind(u, tc, self.press_walls)
+        self.press, self.latch = float(press), bool(latch)
+        self.u = u.tolist()
         self.x = self.v = self.xd = 0.0
         if tc.random_init:
             half = p.sigma_w / 2
@@ -179,11 +184,14 @@ class PointMassNumpyEnv(gym.Env):
         m, kp, kv, ratio, c_d, c_f, dt = self.mass, self.kp, self.kv, self.ratio, self.c_d, self.c_f, self.dt
         xd, fd, x, v = self.xd, self.fd, self.x, self.v
         tau0 = (self.t - self.seg_t0) * p.dt
+        w3s = w3 * self.press                            # FC's direction s (1.0: w3's own bits)
         for j in range(self.substeps):
             f_env, f_ope = self._forces(x, v, tau0 + j * dt)
+            if self.latch and -f_env > self.contact_force:   # a sensed contact sets s
+                self.press, self.latch, w3s = 1.0, False, w3
             f_ext = f_env + f_ope
             u = (w1 * m * (kp * (xd - x) - kv * v) + w2 * (ratio - 1.0) * f_ext
-                 - w2 * ratio * c_d * v + w3 * (fd - c_f * v))
+                 - w2 * ratio * c_d * v + w3s * (fd - c_f * v))
             v = v + dt * (f_ext + u) / m
             x = x + dt * v
         self.x, self.v = x, v

@@ -3,7 +3,7 @@
 It is one local axis of the deployed controller (QP 24 with eq. 4; the per-axis closed loop in the
 docstring of :mod:`services.controller.stacked_tasks`), with the controller's own gains:
 
-``Λ ẍ = f_ext + w1 Λ (K_p e_x - K_v ẋ) + w2 (Λ/Λ_d - 1) f_ext - w2 (Λ/Λ_d) C_d ẋ + w3 (f_d - c_f ẋ)``,
+``Λ ẍ = f_ext + w1 Λ (K_p e_x - K_v ẋ) + w2 (Λ/Λ_d - 1) f_ext - w2 (Λ/Λ_d) C_d ẋ + w3 s (f_d - c_f ẋ)``,
 
 ``K_p`` = ``controller.kp``, ``K_v = 2 √K_p`` (eq. 10-11), ``Λ_d`` = ``controller.lambda_d_lin``,
 ``C_d`` = ``controller.cd_lin`` (eq. 17), ``c_f`` = ``controller.fc_damping_lin`` (FC's damping),
@@ -14,6 +14,11 @@ controller applies it), ``f_ext = f_env + f_ope``, ``ẍ_pd = 0``.  Eq. 35 as pr
 ``C_d ẋ`` for ``(Λ/Λ_d) C_d ẋ`` (equal when ``Λ = Λ_d``).  Physics at ``clock.dt`` (1 kHz,
 semi-implicit Euler), ``clock.agent_decimation`` sub-steps per agent step (100 Hz) with the weights
 held.
+
+FC's direction ``s`` (the controller's :class:`~services.controller.tasks.ContactForceTask`): 1
+along an axis FC presses (the tool axis), 0 along one where it holds zero force, undamped (the
+other five axes); each episode is one or the other (``training.p_pressing_axis``, the last number
+of its scenario), since the six agents share one policy.
 
 Geometry: the only wall is on the +x side; ``f_env = -k (x - x_w) - c ẋ`` while penetrated (the
 reaction pushes back, ≤ 0) and ``f_d`` presses towards +x, against the sensed reaction (the sign
@@ -59,6 +64,7 @@ from training.scenario import (
     OPERATOR,
     SEGMENT_FLAGS,
     check_segment_mix,
+    axis_kind,
     draw_scenario,
     segment_type,
 )
@@ -92,6 +98,7 @@ class PointMassBatch:
     """N point masses with the adaptation law; ``step(action)`` is one 100 Hz agent step."""
 
     x, v, xd, fd, w_breve, s, f_env, f_ope = (TorchView() for _ in range(8))         # state
+    press = TorchView()     # FC's direction s per environment (training.p_pressing_axis)
     xw, kw, seg_type, hand_on, hand_x0, hand_d, hand_k, hand_t0, hand_end, u, push = (
         TorchView() for _ in range(11))                                                      # scene
 
@@ -104,7 +111,8 @@ class PointMassBatch:
         c = cfg.controller              # the deployed controller's gains: one source of truth
         m = self.tc.mass
         self.gains = eq35.Gains(m=m, kp=c.kp, kv=2.0 * float(np.sqrt(c.kp)), c_f=c.fc_damping_lin,
-                                ratio=m / c.lambda_d_lin, c_d=c.cd_lin)
+                                ratio=m / c.lambda_d_lin, c_d=c.cd_lin, contact_force=c.contact_force)
+        self.press_walls = bool(c.fc_press_walls)
         self.off_level = activation_level(cfg) or None  # the controller's task_activation level
         self.substeps = cfg.clock.agent_decimation
         self.seg_len = max(1, round(self.tc.episode_s / self.tc.segments / self.p.dt))
@@ -115,7 +123,8 @@ class PointMassBatch:
         self._w = self._w_of = None             # eq. 29e of _w_breve, once per array (_weights)
         self.t = 0
         self.seeds = [0] * self.n
-        self._u = np.zeros((self.n, 4 + self.tc.segments * N_UNIFORMS))
+        self._u = np.zeros((self.n, 4 + self.tc.segments * N_UNIFORMS + 1))
+        self._press, self._latch = np.ones(self.n), np.zeros(self.n, dtype=bool)
 
     # ------------------------------------------------------------------ scenario
     @staticmethod
@@ -130,6 +139,7 @@ class PointMassBatch:
             raise ValueError(f"need {self.n} seeds, got {len(seeds)}")
         self.seeds = seeds
         self._u = np.stack([draw_scenario(s, self.tc.segments) for s in seeds]).astype(np.float64)
+        self._press, self._latch = axis_kind(self._u, self.tc, self.press_walls)
         z = np.zeros(self.n)
         self._x, self._v, self._xd = z.copy(), z.copy(), z.copy()
         half = self.p.sigma_w / 2
@@ -220,8 +230,9 @@ class PointMassBatch:
         """``substeps`` of eq. 35 at ``clock.dt`` with the activations ``w`` [N, 3] held
         (:func:`training.eq35.substeps`); the new ``(x, v)``."""
         tau0 = (self.t - self.seg_t0) * self.p.dt
-        return eq35.substeps(self._x, self._v, self._xd, self._fd, w, tau0, self.dt, self.substeps,
-                             self.gains, self.scene())
+        self._press, self._latch = self._press.copy(), self._latch.copy()   # replaced, not changed
+        return eq35.substeps(self._x, self._v, self._xd, self._fd, w, self._press, self._latch, tau0,
+                             self.dt, self.substeps, self.gains, self.scene())
 
     def _weights(self) -> np.ndarray:
         """eq. 29e of the current ``w̆``, computed once per ``w̆`` (the arrays are replaced, never

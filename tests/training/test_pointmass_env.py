@@ -39,8 +39,9 @@ def test_batched_equals_scalar(cfg):
     assert bool(td["done"].all())
 
 
-def _still(cfg, x0=0.0, xd=0.0, xw=1.0, kw=5000.0, wb=(0.0, 0.0, 0.0), fd=0.0):
-    """One point mass in a hand-made situation that never changes segment."""
+def _still(cfg, x0=0.0, xd=0.0, xw=1.0, kw=5000.0, wb=(0.0, 0.0, 0.0), fd=0.0, press=1.0):
+    """One point mass in a hand-made situation that never changes segment (``press``: FC's
+    direction, 1 along a pressing axis)."""
     c = PointMassBatch(cfg, 1)
     c.reset([0])
     c.seg_len = c.horizon = 10**9
@@ -48,6 +49,7 @@ def _still(cfg, x0=0.0, xd=0.0, xw=1.0, kw=5000.0, wb=(0.0, 0.0, 0.0), fd=0.0):
     c.xd, c.xw, c.kw = (torch.tensor([v], dtype=DTYPE) for v in (xd, xw, kw))
     c.hand_on = torch.zeros(1, dtype=torch.bool)
     c.w_breve, c.fd = torch.tensor([wb], dtype=DTYPE), torch.tensor([fd], dtype=DTYPE)
+    c.press = torch.tensor([press], dtype=DTYPE)
     return c
 
 
@@ -122,6 +124,33 @@ def test_fc_only_presses_with_fd(cfg):
     expected = (w[2] * fd - w[0] * m * kp * x) / gain
     assert float(-c.f_env[0]) == pytest.approx(expected, rel=1e-3)
     assert float(-c.f_env[0]) == pytest.approx(fd, rel=0.05) and x > xw
+
+
+def test_fc_holds_zero_force_along_an_axis_it_does_not_press(cfg):
+    """An axis of the other kind (``training.p_pressing_axis``): FC gives neither f_d nor its
+    damping, as the controller along the axes whose ``fd_default_sign`` is 0; the mass drifts
+    under a push instead of pressing, and reaches the wall without pressing it with f_d."""
+    c = _still(cfg, xw=0.01, kw=5000.0, wb=(-3.0, -3.0, 3.0), fd=10.0, press=0.0)
+    for _ in range(300):
+        c.step(HOLD)
+    assert float(c.x[0]) == pytest.approx(0.0, abs=1e-6) and float(c.f_env[0]) == 0.0   # not pressed
+    c.push, c.xw = torch.tensor([5.0], dtype=DTYPE), torch.tensor([1.0], dtype=DTYPE)
+    v = []
+    for _ in range(20):
+        c.step(HOLD)
+        v.append(float(c.v[0]))
+    assert v[-1] > v[0] > 0.0                                  # undamped: it speeds up under the push
+    walls = load_config(overrides={"controller": {"fc_press_walls": True}})
+    latched = PointMassBatch(walls, 64)
+    latched.reset(list(range(64)))
+    assert latched._latch.any() and not latched._latch[latched._press == 1.0].any()
+
+
+def test_episodes_are_of_both_axis_kinds(cfg):
+    c = PointMassBatch(cfg, 200)
+    c.reset(list(range(200)))
+    share = float((c.press == 1.0).double().mean())
+    assert abs(share - cfg.training.p_pressing_axis) < 0.1 and set(c.press.tolist()) == {0.0, 1.0}
 
 
 def test_rule_beats_baselines(cfg):

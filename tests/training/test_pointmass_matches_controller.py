@@ -64,6 +64,7 @@ def _pointmass(cfg, w_breve, fd=0.0, xw=1.0, push=0.0):
     pm.w_breve = torch.tensor([w_breve], dtype=DTYPE)
     pm.fd = torch.tensor([fd], dtype=DTYPE)
     pm.push = torch.tensor([push], dtype=DTYPE)
+    pm.press = torch.ones(1, dtype=DTYPE)            # the tool's z: an axis FC presses along
     return pm
 
 

@@ -14,6 +14,7 @@ from services.agents.runtime_policy import load_runtime_policy
 from services.common.config import load_config
 from training.cli import train_main, validation_seeds
 from training.evaluate import baseline, evaluate
+from training.pointmass import PointMassBatch
 from training.search import ModeSearch, SearchPreset
 from training.trainer import PRESETS, Trainer
 
@@ -34,7 +35,7 @@ def test_the_search_leaves_always_ik_from_the_reward(cfg):
     for _ in range(25):
         search.step()
     assert search.best.score > always_ik + 100, [r.get("val_return") for r in search.history]
-    modes = search.policy().modes(np.random.default_rng(0).random((500, 7)))
+    modes = search.policy().modes(np.random.default_rng(0).random((500, 3)))  # s̃ alone
     assert len(set(modes.tolist())) >= 2   # it switches between tasks
 
 
@@ -70,8 +71,14 @@ def test_the_cli_exports_a_mode_policy_and_the_trainer_imitates_it(cfg, tmp_path
     trainer = Trainer(cfg, small, seed=0)
     trainer.imitate_policy(out / "policy.npz")
     trainer.imitate()
-    features = torch.rand(400, 7, dtype=torch.float64)
-    taught = torch.as_tensor(policy.act(features.numpy()))
+    core = PointMassBatch(cfg, 8, "law")                    # states the teacher leads to
+    core.reset(validation_seeds(cfg, 8))
+    seen = []
+    for _ in range(300):
+        seen.append(core.actor_obs())
+        core.step(torch.as_tensor(policy.act(core.actor_obs("paper").numpy())))
+    features = torch.cat(seen)                                     # the student's: the law's
+    taught = torch.as_tensor(policy.act(features[:, :3].numpy()))  # the teacher's: s̃ alone
     learned = trainer.actor.act(features)
     agree = ((learned > 0) == (taught > 0)).double().mean()
     assert agree > 0.8, float(agree)   # the actor's mean has the teacher's signs
