@@ -62,8 +62,8 @@ def main() -> int:
                 beat.append(round(search.best.seconds, 1))
 
         t0 = time.perf_counter()
-        search = ModeSearch(cfg, SearchPreset(seconds=args.seconds, obs_mode=args.obs_mode), seed, val, args.out / f"seed{seed}",
-                            progress=False)
+        preset = SearchPreset(seconds=args.seconds, obs_mode=args.obs_mode)
+        search = ModeSearch(cfg, preset, seed, val, args.out / f"seed{seed}", progress=False)
         search.run(on_row=on_row)
         policy = search.policy()
         heldout = evaluate(cfg, actor_policy(policy), held)["mean"]

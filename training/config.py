@@ -70,8 +70,9 @@ class TrainingConfig:
                                        "agents share one policy and five of their axes are of the second "
                                        "kind: a point mass that pressed along every axis taught a policy "
                                        "to take FC near its target with nothing sensed, which on those "
-                                       "axes lets the tool float (the peg's rotation axes left its tilt "
-                                       "uncorrected and its insertion took 8.8 s instead of 5.1 s)")
+                                       "axes lets the tool float (on peg-in-hole trial 0 the peg's tilt "
+                                       "stayed at 3-4 deg while it pressed, and its insertions took 8.8 s, "
+                                       "not 5.1 s)")
     random_init: bool = param(True, doc="random initial w̆ and f_d: exploration of the law's state")
     heldout_seed: int = param(1_000_000_000, 0, 2**62, doc="held-out evaluation scenario seeds start here")
     heldout_n: int = param(64, 1, 100000, doc="held-out evaluation scenarios")

@@ -29,8 +29,8 @@ from training.scenario import (
     FREE,
     N_UNIFORMS,
     OPERATOR,
-    check_segment_mix,
     axis_kind,
+    check_segment_mix,
     draw_scenario,
     segment_type,
 )

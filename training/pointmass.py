@@ -63,8 +63,8 @@ from training.scenario import (
     N_UNIFORMS,
     OPERATOR,
     SEGMENT_FLAGS,
-    check_segment_mix,
     axis_kind,
+    check_segment_mix,
     draw_scenario,
     segment_type,
 )

@@ -49,9 +49,10 @@ def cfg():
 
 
 # ---------------------------------------------------------------- the point mass (training code)
-def _pointmass(cfg, w_breve, fd=0.0, xw=1.0, push=0.0):
+def _pointmass(cfg, w_breve, fd=0.0, xw=1.0, push=0.0, press=1.0):
     """One PointMassBatch held in a hand-made situation: w̆ and f_d fixed (zero action keeps them),
-    x_d = x = 0, a wall at ``xw`` (k = K_WALL, c = training.wall_c) and an optional constant push."""
+    x_d = x = 0, a wall at ``xw`` (k = K_WALL, c = training.wall_c) and an optional constant push;
+    ``press`` 1: an axis FC presses along (the tool's z), 0: one where it holds zero force."""
     pm = PointMassBatch(cfg, 1)
     pm.reset([0])
     pm.seg_len = pm.horizon = 10**9                  # never a new segment
@@ -64,7 +65,7 @@ def _pointmass(cfg, w_breve, fd=0.0, xw=1.0, push=0.0):
     pm.w_breve = torch.tensor([w_breve], dtype=DTYPE)
     pm.fd = torch.tensor([fd], dtype=DTYPE)
     pm.push = torch.tensor([push], dtype=DTYPE)
-    pm.press = torch.ones(1, dtype=DTYPE)            # the tool's z: an axis FC presses along
+    pm.press = torch.tensor([press], dtype=DTYPE)
     return pm
 
 
@@ -92,14 +93,17 @@ def _table(axis, w_breve):
     return w
 
 
-def _ctl_push(cfg, w_breve, seconds, **over):
-    """A constant push along the tool's local x: (displacement, velocity) along it at the end."""
+def _ctl_push(cfg, w_breve, seconds, fd_x: float = 0.0, **over):
+    """A constant push along the tool's local x (f_d = ``fd_x`` on it): (displacement, velocity)
+    along it at the end."""
     ctl = _controller(cfg, **over)
     plant = PinPlant(cfg.robot, cfg.robot.q_ready)
     p0, R0 = tcp_pose(ctl, plant.q)
     u = R0[:, 0]
     F = np.concatenate((PUSH * u, np.zeros(3)))
-    rec = run(ctl, plant, round(seconds / cfg.clock.dt), target_of(p0, R0), _table(0, w_breve),
+    fd = np.zeros(6)
+    fd[0] = fd_x
+    rec = run(ctl, plant, round(seconds / cfg.clock.dt), target_of(p0, R0), _table(0, w_breve), f_d_L=fd,
               force_W=F, record=lambda r, pl: (r.fallback, ctl.model.p @ u, ctl.model.xdot[:3] @ u))
     assert not any(fb for fb, *_ in rec)
     return rec[-1][1] - p0 @ u, rec[-1][2]
@@ -164,6 +168,19 @@ def test_a_half_ik_half_ac_blend_yields_between(cfg):
     _close(x_pm, d_ctl, "(0.5, 0.5, 0) push: static displacement [m]")
     c = cfg.controller
     assert x_pm == pytest.approx(PUSH * (1 / cfg.training.mass + 1 / c.lambda_d_lin) / c.kp, rel=0.01)
+
+
+def test_fc_along_a_non_pressing_axis_lets_the_tool_drift_undamped(cfg):
+    """FC on the tool's local x (``fd_default_sign`` 0 there): the controller holds zero force, with
+    no damping, and a push accelerates the tool as the point mass's other axis kind
+    (``training.p_pressing_axis``); f_d asks for 10 N and nothing of it shows."""
+    seconds = 0.15
+    x_pm, v_pm, _ = _pm_run(_pointmass(cfg, W_BREVE["FC"], fd=F_D, push=PUSH, press=0.0), seconds)
+    d_ctl, v_ctl = _ctl_push(cfg, W_BREVE["FC"], seconds, fd_x=F_D)
+    _close(v_pm, v_ctl, "FC on a non-pressing axis, pushed: velocity [m/s]")
+    _close(x_pm, d_ctl, "FC on a non-pressing axis, pushed: displacement [m]")
+    free = PUSH / cfg.training.mass
+    assert v_pm == pytest.approx(free * seconds, rel=0.02)     # undamped: F t / Λ
 
 
 def test_fc_against_a_spring_wall_presses_with_fd(cfg):
