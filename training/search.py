@@ -11,7 +11,8 @@ the initial law state, where a policy that reads the law state was free to do an
 could not tell: forcing IK there changed the held-out return by +0.15).  Redrawing the law state
 at random times of the scenario did not fix it (2 seeds: 4 and 3 regions right).  A policy of s̃
 alone is what Fig. 5 plots, one action per state whatever the law state, and the regions it was
-taught in FC's law state hold in every other (5 of 5 regions on 5 of 5 seeds, docs/training.md).
+taught in FC's law state hold in every other (5 of 5 regions on 5 of 5 seeds; since the point mass
+has its two axis kinds, every region on 2 of 5 seeds and 4 of 5 on the others: docs/training.md).
 Each
 generation, CMA-ES (``cma``, Hansen's implementation) proposes ``popsize`` candidates; each one
 acts, deterministically, over whole episodes of eq. 35's point mass on the same

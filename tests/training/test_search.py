@@ -35,7 +35,9 @@ def test_the_search_leaves_always_ik_from_the_reward(cfg):
     for _ in range(25):
         search.step()
     assert search.best.score > always_ik + 100, [r.get("val_return") for r in search.history]
-    modes = search.policy().modes(np.random.default_rng(0).random((500, 3)))  # s̃ alone
+    s = np.random.default_rng(0).random((500, 3))  # s̃ alone ...
+    s[:250, 2] = 0.0                               # ... half of it with no operator's force
+    modes = search.policy().modes(s)
     assert len(set(modes.tolist())) >= 2   # it switches between tasks
 
 
