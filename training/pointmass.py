@@ -230,7 +230,8 @@ class PointMassBatch:
         """``substeps`` of eq. 35 at ``clock.dt`` with the activations ``w`` [N, 3] held
         (:func:`training.eq35.substeps`); the new ``(x, v)``."""
         tau0 = (self.t - self.seg_t0) * self.p.dt
-        self._press, self._latch = self._press.copy(), self._latch.copy()   # replaced, not changed
+        if self._latch.any():   # the kernel may set press: arrays are replaced, never changed
+            self._press, self._latch = self._press.copy(), self._latch.copy()
         return eq35.substeps(self._x, self._v, self._xd, self._fd, w, self._press, self._latch, tau0,
                              self.dt, self.substeps, self.gains, self.scene())
 
