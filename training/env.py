@@ -36,7 +36,8 @@ class PointMassEnv(EnvBase):
         self.observation_spec = Composite(
             observation=Unbounded(shape=(n, f), dtype=DTYPE),
             critic_obs=Unbounded(shape=(n, self.critic_dim), dtype=DTYPE),
-            s=Bounded(0.0, 1.0, shape=(n, 3), dtype=DTYPE), shape=(n,))
+            s=Bounded(0.0, 1.0, shape=(n, 3), dtype=DTYPE),
+            kind=Bounded(0.0, 1.0, shape=(n, 1), dtype=DTYPE), shape=(n,))
         self.action_spec = Bounded(-1.0, 1.0, shape=(n, 4), dtype=DTYPE)
         self.reward_spec = Unbounded(shape=(n, 1), dtype=DTYPE)
         flag = Categorical(2, shape=(n, 1), dtype=torch.bool)
@@ -50,7 +51,8 @@ class PointMassEnv(EnvBase):
 
     def _obs(self) -> dict:
         actor, critic = self.core.observations()
-        return {"observation": actor, "critic_obs": critic, "s": self.core.s.clone()}
+        return {"observation": actor, "critic_obs": critic, "s": self.core.s.clone(),
+                "kind": self.core.kind.unsqueeze(-1)}
 
     def _reset(self, tensordict=None, **kwargs):
         self.core.reset(self.next_seeds())

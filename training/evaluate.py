@@ -132,14 +132,16 @@ def fig5_corners(alpha) -> dict:
 
 
 @torch.no_grad()
-def corner_actions(actor, cfg, w_breve=(0.0, 0.0, 0.0), fd: float = 0.0) -> dict:
-    """The actor's mean actions ``[states, 4]`` in each Fig. 5 region (law state ``w_breve``, ``fd``)."""
+def corner_actions(actor, cfg, w_breve=(0.0, 0.0, 0.0), fd: float = 0.0, kind: float = 1.0) -> dict:
+    """The actor's mean actions ``[states, 4]`` in each Fig. 5 region (law state ``w_breve``, ``fd``;
+    ``kind``: the axis's, for a policy on "axis" features; Fig. 5 is the pressing axis's, 1.0)."""
     p = law.law_params(cfg, "x")
     out = {}
     for name, (states, _signs) in fig5_corners(p.alpha).items():
         s = torch.tensor(states, dtype=DTYPE)
         feat = law.actor_features(s, torch.tensor(w_breve, dtype=DTYPE).expand(len(s), 3),
-                                  torch.full((len(s),), float(fd), dtype=DTYPE), p, actor.obs_mode)
+                                  torch.full((len(s),), float(fd), dtype=DTYPE), p, actor.obs_mode,
+                                  kind=kind)
         out[name] = actor.act(feat).tolist()
     return out
 

@@ -64,9 +64,11 @@ FIG5_PANELS = (("a", "w1", "$\\dot w_1$ (IK)"), ("b", "w2", "$\\dot w_2$ (AC)"),
 
 
 @torch.no_grad()
-def fig5(actor, cfg, out_dir, n: int = 9, w_breve=(0.0, 0.0, 0.0), fd: float = 0.0) -> list:
+def fig5(actor, cfg, out_dir, n: int = 9, w_breve=(0.0, 0.0, 0.0), fd: float = 0.0,
+         kind: float = 1.0) -> list:
     """Each action component at a grid of ``(s_e, s_env, s_ope)`` (the actor's mean, law state
-    ``w_breve``, ``fd``), one 3-D scatter per component as the paper's Fig. 5 (a)-(d):
+    ``w_breve``, ``fd``, the pressing axis's ``kind`` for "axis" features), one 3-D scatter per
+    component as the paper's Fig. 5 (a)-(d):
     ``fig5a_w1.png`` … ``fig5d_fd.png`` in ``out_dir``, and all four side by side in ``fig5.png``.
     Returns the paths written."""
     from pathlib import Path
@@ -77,7 +79,7 @@ def fig5(actor, cfg, out_dir, n: int = 9, w_breve=(0.0, 0.0, 0.0), fd: float = 0
     e, fe, fo = torch.meshgrid(g, g, g, indexing="ij")
     s = torch.stack([e.flatten(), fe.flatten(), fo.flatten()], dim=-1)
     feats = law.actor_features(s, torch.tensor(w_breve, dtype=DTYPE).expand(len(s), 3),
-                               torch.full((len(s),), fd, dtype=DTYPE), p, actor.obs_mode)
+                               torch.full((len(s),), fd, dtype=DTYPE), p, actor.obs_mode, kind=kind)
     a = np.asarray(actor.act(feats))
     paths = []
 

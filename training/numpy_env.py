@@ -4,7 +4,7 @@
 for one environment at a time: the same law (eq. 26-30 of :mod:`services.agents.law`: integrators,
 softmax, the controller's task activation, reward), the same ``substeps`` of the per-axis loop at
 ``clock.dt`` (semi-implicit Euler), the same segments drawn from the same scenario seed
-(:func:`draw_scenario`), the same observation (``obs_mode`` "law" or "paper") and the same episode
+(:func:`draw_scenario`), the same observation (``obs_mode`` "law", "axis" or "paper") and the same episode
 length (``truncated`` at the horizon, never ``terminated``).  The state is kept in Python floats
 (one environment: no arrays to vectorize over), with the operations in the order of the batched
 version, so that ``reset(seed=S)`` followed by the same actions gives the trajectory of a batch's
@@ -29,9 +29,9 @@ from training.scenario import (
     FREE,
     N_UNIFORMS,
     OPERATOR,
-    axis_kind,
     check_segment_mix,
     draw_scenario,
+    fc_direction,
     segment_type,
 )
 
@@ -82,8 +82,9 @@ class PointMassNumpyEnv(gym.Env):
         self.scenario_seed = s
         tc, p = self.tc, self.p
         u = draw_scenario(s, tc.segments)
-        press, latch = axis_kind(u, tc, self.press_walls)
+        press, latch = fc_direction(u, tc, self.press_walls)
         self.press, self.latch = float(press), bool(latch)
+        self.kind = self.press
         self.u = u.tolist()
         self.x = self.v = self.xd = 0.0
         if tc.random_init:
@@ -168,6 +169,8 @@ class PointMassNumpyEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         if self.obs_mode == "paper":
             return np.array(self.s)
+        if self.obs_mode == "axis":
+            return np.array((*self.s, self.kind))
         return np.array((*self.s, *self._softmax(), self._fd_normalized()))
 
     def step(self, action):

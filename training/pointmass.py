@@ -63,9 +63,9 @@ from training.scenario import (
     N_UNIFORMS,
     OPERATOR,
     SEGMENT_FLAGS,
-    axis_kind,
     check_segment_mix,
     draw_scenario,
+    fc_direction,
     segment_type,
 )
 
@@ -99,6 +99,7 @@ class PointMassBatch:
 
     x, v, xd, fd, w_breve, s, f_env, f_ope = (TorchView() for _ in range(8))         # state
     press = TorchView()     # FC's direction s per environment (training.p_pressing_axis)
+    kind = TorchView()      # the axis's kind (law.axis_kind): press at the episode's start
     xw, kw, seg_type, hand_on, hand_x0, hand_d, hand_k, hand_t0, hand_end, u, push = (
         TorchView() for _ in range(11))                                                      # scene
 
@@ -125,6 +126,7 @@ class PointMassBatch:
         self.seeds = [0] * self.n
         self._u = np.zeros((self.n, 4 + self.tc.segments * N_UNIFORMS + 1))
         self._press, self._latch = np.ones(self.n), np.zeros(self.n, dtype=bool)
+        self._kind = self._press.copy()
 
     # ------------------------------------------------------------------ scenario
     @staticmethod
@@ -139,7 +141,8 @@ class PointMassBatch:
             raise ValueError(f"need {self.n} seeds, got {len(seeds)}")
         self.seeds = seeds
         self._u = np.stack([draw_scenario(s, self.tc.segments) for s in seeds]).astype(np.float64)
-        self._press, self._latch = axis_kind(self._u, self.tc, self.press_walls)
+        self._press, self._latch = fc_direction(self._u, self.tc, self.press_walls)
+        self._kind = self._press.copy()         # _press may change in a contact (fc_press_walls)
         z = np.zeros(self.n)
         self._x, self._v, self._xd = z.copy(), z.copy(), z.copy()
         half = self.p.sigma_w / 2
@@ -249,7 +252,7 @@ class PointMassBatch:
 
     def _actor_obs(self, mode: str | None = None) -> np.ndarray:
         return law.actor_features(self._s, self._w_breve, self._fd, self.p, mode or self.obs_mode,
-                                  w=self._weights())
+                                  w=self._weights(), kind=self._kind)
 
     def observations(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(actor_obs(), critic_obs())``, the law's features computed once for both."""

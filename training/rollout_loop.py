@@ -21,7 +21,7 @@ import math
 import torch
 from tensordict import TensorDict
 
-OBS_KEYS = ("observation", "critic_obs", "s")
+OBS_KEYS = ("observation", "critic_obs", "s", "kind")
 DONE_KEYS = ("done", "terminated", "truncated")
 STATE_KEYS = OBS_KEYS + DONE_KEYS       # what a step starts from (``step_mdp`` of the last one)
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))                     # as Normal.log_prob forms it

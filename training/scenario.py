@@ -22,13 +22,13 @@ def segment_type(u0, p_free: float, p_contact: float, p_contact_operator: float)
 
 def draw_scenario(seed: int, n_segments: int) -> np.ndarray:
     """All random numbers of one episode, from its seed: ``[4 + n_segments * N_UNIFORMS + 1]``: the
-    initial law state (4), each segment's set-up, then the axis's kind (:func:`axis_kind`; last, so
+    initial law state (4), each segment's set-up, then the axis's kind (:func:`fc_direction`; last, so
     the numbers before it are those a seed drew before the kind was part of the scenario)."""
     rng = np.random.default_rng(int(seed))
     return rng.random(4 + n_segments * N_UNIFORMS + 1)
 
 
-def axis_kind(u, tc, press_walls: bool):
+def fc_direction(u, tc, press_walls: bool):
     """``(press, latch)`` of the episode(s) of ``u`` (:func:`draw_scenario`'s output, last axis):
     FC's initial direction ``s`` (1.0 along a pressing axis, ``training.p_pressing_axis`` of them;
     0.0 elsewhere) and whether a sensed contact sets it (the other axes, when the controller's

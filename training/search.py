@@ -67,7 +67,7 @@ class SearchPreset:
     restarts: int = 6            # IPOP restarts at most (all lanes), each with twice the population
     lanes: int = 2               # independent runs taking turns ...
     keep_best_after: float = 0.5  # ... until this share of the budget; then the best one alone
-    obs_mode: str = "paper"      # eq. 26's s̃ alone, as the paper's actor: see the module docstring
+    obs_mode: str = "axis"       # eq. 26's s̃ and the axis's kind: see the module docstring
 
 
 @dataclasses.dataclass

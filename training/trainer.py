@@ -139,13 +139,13 @@ class Trainer:
     def imitate_policy(self, path) -> None:
         """Warm start by imitating the policy in ``path`` (a mode policy found from the reward by
         ``a3cqp train --preset search``) instead of the Fig. 5 rule, everywhere: a pipeline that
-        never sees the rule.  Its features must be the preset's, or eq. 26's s̃ alone (``paper``),
-        which every state has."""
+        never sees the rule.  Its features must be the preset's, eq. 26's s̃ alone (``paper``) or s̃
+        and the axis's kind (``axis``), which every state has."""
         from services.agents.policy_format import PolicyError
         from services.agents.runtime_policy import load_runtime_policy
 
         teacher, _law, _ckpt = load_runtime_policy(path, self.law)
-        if teacher.obs_mode not in (self.pre.obs_mode, "paper"):
+        if teacher.obs_mode not in (self.pre.obs_mode, "paper", "axis"):
             raise PolicyError(f"{path}: a policy on {teacher.obs_mode!r} features; the preset's actor "
                               f"sees {self.pre.obs_mode!r}")
         self.teacher = teacher
@@ -154,7 +154,8 @@ class Trainer:
         """The warm start's label of each state: the teacher's action, or the Fig. 5 rule's."""
         if self.teacher is None:
             return law.fig5_rule(state["s"])
-        seen = state["s"] if self.teacher.obs_mode == "paper" else state["observation"]
+        seen = {"paper": lambda: state["s"], "axis": lambda: torch.cat([state["s"], state["kind"]], -1),
+                self.pre.obs_mode: lambda: state["observation"]}[self.teacher.obs_mode]()
         return torch.as_tensor(self.teacher.act(seen.double().numpy()), dtype=DTYPE)
 
     def init_from(self, path) -> int:

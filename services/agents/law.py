@@ -13,8 +13,9 @@ broadcasts over leading dimensions.
   the integrator stops at its bounds), ``f_d ← clip(f_d + σ_f Δt a[3], 0, f̄_d)`` (eq. 21).
 - :func:`weights` — eq. 29e: softmax, so ``w ∈ [0, 1]³`` and ``Σ w = 1`` (eq. 28).
 - :func:`reward` — eq. 30 with the weights α of the config (Table III is lost).
-- :func:`actor_features` — what the policy sees: the 3 inputs of eq. 26 ("paper") or those plus the
-  agent's own integrator state ``(w1, w2, w3, f_d/f̄_d)`` ("law"), which the agent knows.
+- :func:`actor_features` — what the policy sees: the 3 inputs of eq. 26 ("paper"); those and the
+  axis's kind (:func:`axis_kind`, "axis"); or those of eq. 26 and the agent's own integrator state
+  ``(w1, w2, w3, f_d/f̄_d)`` ("law").  All of it is known to the agent.
 
 Sign convention of the contact force (one place): ``f_d ≥ 0`` is a magnitude on the axis; the
 commanded ``f_ctc`` presses *against* the sensed contact, i.e. opposite to the measured environment
@@ -30,8 +31,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-OBS_MODES = {"paper": 3, "law": 7}
-ROT_AXES = ("rx", "ry", "rz")
+from services.agents.config import AXES
+
+OBS_MODES = {"paper": 3, "axis": 4, "law": 7}
+ROT_AXES = AXES[3:]
 
 
 class _Numpy:
@@ -161,6 +164,13 @@ def law_params(cfg, axis: str = "x") -> LawParams:
     )
 
 
+def axis_kind(cfg, axis: str) -> float:
+    """1.0 along an axis FC presses along (``controller.fd_default_sign`` nonzero: the tool axis),
+    0.0 along one where FC holds zero force (the other five, with ``controller.fc_press_walls``
+    off): the fourth input of the "axis" features, from the configuration every agent reads."""
+    return 1.0 if cfg.controller.fd_default_sign[AXES.index(axis)] != 0.0 else 0.0
+
+
 def normalize(e_x, f_env, f_ope, p: LawParams):
     """eq. 26: the normalized state ``s̃ ∈ [0, 1]³`` (last dimension), from signed axis values."""
     xp = backend(e_x, f_env, f_ope)
@@ -200,15 +210,20 @@ def reward(s, fd, p: LawParams):
     return -a1 * s[..., 0] - a2 * s[..., 2] + a3 * s[..., 1] - a4 * _fd_normalized(fd, p, xp)
 
 
-def actor_features(s, w_breve, fd, p: LawParams, mode: str = "law", w=None):
-    """The policy input: ``s̃`` ("paper", eq. 26) or ``s̃, w, f_d/f̄_d`` ("law"); ``w``: the
+def actor_features(s, w_breve, fd, p: LawParams, mode: str = "law", w=None, kind=None):
+    """The policy input: ``s̃`` ("paper", eq. 26), ``s̃, kind`` ("axis": ``kind`` the axis's
+    :func:`axis_kind`, a number or one per state) or ``s̃, w, f_d/f̄_d`` ("law"); ``w``: the
     weights of ``w_breve`` when the caller has them already (``weights(w_breve)``)."""
     if mode not in OBS_MODES:
         raise ValueError(f"obs mode {mode!r} is not one of {sorted(OBS_MODES)}")
-    xp = backend(s, w_breve, fd)
+    xp = backend(s, w_breve, fd, kind)
     s = xp.asarray(s)
     if mode == "paper":
         return s
+    if mode == "axis":
+        if kind is None:
+            raise ValueError("the 'axis' features need the axis's kind (axis_kind)")
+        return xp.concat([s, 0.0 * s[..., :1] + xp.asarray(kind)[..., None]])
     w = weights(xp.asarray(w_breve)) if w is None else xp.asarray(w)
     return xp.concat([s, w, _fd_normalized(fd, p, xp)[..., None]])
 
@@ -268,6 +283,7 @@ class AxisAdapter:
         self.xp = xp
         self._act = getattr(policy, "act", policy)
         self.obs_mode = obs_mode or getattr(policy, "obs_mode", "law")
+        self.kind = axis_kind(cfg, axis)
         self.reset()
 
     def reset(self) -> None:
@@ -280,7 +296,7 @@ class AxisAdapter:
         return weights(self.w_breve)
 
     def features(self, s):
-        return actor_features(s, self.w_breve, self.fd, self.params, self.obs_mode)
+        return actor_features(s, self.w_breve, self.fd, self.params, self.obs_mode, kind=self.kind)
 
     def apply(self, action) -> AdapterOutput:
         """Integrate one given action (the agent's and the environment's common step)."""

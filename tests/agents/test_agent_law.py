@@ -120,8 +120,24 @@ def test_numpy_and_torch_backends_agree_bit_for_bit(cfg):
     pairs = [(s_np, s_t), (law.weights(wb), law.weights(T(wb))),
              (law.reward(s_np, fd, p), law.reward(s_t, T(fd), p)),
              (law.actor_features(s_np, wb, fd, p), law.actor_features(s_t, T(wb), T(fd), p)),
+             (law.actor_features(s_np, wb, fd, p, "axis", kind=wb[:, 0] > 0),
+              law.actor_features(s_t, T(wb), T(fd), p, "axis", kind=T(wb[:, 0] > 0))),
              (law.fig5_rule(s_np), law.fig5_rule(s_t))]
     pairs += list(zip(law.integrate(wb, fd, a, p), law.integrate(T(wb), T(fd), T(a), p), strict=True))
     for got_np, got_t in pairs:
         assert isinstance(got_np, np.ndarray) and isinstance(got_t, torch.Tensor)
         assert np.array_equal(got_np, got_t.numpy())
+
+
+def test_the_axis_features_tell_each_agent_whether_fc_presses_along_its_axis(cfg):
+    """The "axis" features: s̃ and 1.0 on the axis of ``controller.fd_default_sign`` (the tool's z),
+    0.0 on the five others; the agent's adapter adds its own axis's kind."""
+    assert [law.axis_kind(cfg, a) for a in law.AXES] == [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+    seen = []
+    for axis in ("z", "x"):
+        ad = law.AxisAdapter(cfg, axis, lambda f: seen.append(f.copy()) or np.zeros(4), obs_mode="axis")
+        ad.tick((0.01, -5.0, 0.0))
+    assert [f[3] for f in seen] == [1.0, 0.0]
+    assert np.array_equal(seen[0][:3], law.normalize(0.01, -5.0, 0.0, law.law_params(cfg, "z")))
+    with pytest.raises(ValueError, match="axis's kind"):
+        law.actor_features(np.zeros(3), np.zeros(3), 0.0, law.law_params(cfg, "x"), "axis")

@@ -72,11 +72,13 @@ def test_same_trajectory_under_the_fig5_rule(cfg):
     assert types == set(SEGMENT_TYPES)
 
 
-def test_paper_observation_and_fixed_init(cfg):
+@pytest.mark.parametrize("obs_mode", ["paper", "axis"])
+def test_other_observations_and_fixed_init(cfg, obs_mode):
     fixed = load_config(overrides={"training": {"random_init": False}})
     g = torch.Generator().manual_seed(1)
     actions = torch.rand(1000, 2, 4, generator=g, dtype=DTYPE) * 2 - 1
-    _compare(fixed, SEEDS[:2], lambda k, td: actions[k], obs_mode="paper")
+    _compare(fixed, SEEDS[:2], lambda k, td: actions[k], obs_mode=obs_mode)   # 101: a non-pressing
+                                                                              # axis, 202: the pressing one
 
 
 def test_scenario_draw_is_the_batched_one(cfg):
@@ -97,6 +99,7 @@ def test_unseeded_resets_follow_the_seeded_generator(cfg):
 def test_gymnasium_check_env(cfg):
     check_env(PointMassNumpyEnv(cfg), skip_render_check=True)
     check_env(PointMassNumpyEnv(cfg, "paper"), skip_render_check=True)
+    check_env(PointMassNumpyEnv(cfg, "axis"), skip_render_check=True)
 
 
 def test_no_torch_import():

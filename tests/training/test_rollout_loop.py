@@ -67,6 +67,6 @@ def test_tensordict_policy_and_plain_function(cfg):
         b, _ = collect(env_b, explore(actor), 4, env_b.reset())
     _same(a, b)
     rule, _ = collect(env_a, lambda s: {"action": torch.ones(s["s"].shape[0], 4)}, 3, env_a.reset())
-    assert set(rule.keys()) == {"observation", "critic_obs", "s", "done", "terminated", "truncated",
+    assert set(rule.keys()) == {"observation", "critic_obs", "s", "kind", "done", "terminated", "truncated",
                                 "action", "next"}
     assert torch.equal(rule["next", "observation"][:, :-1], rule["observation"][:, 1:])

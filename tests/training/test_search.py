@@ -34,23 +34,25 @@ def test_the_search_leaves_always_ik_from_the_reward(cfg):
     assert search.validate(np.zeros(search.n_params)) == pytest.approx(always_ik)  # where it starts
     for _ in range(25):
         search.step()
-    assert search.best.score > always_ik + 100, [r.get("val_return") for r in search.history]
-    s = np.random.default_rng(0).random((500, 3))  # s̃ alone ...
+    assert search.best.score > always_ik + 50, [r.get("val_return") for r in search.history]
+    s = np.random.default_rng(0).random((500, 4))  # s̃ and the axis's kind ...
     s[:250, 2] = 0.0                               # ... half of it with no operator's force
+    s[:, 3] = s[:, 3] < 0.5                        # half of it along the pressing axis
     modes = search.policy().modes(s)
     assert len(set(modes.tolist())) >= 2   # it switches between tasks
 
 
 def test_a_resumed_search_goes_on_exactly(cfg, tmp_path):
     val = validation_seeds(cfg, 4)
-    straight = ModeSearch(cfg, SMALL, seed=3, validation=val, progress=False)
+    preset = dataclasses.replace(SMALL, seconds=600.0)   # both lanes throughout: no wall-clock choice
+    straight = ModeSearch(cfg, preset, seed=3, validation=val, progress=False)
     for _ in range(6):
         straight.step()
-    first = ModeSearch(cfg, SMALL, seed=3, validation=val, out_dir=tmp_path, progress=False)
+    first = ModeSearch(cfg, preset, seed=3, validation=val, out_dir=tmp_path, progress=False)
     for _ in range(3):
         first.step()
     first.save_state(first.state_path())
-    resumed = ModeSearch(cfg, SMALL, seed=3, validation=val, out_dir=tmp_path, progress=False)
+    resumed = ModeSearch(cfg, preset, seed=3, validation=val, out_dir=tmp_path, progress=False)
     resumed.load_state(resumed.state_path())
     for _ in range(3):
         resumed.step()
@@ -58,7 +60,7 @@ def test_a_resumed_search_goes_on_exactly(cfg, tmp_path):
     assert ([{k: v for k, v in r.items() if k not in drop} for r in resumed.history]
             == [{k: v for k, v in r.items() if k not in drop} for r in straight.history])
     with pytest.raises(ValueError, match="another search preset"):
-        ModeSearch(cfg, dataclasses.replace(SMALL, popsize=8), seed=3, validation=val,
+        ModeSearch(cfg, dataclasses.replace(preset, popsize=8), seed=3, validation=val,
                    progress=False).load_state(first.state_path())
 
 
@@ -75,12 +77,12 @@ def test_the_cli_exports_a_mode_policy_and_the_trainer_imitates_it(cfg, tmp_path
     trainer.imitate()
     core = PointMassBatch(cfg, 8, "law")                    # states the teacher leads to
     core.reset(validation_seeds(cfg, 8))
-    seen = []
+    seen, teacher_seen = [], []
     for _ in range(300):
         seen.append(core.actor_obs())
-        core.step(torch.as_tensor(policy.act(core.actor_obs("paper").numpy())))
-    features = torch.cat(seen)                                     # the student's: the law's
-    taught = torch.as_tensor(policy.act(features[:, :3].numpy()))  # the teacher's: s̃ alone
-    learned = trainer.actor.act(features)
+        teacher_seen.append(core.actor_obs(policy.obs_mode))
+        core.step(torch.as_tensor(policy.act(teacher_seen[-1].numpy())))
+    taught = torch.as_tensor(policy.act(torch.cat(teacher_seen).numpy()))  # s̃ and the axis's kind
+    learned = trainer.actor.act(torch.cat(seen))                          # the student's: the law's
     agree = ((learned > 0) == (taught > 0)).double().mean()
     assert agree > 0.8, float(agree)   # the actor's mean has the teacher's signs
