@@ -5,7 +5,9 @@ The robot state follows a closed loop on a Pinocchio plant (pin.aba) toward targ
 ``QPController.step`` is timed (``p50_us``, ``p99_us``), and separately the messages the controller node
 makes of its result, built and encoded as in node.py (``cmd/torque`` every step, ``controller/status``
 every 10th: ``encode_p50_us``, ``encode_mean_us``; step + encode: ``with_encode_p50_us``,
-``with_encode_p99_us``); the plant is not.
+``with_encode_p99_us``); the plant is not. The same loop on ``controller.backend: python`` (QP 24
+assembled from the task classes of cost_tasks.py, the readable reference) gives ``python_tasks_p50_us``
+and ``python_tasks_p99_us`` (``--reference-steps``, 0: skipped).
 Prints the figures; the LAST line is one JSON object (docs/benchmarks.md; target p99 <= 150 us, p50 <= 80 us).
 """
 
@@ -31,12 +33,9 @@ from services.controller.controller import QPController  # noqa: E402
 from services.controller.messages import ContactPeaks, status_message, torque_message  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--steps", type=int, default=12000)
-    ap.add_argument("--warmup", type=int, default=500)
-    args = ap.parse_args()
-    cfg = load_config()
+def closed_loop(cfg, steps: int, warmup: int, messages: bool):
+    """``steps`` timed control steps (after ``warmup``) of a controller on ``cfg`` in the closed loop of
+    the module docstring; returns (controller, step times, (QP 24a, QP 24b) times, message times) [us]."""
     ctl = QPController(cfg)
     model = ctl.model.model
     data = model.createData()
@@ -46,10 +45,9 @@ def main() -> None:
     p0, R0 = ctl.model.p.copy(), ctl.model.R.copy()
     rng = np.random.default_rng(0)
     dt = cfg.clock.dt
-    times = np.empty(args.steps)
-    parts = np.empty((args.steps, 2))
-    encode = np.empty(args.steps)
-    total = args.steps + args.warmup
+    times = np.empty(steps)
+    parts = np.empty((steps, 2))
+    encode = np.zeros(steps)
     x_d = None
     w = np.tile([1.0, 0.0, 0.0], (6, 1))
     fd = np.zeros(6)
@@ -60,12 +58,7 @@ def main() -> None:
     gc.collect()
     gc.freeze()
     gc.disable()
-    calib = np.zeros(7)
-    t_cal = time.perf_counter_ns()
-    for _ in range(20000):
-        np.add(calib, calib, out=calib)
-    numpy_op_ns = (time.perf_counter_ns() - t_cal) / 20000
-    for k in range(total):
+    for k in range(steps + warmup):
         if k % 500 == 0:
             p = p0 + rng.uniform(-0.15, 0.15, 3)
             R = pin.exp3(rng.uniform(-0.3, 0.3, 3)) @ R0
@@ -75,19 +68,38 @@ def main() -> None:
         t0 = time.perf_counter_ns()
         r = ctl.step(q, dq, zeros7, zeros6, x_d, w, fd)
         t1 = time.perf_counter_ns()
-        torque_message(k, k * dt, r).SerializeToString()
-        peaks.add(r.f_env_L)
-        if k % decimation == 0:  # as the node: controller/status with each observation
-            status_message(k, k * dt, r, ctl.model, "approach", 1, x_d, peaks.take()).SerializeToString()
+        if messages:
+            torque_message(k, k * dt, r).SerializeToString()
+            peaks.add(r.f_env_L)
+            if k % decimation == 0:  # as the node: controller/status with each observation
+                status_message(k, k * dt, r, ctl.model, "approach", 1, x_d, peaks.take()).SerializeToString()
         t2 = time.perf_counter_ns()
-        if k >= args.warmup:
-            times[k - args.warmup] = (t1 - t0) * 1e-3
-            encode[k - args.warmup] = (t2 - t1) * 1e-3
-            parts[k - args.warmup] = (r.solve_us_a, r.solve_us_b)
+        if k >= warmup:
+            times[k - warmup] = (t1 - t0) * 1e-3
+            encode[k - warmup] = (t2 - t1) * 1e-3
+            parts[k - warmup] = (r.solve_us_a, r.solve_us_b)
         ddq = pin.aba(model, data, q, dq, r.tau)
         q = q + dt * dq + 0.5 * dt * dt * ddq
         dq = dq + dt * ddq
     gc.enable()
+    return ctl, times, parts, encode
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--steps", type=int, default=12000)
+    ap.add_argument("--warmup", type=int, default=500)
+    ap.add_argument("--reference-steps", type=int, default=2000,
+                    help="steps of the python backend (the task classes); 0: skip it")
+    args = ap.parse_args()
+    cfg = load_config()
+    decimation = cfg.clock.agent_decimation
+    calib = np.zeros(7)
+    t_cal = time.perf_counter_ns()
+    for _ in range(20000):
+        np.add(calib, calib, out=calib)
+    numpy_op_ns = (time.perf_counter_ns() - t_cal) / 20000
+    ctl, times, parts, encode = closed_loop(cfg, args.steps, args.warmup, messages=True)
     p50, p99 = np.percentile(times, [50, 99])
     qa50, qb50 = np.median(parts, axis=0)
     both50, both99 = np.percentile(times + encode, [50, 99])
@@ -100,14 +112,20 @@ def main() -> None:
     print(f"node messages (cmd/torque; controller/status every {decimation}th step; built + encoded) "
           f"p50 {np.median(encode):.1f} us, mean {encode.mean():.1f} us; "
           f"step + messages p50 {both50:.1f} us, p99 {both99:.1f} us")
-    print(json.dumps({"p50_us": round(float(p50), 2), "p99_us": round(float(p99), 2),
-                      "qp_a_p50_us": round(float(qa50), 2), "qp_b_p50_us": round(float(qb50), 2),
-                      "encode_p50_us": round(float(np.median(encode)), 2),
-                      "encode_mean_us": round(float(encode.mean()), 2),
-                      "with_encode_p50_us": round(float(both50), 2),
-                      "with_encode_p99_us": round(float(both99), 2),
-                      "numpy_op_ns": round(numpy_op_ns, 1),
-                      "steps": args.steps}))
+    figures = {"p50_us": round(float(p50), 2), "p99_us": round(float(p99), 2),
+               "qp_a_p50_us": round(float(qa50), 2), "qp_b_p50_us": round(float(qb50), 2),
+               "encode_p50_us": round(float(np.median(encode)), 2),
+               "encode_mean_us": round(float(encode.mean()), 2),
+               "with_encode_p50_us": round(float(both50), 2),
+               "with_encode_p99_us": round(float(both99), 2)}
+    if args.reference_steps > 0:
+        python_cfg = load_config(overrides={"controller": {"backend": "python"}})
+        _ctl, ref, _parts, _enc = closed_loop(python_cfg, args.reference_steps, args.warmup, messages=False)
+        r50, r99 = np.percentile(ref, [50, 99])
+        print(f"backend python (the task classes), {args.reference_steps} steps: p50 {r50:.1f} us, "
+              f"p99 {r99:.1f} us ({r50 / p50:.1f}x the fused step)")
+        figures.update(python_tasks_p50_us=round(float(r50), 2), python_tasks_p99_us=round(float(r99), 2))
+    print(json.dumps({**figures, "numpy_op_ns": round(numpy_op_ns, 1), "steps": args.steps}))
 
 
 if __name__ == "__main__":

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from services.common.config import param, section
 
+TASK_LIST_LENGTHS = tuple(range(1, 17))   # a QP names 1 to 16 tasks
+
 
 @section("controller")
 class ControllerConfig:
@@ -200,6 +202,17 @@ class ControllerConfig:
                                     doc="box-only QPs: primal-dual active-set updates of the last step's "
                                         "active bounds before PIQP is called (qp.py); 1 is enough on "
                                         "~97 % of the steps with a bound active, 0 = closed form only")
+    backend: str = param("fused", choices=("fused", "python"),
+                         doc="how the step assembles QP 24a and 24b: 'fused', the sums of all the tasks "
+                             "in a few products in L (stacked_tasks.py, the 1 kHz path); 'python', one "
+                             "task class at a time from tasks_a and tasks_b (cost_tasks.py, the readable "
+                             "reference; equal to 'fused' within 1e-9, several times slower)")
+    tasks_a: list[str] = param(["ik", "joint_posture", "idle_axis_acceleration", "posture", "tikhonov"],
+                               length=TASK_LIST_LENGTHS,
+                               doc="the tasks of QP 24a (x = qdd) for backend 'python', by name "
+                                   "(cost_tasks.TASKS; a new one by cost_tasks.register)")
+    tasks_b: list[str] = param(["admittance", "contact_force", "idle_axis_wrench"], length=TASK_LIST_LENGTHS,
+                               doc="the tasks of QP 24b (x = f) for backend 'python', by name")
     lambda_damping: float = param(1e-8, 0.0, 1.0,
                                   doc="added to J B^-1 J^T (eigenvalues 1e-2..1e2) before inversion: "
                                       "Lambda stays finite at "

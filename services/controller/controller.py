@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from services.controller.cost_tasks import ACCELERATION, WRENCH, StepState, assemble, build_tasks
 from services.controller.limit_interface import COMMAND, QP_ACCELERATION, QP_WRENCH, LimitContext, LimitSet
 from services.controller.limits import FrictionCone, JointAccelerationLimit, ToolSpeedLimit, WrenchLimit
 from services.controller.model import RobotModel, pose_error, quat_xyzw_to_rot, sensor_wrench_to_world
@@ -66,6 +67,9 @@ class QPController:
                                    c.fc_press_walls, c.fc_ki_max_speed, c.fc_guard_speed, c.fc_guard_damping)
         # the cost terms of QP 24a and 24b, from the tasks' gains and targets
         self.stack = StackedTasks(self.ik, self.jc, self.posture, self.ac, self.fc, c.tikhonov_qdd, n=n)
+        # backend "python": QP 24 assembled from the task classes instead (cost_tasks.py)
+        self.tasks_a = build_tasks(c.tasks_a, self, ACCELERATION) if c.backend == "python" else None
+        self.tasks_b = build_tasks(c.tasks_b, self, WRENCH) if c.backend == "python" else None
         m.xdot_out = self.stack.xdot  # the model writes xdot = J dq straight into the stack's row
         self._qp_kw = kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel,
                                 active_set_iter=c.qp_active_set_iter)
@@ -75,7 +79,8 @@ class QPController:
         self.qp_b = self.qp_b_free  # the one used last step
         self.speed_limit = ToolSpeedLimit(c.tcp_speed_share * rc.tcp_speed_max, c.tcp_brake_acc, self.dt, n)
         self.qp_b_free.c = self.stack.c_b  # StackedTasks writes c of QP 24b there
-        self.qp_b_free.unconstrained = self.stack.wrench_minimizer  # -H^-1 c without a factorization
+        if self.tasks_b is None:  # -H^-1 c without a factorization (H = Lambda^-2 of the fused sums)
+            self.qp_b_free.unconstrained = self.stack.wrench_minimizer
         for qp in (self.qp_a, self.qp_b_free):  # their bounds change only through set_bounds
             qp.track_bounds = True
         self.blender = WeightBlender(self.dt, c.safe_blend_tau)
@@ -167,6 +172,13 @@ class QPController:
             ik.p_d[:] = self.model.p
             ik.R_d[:] = self.model.R
             self._have_xd = True
+
+    def step_state(self) -> StepState:
+        """This step's :class:`~services.controller.cost_tasks.StepState` (after the model update and
+        :meth:`_vectors`; FC's wrench is that of the last :meth:`ContactForceTask.update_local`)."""
+        st = self.stack
+        return StepState.of(self.model, st.e_x, self.jc.qdd_d, st.f_ext, st.f_env_L, self.fc.f_ctc_L,
+                            self._w_state)
 
     def _fallback_torque(self) -> np.ndarray:
         """Gravity compensation + joint damping, within the torque limits."""
@@ -262,7 +274,10 @@ class QPController:
     def _solve_a(self):
         """QP 24a within the box of its limits (the joint limits); returns (lb, ub, solved)."""
         m, qa, box = self.model, self.qp_a, self.limits_a
-        self.stack.assemble_a(qa.H, qa.c, m.B, m.J, m.Lam)
+        if self.tasks_a is None:
+            self.stack.assemble_a(qa.H, qa.c, m.B, m.J, m.Lam)
+        else:
+            assemble(self.tasks_a, self.step_state(), qa.H, qa.c)
         box.evaluate(self.limit_ctx)
         if not box.unchanged:  # (the fast path of the joint limits: +-ddq_max, already set)
             qa.set_bounds(box.lb, box.ub)
@@ -274,6 +289,8 @@ class QPController:
         m, fc, lim = self.model, self.fc, self.limits_b
         qb = self.qp_b_free
         self.stack.assemble_b(qb.H, m.R, m.Lam, m.Lam_inv, fd_L, m.Rt)  # H into the free QP (copied: rows)
+        if self.tasks_b is not None:  # FC's contact state and f_ctc are the stack's (update_local)
+            assemble(self.tasks_b, self.step_state(), qb.H, qb.c)
         self.limit_ctx.contact_normal_sign = fc.sign[2] if fc.in_contact[2] else 0.0
         lim.evaluate(self.limit_ctx)
         if not lim.unchanged:  # (the wrench limit's constant box: in the first period only)

@@ -38,8 +38,9 @@ suffices (FC's damping adds -c_f xdot^2 to it); eq. 5's feedback (J^+ w1 J (...)
 ``TorqueLaw.torque``) is scaled by w1.
 
 The sums are formed in a few large products done in the local frame L, where the weights of eq. 8 are
-diagonal (class docstring); tests/controller/reference_tasks.py sums the same terms task by task in
-W, the test oracle of tests/controller/test_qp.py.
+diagonal (class docstring); :mod:`services.controller.cost_tasks` sums the same terms task by task in
+W, one class per task (``controller.backend: python``; tests/controller/test_cost_tasks.py holds both
+together).
 """
 
 from __future__ import annotations

@@ -1,6 +1,5 @@
 """docs/equations.md names only what exists: every `module:qualname` imports and resolves, every
-`tests/...py::test_name` is a test function defined in that file, every test oracle
-`tests/...py:name` a class or function defined at the top of that file."""
+`tests/...py::test_name` is a test function defined in that file."""
 
 import ast
 import importlib
@@ -14,7 +13,6 @@ REPO = Path(__file__).resolve().parents[2]
 DOC = REPO / "docs" / "equations.md"
 FUNC = re.compile(r"`([A-Za-z_][\w.]*):([A-Za-z_][\w.]*)`")
 TEST = re.compile(r"`(tests/[\w/]+\.py)::([\w:]+)`")
-ORACLE = re.compile(r"`(tests/[\w/]+\.py):([A-Za-z_]\w*)`")
 
 
 def table_rows() -> list[list[str]]:
@@ -64,12 +62,3 @@ def _definitions(path: str) -> frozenset[str]:
 def test_listed_test_exists(path, name):
     assert (REPO / path).is_file(), path
     assert name in _definitions(path), f"{path} defines no test {name!r}"
-
-
-@pytest.mark.parametrize("path, name", refs(ORACLE), ids=lambda v: v)
-def test_listed_oracle_exists(path, name):
-    assert (REPO / path).is_file(), path
-    tree = ast.parse((REPO / path).read_text())
-    defined = {node.name for node in tree.body
-               if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef)}
-    assert name in defined, f"{path} defines no {name!r}"

@@ -100,35 +100,6 @@ def test_non_finite_state_never_reaches_the_qps(cfg):
     assert (np.abs(r.tau) <= np.asarray(cfg.robot.tau_max)).all()
 
 
-def test_stacked_tasks_equal_the_sum_of_the_tasks(cfg, rng):
-    """The production cost terms (StackedTasks, fused in L) are those of the Pink-style oracle
-    (reference_tasks: task by task in W, eq. 8's weights as full matrices), and so are the reported
-    diagonals of eq. 8 and FC's f_ctc = D f_ctc^L (eq. 20)."""
-    from reference_tasks import reference_terms
-
-    for form in ("consistent", "printed"):
-        ctl = QPController(cfg)
-        ctl.ac.form = form
-        ctl.blender.beta = 0.0
-        q0 = np.array(cfg.robot.q_ready)
-        for _ in range(3):
-            q = q0 + rng.uniform(-0.2, 0.2, 7)
-            dq = rng.uniform(-0.5, 0.5, 7)
-            tau_ext = rng.normal(size=7)
-            f_env = rng.normal(size=6) * 3.0
-            w_L = rng.dirichlet([1.0, 1.0, 1.0], size=6)
-            fd_L = rng.uniform(0.0, 3.0, 6)
-            x_d = (np.array([0.4, 0.1, 0.5]), np.array([1.0, 0.0, 0.0, 0.0]))
-            r = ctl.step(q, dq, tau_ext, f_env, x_d, w_L, fd_L)
-            Ha, ca, Hb, cb, ctx = reference_terms(cfg, ctl, q, dq, tau_ext, f_env, r.weights_L)
-            np.testing.assert_allclose(ctl.qp_a.H, Ha, rtol=1e-9, atol=1e-9)
-            np.testing.assert_allclose(ctl.qp_a.c, ca, rtol=1e-9, atol=1e-9)
-            np.testing.assert_allclose(ctl.qp_b.H, Hb, rtol=1e-9, atol=1e-12)
-            np.testing.assert_allclose(ctl.qp_b.c, cb, rtol=1e-9, atol=1e-9)
-            np.testing.assert_allclose(r.weights_W_diag, np.diagonal(ctx.w, axis1=1, axis2=2), atol=1e-12)
-            np.testing.assert_allclose(r.f_ctc, ctx.f_ctc, atol=1e-12)
-
-
 def test_closed_form_shortcut_matches_piqp(rng):
     """A box QP whose unconstrained minimizer is feasible is solved without PIQP, to PIQP's x; with an
     active bound PIQP solves it."""

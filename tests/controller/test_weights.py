@@ -4,8 +4,8 @@ import numpy as np
 import pinocchio as pin
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from reference_tasks import block_rotation, world_weights
 
+from services.controller.cost_tasks import block_rotation, world_weights
 from services.controller.weights import (
     SAFE_WEIGHTS_L,
     WeightBlender,
@@ -21,7 +21,7 @@ raw = st.lists(st.floats(0.0, 1.0), min_size=18, max_size=18)
 @settings(max_examples=200, deadline=None)
 @given(angles, raw)
 def test_rotated_weights_symmetric_psd_and_sums_preserved(rpy, values):
-    """Eq. 8, w = D diag(w^L) D^T (the oracle's full matrices, reference_tasks.world_weights): symmetric,
+    """Eq. 8, w = D diag(w^L) D^T (the full matrices of cost_tasks.world_weights): symmetric,
     PSD, the local sums kept; the controller's reported diagonals are those of w."""
     R = pin.utils.rpyToMatrix(*rpy)
     w_L = np.array(values).reshape(6, 3) + 1e-3
