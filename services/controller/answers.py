@@ -10,21 +10,6 @@ from __future__ import annotations
 
 import bisect
 
-from services.common.keys import AXES
-
-
-def agent_output_problem(msg, axis: str, fd_max) -> str | None:
-    """Why an agent's output on ``axis``'s key cannot be used (None: it can): another axis's, weights
-    off the simplex, or f_d outside [0, controller.fd_max]."""
-    w = (msg.w1, msg.w2, msg.w3)
-    if msg.axis != axis:
-        return f"axis {msg.axis!r} on the key of agent {axis!r}"
-    if min(w) < 0.0 or abs(sum(w) - 1.0) > 1e-6:
-        return f"weights {w} are not on the simplex"
-    if not 0.0 <= msg.f_d <= fd_max[AXES.index(axis)]:
-        return f"f_d {msg.f_d:g} outside [0, controller.fd_max]"
-    return None
-
 
 class DelayedAnswers:
     """Answers per source, applied ``delay`` steps after the observation they answer."""

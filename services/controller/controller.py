@@ -1,9 +1,9 @@
 """The QP controller of paper section III, one call per control period, no bus.
 
 ``QPController(cfg).step(q, dq, tau_ext, f_env, x_d, weights_L, f_d_L)`` does, in order:
-model update (model.py) -> input sanitizing -> weights, safe blend, eq. 8 (weights.py) -> tasks (tasks.py)
--> QP 24a and 24b (qp.py) within the limits (limits.py, one interface: limit_interface.py) -> torque law
-eq. 4-7 (+ the command's limits, torque limits).
+model update (model.py) -> weights (checked where they enter: inputs.py), safe blend, eq. 8
+(weights.py) -> tasks (tasks.py) -> QP 24a and 24b (qp.py) within the limits (limits.py, one
+interface: limit_interface.py) -> torque law eq. 4-7 (+ the command's limits, torque limits).
 The task terms are built by ``stacked_tasks.StackedTasks`` (in L where eq. 8 is diagonal, in a few large
 products), from the tasks' gains and targets (tasks.py; the IK target x_d in ``self.ik``).
 
@@ -15,7 +15,6 @@ motor torque), ``f_env`` the wrench the environment exerts on the tool (W axes, 
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -33,13 +32,9 @@ from services.controller.weights import (
     SAFE_WEIGHTS_L,
     WeightBlender,
     activation_level,
-    sanitize_fd,
-    sanitize_weights,
     task_activation,
     world_weight_diagonals,
 )
-
-_sum = np.add.reduce  # ndarray.sum without its Python wrapper
 
 
 class QPController:
@@ -87,11 +82,10 @@ class QPController:
         self.off_level = activation_level(cfg)
         self.fd_max = np.asarray(c.fd_max, dtype=float)
         self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
-        # the step's inputs in one buffer [f_env (6), tau_ext, q, dq, q_d]: one finiteness sum over the first
-        # four; its tail is the stack's [q; dq; q_d] of eq. 23
+        # the step's inputs in one buffer [f_env (6), tau_ext, q, dq, q_d]; its tail is the stack's
+        # [q; dq; q_d] of eq. 23
         self._inputs = np.zeros(6 + 4 * n)
         self._in_f_env, self._in_tau_ext = self._inputs[:6], self._inputs[6:6 + n]
-        self._in_checked = self._inputs[:6 + 3 * n]
         self._inputs[6 + 3 * n:] = self.stack.meas3[2]
         self.stack.meas3 = self._inputs[6 + n:].reshape(3, n)
         self._meas = self.stack.meas3[:2]  # [q; dq] (row 2 of meas3: q_d of eq. 23)
@@ -102,12 +96,10 @@ class QPController:
         self._have_xd = False
         self.fallbacks = 0
         self.power_violations = 0
-        self.rejected = 0
-        self._last_q = np.asarray(rc.q_ready, dtype=float)
         self._w_state = None  # the blender's weights_L array StackedTasks.set_weights last saw
         self._last_xd = self._last_w = self._last_fd = None  # identity caches of the inputs
-        self._w_clean = SAFE_WEIGHTS_L.copy()
-        self._fd_clean = np.zeros(6)
+        self._w_active = SAFE_WEIGHTS_L.copy()  # the last agent output, the law's "off" made off
+        self._fd_active = np.zeros(6)
         self._status_names: dict = {}
         self._RdRt = np.zeros((3, 3))  # R_d R^T of eq. 10's pose error
         self._RR = np.zeros((3, 3))  # R * R of eq. 8's diagonals
@@ -151,23 +143,16 @@ class QPController:
 
     # ----------------------------------------------------------------------------------------------
     def _set_target(self, x_d) -> None:
-        """x_d = (pos3, quat_xyzw4); a non-finite or far-from-unit quaternion is rejected (last kept)."""
+        """x_d = (pos3, quat_xyzw4), a unit quaternion (normalized here), or None: the last one."""
         ik = self.ik
         if x_d is not None and x_d is self._last_xd:
-            return  # same object as last step (inputs are treated as immutable): already validated
+            return  # same object as last step (inputs are treated as immutable): already set
         self._last_xd = x_d
         if x_d is not None:
-            pos = np.asarray(x_d[0], dtype=float)
-            quat = np.asarray(x_d[1], dtype=float)
-            norm = float(np.sqrt(quat @ quat)) if np.isfinite(quat).all() else float("nan")
-            if np.isfinite(pos).all() and pos.shape == (3,) and 0.5 < norm < 2.0:
-                if abs(norm - 1.0) > 1e-6:
-                    self.rejected += 1
-                ik.p_d[:] = pos
-                ik.R_d[:] = quat_xyzw_to_rot(quat)
-                self._have_xd = True
-                return
-            self.rejected += 1
+            ik.p_d[:] = x_d[0]
+            ik.R_d[:] = quat_xyzw_to_rot(x_d[1])
+            self._have_xd = True
+            return
         if not self._have_xd:  # no valid target yet: hold the current pose
             ik.p_d[:] = self.model.p
             ik.R_d[:] = self.model.R
@@ -193,12 +178,15 @@ class QPController:
         x_d: (pos3 [m], quat_xyzw4) in W, or None (hold the current pose until a valid target comes);
         weights_L: (6x3) rows = local axes, columns = (w1, w2, w3); f_d_L: (6) magnitudes >= 0.
         ``weights_L`` None, or ``fresh`` False (agents stale), blends in the safe weights (IK, f_d = 0).
-        Inputs are treated as immutable: the same object as in the last step is not validated again, so
-        pass a new array/tuple for a new value. See the module docstring for frames and signs.
+        The inputs are valid (:mod:`services.controller.inputs`: the nodes check them once, where they
+        enter, and keep the last good value): finite, the weights' rows on the simplex, f_d in
+        [0, controller.fd_max], a unit quaternion. They are treated as immutable: the same object as in
+        the last step is not processed again, so pass a new array/tuple for a new value. See the module
+        docstring for frames and signs.
         ``f_env_in_sensor``: ``f_env`` is the raw F/T reading in the sensor frame (``state/ft``); it is
         moved to W at the tcp with the pose of this very step."""
         t0 = time.perf_counter_ns()
-        q, dq, tau_ext, f_env = self._checked_inputs(q, dq, tau_ext, f_env)
+        q, dq, tau_ext, f_env = self._copy_inputs(q, dq, tau_ext, f_env)
         self.model.update(q, dq)
         self._set_target(x_d)
         w_L, fd_L = self._weights(weights_L, f_d_L, fresh)
@@ -208,10 +196,8 @@ class QPController:
         tau, qdd_star, f_star, sat, clipped, slow = self._command(ok_a and ok_b, lb, ub)
         return self._result(t0, tau, qdd_star, f_star, w_L, fd_L, not (ok_a and ok_b), sat, clipped, slow)
 
-    def _checked_inputs(self, q, dq, tau_ext, f_env):
-        """The measurements, copied into the step's buffers and checked: a non-finite joint state is
-        never fed to the QPs (gravity compensation at the last valid state); a non-finite tau_ext or
-        f_env reads 0. Returns (q, dq, tau_ext, f_env), the checked ones."""
+    def _copy_inputs(self, q, dq, tau_ext, f_env):
+        """The measurements, copied into the step's buffers; returns (q, dq, tau_ext, f_env)."""
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
         meas, te, fe = self._meas, self._in_tau_ext, self._in_f_env
@@ -219,35 +205,20 @@ class QPController:
         meas[1] = dq
         te[:] = tau_ext
         fe[:] = f_env
-        if math.isfinite(_sum(self._in_checked)):  # one sum over [f_env, tau_ext, q, dq]
-            self._last_q = q
-        else:
-            if not math.isfinite(_sum(meas, axis=None)):
-                self.rejected += 1
-                q, dq = self._last_q, np.zeros(self.model.nv)
-                meas[0] = q
-                meas[1] = dq
-            else:
-                self._last_q = q
-            if not (math.isfinite(_sum(te)) and math.isfinite(_sum(fe))):
-                self.rejected += 1
-                te[:] = 0.0
-                fe[:] = 0.0
         return q, dq, te, fe
 
     def _weights(self, weights_L, f_d_L, fresh: bool):
-        """The weights and f_d the step uses (sanitized once per new agent output, the law's "off" made
-        off, blended toward the safe ones while the agents are stale), set into the stack."""
+        """The weights and f_d the step uses (the law's "off" made off once per new agent output,
+        blended toward the safe ones while the agents are stale), set into the stack."""
         st = self.stack
         if weights_L is not None:
             if weights_L is not self._last_w or f_d_L is not self._last_fd:  # a new agent output
                 self._last_w, self._last_fd = weights_L, f_d_L
-                self._w_clean, nw = sanitize_weights(weights_L, SAFE_WEIGHTS_L)
+                self._w_active = np.array(weights_L, dtype=float).reshape(6, 3)
                 if self.off_level:
-                    self._w_clean = task_activation(self._w_clean, self.off_level)
-                self._fd_clean, nf = sanitize_fd(f_d_L if f_d_L is not None else np.zeros(6), self.fd_max)
-                self.rejected += nw + nf
-            weights_L, f_d_L = self._w_clean, self._fd_clean
+                    self._w_active = task_activation(self._w_active, self.off_level)
+                self._fd_active = np.zeros(6) if f_d_L is None else np.array(f_d_L, dtype=float).reshape(6)
+            weights_L, f_d_L = self._w_active, self._fd_active
         blender = self.blender
         w_L, fd_L = blender.step(weights_L, f_d_L, fresh)
         if blender.changed or self._w_state is not w_L:
@@ -340,5 +311,5 @@ class QPController:
             step_us=(time.perf_counter_ns() - t0) * 1e-3,
             status_a=sa, status_b=sb,
             fallback=fallback, fallbacks=self.fallbacks, safe_share=self.blender.beta,
-            dominant=st.dominant.copy(), rejected=self.rejected,
+            dominant=st.dominant.copy(),
             torque_saturated=sat, accel_clipped=clipped, speed_limited=slow)

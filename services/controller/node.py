@@ -34,7 +34,8 @@ from services.common.codec import Rejected
 from services.common.config import load_config
 from services.common.keys import AXES
 from services.common.lifecycle import stop_on_signals
-from services.controller.answers import DelayedAnswers, agent_output_problem
+from services.controller.answers import DelayedAnswers
+from services.controller.inputs import agent_output_problem, target_problem
 from services.controller.messages import ContactPeaks, observation_message, status_message, torque_message
 
 log = logging.getLogger("a3cqp.controller")
@@ -104,11 +105,11 @@ class ControllerNode:
     def _on_target(self, msg, key) -> None:
         target = ((np.array(msg.pose.position), np.array(msg.pose.quaternion)), msg.phase)
         with self.lock:
-            if self.last_step >= 0:
-                distance = float(np.linalg.norm(target[0][0] - self.ctrl.model.p))
-                if distance > self.cfg.controller.target_max_distance:
-                    self.bus.reject(key, f"target {distance:.2f} m from the tool")
-                    target = None
+            tcp = self.ctrl.model.p if self.last_step >= 0 else None
+            problem = target_problem(target[0][0], tcp, self.cfg.controller.target_max_distance)
+            if problem:
+                self.bus.reject(key, problem)
+                target = None
             self.answers.put(JOB, msg.stamp.step, target)
         self._try_step()
 

@@ -18,7 +18,7 @@ class StepResult:
     f_env_L: np.ndarray  # (6) environment wrench on the tool, in L
     f_ope_L: np.ndarray  # (6) operator wrench f_ext - f_env, in L
     xdot_L: np.ndarray  # (6) tcp twist in L
-    weights_L: np.ndarray  # (6x3) weights used (after sanitizing and safe blend)
+    weights_L: np.ndarray  # (6x3) weights used (after the activation and the safe blend)
     f_d_L: np.ndarray  # (6) contact-force magnitudes used
     weights_W_diag: np.ndarray  # (3x6) diagonals of w1, w2, w3 in W (eq. 8)
     f_ctc: np.ndarray  # (6) FC reference of eq. 20, W
@@ -33,7 +33,6 @@ class StepResult:
     fallbacks: int  # fallback steps so far
     safe_share: float  # share of the safe weights in [0, 1] (> 0: agents missing or stale)
     dominant: np.ndarray  # (6) int, per L axis: 0 IK, 1 AC, 2 FC (argmax of the weights)
-    rejected: int  # inputs repaired or rejected so far (weights, f_d, x_d)
     torque_saturated: bool  # the torque limit clipped this step
     accel_clipped: bool  # the joint limit layer clipped the total commanded qdd this step
     speed_limited: bool  # the tool-speed row of the joint-limit layer bound this step

@@ -1,5 +1,5 @@
 """Task weights (paper section III-A): per-axis local weights, the diagonals of their rotation to W
-(eq. 8), input sanitizing, and the smooth blend toward the safe weights when the agents are stale.
+(eq. 8), and the smooth blend toward the safe weights when the agents are stale.
 
 Layout: ``weights_L`` is 6x3, row = local axis (x y z rx ry rz), column = task (w1 IK, w2 AC, w3 FC);
 each row sums to 1. ``f_d_L`` (6) are the agents' contact-force magnitudes, in [0, bar f_d] (eq. 21).
@@ -56,48 +56,6 @@ def world_weight_diagonals(R: np.ndarray, w_blocks_L: np.ndarray, RR: np.ndarray
     diagonals are reported (StepResult.weights_W_diag)."""
     RR = np.multiply(R, R, out=RR)
     return np.dot(w_blocks_L, RR.T).reshape(3, 6)
-
-
-def sanitize_weights(weights_L, fallback: np.ndarray) -> tuple[np.ndarray, int]:
-    """Project an agent weight table onto the simplex rows; return (table, number of rows repaired).
-
-    A row with NaN/inf, or with no positive entry, is replaced by the row of ``fallback``; negative
-    entries are clipped to 0 and the row renormalized to sum 1.
-    """
-    w = np.array(weights_L, dtype=float, copy=True).reshape(6, 3)
-    # fast path (every step with a healthy agent): all finite, non-negative, rows summing to 1
-    if w.min() >= 0.0 and abs(w.sum(axis=1) - 1.0).max() <= 1e-9:
-        return w, 0
-    fixed = 0
-    for i in range(6):
-        row = w[i]
-        if not np.all(np.isfinite(row)):
-            w[i] = fallback[i]
-            fixed += 1
-            continue
-        if np.any(row < 0.0):
-            np.maximum(row, 0.0, out=row)
-            fixed += 1
-        s = row.sum()
-        if s <= 1e-12:
-            w[i] = fallback[i]
-            fixed += 1
-        elif abs(s - 1.0) > 1e-9:
-            row /= s
-            fixed += 1
-    return w, fixed
-
-
-def sanitize_fd(f_d_L, fd_max: np.ndarray) -> tuple[np.ndarray, int]:
-    """Clamp f_d^L to [0, bar f_d] (eq. 21); NaN/inf -> 0. Return (f_d, number of entries repaired)."""
-    f = np.array(f_d_L, dtype=float, copy=True).reshape(6)
-    if f.min() >= 0.0 and (f <= fd_max).all():
-        return f, 0
-    bad = ~np.isfinite(f)
-    f[bad] = 0.0
-    clipped = np.clip(f, 0.0, fd_max)
-    fixed = int(bad.sum() + np.count_nonzero(clipped != f))
-    return clipped, fixed
 
 
 class WeightBlender:

@@ -68,6 +68,8 @@ def test_a_joint_at_its_limit_or_too_fast_stops_the_motion(contract):
         contract.check_state(np.zeros(7), np.array([0, 0, 0, 0, 1.95, 0, 0.0]))
     with pytest.raises(ContractViolation, match="not finite"):
         contract.check_state(np.full(7, np.nan), np.zeros(7))
+    with pytest.raises(ContractViolation, match="not finite"):
+        contract.check_state(np.zeros(7), np.zeros(7), np.full(7, np.inf))
 
 
 def test_without_an_f_t_reading_force_control_goes_to_ik():

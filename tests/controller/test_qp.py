@@ -61,17 +61,6 @@ def test_controller_falls_back_to_gravity_compensation_and_damping(cfg):
     assert np.isfinite(r.tau).all()
 
 
-def test_bad_inputs_are_counted_not_fatal(cfg):
-    ctl = QPController(cfg)
-    q = np.array(cfg.robot.q_ready)
-    w = np.full((6, 3), np.nan)
-    r = ctl.step(q, np.zeros(7), np.zeros(7), np.zeros(6), (np.zeros(3), np.zeros(4)), w,
-                 np.full(6, np.inf))
-    assert not r.fallback and r.rejected >= 6 + 6 + 1
-    assert np.isfinite(r.tau).all()
-    np.testing.assert_allclose(r.weights_L.sum(axis=1), 1.0)
-
-
 def test_contact_force_sign_convention(cfg):
     """f_ctc presses against the sensed contact: opposite to the environment's reaction, per local axis;
     below the contact threshold the last direction is kept (initially +z, the tool axis)."""
@@ -89,15 +78,6 @@ def test_contact_force_sign_convention(cfg):
     # pulled forward along the tool axis (wall friction)
     fc.update_local(np.array([0.0, 0.0, 3.0, 0.0, 0.0, 0.0]), f_d_L, xdot_L)
     np.testing.assert_allclose(fc.f_ctc_L, [5, -5, 5, 0, 0, 0])  # the tool still presses forward
-
-
-def test_non_finite_state_never_reaches_the_qps(cfg):
-    ctl = QPController(cfg)
-    q = np.array(cfg.robot.q_ready)
-    ctl.step(q, np.zeros(7), np.zeros(7), np.zeros(6), None)
-    r = ctl.step(np.full(7, np.nan), np.zeros(7), np.full(7, np.inf), np.zeros(6), None)
-    assert np.isfinite(r.tau).all() and r.rejected >= 2
-    assert (np.abs(r.tau) <= np.asarray(cfg.robot.tau_max)).all()
 
 
 def test_closed_form_shortcut_matches_piqp(rng):

@@ -9,8 +9,6 @@ from services.controller.cost_tasks import block_rotation, world_weights
 from services.controller.weights import (
     SAFE_WEIGHTS_L,
     WeightBlender,
-    sanitize_fd,
-    sanitize_weights,
     world_weight_diagonals,
 )
 
@@ -39,27 +37,6 @@ def test_rotated_weights_symmetric_psd_and_sums_preserved(rpy, values):
     np.testing.assert_allclose(np.diag(D.T @ w[1] @ D), w_L[:, 1], atol=1e-12)
     diagonals = world_weight_diagonals(R, w_L.T.reshape(6, 3))
     np.testing.assert_allclose(diagonals, np.diagonal(w, axis1=1, axis2=2), atol=1e-12)
-
-
-def test_sanitize_weights():
-    good = np.tile([0.2, 0.3, 0.5], (6, 1))
-    w, n = sanitize_weights(good, SAFE_WEIGHTS_L)
-    assert n == 0 and np.allclose(w, good)
-    bad = good.copy()
-    bad[0] = [np.nan, 0.5, 0.5]
-    bad[1] = [-1.0, 1.0, 1.0]
-    bad[2] = [2.0, 2.0, 0.0]
-    bad[3] = [0.0, 0.0, 0.0]
-    w, n = sanitize_weights(bad, SAFE_WEIGHTS_L)
-    assert n >= 4
-    np.testing.assert_allclose(w.sum(axis=1), 1.0)
-    assert (w >= 0).all()
-    np.testing.assert_allclose(w[0], [1, 0, 0])
-    np.testing.assert_allclose(w[1], [0, 0.5, 0.5])
-    np.testing.assert_allclose(w[3], [1, 0, 0])
-    f, n = sanitize_fd([1.0, -1.0, np.inf, 50.0, 2.0, np.nan], np.array([20.0] * 3 + [5.0] * 3))
-    np.testing.assert_allclose(f, [1, 0, 0, 5, 2, 0])
-    assert n == 4
 
 
 def test_blender_ramps_to_safe_and_back():

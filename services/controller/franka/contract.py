@@ -47,9 +47,11 @@ class CommandContract:
         """A new motion: libfranka starts from a zero command."""
         self.last[:] = 0.0
 
-    def check_state(self, q: np.ndarray, dq: np.ndarray) -> None:
-        """Raise :class:`ContractViolation` for a non-finite state, a joint at its limit or too fast."""
-        if not (math.isfinite(_sum(q)) and math.isfinite(_sum(dq))):
+    def check_state(self, q: np.ndarray, dq: np.ndarray, tau_ext: np.ndarray | None = None) -> None:
+        """Raise :class:`ContractViolation` for a non-finite state (q, dq, the estimated external
+        torque), a joint at its limit or too fast."""
+        if not (math.isfinite(_sum(q)) and math.isfinite(_sum(dq))
+                and (tau_ext is None or math.isfinite(_sum(tau_ext)))):
             raise ContractViolation("limit", "the measured joint state is not finite")
         if (q < self.q_lo).any() or (q > self.q_hi).any():
             i = int(np.argmax(np.maximum(self.q_lo - q, q - self.q_hi)))

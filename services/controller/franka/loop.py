@@ -162,8 +162,8 @@ class FrankaLoop:
         """The torque (gravity excluded) for one robot state; raises ContractViolation."""
         channel, step = self.channel, self.step
         q, dq = np.array(state.q), np.array(state.dq)
-        self.contract.check_state(q, dq)
         tau_ext = -np.array(state.tau_ext_hat_filtered)
+        self.contract.check_state(q, dq, tau_ext)
         weights, f_d, fresh = self._agents_at(step)
         wrench = self._ft(time.monotonic())
         if wrench is None:

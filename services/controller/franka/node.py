@@ -30,7 +30,6 @@ from a3cqp.v1 import agent_pb2, job_pb2, robot_pb2, state_pb2
 from services.common.bus import Bus
 from services.common.codec import Rejected
 from services.common.keys import AXES
-from services.controller.answers import agent_output_problem
 from services.controller.franka.loop_process import loop_main
 from services.controller.franka.shared import (
     JOINTS_LAYOUT,
@@ -42,6 +41,7 @@ from services.controller.franka.shared import (
     monotonic,
     unpack,
 )
+from services.controller.inputs import agent_output_problem, target_problem
 from services.controller.messages import ContactPeaks, observation_message, status_message
 
 log = logging.getLogger("a3cqp.franka")
@@ -129,11 +129,10 @@ class FrankaNode:
 
     def _on_target(self, msg, key) -> None:
         position = np.array(msg.pose.position)
-        if self.tcp is not None:
-            distance = float(np.linalg.norm(position - self.tcp))
-            if distance > self.cfg.controller.target_max_distance:
-                self.bus.reject(key, f"target {distance:.2f} m from the tool")
-                return
+        problem = target_problem(position, self.tcp, self.cfg.controller.target_max_distance)
+        if problem:
+            self.bus.reject(key, problem)
+            return
         self.phase = msg.phase
         self._write("target", self.channel.target, (msg.stamp.step, *position, *msg.pose.quaternion))
 
