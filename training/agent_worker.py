@@ -198,7 +198,10 @@ class SegmentBuilder:
 
 
 class TrainingMode:
-    """One agent in training mode: its law (an :class:`AxisAdapter`), sampler and segments."""
+    """One agent in training mode: its law (an :class:`AxisAdapter`), sampler and segments; the
+    agent node's run in ``train`` mode (the methods of :class:`services.agents.node.Acting`)."""
+
+    publishes_segments = True
 
     def __init__(self, cfg, axis: str, actor, n_steps: int):
         self.cfg, self.axis = cfg, axis
@@ -212,19 +215,34 @@ class TrainingMode:
         """The trainer's policy version in use (``None`` before the first one)."""
         return self.builder.version
 
-    def swap(self, actor, round_: int) -> int:
-        """Hot-swap to the trainer's ``actor`` for ``round_``: the integrators carry on, a fresh
-        segment starts; returns the actions of a partial segment dropped."""
+    def policy_floor(self) -> int:
+        """The trainer's versions: the first is taken whatever its number, then only newer ones."""
+        return self.version or 0
+
+    def swap(self, actor, round_: int, counters) -> bool:
+        """Hot-swap to the trainer's ``actor`` for ``round_`` unless a newer one is in use (False):
+        the integrators carry on, a fresh segment starts (a partial one is dropped, counted)."""
+        if actor.version <= (self.version or 0):
+            return False
         state = (self.adapter.w_breve, self.adapter.fd)
         self.adapter = AxisAdapter(self.cfg, self.axis, actor, xp=torch_backend())
         self.adapter.w_breve, self.adapter.fd = state
         self.sampler = Sampler(actor)
-        return self.builder.start(actor.version, round_)
+        if self.builder.start(actor.version, round_):
+            counters.add("segments_dropped/policy")
+        return True
 
-    def reset(self) -> int:
-        """A new episode: the law's initial state; the partial segment is dropped (its actions)."""
+    def reset(self, why: str, counters) -> None:
+        """A new episode (``why``: "episode", "resync"): the law's initial state; the partial
+        segment is dropped (counted as ``segments_dropped/<why>``)."""
         self.adapter.reset()
-        return self.builder.drop()
+        if self.builder.drop():
+            counters.add(f"segments_dropped/{why}")
+
+    def gap(self, counters) -> None:
+        """Observations were missed: the partial segment is no longer a trajectory, dropped."""
+        if self.builder.drop():
+            counters.add("segments_dropped/gap")
 
     def tick(self, e_x: float, f_env: float, f_ope: float, xdot: float = 0.0
              ) -> tuple[AdapterOutput, Segment | None]:

@@ -13,8 +13,9 @@ counted and logged.
 ``a3cqp up --set A3CQP_AGENT_MODE=train`` starts all six so): the learned policy, *sampled*, and the
 transitions published as segments of the ``--preset``'s ``n_steps`` on
 ``train/rollouts/agent-<axis>`` for ``a3cqp train --rollouts zenoh``. That mode is the trainer's: the
-command line starts it from :mod:`training.agent_worker`, which hands this node its ``training``
-worker (torch and the trainer are never imported here).
+command line starts it from :mod:`training.agent_worker`, which hands this node its run
+(:class:`training.agent_worker.TrainingMode`, in place of :class:`Acting`; torch and the trainer are
+never imported here).
 The first ``train/policy`` is taken whatever its version (the trainer numbers its own), later ones
 must be newer; a re-published version is counted as ``policy_repeats``.  The answer is published
 before a finished segment is encoded and published.
@@ -104,29 +105,61 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="train: seed of the exploration noise")
 
 
+class Acting:
+    """How the node answers an observation outside training: its adapter's tick (the policy's mean,
+    or a baseline), no segments. The training run (:class:`training.agent_worker.TrainingMode`) has
+    the same methods and samples, records and publishes segments."""
+
+    publishes_segments = False
+
+    def __init__(self, cfg, axis: str, mode: str, actor):
+        self.cfg, self.axis = cfg, axis
+        self.adapter = make_adapter(cfg, axis, mode, actor)
+
+    def reset(self, _why: str, _counters) -> None:
+        """A new episode, or the steps went back: the law's initial state."""
+        self.adapter.reset()
+
+    def gap(self, _counters) -> None:
+        """Observations were missed (nothing recorded to drop)."""
+
+    def tick(self, e_x: float, f_env: float, f_ope: float, _xdot: float):
+        """The output for this axis's signed observation, and no segment."""
+        return self.adapter.tick((e_x, f_env, f_ope)), None
+
+    def policy_floor(self) -> int | None:
+        """The version a new policy must exceed beyond the checkpoint's rule (None: that rule alone)."""
+        return None
+
+    def swap(self, actor, _step: int, _counters) -> bool:
+        """Hot-swap to ``actor`` between two ticks: the integrators carry on."""
+        from services.agents.law import AxisAdapter
+
+        state = (self.adapter.w_breve, self.adapter.fd)
+        self.adapter = AxisAdapter(self.cfg, self.axis, actor)
+        self.adapter.w_breve, self.adapter.fd = state
+        return True
+
+
 def policy_path(cfg, override: Path | None) -> Path:
     path = Path(override or cfg.agents.policy)
     return path if path.is_absolute() else REPO / path
 
 
 class AgentNode:
-    def __init__(self, cfg, bus: Bus, axis: str, actor, law, mode: str = "learned", training=None):
-        """``training``: in ``train`` mode, the worker that samples, acts and records
-        (:class:`training.agent_worker.TrainingMode`: ``adapter``, ``tick``, ``reset``, ``swap``,
-        ``version``, ``builder``)."""
-        if (mode == "train") != (training is not None):
-            raise ValueError("the train mode takes a training worker, and only it")
+    def __init__(self, cfg, bus: Bus, axis: str, actor, law, mode: str = "learned", run=None):
+        """``run``: how an observation is answered, :class:`Acting` (the default) or, in ``train``
+        mode, the trainer's (:class:`training.agent_worker.TrainingMode`)."""
+        if (mode == "train") != (run is not None):
+            raise ValueError("the train mode takes the trainer's run, and only it")
         self.cfg, self.bus, self.axis, self.mode = cfg, bus, axis, mode
         self.index = AXES.index(axis)
         self.law = law
         self.actor = actor
-        self.training = training
-        if training is not None:
-            self.adapter = training.adapter
-            self.worker = f"agent-{axis}"
+        self.run = run if run is not None else Acting(cfg, axis, mode, actor)
+        self.worker = f"agent-{axis}"
+        if self.run.publishes_segments:
             self.rollout_pub = bus.publisher(bus.keys.rollouts(self.worker))
-        else:
-            self.adapter = make_adapter(cfg, axis, mode, actor)
         self.lock = threading.Lock()
         self.last_step = -1
         self.stale_obs = 0
@@ -143,19 +176,14 @@ class AgentNode:
         with self.lock:
             step = msg.stamp.step
             if msg.episode != self.episode:
-                if self.training is None:
-                    self.adapter.reset()
-                elif self.training.reset():     # the law's reset, and the partial segment dropped
-                    self.bus.counters.add("segments_dropped/episode")
+                self.run.reset("episode", self.bus.counters)
                 self.episode = msg.episode
                 self.last_step = -1
             stale = step <= self.last_step
             self.stale_obs = self.stale_obs + 1 if stale else 0
             if self.stale_obs >= STALE_RESYNC:  # the steps went back for good: start afresh
                 self.bus.counters.add("resyncs")
-                self.adapter.reset()
-                if self.training is not None and self.training.reset():
-                    self.bus.counters.add("segments_dropped/resync")
+                self.run.reset("resync", self.bus.counters)
                 self.stale_obs, self.last_step, stale = 0, -1, False
             if stale:
                 self.bus.counters.add("held")
@@ -166,13 +194,9 @@ class AgentNode:
                 lag = (step - self.last_step) // self.decimation if self.last_step >= 0 else 1
                 if lag > self.cfg.agents.stale_after_ticks:
                     self.bus.counters.add("gaps")
-                    if self.training is not None and self.training.builder.drop():
-                        self.bus.counters.add("segments_dropped/gap")
+                    self.run.gap(self.bus.counters)
                 i = self.index
-                if self.training is not None:
-                    out, segment = self.training.tick(msg.e_x[i], msg.f_env[i], msg.f_ope[i], msg.xdot[i])
-                else:
-                    out = self.adapter.tick((msg.e_x[i], msg.f_env[i], msg.f_ope[i]))
+                out, segment = self.run.tick(msg.e_x[i], msg.f_env[i], msg.f_ope[i], msg.xdot[i])
                 self.last, self.last_step, held = out, step, False
             if out is None:
                 return
@@ -188,7 +212,6 @@ class AgentNode:
         self.bus.loop.record(time.perf_counter() - t0)
 
     def _on_policy(self, msg, key) -> None:
-        from services.agents.law import AxisAdapter
         from services.agents.policy_format import PolicyError
 
         if self.mode not in LEARNED:
@@ -196,30 +219,20 @@ class AgentNode:
             return
         from services.agents.policy_bus import from_message
 
-        floor = None
-        if self.training is not None:   # the trainer's versions: the first is taken, then newer ones
-            with self.lock:
-                floor = self.training.version or 0
-            if msg.version == floor:
-                self.bus.counters.add("policy_repeats")  # re-published while the trainer waits
-                return
+        with self.lock:
+            floor = self.run.policy_floor()
+        if floor is not None and msg.version == floor:
+            self.bus.counters.add("policy_repeats")  # re-published while the trainer waits
+            return
         try:
             actor = from_message(msg, self.actor, self.law, strict=self.axis in TRANSLATIONAL, floor=floor)
         except PolicyError as exc:
             self.bus.reject(key, f"policy refused: {exc}")
             return
         with self.lock:  # between two ticks: the integrators carry on with the new policy
-            if self.training is not None and actor.version <= (self.training.version or 0):
+            if not self.run.swap(actor, msg.stamp.step, self.bus.counters):
                 return                          # a newer one came in meanwhile
             self.actor = actor
-            if self.training is not None:
-                if self.training.swap(actor, msg.stamp.step):
-                    self.bus.counters.add("segments_dropped/policy")
-                self.adapter = self.training.adapter
-            else:
-                state = (self.adapter.w_breve, self.adapter.fd)
-                self.adapter = AxisAdapter(self.cfg, self.axis, actor)
-                self.adapter.w_breve, self.adapter.fd = state
         self.bus.counters.add("policy_swaps")
         log.info("agent %s: policy version %d loaded from the bus", self.axis, actor.version)
 

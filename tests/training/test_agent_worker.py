@@ -79,7 +79,7 @@ def test_sampler_draws_the_trainers_distribution(shipped):
 def test_segment_format_rewards_and_actions(cfg, shipped):
     tm = TrainingMode(cfg, "x", shipped, T)
     assert run(tm, 3 * T) == [], "no trainer policy yet: nothing is recorded"
-    tm.swap(trainer_actor(shipped, 3), 2)
+    assert tm.swap(trainer_actor(shipped, 3), 2, Counters())
     start = (tm.adapter.w_breve.clone(), tm.adapter.fd.clone())
     (t, seg), = run(tm, T + 1, 100)
     assert t == 100 + T and (seg.version, seg.round) == (3, 2)
@@ -107,24 +107,29 @@ def test_segment_format_rewards_and_actions(cfg, shipped):
 
 
 def test_one_segment_per_round_and_fresh_segments_on_swap(cfg, shipped):
-    tm = TrainingMode(cfg, "z", shipped, T)
-    tm.swap(trainer_actor(shipped, 1), 0)
+    tm, counts = TrainingMode(cfg, "z", shipped, T), Counters()
+    tm.swap(trainer_actor(shipped, 1), 0, counts)
     assert [t for t, _ in run(tm, 4 * T)] == [T], "one segment per version and round"
     assert tm.builder.drop() == 0
     run(tm, 2, 50)
-    assert tm.swap(trainer_actor(shipped, 2), 1) == 0, "nothing was being recorded"
+    assert tm.swap(trainer_actor(shipped, 2), 1, counts)
+    assert counts.get("segments_dropped/policy") == 0, "nothing was being recorded"
     run(tm, 3, 60)                                     # a partial segment of the new version ...
-    assert tm.swap(trainer_actor(shipped, 3), 2) == 3  # ... dropped by the next one
+    assert tm.swap(trainer_actor(shipped, 3), 2, counts)
+    assert counts.get("segments_dropped/policy") == 1  # ... dropped by the next one
+    assert not tm.swap(trainer_actor(shipped, 3), 4, counts), "not newer than the one in use"
     (t, seg), = run(tm, 2 * T, 70)
     assert t == 70 + T and (seg.version, seg.round) == (3, 2)
 
 
 def test_episode_change_drops_the_partial_segment(cfg, shipped):
-    tm = TrainingMode(cfg, "rx", shipped, T)
-    tm.swap(trainer_actor(shipped, 4), 7)
+    tm, counts = TrainingMode(cfg, "rx", shipped, T), Counters()
+    tm.swap(trainer_actor(shipped, 4), 7, counts)
     run(tm, T - 1)
-    assert tm.reset() == T - 1           # the actions drawn (the last one still waits for its reward)
-    assert tm.reset() == 0
+    tm.reset("episode", counts)          # the actions drawn (the last one still waits for its reward)
+    assert counts.get("segments_dropped/episode") == 1
+    tm.reset("episode", counts)          # nothing left to drop
+    assert counts.get("segments_dropped/episode") == 1
     (t, seg), = run(tm, T + 1, 10)
     assert t == 10 + T and (seg.version, seg.round) == (4, 7)
     initial = law.actor_features(law.normalize(*obs_at(10)[:3], tm.adapter.params),
@@ -214,7 +219,7 @@ def test_node_takes_the_trainers_versions_and_answers_first(cfg, shipped):
         node._on_obs(msg, bus.keys.agent_obs)
 
     policy(1, 0)                       # lower than the checkpoint's version: the trainer's first
-    assert node.training.version == 1 and bus.rejected == []
+    assert node.run.version == 1 and bus.rejected == []
     policy(1, 0)                       # re-published while the trainer waits
     assert bus.counters.get("policy_repeats") == 1 and bus.rejected == []
     for k in range(T + 1):
