@@ -112,7 +112,7 @@ class ControllerConfig:
     agents_see_friction: bool = param(False,
                                       doc="False: agent/obs reports a tangential reaction that is "
                                           "friction (inside the cone of the normal one, the test above) as "
-                                          "0 on that axis (tasks.observed_f_env): rim friction under the "
+                                          "0 on that axis (contact.observed_f_env): rim friction under the "
                                           "pressing peg is no contact of the x-y axes, which keep IK "
                                           "guiding the peg to the hole (paper VI-B-1); True: the raw "
                                           "f_env^L (status always has it). Measured with the peg sliding "

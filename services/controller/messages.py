@@ -12,7 +12,7 @@ import math
 import pinocchio as pin
 
 from a3cqp.v1 import agent_pb2, control_pb2
-from services.controller.tasks import observed_f_env
+from services.controller.contact import observed_f_env
 
 
 class ContactPeaks:

@@ -6,9 +6,9 @@ nullspace :class:`PostureTask`; QP 24b: :class:`AdmittanceTask` (AC, eq. 17-18) 
 The cost terms these tasks give the two QPs, and the blend that weighs them per local axis, are
 computed in one place, :class:`services.controller.stacked_tasks.StackedTasks` (its module docstring
 derives the blend). What is computed here is FC's contact state, its pressing directions and its
-force loop (:meth:`ContactForceTask.update_local`, which StackedTasks calls every step), the
-nullspace's inertia (:func:`nullspace_inertia`), and what the agents observe of the contact
-(:func:`observed_f_env`, eq. 25).
+force loop (:meth:`ContactForceTask.update_local`, which StackedTasks calls every step, from what
+the sensed wrench means: :mod:`services.controller.contact`) and the nullspace's inertia
+(:func:`nullspace_inertia`).
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from services.controller.contact import tangential_friction, touching
 
 
 class IKTask:
@@ -160,8 +162,7 @@ class ContactForceTask:
         for this step. The damping makes FC passive (Theorem 4 asks f_ctc^T xdot <= 0): in free motion
         along a pressed axis the tool approaches at f_d / c_f instead of accelerating under f_d, and it
         vanishes in steady contact, where xdot = 0."""
-        ic = self.in_contact
-        np.greater(np.abs(f_env_L, out=self._abs), self._threshold, out=ic)
+        ic = touching(f_env_L, self._threshold, out=self.in_contact, abs_out=self._abs)
         if np.count_nonzero(ic):
             np.logical_and(ic, self._follows_contact, out=self._flip)
             np.copyto(self.sign, -np.sign(f_env_L), where=self._flip)
@@ -221,33 +222,3 @@ class ContactForceTask:
         corr += err
         np.minimum(corr, f_d_L, out=corr)
         np.maximum(corr, -f_d_L, out=corr)
-
-
-def tangential_friction(f_env_L, mu: float, contact_force: float) -> tuple[int, ...]:
-    """The local tangential axes (0 = x, 1 = y) whose sensed reaction is friction: the tool presses
-    along z (|f_env^L_z| > contact_force) and the tangential reaction lies inside the friction cone
-    of the normal one, contact_force < |f_env^L_t| <= mu |f_env^L_z| (eq. 9 read as a test)."""
-    normal = abs(f_env_L[2])
-    if normal <= contact_force:
-        return ()
-    cone = mu * normal
-    return tuple(t for t in (0, 1) if contact_force < abs(f_env_L[t]) <= cone)
-
-
-def observed_f_env(f_env_L, mu: float, contact_force: float, pressing_sign=None) -> np.ndarray:
-    """f_env^L as the agents observe it (eq. 25), reading 0 where the reaction is no surface that
-    axis could press:
-
-    * a tangential reaction that is friction (:func:`tangential_friction`). Otherwise the x-y agents
-      take rim friction under the pressing peg for a contact of their own and leave IK, and the peg
-      stops short of the hole instead of being guided to it (VI-B-1);
-    * along an axis with a pressing direction (``pressing_sign``, the controller's
-      ``fd_default_sign``), a reaction that pulls the tool *forward*, toward the work. A contact only
-      pushes; a forward pull is the bore's friction holding a peg that the operator pulls out, and
-      read as contact it keeps that axis in FC, pressing the peg back in against the hand (Fig. 7)."""
-    out = np.array(f_env_L, dtype=float, copy=True)
-    for t in tangential_friction(out, mu, contact_force):
-        out[t] = 0.0
-    if pressing_sign is not None:
-        out[np.asarray(pressing_sign) * out > contact_force] = 0.0
-    return out

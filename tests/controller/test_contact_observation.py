@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from services.controller.tasks import ContactForceTask, observed_f_env, tangential_friction
+from services.controller.contact import observed_f_env, tangential_friction
+from services.controller.tasks import ContactForceTask
 
 MU, CONTACT = 0.5, 2.0
 
