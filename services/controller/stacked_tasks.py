@@ -17,8 +17,8 @@ Per local axis, each QP also pulls its own variable toward zero with the weight 
 through the *other* QP (the idle-axis terms): the Cartesian acceleration J qdd with w2 + w3 in 24a, the
 wrench f with w1 in 24b. The wrench tasks of 24b are weighted in the acceleration their wrench gives the
 tool, Lambda^-1 f (Lambda = (J B^-1 J^T)^-1 of eq. 12), not in f itself: Lambda couples translation and
-rotation at the tcp, so a wrench blended per axis would leak across axes (a push on link 7 with
-translation in AC and rotation in IK moved the tool at 1.9 F / C_d). Each axis's minimizer is then
+rotation at the tcp, so a wrench blended per axis would leak across axes (docs/controller.md,
+section 2). Each axis's minimizer is then
 exactly the weighted mean of its targets, with the weights summing to 1:
     (J qdd*)_i = w1_i (xdd_d - Jdot dq)_i,
     (Lambda^-1 f*)_i = w2_i (Lambda^-1 f_adm)_i + w3_i (Lambda^-1 f_ctc)_i

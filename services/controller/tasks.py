@@ -73,8 +73,8 @@ class PostureTask:
     Cartesian part resolved through the inverse of eq. 12 that eq. 5 and the wrench f* (B^-1 J^T f*)
     use too. When the environment stops the tool (a peg in its bore, a disc on the plate), the reaction
     cancels exactly what the command meant for the tool and the arm moves by N qdd_d alone; with the
-    kinematic inverse, a blocked Cartesian command leaks through the dynamics into the nullspace, and a
-    peg held in its bore under an unreachable target drove the arm through it at its joint speed limits.
+    kinematic inverse, a blocked Cartesian command leaks through the dynamics into the nullspace
+    (docs/controller.md, section 7; docs/decisions/0004).
     The term is built by :meth:`StackedTasks.assemble_a
     <services.controller.stacked_tasks.StackedTasks.assemble_a>`."""
 
@@ -109,9 +109,8 @@ class ContactForceTask:
     (initially ``default_sign``). f_env is the wrench the environment exerts on the tool, so a tool pressing
     along +z feels f_env^L_z < 0 and keeps s_z = +1. An axis with a nonzero ``default_sign`` (the tool
     axis z: the tool presses forward) keeps it: a reaction pulling the tool forward along it is the bore
-    wall's friction on a peg that moves back, or a snag, not a surface to press; following it turned FC
-    into a pull that threw a half-inserted peg 37 mm out of the bore, and IK then drove it back onto the
-    rim at 0.4 m/s (a 2 kN impact).
+    wall's friction on a peg that moves back, or a snag, not a surface to press (docs/controller.md,
+    section 4).
     With ``mu`` set (friction-aware), a tangential reaction on x or y inside the friction cone of the
     normal (z) reaction, |f_env^L_t| <= mu |f_env^L_z|, is friction: s_t = 0 there (nothing to press).
     With ``press_walls`` False, the axes whose ``default_sign`` is 0 keep s = 0 whatever they sense:
@@ -202,8 +201,7 @@ class ContactForceTask:
     def _integrate(self, f_d_L: np.ndarray, xdot_L: np.ndarray | None = None) -> None:
         """The force loop: on each axis FC owns alone (w3 = 1), in contact, with f_d > 0, where the
         tool stands along it (|xdot^L| <= ``ki_max_speed``, when set: a tool sliding along the pressed
-        axis, a peg down a bore, feels only the walls' friction, and a loop that raised the press to
-        2 f_d against it drove the peg onto the bore's bottom at 80 mm/s),
+        axis, a peg down a bore, feels only the walls' friction; docs/decisions/0014),
         correction += k_i dt (f_d - |f_env|), held within +-f_d (the pressing force stays in [0, 2 f_d]);
         elsewhere the correction leaks back to 0 at the same rate (a blend keeps its in-between force; an
         integral there would drive any w3 > 0 to f_d). The model terms the open-loop f_ctc = f_d leaves

@@ -65,7 +65,7 @@ class TorqueLaw:
 
         Eq. 6-7 integrate qdd*, whose Cartesian acceleration is w1 (xdd_d - Jdot dq) per local axis: on the
         axes AC and FC own, q* stays behind the motion the wrench f* drives, and eq. 5 would pull the tool
-        back there (a hand-guided tool slowed to 0.8 F / C_d). So err <- J^+ D diag(w1^L) D^T J err, with
+        back there (docs/controller.md, section 3). So err <- J^+ D diag(w1^L) D^T J err, with
         J^+ = B^-1 J^T Lambda the dynamically consistent inverse of J (eq. 12): the reference is
         re-anchored to the measured state along the other axes, in proportion to their share, and in the
         nullspace of J, where eq. 5's weight w1 J is zero anyway (left in, the clamp below would turn a
@@ -94,8 +94,7 @@ class TorqueLaw:
         limits (the Del Prete bounds; its part that acts on the tool scaled, its nullspace part kept:
         :func:`~services.controller.limits.scale_into_bounds`): a hand pushing a joint toward its limit is
         resisted. The environment's reaction f_env (the F/T sensor) is left out: it stops motion rather
-        than drives it, and fighting it beyond the command's own +-ddq_max wedges the peg in its bore (the
-        peg-in-hole campaign lost 7 of 100 trials to it). Without a push this is exactly eq. 4. If a limit of
+        than drives it (docs/controller.md, section 8). Without a push this is exactly eq. 4. If a limit of
         ``command_limits`` then gives a row (the tool tip would go faster than the bound of
         :class:`~services.controller.limits.ToolSpeedLimit`), the nearest acceleration within the bounds
         and the row is taken (solved exactly); if the torque exceeds +-tau_max, the nearest one within all
