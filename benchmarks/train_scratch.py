@@ -1,8 +1,8 @@
 """The mode policy from the reward alone: CMA-ES (``a3cqp train --preset search``) on 5 seeds.
 
-Each seed searches for ``--seconds`` (120) of one core (:class:`training.search.ModeSearch`: 24
-parameters, all zero at the start, population 24, 8 common scenarios a generation, IPOP
-restarts), nothing of the Fig. 5 rule.  Per seed: when its validation snapshot first beat the
+Each seed searches for ``--seconds`` (120) of one core (:class:`training.search.ModeSearch`: 15
+parameters on s̃ and the axis's kind, all zero at the start, population 24, 8 common scenarios a
+generation, IPOP restarts), nothing of the Fig. 5 rule.  Per seed: when its validation snapshot first beat the
 rule's validation return (``seconds_to_beat_rule_per_seed``; null: never), its best snapshot's
 return on the 64 held-out scenarios (``heldout_per_seed``, against ``heldout_rule``, the rule's
 admittance part alone ``heldout_ac_only_rule`` and always-IK ``heldout_always_ik``), and which of
@@ -44,6 +44,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=SearchPreset.seconds)
     ap.add_argument("--obs-mode", default=SearchPreset.obs_mode, choices=sorted(OBS_MODES),
                     help="the mode policy's features")
+    ap.add_argument("--lanes", type=int, default=SearchPreset.lanes, help="independent CMA-ES runs per seed")
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "scratch")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -62,7 +63,7 @@ def main() -> int:
                 beat.append(round(search.best.seconds, 1))
 
         t0 = time.perf_counter()
-        preset = SearchPreset(seconds=args.seconds, obs_mode=args.obs_mode)
+        preset = SearchPreset(seconds=args.seconds, obs_mode=args.obs_mode, lanes=args.lanes)
         search = ModeSearch(cfg, preset, seed, val, args.out / f"seed{seed}", progress=False)
         search.run(on_row=on_row)
         policy = search.policy()
@@ -87,6 +88,7 @@ def main() -> int:
         "fig5_regions_right_per_seed": [len(r["regions_right"]) for r in rows],
         "fig5_regions": len(regions),
         "seconds_per_seed": args.seconds,
+        "lanes": args.lanes,
         "cpus": os.cpu_count(),
     })
     return 0

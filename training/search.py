@@ -1,20 +1,19 @@
 """The mode policy found from the reward alone: CMA-ES on the point mass (``a3cqp train --preset search``).
 
-What is searched: the 12 parameters of a :class:`~services.agents.mode_policy.ModePolicy` on the
-three inputs of eq. 26, s̃ = (s̃_e, s̃_env, s̃_ope) (``paper`` features: 3 × 3 scores and 3 biases),
-all zero at the start (always IK).  Why not the seven ``law`` features (s̃, the weights and f_d):
-with them the search beat the rule by more on the return (held-out -112 to -120 against -155 to
--163 with s̃ alone) but got Fig. 5's regions wrong where contact meets a large error or an
-operator's pull, on 5 of 5 seeds: those states occur in the scenario in one law state only (FC's,
-pressing), where the policies acted right (IK, AC), and the regions are checked at the uniform and
-the initial law state, where a policy that reads the law state was free to do anything (the return
-could not tell: forcing IK there changed the held-out return by +0.15).  Redrawing the law state
-at random times of the scenario did not fix it (2 seeds: 4 and 3 regions right).  A policy of s̃
-alone is what Fig. 5 plots, one action per state whatever the law state, and the regions it was
-taught in FC's law state hold in every other (5 of 5 regions on 5 of 5 seeds; since the point mass
-has its two axis kinds, every region on 2 of 5 seeds and 4 of 5 on the others: docs/training.md).
-Each
-generation, CMA-ES (``cma``, Hansen's implementation) proposes ``popsize`` candidates; each one
+What is searched: the 15 parameters of a :class:`~services.agents.mode_policy.ModePolicy` on the
+three inputs of eq. 26, s̃ = (s̃_e, s̃_env, s̃_ope), and the axis's kind (1 along the axis FC presses
+along, 0 on the five where it holds zero force: :func:`services.agents.law.axis_kind`, which every
+agent reads from the configuration) — the ``axis`` features, 3 × 4 scores and 3 biases, all zero
+at the start (always IK).  Why these (docs/training.md): on the seven ``law`` features (s̃, the
+weights and f_d) the search got Fig. 5's regions wrong where contact meets a large error or an
+operator's pull (those states occur in the scenario in FC's law state only, and the regions are
+checked at the uniform and the initial law state, where a policy that reads the law state is
+unconstrained); on s̃ alone, what Fig. 5 plots, the regions held, but one policy for both axis
+kinds took FC at 0.6-1.6 N of contact, right along the tool axis and wrong along the other five,
+where the tool then floats (peg-in-hole 95/100 on the whole stack).  With the axis's kind it can
+answer each kind on its own.
+
+Each generation, CMA-ES (``cma``, Hansen's implementation) proposes ``popsize`` candidates; each one
 acts, deterministically, over whole episodes of eq. 35's point mass on the same
 ``scenarios`` scenarios (common random numbers: the candidates differ by their policy only), all
 in one batch (:class:`training.pointmass.PointMassBatch`); its fitness is its mean eq. 30 return.
@@ -59,7 +58,7 @@ TRAINING_SEEDS = (0, 400_000_000)   # the scenarios a search draws from: below t
 
 @dataclasses.dataclass(frozen=True)
 class SearchPreset:
-    popsize: int = 24            # candidates per generation (CMA-ES's default for 12 parameters: 11)
+    popsize: int = 24            # candidates per generation (CMA-ES's default for 15 parameters: 12)
     sigma0: float = 1.0          # initial step size, in score units per feature
     scenarios: int = 8           # common scenarios per generation
     seconds: float = 120.0       # wall-clock budget

@@ -165,6 +165,11 @@ class QPController:
         return StepState.of(self.model, st.e_x, self.jc.qdd_d, st.f_ext, st.f_env_L, self.fc.f_ctc_L,
                             self._w_state)
 
+    def _task_state(self, fd_L) -> StepState:
+        """Backend "python": FC's contact state of this step, then the one state both QPs' tasks read."""
+        self.stack.update_contact(self.model.Rt, fd_L)
+        return self.step_state()
+
     def _fallback_torque(self) -> np.ndarray:
         """Gravity compensation + joint damping, within the torque limits."""
         tau = self.model.gravity() - self.kd_fallback * self.model.dq
@@ -191,8 +196,9 @@ class QPController:
         self._set_target(x_d)
         w_L, fd_L = self._weights(weights_L, f_d_L, fresh)
         self._vectors(tau_ext, f_env, f_env_in_sensor)
-        lb, ub, ok_a = self._solve_a()
-        ok_b = self._solve_b(fd_L)
+        state = None if self.tasks_a is None else self._task_state(fd_L)
+        lb, ub, ok_a = self._solve_a(state)
+        ok_b = self._solve_b(fd_L, state)
         tau, qdd_star, f_star, sat, clipped, slow = self._command(ok_a and ok_b, lb, ub)
         return self._result(t0, tau, qdd_star, f_star, w_L, fd_L, not (ok_a and ok_b), sat, clipped, slow)
 
@@ -242,26 +248,29 @@ class QPController:
         if sensor:  # f_env^L straight from the sensor reading (a constant map: same link)
             np.dot(m.sensor_to_local, f_env, out=st.f_env_L)
 
-    def _solve_a(self):
-        """QP 24a within the box of its limits (the joint limits); returns (lb, ub, solved)."""
+    def _solve_a(self, state: StepState | None):
+        """QP 24a within the box of its limits (the joint limits), its terms fused (``state`` None) or
+        from the task classes on ``state``; returns (lb, ub, solved)."""
         m, qa, box = self.model, self.qp_a, self.limits_a
-        if self.tasks_a is None:
+        if state is None:
             self.stack.assemble_a(qa.H, qa.c, m.B, m.J, m.Lam)
         else:
-            assemble(self.tasks_a, self.step_state(), qa.H, qa.c)
+            assemble(self.tasks_a, state, qa.H, qa.c)
         box.evaluate(self.limit_ctx)
         if not box.unchanged:  # (the fast path of the joint limits: +-ddq_max, already set)
             qa.set_bounds(box.lb, box.ub)
         return box.lb, box.ub, qa.solve()
 
-    def _solve_b(self, fd_L) -> bool:
-        """QP 24b within its limits; FC's contact state (found while assembling) decides whether the
-        friction cone of eq. 9 gives rows (then the QP with rows is solved). Returns whether it solved."""
+    def _solve_b(self, fd_L, state: StepState | None) -> bool:
+        """QP 24b within its limits, its terms fused (``state`` None) or from the task classes on
+        ``state``; FC's contact state decides whether the friction cone of eq. 9 gives rows (then the QP
+        with rows is solved). Returns whether it solved."""
         m, fc, lim = self.model, self.fc, self.limits_b
-        qb = self.qp_b_free
-        self.stack.assemble_b(qb.H, m.R, m.Lam, m.Lam_inv, fd_L, m.Rt)  # H into the free QP (copied: rows)
-        if self.tasks_b is not None:  # FC's contact state and f_ctc are the stack's (update_local)
-            assemble(self.tasks_b, self.step_state(), qb.H, qb.c)
+        qb = self.qp_b_free  # H into the free QP (copied: rows)
+        if state is None:  # (FC's contact state is found while assembling)
+            self.stack.assemble_b(qb.H, m.R, m.Lam, m.Lam_inv, fd_L, m.Rt)
+        else:
+            assemble(self.tasks_b, state, qb.H, qb.c)
         self.limit_ctx.contact_normal_sign = fc.sign[2] if fc.in_contact[2] else 0.0
         lim.evaluate(self.limit_ctx)
         if not lim.unchanged:  # (the wrench limit's constant box: in the first period only)

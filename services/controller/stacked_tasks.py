@@ -227,8 +227,7 @@ class StackedTasks:
             self._g += self.f_ext
             ac.f_adm -= self._g
         np.dot(self._fadm3, R, out=self._fadm_L3)  # f_adm^L
-        self.fc.update_local(self.f_env_L, f_d_L, self.xdot_L)  # f_ctc^L into S[F_CTC]
-        np.dot(self._fctc_L3, Rt, out=self._fctc3)  # f_ctc = D f_ctc^L
+        self.update_contact(Rt, f_d_L)
         np.dot(self._F2, Lam_inv, out=self._A2)  # rows (Lambda^-1 f_adm)^T, (Lambda^-1 f_ctc)^T (symmetric)
         np.dot(self._A2_3, R, out=self._A2_L3)  # ... in L
         self._decouple_contact(R, Rt, Lam_inv)
@@ -238,6 +237,13 @@ class StackedTasks:
         np.dot(Lam_inv, self._na, out=self.c_b)
         np.dot(Lam_inv, Lam_inv, out=H)
         self._Lam_b = Lam
+
+    def update_contact(self, Rt: np.ndarray, f_d_L: np.ndarray) -> None:
+        """FC's contact state of this step and its wrench, f_ctc^L (into S[F_CTC], eq. 20 in L:
+        :meth:`ContactForceTask.update_local <services.controller.tasks.ContactForceTask.update_local>`)
+        and f_ctc = D f_ctc^L (``Rt`` = R^T)."""
+        self.fc.update_local(self.f_env_L, f_d_L, self.xdot_L)
+        np.dot(self._fctc_L3, Rt, out=self._fctc3)
 
     def _decouple_contact(self, R: np.ndarray, Rt: np.ndarray, Lam_inv: np.ndarray) -> None:
         """The acceleration FC asks of each axis, decoupled from the rest of the contact wrench:
