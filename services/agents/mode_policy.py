@@ -5,11 +5,11 @@ at their bounds): IK ``(1, -1, -1, -1)``, AC ``(-1, 1, -1, -1)``, FC ``(-1, -1, 
 policy scores the three from the actor features f (:func:`services.agents.law.actor_features`)
 with one linear map of their score inputs φ(f), ``scores = W φ(f) + b`` (``W`` 3 × F, ``b`` 3),
 and acts with the best-scored mode; a tie goes to the first (all zeros: always IK).  φ takes the
-square root of the three normalized inputs of eq. 26 (the law state passes as it is): a contact
-that IK's spring alone presses with 1 N is s̃_env = 0.05, which a linear boundary separates from
-free motion (0) only with a large weight on it, a region that a search from zero rarely samples;
-its square root, 0.22, is in reach (measured: seeds 0 and 1 of the search learned FC in contact
-with φ, neither did without it; docs/training.md).  The law is unchanged: a mode's action is an
+square root of the three normalized inputs of eq. 26 (the law state or the axis's kind pass as they
+are): a contact that IK's spring alone presses with 1 N is s̃_env = 0.05, which a linear boundary
+separates from free motion (0) only with a large weight on it, a region that a search from zero
+rarely samples; its square root, 0.22, is in reach (measured: seeds 0 and 1 of the search learned
+FC in contact with φ, neither did without it; docs/training.md).  The law is unchanged: a mode's action is an
 ordinary rate in [-1, 1]⁴ that the integrators clip at their bounds.  A full-rate action crosses
 the integrators' clip (±σ_w/2) in one second, where a small rate would sit at it: the return is no
 longer flat around always-IK, and a search from the reward alone finds its way
