@@ -9,6 +9,9 @@ from __future__ import annotations
 from services.common.config import param, section
 
 TASK_LIST_LENGTHS = tuple(range(1, 17))   # a QP names 1 to 16 tasks
+# the tasks of QP 24a and 24b that the fused backend sums (stacked_tasks.py), in its order
+FUSED_TASKS = (("ik", "joint_posture", "idle_axis_acceleration", "posture", "tikhonov"),
+               ("admittance", "contact_force", "idle_axis_wrench"))
 
 
 @section("controller")
@@ -207,11 +210,10 @@ class ControllerConfig:
                              "in a few products in L (stacked_tasks.py, the 1 kHz path); 'python', one "
                              "task class at a time from tasks_a and tasks_b (cost_tasks.py, the readable "
                              "reference; equal to 'fused' within 1e-9, several times slower)")
-    tasks_a: list[str] = param(["ik", "joint_posture", "idle_axis_acceleration", "posture", "tikhonov"],
-                               length=TASK_LIST_LENGTHS,
+    tasks_a: list[str] = param(list(FUSED_TASKS[0]), length=TASK_LIST_LENGTHS,
                                doc="the tasks of QP 24a (x = qdd) for backend 'python', by name "
                                    "(cost_tasks.TASKS; a new one by cost_tasks.register)")
-    tasks_b: list[str] = param(["admittance", "contact_force", "idle_axis_wrench"], length=TASK_LIST_LENGTHS,
+    tasks_b: list[str] = param(list(FUSED_TASKS[1]), length=TASK_LIST_LENGTHS,
                                doc="the tasks of QP 24b (x = f) for backend 'python', by name")
     lambda_damping: float = param(1e-8, 0.0, 1.0,
                                   doc="added to J B^-1 J^T (eigenvalues 1e-2..1e2) before inversion: "

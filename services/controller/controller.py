@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from services.controller.config import FUSED_TASKS
 from services.controller.cost_tasks import ACCELERATION, WRENCH, StepState, assemble, build_tasks
 from services.controller.limit_interface import COMMAND, QP_ACCELERATION, QP_WRENCH, LimitContext, LimitSet
 from services.controller.limits import FrictionCone, JointAccelerationLimit, ToolSpeedLimit, WrenchLimit
@@ -65,6 +66,10 @@ class QPController:
         # backend "python": QP 24 assembled from the task classes instead (cost_tasks.py)
         self.tasks_a = build_tasks(c.tasks_a, self, ACCELERATION) if c.backend == "python" else None
         self.tasks_b = build_tasks(c.tasks_b, self, WRENCH) if c.backend == "python" else None
+        if c.backend == "fused" and (tuple(c.tasks_a), tuple(c.tasks_b)) != FUSED_TASKS:
+            fused = ", ".join(FUSED_TASKS[0] + FUSED_TASKS[1])
+            raise ValueError(f"controller.tasks_a / tasks_b name other tasks than the fused backend sums "
+                             f"({fused}): set controller.backend: python")
         m.xdot_out = self.stack.xdot  # the model writes xdot = J dq straight into the stack's row
         self._qp_kw = kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel,
                                 active_set_iter=c.qp_active_set_iter)

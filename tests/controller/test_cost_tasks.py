@@ -101,3 +101,5 @@ def test_a_task_named_wrong_is_a_clear_error(cfg):
         QPController(load_config(overrides={"controller": {"backend": "python", "tasks_a": ["ikk"]}}))
     with pytest.raises(ValueError, match="belongs to QP 24b"):
         QPController(load_config(overrides={"controller": {"backend": "python", "tasks_a": ["admittance"]}}))
+    with pytest.raises(ValueError, match="set controller.backend: python"):
+        QPController(load_config(overrides={"controller": {"tasks_a": ["ik", "tikhonov"]}}))
