@@ -7,7 +7,9 @@ makes of its result, built and encoded as in node.py (``cmd/torque`` every step,
 every 10th: ``encode_p50_us``, ``encode_mean_us``; step + encode: ``with_encode_p50_us``,
 ``with_encode_p99_us``); the plant is not. The same loop on ``controller.backend: python`` (QP 24
 assembled from the task classes of cost_tasks.py, the readable reference) gives ``python_tasks_p50_us``
-and ``python_tasks_p99_us`` (``--reference-steps``, 0: skipped).
+and ``python_tasks_p99_us`` (``--reference-steps``, 0: skipped). ``--phases`` also prints where the
+fused step's time goes, each phase of ``QPController.step`` timed (wrapped in this benchmark only;
+the wrappers add their own ~1 us per phase).
 Prints the figures; the LAST line is one JSON object (docs/benchmarks.md; target p99 <= 150 us, p50 <= 80 us).
 """
 
@@ -32,11 +34,35 @@ from services.common.config import load_config  # noqa: E402
 from services.controller.controller import QPController  # noqa: E402
 from services.controller.messages import ContactPeaks, status_message, torque_message  # noqa: E402
 
+PHASES = (("model", "update", "model update (Pinocchio)"), ("", "_weights", "weights, blend"),
+          ("", "_vectors", "eq. 10 error, f_ext, rotation to L"), ("stack", "assemble_a", "QP 24a terms"),
+          ("qp_a", "solve", "QP 24a solve"), ("", "_solve_a", "QP 24a (terms, limits, solve)"),
+          ("stack", "assemble_b", "QP 24b terms and FC"), ("qp_b_free", "solve", "QP 24b solve"),
+          ("", "_solve_b", "QP 24b (terms, limits, solve)"), ("torque_law", "torque", "torque law eq. 4-7"),
+          ("", "_result", "the step's result"))
 
-def closed_loop(cfg, steps: int, warmup: int, messages: bool):
+
+def time_phases(ctl) -> dict[str, list[int]]:
+    """Wrap the phases of ``ctl.step`` (:data:`PHASES`) with timers; returns their lists of ns."""
+    times: dict[str, list[int]] = {}
+    for owner, name, label in PHASES:
+        obj = getattr(ctl, owner) if owner else ctl
+        inner, samples = getattr(obj, name), times.setdefault(label, [])
+
+        def timed(*args, _inner=inner, _samples=samples, **kw):
+            t0 = time.perf_counter_ns()
+            out = _inner(*args, **kw)
+            _samples.append(time.perf_counter_ns() - t0)
+            return out
+        setattr(obj, name, timed)
+    return times
+
+
+def closed_loop(cfg, steps: int, warmup: int, messages: bool, phases: bool = False):
     """``steps`` timed control steps (after ``warmup``) of a controller on ``cfg`` in the closed loop of
     the module docstring; returns (controller, step times, (QP 24a, QP 24b) times, message times) [us]."""
     ctl = QPController(cfg)
+    ctl.phase_ns = time_phases(ctl) if phases else None
     model = ctl.model.model
     data = model.createData()
     q = np.array(cfg.robot.q_ready, dtype=float)
@@ -91,6 +117,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=500)
     ap.add_argument("--reference-steps", type=int, default=2000,
                     help="steps of the python backend (the task classes); 0: skip it")
+    ap.add_argument("--phases", action="store_true", help="also time the fused step's phases (own run)")
     args = ap.parse_args()
     cfg = load_config()
     decimation = cfg.clock.agent_decimation
@@ -118,6 +145,12 @@ def main() -> None:
                "encode_mean_us": round(float(encode.mean()), 2),
                "with_encode_p50_us": round(float(both50), 2),
                "with_encode_p99_us": round(float(both99), 2)}
+    if args.phases:
+        timed, *_ = closed_loop(cfg, min(args.steps, 4000), args.warmup, messages=False, phases=True)
+        print("where the fused step's time goes (p50 per phase, a run of its own with timers):")
+        for label, ns in timed.phase_ns.items():
+            us = np.median(np.asarray(ns[args.warmup:])) * 1e-3
+            print(f"  {label:34s} {us:7.1f} us  {us / p50:6.1%} of the step's p50")
     if args.reference_steps > 0:
         python_cfg = load_config(overrides={"controller": {"backend": "python"}})
         _ctl, ref, _parts, _enc = closed_loop(python_cfg, args.reference_steps, args.warmup, messages=False)
