@@ -85,8 +85,6 @@ class QPController:
             qp.track_bounds = True
         self.blender = WeightBlender(self.dt, c.safe_blend_tau)
         self.off_level = activation_level(cfg)
-        self.fd_max = np.asarray(c.fd_max, dtype=float)
-        self.fd_default_sign = np.asarray(c.fd_default_sign, dtype=float)
         # the step's inputs in one buffer [f_env (6), tau_ext, q, dq, q_d]; its tail is the stack's
         # [q; dq; q_d] of eq. 23
         self._inputs = np.zeros(6 + 4 * n)
