@@ -288,7 +288,7 @@ def load_training_actor(path: Path, law_params, axis: str):
 
 def main(args) -> int:
     """``a3cqp agent --mode train`` (the command line's flags: :func:`services.agents.node.add_arguments`)."""
-    loaded = load_agent_policy(args, load_training_actor)
+    loaded = load_agent_policy(args, load_training_actor, "train_policy")
     if loaded is None:
         return 2
     cfg, law_params, path, actor = loaded

@@ -38,9 +38,16 @@ class AgentsConfig:
                                    "α1 > α3 + α4 so that pressing a wall in free motion never pays "
                                    "(no 'always force' hacking), α2 > α1 so that yielding to the hand "
                                    "pays more than holding x_d (see training/policies/README.md)")
-    policy: str = param("training/policies/default.npz",
-                        doc="policy the agents load (relative to the repository root): the runtime export "
-                            "(.npz, read without torch) of a trainer's .pt, or a .pt (imports torch)")
+    policy: str = param("training/policies/search_axis.npz",
+                        doc="policy the agents load (relative to the repository root): the mode policy "
+                            "searched from the reward alone (training/policies/README.md), or a trainer's "
+                            "actor: the runtime export (.npz, read without torch) of its .pt, or the .pt "
+                            "(imports torch)")
+    train_policy: str = param("training/policies/a2c_from_search_axis.pt",
+                              doc="the actor that `a3cqp agent --mode train` samples and fine-tunes on the "
+                                  "full system (a trainer's .pt on its preset's features: a mode policy has "
+                                  "no distribution to sample): A2C from the imitation of the searched "
+                                  "policy, reward-only like it")
     stale_after_ticks: int = param(3, 1, 1000, doc="an observation older than this is stale: hold")
     # The fixed hand-tuned blend baseline (`a3cqp agent --mode blend`), per local axis x..rz
     blend_weights: list[float] = param([0.8, 0.2, 0.0, 0.8, 0.2, 0.0, 0.5, 0.2, 0.3,

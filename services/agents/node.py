@@ -94,7 +94,8 @@ def default_mode() -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--axis", required=True, choices=AXES, help="the local axis this agent adapts")
-    parser.add_argument("--policy", type=Path, help="checkpoint (default: agents.policy)")
+    parser.add_argument("--policy", type=Path,
+                        help="checkpoint (default: agents.policy; --mode train: agents.train_policy)")
     parser.add_argument("--mode", choices=MODES, default=default_mode(),
                         help="learned: the policy; baselines: ik (IK only), blend (fixed hand-tuned "
                              "weights), rule (the Fig. 5 rule through the same law); train: the policy "
@@ -141,8 +142,9 @@ class Acting:
         return True
 
 
-def policy_path(cfg, override: Path | None) -> Path:
-    path = Path(override or cfg.agents.policy)
+def policy_path(cfg, override: Path | None, key: str = "policy") -> Path:
+    """``override``, or the configuration's ``agents.<key>``, relative to the repository root."""
+    path = Path(override or getattr(cfg.agents, key))
     return path if path.is_absolute() else REPO / path
 
 
@@ -245,15 +247,16 @@ def load_actor(path: Path, law, axis: str):
     return load_runtime_policy(path, law, axis in TRANSLATIONAL)[0]
 
 
-def load_agent_policy(args, loader):
-    """What the command line's agent runs: (cfg, the law's parameters, the policy's path, the actor
-    that ``loader(path, law, axis)`` gives), or None, said why, when the policy cannot be used."""
+def load_agent_policy(args, loader, key: str = "policy"):
+    """What the command line's agent runs: (cfg, the law's parameters, the policy's path — ``--policy``
+    or ``agents.<key>`` — and the actor that ``loader(path, law, axis)`` gives), or None, said why,
+    when the policy cannot be used."""
     from services.agents.law import law_params
     from services.agents.policy_format import PolicyError
 
     cfg = load_config(args.config)
     law = law_params(cfg, args.axis)
-    path = policy_path(cfg, args.policy)
+    path = policy_path(cfg, args.policy, key)
     try:
         return cfg, law, path, loader(path, law, args.axis)
     except (PolicyError, FileNotFoundError) as exc:

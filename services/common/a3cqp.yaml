@@ -48,7 +48,8 @@ agents:
   sigma_w: 6.0
   sigma_f: 10.0
   alpha: [2.5, 3.0, 2.0, 0.1]
-  policy: training/policies/default.npz
+  policy: training/policies/search_axis.npz
+  train_policy: training/policies/a2c_from_search_axis.pt
 
 training:
   mass: 3.6          # eq. 35's Lambda: the Panda's Cartesian mass at q_ready (gains: controller)

@@ -87,9 +87,10 @@ def test_six_agents_answer_every_observation_and_survive_garbage(stack_cfg, rout
 
 
 def test_policy_hot_swap_and_refusal(stack_cfg, router, services):
-    services.start(["agent", "--axis", "x"], router).wait_for_line("policy", 120)
+    trained = REPO / "training" / "policies" / "default.npz"     # a trainer's actor, as it publishes
+    services.start(["agent", "--axis", "x", "--policy", str(trained)], router).wait_for_line("policy", 120)
     cfg = stack_cfg
-    actor = load_checkpoint(REPO / cfg.agents.policy, law_params(cfg, "x"))[0]
+    actor = load_checkpoint(trained, law_params(cfg, "x"))[0]
     with Bus("test-trainer", cfg, health=False) as bus:
         answers = Answers()
         bus.subscribe(bus.keys.agent_out("x"), agent_pb2.AgentOutput, answers)

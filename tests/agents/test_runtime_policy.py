@@ -16,7 +16,8 @@ from services.agents.runtime_policy import RuntimeActor, load_runtime_policy
 from services.common.config import load_config
 
 torch.set_num_threads(1)
-SHIPPED = REPO / "training" / "policies" / "default.pt"
+SHIPPED = REPO / "training" / "policies" / "default.pt"   # a trainer's actor and its export
+SHIPPED_NPZ = SHIPPED.with_suffix(".npz")
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +35,7 @@ def test_shipped_export_is_the_shipped_checkpoint(cfg):
     """The .npz the agents load is the .pt the trainer wrote: same hash, same actions to 1e-5."""
     p = law.law_params(cfg, "x")
     torch_actor, _, _, ckpt = load_checkpoint(SHIPPED, p)
-    actor, law_p, exported = load_runtime_policy(REPO / cfg.agents.policy, p)
+    actor, law_p, exported = load_runtime_policy(SHIPPED_NPZ, p)
     assert exported["sha256"] == ckpt["sha256"] and law_p == p and actor.version == torch_actor.version
     x = features(2000)
     assert np.abs(actor.act(x) - torch_actor.act(x).numpy()).max() < 1e-5   # float32, other sum order
@@ -66,9 +67,9 @@ def test_bad_exports_are_refused_with_a_reason(tmp_path, cfg):
         load_runtime_policy(tmp_path / "junk.npz", p)
     with pytest.raises(FileNotFoundError):
         load_runtime_policy(tmp_path / "missing.npz", p)
-    ckpt = read_export(REPO / cfg.agents.policy)
+    ckpt = read_export(SHIPPED_NPZ)
     arrays = {f"{part}/{k}": v for part in ("actor", "critic") for k, v in ckpt[part].items()}
-    header = np.load(REPO / cfg.agents.policy)["header"]
+    header = np.load(SHIPPED_NPZ)["header"]
     edited = dict(arrays)
     edited["actor/head.bias"] = arrays["actor/head.bias"] + 0.01
     np.savez(tmp_path / "edited.npz", header=header, **edited)
@@ -80,12 +81,12 @@ def test_bad_exports_are_refused_with_a_reason(tmp_path, cfg):
     with pytest.raises(PolicyError, match="non-finite"):
         load_runtime_policy(tmp_path / "nan.npz", p)
     with pytest.raises(PolicyError, match="sigma_w"):
-        load_runtime_policy(REPO / cfg.agents.policy, dataclasses.replace(p, sigma_w=3.0))
+        load_runtime_policy(SHIPPED_NPZ, dataclasses.replace(p, sigma_w=3.0))
 
 
 def test_policies_from_the_bus_swap_in_on_numpy(cfg):
     p = law.law_params(cfg, "x")
-    runtime, _, _ = load_runtime_policy(REPO / cfg.agents.policy, p)
+    runtime, _, _ = load_runtime_policy(SHIPPED_NPZ, p)
     torch.manual_seed(5)
     trained, _ = build("law", runtime.hidden)
     new = from_message(to_message(trained, runtime.version + 1, p), runtime, p)

@@ -36,7 +36,7 @@ def cfg():
 
 @pytest.fixture(scope="module")
 def shipped(cfg):
-    return load_checkpoint(REPO / cfg.agents.policy, law.law_params(cfg, "x"))[0]
+    return load_checkpoint(REPO / cfg.agents.train_policy, law.law_params(cfg, "x"))[0]
 
 
 def trainer_actor(actor, version):
@@ -164,10 +164,11 @@ def test_critic_features_honest_extras(cfg):
 
 
 def test_presets_match_the_shipped_policy(shipped, cfg):
-    assert train_preset_steps("default", shipped, REPO / cfg.agents.policy) == PRESETS["default"].n_steps
+    path = REPO / cfg.agents.train_policy
+    assert train_preset_steps("default", shipped, path) == PRESETS["default"].n_steps
     assert segment_dims(PRESETS["default"].obs_mode) == segment_dims(shipped.obs_mode)
-    assert train_preset_steps("paper", shipped, REPO / cfg.agents.policy) == 0
-    assert train_preset_steps("nope", shipped, REPO / cfg.agents.policy) == 0
+    assert train_preset_steps("paper", shipped, path) == 0
+    assert train_preset_steps("nope", shipped, path) == 0
 
 
 class StandInBus:
