@@ -146,11 +146,14 @@ def main() -> None:
                "with_encode_p50_us": round(float(both50), 2),
                "with_encode_p99_us": round(float(both99), 2)}
     if args.phases:
-        timed, *_ = closed_loop(cfg, min(args.steps, 4000), args.warmup, messages=False, phases=True)
-        print("where the fused step's time goes (p50 per phase, a run of its own with timers):")
+        timed, timed_steps, *_ = closed_loop(cfg, min(args.steps, 4000), args.warmup, messages=False,
+                                             phases=True)
+        step50 = float(np.median(timed_steps))
+        print(f"where the fused step's time goes (p50 per phase; a run of its own with timers, its step "
+              f"p50 {step50:.1f} us):")
         for label, ns in timed.phase_ns.items():
             us = np.median(np.asarray(ns[args.warmup:])) * 1e-3
-            print(f"  {label:34s} {us:7.1f} us  {us / p50:6.1%} of the step's p50")
+            print(f"  {label:34s} {us:7.1f} us  {us / step50:6.1%}")
     if args.reference_steps > 0:
         python_cfg = load_config(overrides={"controller": {"backend": "python"}})
         _ctl, ref, _parts, _enc = closed_loop(python_cfg, args.reference_steps, args.warmup, messages=False)
