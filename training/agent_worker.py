@@ -204,7 +204,6 @@ class TrainingMode:
     publishes_segments = True
 
     def __init__(self, cfg, axis: str, actor, n_steps: int):
-        self.cfg, self.axis = cfg, axis
         self.adapter = AxisAdapter(cfg, axis, actor, xp=torch_backend())
         self.dims = segment_dims(self.adapter.obs_mode)
         self.sampler = Sampler(actor)
@@ -224,9 +223,7 @@ class TrainingMode:
         the integrators carry on, a fresh segment starts (a partial one is dropped, counted)."""
         if actor.version <= (self.version or 0):
             return False
-        state = (self.adapter.w_breve, self.adapter.fd)
-        self.adapter = AxisAdapter(self.cfg, self.axis, actor, xp=torch_backend())
-        self.adapter.w_breve, self.adapter.fd = state
+        self.adapter = self.adapter.with_policy(actor)
         self.sampler = Sampler(actor)
         if self.builder.start(actor.version, round_):
             counters.add("segments_dropped/policy")
@@ -236,13 +233,15 @@ class TrainingMode:
         """A new episode (``why``: "episode", "resync"): the law's initial state; the partial
         segment is dropped (counted as ``segments_dropped/<why>``)."""
         self.adapter.reset()
-        if self.builder.drop():
-            counters.add(f"segments_dropped/{why}")
+        self._drop(why, counters)
 
     def gap(self, counters) -> None:
         """Observations were missed: the partial segment is no longer a trajectory, dropped."""
+        self._drop("gap", counters)
+
+    def _drop(self, why: str, counters) -> None:
         if self.builder.drop():
-            counters.add("segments_dropped/gap")
+            counters.add(f"segments_dropped/{why}")
 
     def tick(self, e_x: float, f_env: float, f_ope: float, xdot: float = 0.0
              ) -> tuple[AdapterOutput, Segment | None]:

@@ -277,7 +277,7 @@ class AxisAdapter:
     """
 
     def __init__(self, cfg, axis: str, policy=None, obs_mode: str | None = None, xp=NUMPY):
-        self.axis = axis
+        self.cfg, self.axis = cfg, axis
         self.params = law_params(cfg, axis)
         self.policy = policy
         self.xp = xp
@@ -285,6 +285,12 @@ class AxisAdapter:
         self.obs_mode = obs_mode or getattr(policy, "obs_mode", "law")
         self.kind = axis_kind(cfg, axis)
         self.reset()
+
+    def with_policy(self, policy) -> AxisAdapter:
+        """The same law on ``policy`` (a hot swap between two ticks): the integrators carry on."""
+        new = AxisAdapter(self.cfg, self.axis, policy, xp=self.xp)
+        new.w_breve, new.fd = self.w_breve, self.fd
+        return new
 
     def reset(self) -> None:
         self.w_breve = self.xp.asarray(self.params.w_breve0)

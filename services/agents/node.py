@@ -114,7 +114,6 @@ class Acting:
     publishes_segments = False
 
     def __init__(self, cfg, axis: str, mode: str, actor):
-        self.cfg, self.axis = cfg, axis
         self.adapter = make_adapter(cfg, axis, mode, actor)
 
     def reset(self, _why: str, _counters) -> None:
@@ -134,11 +133,7 @@ class Acting:
 
     def swap(self, actor, _step: int, _counters) -> bool:
         """Hot-swap to ``actor`` between two ticks: the integrators carry on."""
-        from services.agents.law import AxisAdapter
-
-        state = (self.adapter.w_breve, self.adapter.fd)
-        self.adapter = AxisAdapter(self.cfg, self.axis, actor)
-        self.adapter.w_breve, self.adapter.fd = state
+        self.adapter = self.adapter.with_policy(actor)
         return True
 
 
