@@ -28,10 +28,17 @@ stamp=.venv/.a3cqp-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install --quiet --upgrade pip setuptools wheel
   # torch==2.13.0 is pinned in pyproject.toml: the CPU build (never an unpinned torch).
-  .venv/bin/python -m pip install --quiet -e ".[test]"
+  .venv/bin/python -m pip install --quiet -e ".[test,native]"
   touch "$stamp"
 fi
-.venv/bin/python -c "import zenoh, pinocchio, piqp, pybullet, torch, torchrl, viser, mcap, cryptography, pylibfranka, pynetft" 2>/dev/null \
+# the compiled controller step (native/, module a3cqp_step), against this environment's Pinocchio
+native_stamp=.venv/.a3cqp-native-installed
+if [ ! -f "$native_stamp" ] || [ -n "$(find native -newer "$native_stamp" -not -path 'native/build/*' -print -quit)" ]; then
+  echo "install: building the compiled controller step (native/, about 2 minutes)"
+  .venv/bin/python -m pip install --quiet --no-build-isolation ./native
+  touch "$native_stamp"
+fi
+.venv/bin/python -c "import zenoh, pinocchio, piqp, a3cqp_step, pybullet, torch, torchrl, viser, mcap, cryptography, pylibfranka, pynetft" 2>/dev/null \
   || { echo "install: the environment does not import; remove .venv and retry" >&2; exit 1; }
 
 # franka-sim, a server speaking the FR3's FCI protocol (a3cqp franka-sim, tests/fr3): it pins

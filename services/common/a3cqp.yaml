@@ -38,7 +38,7 @@ controller:
   mu: 0.5
   contact_force: 2.0
   safe_blend_tau: 0.5
-  backend: fused     # or python: QP 24 from the task classes (docs/controller.md)
+  backend: compiled  # the step in C++; fused: the same in Python; python: the task classes (docs/controller.md)
 
 agents:
   e_max: 0.10

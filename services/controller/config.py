@@ -205,11 +205,13 @@ class ControllerConfig:
                                     doc="box-only QPs: primal-dual active-set updates of the last step's "
                                         "active bounds before PIQP is called (qp.py); 1 is enough on "
                                         "~97 % of the steps with a bound active, 0 = closed form only")
-    backend: str = param("fused", choices=("fused", "python"),
-                         doc="how the step assembles QP 24a and 24b: 'fused', the sums of all the tasks "
-                             "in a few products in L (stacked_tasks.py, the 1 kHz path); 'python', one "
-                             "task class at a time from tasks_a and tasks_b (cost_tasks.py, the readable "
-                             "reference; equal to 'fused' within 1e-9, several times slower)")
+    backend: str = param("compiled", choices=("compiled", "fused", "python"),
+                         doc="which step runs: 'compiled', the fused step in C++ (native/, "
+                             "compiled.py; the 1 kHz path); 'fused', the same in Python, the sums of "
+                             "all the tasks in a few products in L (stacked_tasks.py, the compiled "
+                             "step's reference); 'python', QP 24a and 24b assembled one task class at a "
+                             "time from tasks_a and tasks_b (cost_tasks.py, the readable reference; "
+                             "equal to 'fused' within 1e-9, several times slower)")
     tasks_a: list[str] = param(list(FUSED_TASKS[0]), length=TASK_LIST_LENGTHS,
                                doc="the tasks of QP 24a (x = qdd) for backend 'python', by name "
                                    "(cost_tasks.TASKS; a new one by cost_tasks.register)")

@@ -38,8 +38,22 @@ from services.controller.weights import (
 )
 
 
+def make_controller(cfg):
+    """The controller ``controller.backend`` names: the compiled step
+    (:class:`~services.controller.compiled.CompiledController`, "compiled") or the Python one
+    (:class:`QPController`, "fused" or "python"). Both take the same inputs and return the same
+    :class:`~services.controller.step_result.StepResult`."""
+    if cfg.controller.backend == "compiled":
+        from services.controller.compiled import CompiledController
+
+        return CompiledController(cfg)
+    return QPController(cfg)
+
+
 class QPController:
-    """The A3CQP controller core: Pinocchio model, four tasks, two PIQP QPs, eq. 4-7 torque law."""
+    """The A3CQP controller core: Pinocchio model, four tasks, two PIQP QPs, eq. 4-7 torque law.
+    The Python step: backend "python" assembles QP 24 from the task classes, any other from the fused
+    sums (the reference of the compiled step, which :func:`make_controller` gives for "compiled")."""
 
     def __init__(self, cfg):
         c = self.cfg = cfg.controller
@@ -66,9 +80,9 @@ class QPController:
         # backend "python": QP 24 assembled from the task classes instead (cost_tasks.py)
         self.tasks_a = build_tasks(c.tasks_a, self, ACCELERATION) if c.backend == "python" else None
         self.tasks_b = build_tasks(c.tasks_b, self, WRENCH) if c.backend == "python" else None
-        if c.backend == "fused" and (tuple(c.tasks_a), tuple(c.tasks_b)) != FUSED_TASKS:
+        if c.backend != "python" and (tuple(c.tasks_a), tuple(c.tasks_b)) != FUSED_TASKS:
             fused = ", ".join(FUSED_TASKS[0] + FUSED_TASKS[1])
-            raise ValueError(f"controller.tasks_a / tasks_b name other tasks than the fused backend sums "
+            raise ValueError(f"controller.tasks_a / tasks_b name other tasks than the fused step sums "
                              f"({fused}): set controller.backend: python")
         m.xdot_out = self.stack.xdot  # the model writes xdot = J dq straight into the stack's row
         self._qp_kw = kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel,

@@ -53,9 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 class ControllerNode:
     def __init__(self, cfg, bus: Bus, mode: str):
-        from services.controller.controller import QPController
+        from services.controller.controller import make_controller
         self.cfg, self.bus, self.mode = cfg, bus, mode
-        self.ctrl = QPController(cfg)
+        self.ctrl = make_controller(cfg)
         self.decimation = cfg.clock.agent_decimation
         self.lock = threading.RLock()
         self.joints: state_pb2.JointState | None = None

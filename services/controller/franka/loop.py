@@ -1,6 +1,6 @@
 """libfranka's 1 kHz torque loop (no bus here: :mod:`.loop_process` runs it in a process of its own).
 
-Each cycle: ``readOnce()`` -> the controller's step (the same :class:`QPController` as on the
+Each cycle: ``readOnce()`` -> the controller's step (the same as on the
 simulator) -> the command contract -> ``writeOnce(Torques)``. Its inputs (the agents' weights and
 f_d, the job's target, the F/T reading) are the latest values of the shared channel
 (:mod:`.shared`) that the bus side fills; its outputs go into the channel's ring. It never waits on
@@ -81,14 +81,14 @@ class FrankaLoop:
     ``events(item)`` reports faults and recoveries (rare: a queue to the bus side)."""
 
     def __init__(self, cfg, channel: SharedChannel, events, franka_module=None):
-        from services.controller.controller import QPController
+        from services.controller.controller import make_controller
 
         if franka_module is None:
             import pylibfranka as franka_module
         self.franka = franka_module
         self.cfg, self.channel, self.events = cfg, channel, events
         self.fcfg = fc = cfg.franka
-        self.ctrl = QPController(cfg)
+        self.ctrl = make_controller(cfg)
         self.dt = cfg.clock.dt
         self.decimation = cfg.clock.agent_decimation
         m = self.ctrl.model
@@ -171,7 +171,7 @@ class FrankaLoop:
             wrench = _ZERO6
         x_d = self._target()
         r = self.ctrl.step(q, dq, tau_ext, wrench, x_d, weights, f_d, fresh=fresh, f_env_in_sensor=True)
-        tau = self.contract.command(r.tau - self.ctrl.model.data.g)
+        tau = self.contract.command(r.tau - self.ctrl.model.gravity())
         if step % self.fcfg.joints_decimation == 0:
             channel.put(KIND_JOINTS, step, np.concatenate((q, dq, tau_ext, tau)))
         if step % self.decimation == 0:
