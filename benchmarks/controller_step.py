@@ -9,7 +9,12 @@ every 10th: ``encode_p50_us``, ``encode_mean_us``; step + encode: ``with_encode_
 assembled from the task classes of cost_tasks.py, the readable reference) gives ``python_tasks_p50_us``
 and ``python_tasks_p99_us`` (``--reference-steps``, 0: skipped). ``--phases`` also prints where the
 fused step's time goes, each phase of ``QPController.step`` timed (wrapped in this benchmark only;
-the wrappers add their own ~1 us per phase).
+the wrappers add their own ~1 us per phase). The same loop on ``controller.backend: compiled`` (the
+step in C++, services/controller/compiled.py), called from Python as the nodes call it and returning
+the same StepResult, gives ``compiled_p50_us`` and ``compiled_p99_us`` (``--compiled-steps``), its
+ratios to the Python step's two QP solves and to its own p50 (``compiled_p50_over_qps``, goal
+<= 2.5; ``compiled_p99_over_p50``, goal <= 2), and ``compiled_core_mean_us``, the C++ step alone
+(the loop's recorded states stepped in C++, no Python call per step).
 Prints the figures; the LAST line is one JSON object (docs/benchmarks.md; target p99 <= 150 us, p50 <= 80 us).
 """
 
@@ -31,7 +36,8 @@ import pinocchio as pin  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.common.config import load_config  # noqa: E402
-from services.controller.controller import QPController  # noqa: E402
+from services.controller.controller import make_controller  # noqa: E402
+from services.controller.model import RobotModel, build_model  # noqa: E402
 from services.controller.messages import ContactPeaks, status_message, torque_message  # noqa: E402
 
 PHASES = (("model", "update", "model update (Pinocchio)"), ("", "_weights", "weights, blend"),
@@ -59,16 +65,19 @@ def time_phases(ctl) -> dict[str, list[int]]:
 
 
 def closed_loop(cfg, steps: int, warmup: int, messages: bool, phases: bool = False):
-    """``steps`` timed control steps (after ``warmup``) of a controller on ``cfg`` in the closed loop of
-    the module docstring; returns (controller, step times, (QP 24a, QP 24b) times, message times) [us]."""
-    ctl = QPController(cfg)
+    """``steps`` timed control steps (after ``warmup``) of the controller ``cfg`` names in the closed
+    loop of the module docstring; returns (controller, step times, (QP 24a, QP 24b) times, message
+    times) [us], and the states (q, dq) it was stepped at."""
+    ctl = make_controller(cfg)
     ctl.phase_ns = time_phases(ctl) if phases else None
-    model = ctl.model.model
+    model = build_model(cfg.robot)
     data = model.createData()
     q = np.array(cfg.robot.q_ready, dtype=float)
     dq = np.zeros(7)
-    ctl.model.update(q, dq)
-    p0, R0 = ctl.model.p.copy(), ctl.model.R.copy()
+    start = RobotModel(cfg.robot, cfg.controller.lambda_damping)
+    start.update(q, dq)
+    p0, R0 = start.p.copy(), start.R.copy()
+    states = np.empty((steps + warmup, 2, 7))
     rng = np.random.default_rng(0)
     dt = cfg.clock.dt
     times = np.empty(steps)
@@ -91,6 +100,7 @@ def closed_loop(cfg, steps: int, warmup: int, messages: bool, phases: bool = Fal
             x_d = (p, pin.Quaternion(R).coeffs().copy())
             w = rng.dirichlet([6.0, 1.0, 1.0], size=6)
             fd = rng.uniform(0.0, 3.0, 6)
+        states[k] = q, dq
         t0 = time.perf_counter_ns()
         r = ctl.step(q, dq, zeros7, zeros6, x_d, w, fd)
         t1 = time.perf_counter_ns()
@@ -108,7 +118,19 @@ def closed_loop(cfg, steps: int, warmup: int, messages: bool, phases: bool = Fal
         q = q + dt * dq + 0.5 * dt * dt * ddq
         dq = dq + dt * ddq
     gc.enable()
-    return ctl, times, parts, encode
+    return ctl, times, parts, encode, states
+
+
+def compiled_core_mean_us(cfg, states) -> float:
+    """The C++ step alone: the loop's states stepped in C++ (``a3cqp_step.Controller.run``, the
+    agents' and the target's last values), mean per step [us]."""
+    ctl = make_controller(cfg)
+    q, dq = np.ascontiguousarray(states[:, 0]), np.ascontiguousarray(states[:, 1])
+    ctl.step(q[0], dq[0], np.zeros(7), np.zeros(6), None, np.tile([0.6, 0.3, 0.1], (6, 1)), np.ones(6))
+    zeros = np.zeros_like(q)
+    t0 = time.perf_counter_ns()
+    ctl.core.run(q, dq, zeros, np.zeros((len(q), 6)))
+    return (time.perf_counter_ns() - t0) * 1e-3 / len(q)
 
 
 def main() -> None:
@@ -117,16 +139,18 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=500)
     ap.add_argument("--reference-steps", type=int, default=2000,
                     help="steps of the python backend (the task classes); 0: skip it")
+    ap.add_argument("--compiled-steps", type=int, default=12000,
+                    help="steps of the compiled backend; 0: skip it")
     ap.add_argument("--phases", action="store_true", help="also time the fused step's phases (own run)")
     args = ap.parse_args()
-    cfg = load_config()
+    cfg = load_config(overrides={"controller": {"backend": "fused"}})  # the Python step, the reference
     decimation = cfg.clock.agent_decimation
     calib = np.zeros(7)
     t_cal = time.perf_counter_ns()
     for _ in range(20000):
         np.add(calib, calib, out=calib)
     numpy_op_ns = (time.perf_counter_ns() - t_cal) / 20000
-    ctl, times, parts, encode = closed_loop(cfg, args.steps, args.warmup, messages=True)
+    ctl, times, parts, encode, _states = closed_loop(cfg, args.steps, args.warmup, messages=True)
     p50, p99 = np.percentile(times, [50, 99])
     qa50, qb50 = np.median(parts, axis=0)
     both50, both99 = np.percentile(times + encode, [50, 99])
@@ -156,11 +180,28 @@ def main() -> None:
             print(f"  {label:34s} {us:7.1f} us  {us / step50:6.1%}")
     if args.reference_steps > 0:
         python_cfg = load_config(overrides={"controller": {"backend": "python"}})
-        _ctl, ref, _parts, _enc = closed_loop(python_cfg, args.reference_steps, args.warmup, messages=False)
+        _ctl, ref, *_ = closed_loop(python_cfg, args.reference_steps, args.warmup, messages=False)
         r50, r99 = np.percentile(ref, [50, 99])
         print(f"backend python (the task classes), {args.reference_steps} steps: p50 {r50:.1f} us, "
               f"p99 {r99:.1f} us ({r50 / p50:.1f}x the fused step)")
         figures.update(python_tasks_p50_us=round(float(r50), 2), python_tasks_p99_us=round(float(r99), 2))
+    if args.compiled_steps > 0:
+        compiled_cfg = load_config(overrides={"controller": {"backend": "compiled"}})
+        cctl, ctimes, cparts, _enc, states = closed_loop(compiled_cfg, args.compiled_steps, args.warmup,
+                                                         messages=False)
+        c50, c99 = np.percentile(ctimes, [50, 99])
+        ca50, cb50 = np.median(cparts, axis=0)
+        core = compiled_core_mean_us(compiled_cfg, states)
+        over_qps, over_p50 = c50 / (qa50 + qb50), c99 / c50
+        print(f"backend compiled (the step in C++, called from Python), {args.compiled_steps} steps: "
+              f"p50 {c50:.1f} us, p99 {c99:.1f} us, max {ctimes.max():.1f} us, fallbacks {cctl.fallbacks}; "
+              f"its QP 24a p50 {ca50:.1f} us, QP 24b p50 {cb50:.1f} us; the C++ step alone "
+              f"{core:.1f} us per step (mean); p50 / (the Python QPs' p50) = {over_qps:.2f} (goal <= 2.5), "
+              f"p99 / p50 = {over_p50:.2f} (goal <= 2); {p50 / c50:.1f}x faster than the Python step")
+        figures.update(compiled_p50_us=round(float(c50), 2), compiled_p99_us=round(float(c99), 2),
+                       compiled_core_mean_us=round(float(core), 2),
+                       compiled_p50_over_qps=round(float(over_qps), 3),
+                       compiled_p99_over_p50=round(float(over_p50), 3))
     print(json.dumps({**figures, "numpy_op_ns": round(numpy_op_ns, 1), "steps": args.steps}))
 
 

@@ -137,6 +137,10 @@ NB_MODULE(a3cqp_step, m) {
       .def_ro("power_violations", &Controller::power_violations)
       .def_ro("torque_projections", &Controller::torque_projections)
       .def_ro("speed_limits", &Controller::speed_limits)
+      .def_prop_ro("piqp_solves", [](Controller& c) {
+        return nb::make_tuple(c.qp_a.piqp_solves, c.qp_b_free.piqp_solves, c.qp_b_cone.piqp_solves); },
+        "the solves that needed PIQP (not the closed form or the active-set steps): QP 24a, QP 24b "
+        "without and with the cone's rows")
       // the model at the last step
       .def_prop_ro("q", [](Controller& c) -> const Vec7& { return c.model.q; }, view)
       .def_prop_ro("p", [](Controller& c) -> const Vec3& { return c.model.p; }, view)

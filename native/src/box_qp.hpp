@@ -50,6 +50,8 @@ class BoxQP {
     y_up_.setZero();
     box_lo_.setZero();
     box_up_.setZero();
+    Ht_.setZero();
+    new_solver();  // set up once, here: PIQP's setup allocates, its update does not
   }
 
   MatX H;                 // symmetric
@@ -110,8 +112,9 @@ class BoxQP {
     }
     ++piqp_solves;
     Ht_ = H.transpose();  // PIQP reads the upper triangle of P = H^T, as the Python passes H.T
-    if (!solver_) {
-      new_solver();
+    if (fresh_) {  // the Python's fresh setup: every datum anew (PIQP's solve starts from scratch)
+      solver_->update(Ht_, c, piqp::nullopt, piqp::nullopt, g_arg(), hl_arg(), hu_arg(), x_l, x_u);
+      fresh_ = false;
     } else if (two_sided) {
       solver_->update(Ht_, c, piqp::nullopt, piqp::nullopt, g_arg(), hl_arg(), hu_arg(), x_l, x_u);
     } else if (NI > 0) {
@@ -140,15 +143,15 @@ class BoxQP {
     }
     if (!ok) {
       ++failures;
-      solver_.reset();  // no warm start from a failed solve
+      fresh_ = true;  // no warm start from a failed solve
     }
     solve_us = elapsed_us(t0);
     return ok;
   }
 
-  // BoxQP.reset: drop the solver (the next PIQP solve sets up afresh) and the warm active set.
+  // BoxQP.reset: the next PIQP solve starts afresh; the warm active set is dropped.
   void reset() {
-    solver_.reset();
+    fresh_ = true;
     Mask none;
     none.fill(false);
     set_active(none, none);
@@ -183,7 +186,8 @@ class BoxQP {
     return piqp::nullopt;
   }
 
-  // BoxQP._new_solver: a fresh DenseSolver with the settings, set up with the current data (Ht_ = H^T).
+  // BoxQP._new_solver: the DenseSolver with the settings, set up once (at construction) on the current
+  // data; later solves update it (all the data after a failure or a reset: as a fresh setup).
   void new_solver() {
     solver_.emplace();
     piqp::Settings<double>& s = solver_->settings();
@@ -192,7 +196,14 @@ class BoxQP {
     s.eps_rel = eps_rel_;
     s.verbose = false;
     s.compute_timings = false;
-    solver_->setup(Ht_, c, piqp::nullopt, piqp::nullopt, g_arg(), hl_arg(), hu_arg(), x_l, x_u);
+    // the rows as 0 <= 1 until the first solve passes them (PIQP warns of rows with no finite bound)
+    if constexpr (NI > 0) {
+      const VecI placeholder = VecI::Ones();
+      solver_->setup(Ht_, c, piqp::nullopt, piqp::nullopt, g_arg(), hl_arg(), piqp::CVecRef<double>(placeholder),
+                     x_l, x_u);
+    } else {
+      solver_->setup(Ht_, c, piqp::nullopt, piqp::nullopt, g_arg(), hl_arg(), hu_arg(), x_l, x_u);
+    }
   }
 
   // BoxQP._try_closed_form: x = -H^-1 c if it satisfies every bound and row (then it is the solution);
@@ -340,6 +351,7 @@ class BoxQP {
   int max_iter_;
   double eps_abs_, eps_rel_;
   std::optional<piqp::DenseSolver<double>> solver_;
+  bool fresh_ = true;  // the next PIQP solve passes all the data (the Python sets a solver up then)
   MatX Ht_;
   Eigen::LLT<MatX, Eigen::Lower> llt_;
   VecI Gx_;

@@ -16,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 
 from services.common.robot_description import TCP_LINK, TOOL_LINK, urdf_path
+from services.controller.controller import require_fused_tasks
 from services.controller.step_result import StepResult
 from services.controller.weights import activation_level
 
@@ -92,6 +93,7 @@ class CompiledController:
             raise RuntimeError(f"controller.backend 'compiled': the compiled step does not import "
                                f"({_IMPORT_ERROR}); run deploy/install.sh, or set controller.backend: fused")
         self.cfg = cfg.controller
+        require_fused_tasks(self.cfg)
         self.core = core = a3cqp_step.Controller(step_params(cfg))
         self.model = CompiledModel(core)
         self._views = (core.tau, core.qdd_star, core.f_star, core.e_x_L, core.f_env_L, core.f_ope_L,

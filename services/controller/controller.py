@@ -38,6 +38,15 @@ from services.controller.weights import (
 )
 
 
+def require_fused_tasks(c) -> None:
+    """The fused step (Python or compiled) sums the tasks of FUSED_TASKS: other task lists need
+    ``controller.backend: python`` (``c``: the controller's config)."""
+    if (tuple(c.tasks_a), tuple(c.tasks_b)) != FUSED_TASKS:
+        fused = ", ".join(FUSED_TASKS[0] + FUSED_TASKS[1])
+        raise ValueError(f"controller.tasks_a / tasks_b name other tasks than the fused step sums "
+                         f"({fused}): set controller.backend: python")
+
+
 def make_controller(cfg):
     """The controller ``controller.backend`` names: the compiled step
     (:class:`~services.controller.compiled.CompiledController`, "compiled") or the Python one
@@ -80,10 +89,8 @@ class QPController:
         # backend "python": QP 24 assembled from the task classes instead (cost_tasks.py)
         self.tasks_a = build_tasks(c.tasks_a, self, ACCELERATION) if c.backend == "python" else None
         self.tasks_b = build_tasks(c.tasks_b, self, WRENCH) if c.backend == "python" else None
-        if c.backend != "python" and (tuple(c.tasks_a), tuple(c.tasks_b)) != FUSED_TASKS:
-            fused = ", ".join(FUSED_TASKS[0] + FUSED_TASKS[1])
-            raise ValueError(f"controller.tasks_a / tasks_b name other tasks than the fused step sums "
-                             f"({fused}): set controller.backend: python")
+        if c.backend != "python":
+            require_fused_tasks(c)
         m.xdot_out = self.stack.xdot  # the model writes xdot = J dq straight into the stack's row
         self._qp_kw = kw = dict(max_iter=c.qp_max_iter, eps_abs=c.qp_eps_abs, eps_rel=c.qp_eps_rel,
                                 active_set_iter=c.qp_active_set_iter)
