@@ -33,8 +33,18 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
 fi
 # the compiled controller step (native/, module a3cqp_step), against this environment's Pinocchio
 native_stamp=.venv/.a3cqp-native-installed
-if [ ! -f "$native_stamp" ] || [ -n "$(find native -newer "$native_stamp" -not -path 'native/build/*' -print -quit)" ]; then
-  echo "install: building the compiled controller step (native/, about 2 minutes)"
+if [ ! -f "$native_stamp" ] || [ -n "$(find native -newer "$native_stamp" -print -quit)" ]; then
+  if ! command -v g++ >/dev/null 2>&1 || ! command -v cmake >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+      echo "install: installing Debian's g++ and cmake for the compiled controller step"
+      apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+        g++ cmake make >/dev/null
+    else
+      echo "install: the compiled controller step needs g++ and cmake (>= 3.18); install them and retry" >&2
+      exit 1
+    fi
+  fi
+  echo "install: building the compiled controller step (native/, about 90 s)"
   .venv/bin/python -m pip install --quiet --no-build-isolation ./native
   touch "$native_stamp"
 fi

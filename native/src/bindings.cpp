@@ -14,6 +14,15 @@ using namespace a3cqp;
 namespace {
 
 using RowsIn = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+template <int Size>
+using VectorIn = nb::ndarray<const double, nb::shape<Size>, nb::device::cpu>;  // any stride, read-only too
+
+template <int Size>
+Eigen::Matrix<double, Size, 1> vector_of(const VectorIn<Size>& a) {  // called as vector_of<Size>(a)
+  Eigen::Matrix<double, Size, 1> v;
+  for (int i = 0; i < Size; ++i) v(i) = a(i);
+  return v;
+}
 
 template <typename M>
 Eigen::Map<const M> rows_of(const RowsIn& a, size_t k) {
@@ -30,6 +39,8 @@ void check_rows(const RowsIn& a, size_t n, size_t cols, const char* name) {
 
 NB_MODULE(a3cqp_step, m) {
   m.doc() = "The compiled 1 kHz step of the a3cqp controller (services/controller/compiled.py)";
+  // a controller still referenced when the interpreter exits (a node's, a thread's) is no leak to report
+  nb::set_leak_warnings(false);
 
   nb::class_<ContactForceParams>(m, "ContactForceParams")
       .def(nb::init<>())
@@ -89,10 +100,31 @@ NB_MODULE(a3cqp_step, m) {
   constexpr auto view = nb::rv_policy::reference_internal;
   nb::class_<Controller>(m, "Controller")
       .def(nb::init<const StepParams&>(), nb::arg("params"))
-      .def("set_target", &Controller::set_target, nb::arg("p_d"), nb::arg("quat_xyzw"))
-      .def("set_agent_output", &Controller::set_agent_output, nb::arg("weights_L"), nb::arg("f_d_L"))
-      .def("step", &Controller::step, nb::arg("q"), nb::arg("dq"), nb::arg("tau_ext"), nb::arg("f_env"),
-           nb::arg("agent"), nb::arg("fresh"), nb::arg("f_env_in_sensor"))
+      .def(
+          "set_target",
+          [](Controller& c, const VectorIn<3>& p_d, const VectorIn<4>& quat_xyzw) {
+            c.set_target(vector_of<3>(p_d), vector_of<4>(quat_xyzw));
+          },
+          nb::arg("p_d"), nb::arg("quat_xyzw"))
+      .def(
+          "set_agent_output",
+          [](Controller& c, const nb::ndarray<const double, nb::shape<6, 3>, nb::device::cpu>& weights_L,
+             const VectorIn<6>& f_d_L) {
+            Mat63 w;
+            for (int i = 0; i < 6; ++i)
+              for (int j = 0; j < 3; ++j) w(i, j) = weights_L(i, j);
+            c.set_agent_output(w, vector_of<6>(f_d_L));
+          },
+          nb::arg("weights_L"), nb::arg("f_d_L"))
+      .def(
+          "step",
+          [](Controller& c, const VectorIn<N>& q, const VectorIn<N>& dq, const VectorIn<N>& tau_ext,
+             const VectorIn<6>& f_env, bool agent, bool fresh, bool f_env_in_sensor) {
+            c.step(vector_of<N>(q), vector_of<N>(dq), vector_of<N>(tau_ext), vector_of<6>(f_env), agent, fresh,
+                   f_env_in_sensor);
+          },
+          nb::arg("q"), nb::arg("dq"), nb::arg("tau_ext"), nb::arg("f_env"), nb::arg("agent"), nb::arg("fresh"),
+          nb::arg("f_env_in_sensor"))
       .def("reset", &Controller::reset)
       .def(
           "run",

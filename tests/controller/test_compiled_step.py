@@ -183,3 +183,20 @@ def test_the_compiled_step_allocates_nothing_per_step(tmp_path):
     assert probe >= 1  # the counter counts
     assert fallbacks == 0 and projections == 0 and piqp_solves > 100  # PIQP solved the cone's QP often
     assert many == few, out.stdout
+
+
+def test_inputs_read_only_strided_or_lists_step_as_arrays(cfg):
+    """What the nodes hand the step: read-only views of shared buffers, strided slices, lists; the
+    same result as on plain arrays."""
+    q = np.array(cfg.robot.q_ready)
+    plain = CompiledController(cfg).step(q, np.zeros(7), np.zeros(7), np.ones(6), (q[:3] + 0.1, np.array(
+        [0.0, 0.0, 0.0, 1.0])), np.tile([0.6, 0.3, 0.1], (6, 1)), np.ones(6))
+    shared = np.zeros((6, 2))
+    shared[:, 0] = 1.0
+    frozen = q.copy()
+    frozen.setflags(write=False)
+    weights = np.tile([0.6, 0.3, 0.1], (6, 1)).T.copy().T  # F-ordered
+    weights.setflags(write=False)
+    other = CompiledController(cfg).step(frozen, [0.0] * 7, np.zeros(7), shared[:, 0], (list(q[:3] + 0.1), (
+        0.0, 0.0, 0.0, 1.0)), weights, [1.0] * 6)
+    np.testing.assert_array_equal(plain.tau, other.tau)
