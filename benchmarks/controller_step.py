@@ -37,8 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.common.config import load_config  # noqa: E402
 from services.controller.controller import make_controller  # noqa: E402
-from services.controller.model import RobotModel, build_model  # noqa: E402
 from services.controller.messages import ContactPeaks, status_message, torque_message  # noqa: E402
+from services.controller.model import RobotModel, build_model  # noqa: E402
 
 PHASES = (("model", "update", "model update (Pinocchio)"), ("", "_weights", "weights, blend"),
           ("", "_vectors", "eq. 10 error, f_ext, rotation to L"), ("stack", "assemble_a", "QP 24a terms"),

@@ -48,6 +48,8 @@ if(NOT PIQP_INCLUDE_DIR)
 endif()
 
 nanobind_add_module(a3cqp_step NB_STATIC src/bindings.cpp src/controller.cpp src/model.cpp)
+# no fused multiply-adds: the limits' comparisons round as numpy's element-wise operations do
+target_compile_options(a3cqp_step PRIVATE -ffp-contract=off)
 target_include_directories(a3cqp_step PRIVATE src "${PIQP_INCLUDE_DIR}"
                            "${CMEEL_PREFIX}/include" "${CMEEL_PREFIX}/include/eigen3"
                            "${CMEEL_PREFIX}/include/urdfdom_headers")

@@ -4,7 +4,8 @@
 // A solve first tries the closed form x = -H^-1 c (QPs with rows: accepted when it satisfies every bound
 // and row) or primal-dual active-set steps warm-started from the last active set (box-only QPs); only
 // when neither gives the solution is PIQP called. A PIQP solve is ok when its status is PIQP_SOLVED and
-// x is finite; after a failure the next PIQP solve sets the solver up afresh.
+// x is finite. The PIQP solver is set up once, at construction (its setup allocates, its updates do not);
+// after a failure or a reset the next PIQP solve passes all the data anew, as the Python's fresh setup.
 #pragma once
 
 #include <array>

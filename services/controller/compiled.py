@@ -134,7 +134,7 @@ class CompiledController:
             core.set_agent_output(np.asarray(weights_L, dtype=float).reshape(6, 3),
                                   self._zero6 if f_d_L is None else np.asarray(f_d_L, dtype=float))
         core.step(np.asarray(q, dtype=float), np.asarray(dq, dtype=float), np.asarray(tau_ext, dtype=float),
-                  np.asarray(f_env, dtype=float), agent, fresh, f_env_in_sensor)
+                  np.asarray(f_env, dtype=float), agent, bool(fresh), bool(f_env_in_sensor))
         (tau, qdd_star, f_star, e_x_L, f_env_L, f_ope_L, xdot_L, w_L, fd_L, w_diag, f_ctc) = (
             v.copy() for v in self._views)
         power, us_a, us_b, safe_share, st_a, st_b, fallback, sat, clipped, slow = core.flags

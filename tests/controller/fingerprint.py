@@ -82,8 +82,9 @@ def replay(ctl, data, first_step: int = 0):
     treated as immutable)."""
     x_d = w = f_d = None
     for k in range(first_step, len(data["q"])):
-        if x_d is None or not (np.array_equal(data["p_d"][k], x_d[0]) and np.array_equal(data["quat"][k], x_d[1])):
-            x_d = (data["p_d"][k].copy(), data["quat"][k].copy())
+        p_d, quat = data["p_d"][k], data["quat"][k]
+        if x_d is None or not (np.array_equal(p_d, x_d[0]) and np.array_equal(quat, x_d[1])):
+            x_d = (p_d.copy(), quat.copy())
         if w is None or not (np.array_equal(data["weights"][k], w) and np.array_equal(data["f_d"][k], f_d)):
             w, f_d = data["weights"][k].copy(), data["f_d"][k].copy()
         yield k, ctl.step(data["q"][k], data["dq"][k], data["tau_ext"][k], data["ft"][k], x_d, w, f_d,

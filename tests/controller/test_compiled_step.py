@@ -32,7 +32,8 @@ def law_weights(cfg, rng):
 def test_the_default_backend_is_the_compiled_step(cfg):
     ctl = make_controller(cfg)
     assert isinstance(ctl, CompiledController)
-    assert isinstance(make_controller(load_config(overrides={"controller": {"backend": "fused"}})), QPController)
+    fused = load_config(overrides={"controller": {"backend": "fused"}})
+    assert isinstance(make_controller(fused), QPController)
     with pytest.raises(NotImplementedError, match="controller.backend: fused"):
         ctl.add_limit(object())
     with pytest.raises(ValueError, match="backend: python"):
@@ -73,8 +74,9 @@ def test_random_states_give_the_task_terms_and_the_torque_of_the_task_classes(cf
             python.reset()
         q = q0 + rng.uniform(-0.4, 0.4, 7)
         f_env = rng.normal(size=6) * (8.0 if rng.random() < 0.5 else 1.0)
-        args = (q, rng.uniform(-0.8, 0.8, 7), rng.normal(size=7) * 2.0, f_env,
-                target_of(p0 + rng.uniform(-0.1, 0.1, 3), R0), law_weights(cfg, rng), rng.uniform(0.0, 15.0, 6))
+        x_d = target_of(p0 + rng.uniform(-0.1, 0.1, 3), R0)
+        args = (q, rng.uniform(-0.8, 0.8, 7), rng.normal(size=7) * 2.0, f_env, x_d, law_weights(cfg, rng),
+                rng.uniform(0.0, 15.0, 6))
         a, b = compiled.step(*args), python.step(*args)
         core = compiled.core
         for name, mine, ref in (("H_a", core.H_a, python.qp_a.H), ("c_a", core.c_a, python.qp_a.c),
@@ -131,7 +133,11 @@ void *calloc(size_t a, size_t b) { count += counting; return __libc_calloc(a, b)
 void *realloc(void *p, size_t n) { count += counting; return __libc_realloc(p, n); }
 void *memalign(size_t a, size_t n) { count += counting; return __libc_memalign(a, n); }
 void *aligned_alloc(size_t a, size_t n) { count += counting; return __libc_memalign(a, n); }
-int posix_memalign(void **r, size_t a, size_t n) { count += counting; *r = __libc_memalign(a, n); return *r ? 0 : 12; }
+int posix_memalign(void **r, size_t a, size_t n) {
+    count += counting;
+    *r = __libc_memalign(a, n);
+    return *r ? 0 : 12;
+}
 void allocations_start(void) { count = 0; counting = 1; }
 long allocations_stop(void) { counting = 0; return count; }
 """
@@ -162,7 +168,8 @@ few = counter.allocations_stop()
 counter.allocations_start()
 ctl.core.run(q, dq, tau_ext, f_env)
 many = counter.allocations_stop()
-print(probe, few, many, ctl.core.fallbacks - fallbacks, ctl.core.torque_projections, sum(ctl.core.piqp_solves))
+piqp_solves = sum(ctl.core.piqp_solves)
+print(probe, few, many, ctl.core.fallbacks - fallbacks, ctl.core.torque_projections, piqp_solves)
 """
 
 
@@ -186,8 +193,8 @@ def test_the_compiled_step_allocates_nothing_per_step(tmp_path):
 
 
 def test_inputs_read_only_strided_or_lists_step_as_arrays(cfg):
-    """What the nodes hand the step: read-only views of shared buffers, strided slices, lists; the
-    same result as on plain arrays."""
+    """What the nodes hand the step: read-only views of shared buffers, strided slices, lists,
+    numpy's bools; the same result as on plain arrays."""
     q = np.array(cfg.robot.q_ready)
     plain = CompiledController(cfg).step(q, np.zeros(7), np.zeros(7), np.ones(6), (q[:3] + 0.1, np.array(
         [0.0, 0.0, 0.0, 1.0])), np.tile([0.6, 0.3, 0.1], (6, 1)), np.ones(6))
@@ -198,5 +205,5 @@ def test_inputs_read_only_strided_or_lists_step_as_arrays(cfg):
     weights = np.tile([0.6, 0.3, 0.1], (6, 1)).T.copy().T  # F-ordered
     weights.setflags(write=False)
     other = CompiledController(cfg).step(frozen, [0.0] * 7, np.zeros(7), shared[:, 0], (list(q[:3] + 0.1), (
-        0.0, 0.0, 0.0, 1.0)), weights, [1.0] * 6)
+        0.0, 0.0, 0.0, 1.0)), weights, [1.0] * 6, fresh=np.bool_(True), f_env_in_sensor=np.bool_(False))
     np.testing.assert_array_equal(plain.tau, other.tau)
