@@ -13,8 +13,8 @@ the wrappers add their own ~1 us per phase). The same loop on ``controller.backe
 step in C++, services/controller/compiled.py), called from Python as the nodes call it and returning
 the same StepResult, gives ``compiled_p50_us`` and ``compiled_p99_us`` (``--compiled-steps``), its
 ratios to the Python step's two QP solves and to its own p50 (``compiled_p50_over_qps``, goal
-<= 2.5; ``compiled_p99_over_p50``, goal <= 2), and ``compiled_core_mean_us``, the C++ step alone
-(the loop's recorded states stepped in C++, no Python call per step).
+<= 2.5; ``compiled_p99_over_p50``, goal <= 2), and ``compiled_core_p50_us``, ``compiled_core_p99_us``,
+the same steps timed inside C++ (the step without its Python call and its StepResult).
 Prints the figures; the LAST line is one JSON object (docs/benchmarks.md; target p99 <= 150 us, p50 <= 80 us).
 """
 
@@ -67,7 +67,7 @@ def time_phases(ctl) -> dict[str, list[int]]:
 def closed_loop(cfg, steps: int, warmup: int, messages: bool, phases: bool = False):
     """``steps`` timed control steps (after ``warmup``) of the controller ``cfg`` names in the closed
     loop of the module docstring; returns (controller, step times, (QP 24a, QP 24b) times, message
-    times) [us], and the states (q, dq) it was stepped at."""
+    times) [us], and, on the compiled backend, each step's own time inside C++ [us]."""
     ctl = make_controller(cfg)
     ctl.phase_ns = time_phases(ctl) if phases else None
     model = build_model(cfg.robot)
@@ -77,7 +77,8 @@ def closed_loop(cfg, steps: int, warmup: int, messages: bool, phases: bool = Fal
     start = RobotModel(cfg.robot, cfg.controller.lambda_damping)
     start.update(q, dq)
     p0, R0 = start.p.copy(), start.R.copy()
-    states = np.empty((steps + warmup, 2, 7))
+    core_times = np.zeros(steps)
+    core = getattr(ctl, "core", None)  # the compiled step
     rng = np.random.default_rng(0)
     dt = cfg.clock.dt
     times = np.empty(steps)
@@ -100,7 +101,6 @@ def closed_loop(cfg, steps: int, warmup: int, messages: bool, phases: bool = Fal
             x_d = (p, pin.Quaternion(R).coeffs().copy())
             w = rng.dirichlet([6.0, 1.0, 1.0], size=6)
             fd = rng.uniform(0.0, 3.0, 6)
-        states[k] = q, dq
         t0 = time.perf_counter_ns()
         r = ctl.step(q, dq, zeros7, zeros6, x_d, w, fd)
         t1 = time.perf_counter_ns()
@@ -114,23 +114,13 @@ def closed_loop(cfg, steps: int, warmup: int, messages: bool, phases: bool = Fal
             times[k - warmup] = (t1 - t0) * 1e-3
             encode[k - warmup] = (t2 - t1) * 1e-3
             parts[k - warmup] = (r.solve_us_a, r.solve_us_b)
+            if core is not None:
+                core_times[k - warmup] = core.step_us
         ddq = pin.aba(model, data, q, dq, r.tau)
         q = q + dt * dq + 0.5 * dt * dt * ddq
         dq = dq + dt * ddq
     gc.enable()
-    return ctl, times, parts, encode, states
-
-
-def compiled_core_mean_us(cfg, states) -> float:
-    """The C++ step alone: the loop's states stepped in C++ (``a3cqp_step.Controller.run``, the
-    agents' and the target's last values), mean per step [us]."""
-    ctl = make_controller(cfg)
-    q, dq = np.ascontiguousarray(states[:, 0]), np.ascontiguousarray(states[:, 1])
-    ctl.step(q[0], dq[0], np.zeros(7), np.zeros(6), None, np.tile([0.6, 0.3, 0.1], (6, 1)), np.ones(6))
-    zeros = np.zeros_like(q)
-    t0 = time.perf_counter_ns()
-    ctl.core.run(q, dq, zeros, np.zeros((len(q), 6)))
-    return (time.perf_counter_ns() - t0) * 1e-3 / len(q)
+    return ctl, times, parts, encode, core_times
 
 
 def main() -> None:
@@ -150,7 +140,7 @@ def main() -> None:
     for _ in range(20000):
         np.add(calib, calib, out=calib)
     numpy_op_ns = (time.perf_counter_ns() - t_cal) / 20000
-    ctl, times, parts, encode, _states = closed_loop(cfg, args.steps, args.warmup, messages=True)
+    ctl, times, parts, encode, _ = closed_loop(cfg, args.steps, args.warmup, messages=True)
     p50, p99 = np.percentile(times, [50, 99])
     qa50, qb50 = np.median(parts, axis=0)
     both50, both99 = np.percentile(times + encode, [50, 99])
@@ -187,19 +177,20 @@ def main() -> None:
         figures.update(python_tasks_p50_us=round(float(r50), 2), python_tasks_p99_us=round(float(r99), 2))
     if args.compiled_steps > 0:
         compiled_cfg = load_config(overrides={"controller": {"backend": "compiled"}})
-        cctl, ctimes, cparts, _enc, states = closed_loop(compiled_cfg, args.compiled_steps, args.warmup,
-                                                         messages=False)
+        cctl, ctimes, cparts, _enc, core_times = closed_loop(compiled_cfg, args.compiled_steps, args.warmup,
+                                                             messages=False)
         c50, c99 = np.percentile(ctimes, [50, 99])
         ca50, cb50 = np.median(cparts, axis=0)
-        core = compiled_core_mean_us(compiled_cfg, states)
+        core50, core99 = np.percentile(core_times, [50, 99])
         over_qps, over_p50 = c50 / (qa50 + qb50), c99 / c50
         print(f"backend compiled (the step in C++, called from Python), {args.compiled_steps} steps: "
               f"p50 {c50:.1f} us, p99 {c99:.1f} us, max {ctimes.max():.1f} us, fallbacks {cctl.fallbacks}; "
-              f"its QP 24a p50 {ca50:.1f} us, QP 24b p50 {cb50:.1f} us; the C++ step alone "
-              f"{core:.1f} us per step (mean); p50 / (the Python QPs' p50) = {over_qps:.2f} (goal <= 2.5), "
+              f"its QP 24a p50 {ca50:.1f} us, QP 24b p50 {cb50:.1f} us; inside C++ p50 {core50:.1f} us, "
+              f"p99 {core99:.1f} us; p50 / (the Python QPs' p50) = {over_qps:.2f} (goal <= 2.5), "
               f"p99 / p50 = {over_p50:.2f} (goal <= 2); {p50 / c50:.1f}x faster than the Python step")
         figures.update(compiled_p50_us=round(float(c50), 2), compiled_p99_us=round(float(c99), 2),
-                       compiled_core_mean_us=round(float(core), 2),
+                       compiled_core_p50_us=round(float(core50), 2),
+                       compiled_core_p99_us=round(float(core99), 2),
                        compiled_p50_over_qps=round(float(over_qps), 3),
                        compiled_p99_over_p50=round(float(over_p50), 3))
     print(json.dumps({**figures, "numpy_op_ns": round(numpy_op_ns, 1), "steps": args.steps}))

@@ -165,6 +165,8 @@ NB_MODULE(a3cqp_step, m) {
                               o.fallback, o.torque_saturated, o.accel_clipped, o.speed_limited); },
         "(power, solve_us_a, solve_us_b, safe_share, status_a, status_b, fallback, torque_saturated, "
         "accel_clipped, speed_limited) of the last step")
+      .def_prop_ro("step_us", [](Controller& c) { return c.out.step_us; },
+                   "the last step's own wall time in C++ [us] (without its caller's)")
       .def_ro("fallbacks", &Controller::fallbacks)
       .def_ro("power_violations", &Controller::power_violations)
       .def_ro("torque_projections", &Controller::torque_projections)

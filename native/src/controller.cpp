@@ -12,11 +12,6 @@ Vec6 per_block(double lin, double rot) {
   return v;
 }
 
-double now_us() {
-  using namespace std::chrono;
-  return duration<double, std::micro>(steady_clock::now().time_since_epoch()).count();
-}
-
 }  // namespace
 
 Controller::Controller(const StepParams& p)
@@ -97,6 +92,7 @@ Vec6 Controller::rotate_out(const Mat3& R, const Vec6& vL) {
 
 void Controller::step(const Vec7& q, const Vec7& dq, const Vec7& tau_ext, const Vec6& f_env, bool agent,
                       bool fresh, bool f_env_in_sensor) {
+  const auto t0 = std::chrono::steady_clock::now();
   tau_ext_ = tau_ext;
   model.update(q, dq);
   if (new_target_) {
@@ -145,6 +141,7 @@ void Controller::step(const Vec7& q, const Vec7& dq, const Vec7& tau_ext, const 
     out.weights_W_diag.row(task).head<3>() = (RR * out.weights_L.col(task).head<3>()).transpose();
     out.weights_W_diag.row(task).tail<3>() = (RR * out.weights_L.col(task).tail<3>()).transpose();
   }
+  out.step_us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count();
 }
 
 void Controller::weights(bool agent, bool fresh) {

@@ -48,6 +48,7 @@ struct StepOutput {
   Eigen::Matrix<double, 3, 6> weights_W_diag;  // rows w1, w2, w3: the diagonals of eq. 8 in W
   std::array<int, 6> dominant{};
   double power = 0.0, solve_us_a = 0.0, solve_us_b = 0.0, safe_share = 1.0;
+  double step_us = 0.0;  // the step's own wall time in C++ (without its caller's)
   int status_a = 0, status_b = 0;
   bool fallback = false, torque_saturated = false, accel_clipped = false, speed_limited = false;
 };
