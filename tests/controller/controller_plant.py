@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from services.controller.model import build_model
+from services.agents import law
+from services.controller.model import RobotModel, build_model
 
 
 class PinPlant:
@@ -83,3 +84,34 @@ class HeldToolPlant(PinPlant):
         self.f_env = -np.linalg.solve(J @ BinvJT, J @ free + jdqd)  # stops the tool
         self.tau_ext = J.T @ self.f_env
         return super().step(tau, self.tau_ext)
+
+
+def law_weights(cfg, rng, n=6):
+    """Weights as the agents send them: eq. 29e's softmax of integrators within ±σ_w/2."""
+    half = cfg.agents.sigma_w / 2
+    return law.weights(rng.uniform(-half, half, (n, 3)))
+
+
+def start_pose(cfg):
+    """(p, R) of the tcp at the ready pose."""
+    model = RobotModel(cfg.robot, cfg.controller.lambda_damping)
+    model.update(np.array(cfg.robot.q_ready), np.zeros(model.nv))
+    return model.p.copy(), model.R.copy()
+
+
+def closed_loop(cfg, rng, controllers, steps=600):
+    """The same inputs to each controller at every step of a closed loop: a Pinocchio plant driven by
+    the first one's torque from the ready pose, a target 6 cm away, an operator's push from step 200,
+    a sensed contact every other 100 steps, the law's weights and f_d changing every 10 steps.
+    Yields (step, the controllers' results)."""
+    plant = PinPlant(cfg.robot, np.array(cfg.robot.q_ready))
+    p, R = start_pose(cfg)
+    x_d = target_of(p + np.array([0.05, -0.03, 0.02]), R)
+    for k in range(steps):
+        if k % 10 == 0:
+            w, fd = law_weights(cfg, rng), rng.uniform(0.0, 15.0, 6)
+        push = np.zeros(7) if k < 200 else 2.0 * np.sin(np.arange(7) + k / 50)
+        f_env = np.zeros(6) if (k // 100) % 2 == 0 else np.array([0.0, 0.0, -8.0, 0.1, 0.0, 0.0])
+        results = [ctl.step(plant.q, plant.dq, push, f_env, x_d, w, fd) for ctl in controllers]
+        yield k, results
+        plant.step(results[0].tau, push)

@@ -11,22 +11,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from controller_plant import PinPlant, target_of, tcp_pose
+from controller_plant import closed_loop, law_weights, start_pose, target_of, tcp_pose
 from fingerprint import FIXTURE, OUTPUTS, replay
 
-from services.agents import law
 from services.common.config import load_config
 from services.controller.compiled import CompiledController
 from services.controller.controller import QPController, make_controller
 
 ROOT = Path(__file__).resolve().parents[2]
 TOL = 1e-9
-
-
-def law_weights(cfg, rng):
-    """Weights as the agents send them: eq. 29e's softmax of integrators within ±σ_w/2."""
-    half = cfg.agents.sigma_w / 2
-    return law.weights(rng.uniform(-half, half, (6, 3)))
 
 
 def test_the_default_backend_is_the_compiled_step(cfg):
@@ -97,23 +90,12 @@ def test_the_compiled_step_steps_as_the_python_one_in_a_closed_loop(cfg, rng):
     goes, the law's weights changing every 10 steps: the same torque within 1e-9 at every step, the
     same counters, and the model the nodes read (q, the tcp pose, g) the same."""
     compiled, python = CompiledController(cfg), QPController(cfg)
-    q0 = np.array(cfg.robot.q_ready)
-    plant = PinPlant(cfg.robot, q0)
-    p, R = tcp_pose(python, q0)
-    x_d = target_of(p + np.array([0.05, -0.03, 0.02]), R)
     worst = 0.0
-    for k in range(600):
-        if k % 10 == 0:
-            w, fd = law_weights(cfg, rng), rng.uniform(0.0, 15.0, 6)
-        push = np.zeros(7) if k < 200 else 2.0 * np.sin(np.arange(7) + k / 50)
-        f_env = np.zeros(6) if (k // 100) % 2 == 0 else np.array([0.0, 0.0, -8.0, 0.1, 0.0, 0.0])
-        args = (plant.q, plant.dq, push, f_env, x_d, w, fd)
-        a, b = compiled.step(*args), python.step(*args)
+    for _, (a, b) in closed_loop(cfg, rng, (compiled, python)):
         worst = max(worst, float(np.abs(a.tau - b.tau).max()))
         assert (a.status_a, a.fallbacks, a.power_violations) == (b.status_a, b.fallbacks, b.power_violations)
-        plant.step(a.tau, push)
     assert worst <= TOL, worst
-    assert np.linalg.norm(compiled.model.p - p) > 0.01  # the loop moved the tool
+    assert np.linalg.norm(compiled.model.p - start_pose(cfg)[0]) > 0.01  # the loop moved the tool
     np.testing.assert_allclose(compiled.model.q, python.model.q, atol=0)
     np.testing.assert_allclose(compiled.model.oMf.homogeneous, python.model.oMf.homogeneous, atol=1e-12)
     np.testing.assert_allclose(compiled.model.gravity(), python.model.gravity(), atol=1e-9)

@@ -5,18 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from controller_plant import PinPlant, target_of, tcp_pose
+from controller_plant import closed_loop, law_weights, start_pose
 
-from services.agents import law
 from services.common.config import load_config
 from services.controller import cost_tasks
 from services.controller.controller import QPController
-
-
-def law_weights(cfg, rng, n=6):
-    """Weights as the agents send them: eq. 29e's softmax of integrators within ±σ_w/2."""
-    half = cfg.agents.sigma_w / 2
-    return law.weights(rng.uniform(-half, half, (n, 3)))
 
 
 def random_inputs(cfg, rng):
@@ -49,28 +42,17 @@ def test_the_fused_sums_are_the_tasks_summed_one_by_one(cfg, rng, form):
 
 
 def test_the_python_backend_steps_as_the_fused_one(cfg, rng):
-    """In a closed loop (a Pinocchio plant, a target 5 cm away, an operator's push, a sensed contact
+    """In a closed loop (a Pinocchio plant, a target 6 cm away, an operator's push, a sensed contact
     that comes and goes, the law's weights changing every 10 steps) the two backends give the same
     torque within 1e-9 at every step."""
     fused = QPController(cfg)
     python = QPController(load_config(overrides={"controller": {"backend": "python"}}))
-    q0 = np.array(cfg.robot.q_ready)
-    plant = PinPlant(cfg.robot, q0)
-    p, R = tcp_pose(fused, q0)
-    x_d = target_of(p + np.array([0.05, -0.03, 0.02]), R)
     worst = 0.0
-    for k in range(600):
-        if k % 10 == 0:
-            w, fd = law_weights(cfg, rng), rng.uniform(0.0, 15.0, 6)
-        push = np.zeros(7) if k < 200 else 2.0 * np.sin(np.arange(7) + k / 50)
-        f_env = np.zeros(6) if (k // 100) % 2 == 0 else np.array([0.0, 0.0, -8.0, 0.1, 0.0, 0.0])
-        args = (plant.q, plant.dq, push, f_env, x_d, w, fd)
-        a, b = fused.step(*args), python.step(*args)
+    for _, (a, b) in closed_loop(cfg, rng, (fused, python)):
         worst = max(worst, float(np.abs(a.tau - b.tau).max()))
         assert a.status_a == b.status_a and a.fallback == b.fallback is False
-        plant.step(a.tau, push)
     assert worst <= 1e-9, worst
-    assert np.linalg.norm(fused.model.p - p) > 0.01   # the loop moved the tool
+    assert np.linalg.norm(fused.model.p - start_pose(cfg)[0]) > 0.01   # the loop moved the tool
 
 
 class HeldJointAcceleration(cost_tasks.CostTask):
