@@ -14,7 +14,9 @@ step in C++, services/controller/compiled.py), called from Python as the nodes c
 the same StepResult, gives ``compiled_p50_us`` and ``compiled_p99_us`` (``--compiled-steps``), its
 ratios to the Python step's two QP solves and to its own p50 (``compiled_p50_over_qps``, goal
 <= 2.5; ``compiled_p99_over_p50``, goal <= 2), and ``compiled_core_p50_us``, ``compiled_core_p99_us``,
-the same steps timed inside C++ (the step without its Python call and its StepResult).
+the same steps timed inside C++ (the step without its Python call and its StepResult). What the
+machine adds to any step of that size: ``compiled_same_state_p50_us`` / ``_p99_us``, the very same
+state stepped ``--same-state-steps`` times inside C++ (the same work every time).
 Prints the figures; the LAST line is one JSON object (docs/benchmarks.md; target p99 <= 150 us, p50 <= 80 us).
 """
 
@@ -123,6 +125,19 @@ def closed_loop(cfg, steps: int, warmup: int, messages: bool, phases: bool = Fal
     return ctl, times, parts, encode, core_times
 
 
+def same_state_times(cfg, steps: int) -> np.ndarray:
+    """The compiled step at the ready pose, the same inputs ``steps`` times, each timed inside C++ [us]."""
+    ctl = make_controller(cfg)
+    q = np.array(cfg.robot.q_ready)[None]
+    zeros7, zeros6 = np.zeros((1, 7)), np.zeros((1, 6))
+    ctl.step(q[0], zeros7[0], zeros7[0], zeros6[0], None, np.tile([0.6, 0.3, 0.1], (6, 1)), np.ones(6))
+    times = np.empty(steps)
+    for k in range(steps):
+        ctl.core.run(q, zeros7, zeros7, zeros6)
+        times[k] = ctl.core.step_us
+    return times
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--steps", type=int, default=12000)
@@ -131,6 +146,8 @@ def main() -> None:
                     help="steps of the python backend (the task classes); 0: skip it")
     ap.add_argument("--compiled-steps", type=int, default=12000,
                     help="steps of the compiled backend; 0: skip it")
+    ap.add_argument("--same-state-steps", type=int, default=19000,
+                    help="steps of the compiled backend on one and the same state (the machine's jitter)")
     ap.add_argument("--phases", action="store_true", help="also time the fused step's phases (own run)")
     args = ap.parse_args()
     cfg = load_config(overrides={"controller": {"backend": "fused"}})  # the Python step, the reference
@@ -188,7 +205,13 @@ def main() -> None:
               f"its QP 24a p50 {ca50:.1f} us, QP 24b p50 {cb50:.1f} us; inside C++ p50 {core50:.1f} us, "
               f"p99 {core99:.1f} us; p50 / (the Python QPs' p50) = {over_qps:.2f} (goal <= 2.5), "
               f"p99 / p50 = {over_p50:.2f} (goal <= 2); {p50 / c50:.1f}x faster than the Python step")
+        same = same_state_times(compiled_cfg, args.same_state_steps)
+        s50, s90, s99 = np.percentile(same, [50, 90, 99])
+        print(f"the same state {args.same_state_steps} times inside C++: p50 {s50:.1f} us, p90 {s90:.1f} us, "
+              f"p99 {s99:.1f} us ({s99 / s50:.2f}x p50): the machine's jitter on a step of that size")
         figures.update(compiled_p50_us=round(float(c50), 2), compiled_p99_us=round(float(c99), 2),
+                       compiled_same_state_p50_us=round(float(s50), 2),
+                       compiled_same_state_p99_us=round(float(s99), 2),
                        compiled_core_p50_us=round(float(core50), 2),
                        compiled_core_p99_us=round(float(core99), 2),
                        compiled_p50_over_qps=round(float(over_qps), 3),
