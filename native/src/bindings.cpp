@@ -188,7 +188,33 @@ NB_MODULE(a3cqp_step, m) {
       .def_prop_ro("H_b", [](Controller& c) -> const Mat6& { return c.qp_b_free.H; }, view)
       .def_prop_ro("c_b", [](Controller& c) -> const Vec6& { return c.qp_b_free.c; }, view)
       .def_prop_ro("lb_a", [](Controller& c) -> const Vec7& { return c.lb_a; }, view)
-      .def_prop_ro("ub_a", [](Controller& c) -> const Vec7& { return c.ub_a; }, view);
+      .def_prop_ro("ub_a", [](Controller& c) -> const Vec7& { return c.ub_a; }, view)
+      .def(
+          "task_state",
+          [](const Controller& c) {
+            const auto& m = c.model;
+            const TaskInputs v = c.task_inputs();
+            nb::dict d;
+            d["q"] = Vec7(m.q);
+            d["dq"] = Vec7(m.dq);
+            d["p"] = Vec3(m.p);
+            d["R"] = Mat3(m.R);
+            d["J"] = Mat67(m.J);
+            d["Jdqd"] = Vec6(m.Jdqd);
+            d["xdot"] = Vec6(m.xdot);
+            d["B"] = Mat7(m.B);
+            d["Lam"] = Mat6(m.Lam);
+            d["Lam_inv"] = Mat6(m.Lam_inv);
+            d["e_x"] = v.e_x;
+            d["qdd_d"] = v.qdd_d;
+            d["f_ext"] = v.f_ext;
+            d["f_env_L"] = v.f_env_L;
+            d["f_ctc_L"] = v.f_ctc_L;
+            d["weights_L"] = Mat63(c.out.weights_L);
+            return d;
+          },
+          "what the tasks read at the last step (copies): the model's terms and the step's vectors, "
+          "as services.controller.cost_tasks.StepState takes them");
 
   m.def("status_name", [](int status) { return std::string(BoxQP<N, 0>::status_name(status)); },
         nb::arg("status"), "PIQP's name of a solver status (as the Python backend reports it)");

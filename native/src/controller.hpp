@@ -53,6 +53,12 @@ struct StepOutput {
   bool fallback = false, torque_saturated = false, accel_clipped = false, speed_limited = false;
 };
 
+// The step's own vectors the tasks read (for the tests that compare them task by task).
+struct TaskInputs {
+  Vec6 e_x, f_ext, f_env_L, f_ctc_L;  // eq. 10's error, J^{T+} tau_ext (W), the sensed wrench, FC's target (L)
+  Vec7 qdd_d;                         // eq. 23
+};
+
 class Controller {
  public:
   explicit Controller(const StepParams& p);
@@ -68,6 +74,8 @@ class Controller {
             bool f_env_in_sensor);
   // Forget the integrated references, the target and the blend (counters are kept).
   void reset();
+  // The last step's vectors that the tasks read.
+  TaskInputs task_inputs() const { return {e_x_, f_ext_, f_env_L_, fc_.f_ctc_L, qdd_d_}; }
 
   RobotModel model;
   StepOutput out;

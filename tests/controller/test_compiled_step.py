@@ -1,6 +1,7 @@
 """The compiled step (``controller.backend: compiled``, native/) against its Python reference: the
-recorded fingerprint of the simulator's polishing scene, random states task term by task term, a
-closed loop on a Pinocchio plant, and no heap allocation per step."""
+recorded fingerprint of the simulator's polishing scene, random states task by task (each task
+class's terms on the compiled step's state) and on the QPs' terms and the torque, a closed loop on a
+Pinocchio plant, and no heap allocation per step."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from controller_plant import closed_loop, law_weights, start_pose, target_of, tc
 from fingerprint import FIXTURE, OUTPUTS, replay
 
 from services.common.config import load_config
+from services.controller import cost_tasks
 from services.controller.compiled import CompiledController
 from services.controller.controller import QPController, make_controller
 
@@ -51,13 +54,32 @@ def test_the_compiled_step_replays_the_recorded_fingerprint(cfg):
         assert max(worst.values()) <= TOL, (who, worst)
 
 
+def compiled_step_state(core) -> cost_tasks.StepState:
+    """The compiled step's last state as the task classes read it."""
+    d = core.task_state()
+    model = SimpleNamespace(**{k: d[k] for k in ("q", "dq", "p", "R", "J", "Jdqd", "xdot", "B", "Lam",
+                                                "Lam_inv")})
+    return cost_tasks.StepState.of(model, d["e_x"], d["qdd_d"], d["f_ext"], d["f_env_L"], d["f_ctc_L"],
+                                   d["weights_L"])
+
+
+def relative_difference(mine, ref) -> float:
+    """max |mine - ref| over max(1, max |ref|) (a number or an array; None only beside None)."""
+    if ref is None or mine is None:
+        assert mine is None and ref is None
+        return 0.0
+    return float(np.abs(np.asarray(mine) - ref).max()) / max(1.0, float(np.abs(ref).max()))
+
+
 def test_random_states_give_the_task_terms_and_the_torque_of_the_task_classes(cfg, rng):
     """300 random states (q within ±0.4 rad of the ready pose, velocities, pushes, sensed wrenches
     that touch or not, the law's weights, f_d, targets up to 10 cm away; a reset halfway) on the
-    compiled step and on the task classes (``backend: python``): QP 24a's and 24b's H and c, QP
-    24a's box, FC's f_ctc and the torque within 1e-9 at every step."""
+    compiled step and on the task classes (``backend: python``): task by task, the (A, b, W) of each
+    task of QP 24a and 24b on the compiled step's state and on the Python one's; QP 24a's and 24b's
+    H and c, QP 24a's box, FC's f_ctc and the torque; all within 1e-9 at every step."""
     compiled = CompiledController(cfg)
     python = QPController(load_config(overrides={"controller": {"backend": "python"}}))
+    tasks = [*python.tasks_a, *python.tasks_b]
     q0 = np.array(cfg.robot.q_ready)
     p0, R0 = tcp_pose(python, q0)
     worst = dict.fromkeys(("H_a", "c_a", "H_b", "c_b", "box", "f_ctc", "tau"), 0.0)
@@ -71,17 +93,22 @@ def test_random_states_give_the_task_terms_and_the_torque_of_the_task_classes(cf
         args = (q, rng.uniform(-0.8, 0.8, 7), rng.normal(size=7) * 2.0, f_env, x_d, law_weights(cfg, rng),
                 rng.uniform(0.0, 15.0, 6))
         a, b = compiled.step(*args), python.step(*args)
+        mine, ref = compiled_step_state(compiled.core), python.step_state()
+        for task in tasks:
+            for part, x, y in zip("AbW", task.terms(mine), task.terms(ref), strict=True):
+                name = f"{type(task).__name__} {part}"
+                worst[name] = max(worst.get(name, 0.0), relative_difference(x, y))
         core = compiled.core
-        for name, mine, ref in (("H_a", core.H_a, python.qp_a.H), ("c_a", core.c_a, python.qp_a.c),
-                                ("H_b", core.H_b, python.qp_b_free.H), ("c_b", core.c_b, python.qp_b_free.c),
-                                ("box", np.concatenate((core.lb_a, core.ub_a)),
-                                 np.concatenate(python.joint_limit.bounds(q, args[1]))),
-                                ("f_ctc", a.f_ctc, b.f_ctc), ("tau", a.tau, b.tau)):
-            scale = max(1.0, float(np.abs(ref).max()))
-            worst[name] = max(worst[name], float(np.abs(mine - ref).max()) / scale)
+        for name, x, y in (("H_a", core.H_a, python.qp_a.H), ("c_a", core.c_a, python.qp_a.c),
+                           ("H_b", core.H_b, python.qp_b_free.H), ("c_b", core.c_b, python.qp_b_free.c),
+                           ("box", np.concatenate((core.lb_a, core.ub_a)),
+                            np.concatenate(python.joint_limit.bounds(q, args[1]))),
+                           ("f_ctc", a.f_ctc, b.f_ctc), ("tau", a.tau, b.tau)):
+            worst[name] = max(worst[name], relative_difference(x, y))
         assert (a.status_a, a.status_b, a.fallback, a.torque_saturated, a.accel_clipped, a.speed_limited) \
             == (b.status_a, b.status_b, b.fallback, b.torque_saturated, b.accel_clipped, b.speed_limited), k
         assert np.array_equal(a.dominant, b.dominant)
+    assert len(worst) == 7 + 3 * len(tasks) == 7 + 3 * 8
     assert max(worst.values()) <= TOL, worst
 
 
@@ -128,6 +155,7 @@ ALLOCATION_PROBE = """
 import ctypes, sys
 import numpy as np
 from services.common.config import load_config
+from services.controller import cost_tasks
 from services.controller.compiled import CompiledController
 counter = ctypes.CDLL(sys.argv[1])
 cfg = load_config()
