@@ -10,11 +10,11 @@
 
 namespace a3cqp {
 
-struct ContactForceParams {
-  double contact_force = 2.0;    // |f_env^L_i| above it: the tool touches along axis i
+struct ContactForceParams {  // set from the configuration, as StepParams
+  double contact_force = 0.0;    // |f_env^L_i| above it: the tool touches along axis i
   Vec6 default_sign = Vec6::Zero();
-  bool friction_aware = true;    // a tangential reaction inside the friction cone is friction
-  double mu = 0.5;
+  bool friction_aware = false;   // a tangential reaction inside the friction cone is friction
+  double mu = 0.0;
   double ki_dt = 0.0;            // k_i dt of the force loop (0: open loop)
   Vec6 damping = Vec6::Zero();   // c_f per local axis, along the pressed axes only
   bool press_walls = false;      // the axes without a default sign follow the contact

@@ -36,18 +36,15 @@ Controller::Controller(const StepParams& p)
   p_d_.setZero();
   R_d_.setIdentity();
   // -H^-1 c of the box-only QP 24b in closed form: H = Lambda^-2, c = -Lambda^-1 a, x = Lambda a
-  qp_b_free.unconstrained = [this](BoxQP<6, 0>::VecX& x) { x.noalias() = -(Lam_b_ * na_); };
+  qp_b_free.unconstrained = [this](BoxQP<6, 0>::VecX& x) { x.noalias() = -(model.Lam * na_); };
   qp_a.track_bounds = true;
   qp_b_free.track_bounds = true;
-  Lam_b_.setIdentity();
   na_.setZero();
   set_weights(safe_weights());
   tau_ext_.setZero();
   f_env_W_.setZero();
   q_star_.setZero();
   dq_star_.setZero();
-  a_.setZero();
-  a_ext_.setZero();
   out = StepOutput{};
   out.weights_L = safe_weights();
   lb_a.setZero();
@@ -248,7 +245,6 @@ void Controller::assemble_b(const Vec6& f_d_L) {
   na_ = rotate_out(m.R, na_L);
   qp_b_free.c.noalias() = m.Lam_inv * na_;
   qp_b_free.H.noalias() = m.Lam_inv * m.Lam_inv;
-  Lam_b_ = m.Lam;
 }
 
 // QP 24b within the wrench box, with eq. 9's cone while the tool's z is in contact.
@@ -315,27 +311,28 @@ void Controller::torque(const Vec7& qdd_star, const Vec6& f_star, const Vec6& f_
   qdd += qdd_star;
   qdd.noalias() += m.BinvJT * f_star;
   // what the operator's push adds: B^-1 (J^T f_ope + tau_ext - J^T f_ext)
-  a_ext_.noalias() = m.BinvJT * f_ope;
+  Vec7 a_ext;
+  a_ext.noalias() = m.BinvJT * f_ope;
   Vec7 tau_rest = tau_ext_;
   tau_rest.noalias() -= m.J.transpose() * f_ext_;
-  a_ext_ += m.solve_inertia(tau_rest);
-  const Vec7 lo = lb_a - a_ext_, hi = ub_a - a_ext_;  // lb <= a + a_ext <= ub
-  a_ = qdd.cwiseMax(lo).cwiseMin(hi);
-  const bool clipped = (a_.array() != qdd.array()).any();
-  if (clipped) scale_into_bounds(qdd, lo, hi, m.J, m.JTpinv, a_);
-  bool slow = speed_limit_.exceeded(m.xdot, m.J, m.Jdqd, a_, a_ext_);
-  Vec7 a_box = a_;
+  a_ext += m.solve_inertia(tau_rest);
+  const Vec7 lo = lb_a - a_ext, hi = ub_a - a_ext;  // lb <= a + a_ext <= ub
+  Vec7 a = qdd.cwiseMax(lo).cwiseMin(hi);
+  const bool clipped = (a.array() != qdd.array()).any();
+  if (clipped) scale_into_bounds(qdd, lo, hi, m.J, m.JTpinv, a);
+  bool slow = speed_limit_.exceeded(m.xdot, m.J, m.Jdqd, a, a_ext);
+  const Vec7 a_box = a;
   double bound = 0.0;
   if (slow) {  // the nearest acceleration within the box and the tool-speed row
     ++speed_limits;
     bound = speed_limit_.bound(m.xdot, m.J);
-    slow = project_into_box_and_row(a_, lo, hi, speed_limit_.row, bound);
+    slow = project_into_box_and_row(a, lo, hi, speed_limit_.row, bound);
   }
-  Vec7 tau = m.B * a_ + m.nle;
+  Vec7 tau = m.B * a + m.nle;
   const bool sat = (tau.array().abs() > p_.tau_max.array()).any();
   if (sat) {
     ++torque_projections;
-    const Vec7& a_cmd = slow ? a_box : a_;
+    const Vec7& a_cmd = slow ? a_box : a;
     bool ok = slow && qp_speed_.project(a_cmd, lo, hi, m.B, m.nle, p_.tau_max, &speed_limit_.row, bound);
     const Vec7* x = &qp_speed_.x;
     if (!ok) {  // no speed row, or not reachable within the torques: the other limits still hold

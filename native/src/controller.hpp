@@ -18,26 +18,29 @@
 
 namespace a3cqp {
 
-// The parameters of the step, read once from the configuration (services/controller/config.py).
+// The parameters of the step. The configuration (services/controller/config.py) is their one
+// source: services/controller/compiled.py's step_params sets every field from it, so none has a
+// default of its own here.
 struct StepParams {
-  std::string urdf_path, tcp_frame = "tcp", tool_frame = "tool";
+  std::string urdf_path, tcp_frame, tool_frame;
   Eigen::VectorXd armature;
-  double dt = 1e-3, lambda_damping = 1e-8;
-  Vec7 tau_max, dq_max, ddq_max, fallback_damping, q_posture;
-  double q_margin = 0.02;
-  double kp = 900.0, ktheta = 100.0, kq = 25.0, epsilon = 1e-3, posture_weight = 100.0;
-  double tikhonov_qdd = 1e-7, off_level = 0.0, safe_blend_tau = 0.5;
-  double cp = 100.0, cv = 20.0, qstar_max_dev = 0.05;
-  double lambda_d_lin = 2.0, lambda_d_rot = 0.2, cd_lin = 40.0, cd_rot = 10.0;
+  double dt = 0.0, lambda_damping = 0.0;
+  Vec7 tau_max = Vec7::Zero(), dq_max = Vec7::Zero(), ddq_max = Vec7::Zero();
+  Vec7 fallback_damping = Vec7::Zero(), q_posture = Vec7::Zero();
+  double q_margin = 0.0;
+  double kp = 0.0, ktheta = 0.0, kq = 0.0, epsilon = 0.0, posture_weight = 0.0;
+  double tikhonov_qdd = 0.0, off_level = 0.0, safe_blend_tau = 0.0;
+  double cp = 0.0, cv = 0.0, qstar_max_dev = 0.0;
+  double lambda_d_lin = 0.0, lambda_d_rot = 0.0, cd_lin = 0.0, cd_rot = 0.0;
   bool ac_consistent = true;  // ac_form "consistent" (else the printed eq. 18)
-  Vec6 f_max;
-  bool friction_cone = true;
-  double mu = 0.5;
+  Vec6 f_max = Vec6::Zero();
+  bool friction_cone = false;
+  double mu = 0.0;
   ContactForceParams fc;
-  double tcp_speed_limit = 1.5, tcp_brake_acc = 2.0;  // tcp_speed_share * tcp_speed_max
-  double power_tol = 1e-3;
-  int qp_max_iter = 50, qp_active_set_iter = 8;
-  double qp_eps_abs = 1e-7, qp_eps_rel = 1e-7;
+  double tcp_speed_limit = 0.0, tcp_brake_acc = 0.0;  // tcp_speed_share * tcp_speed_max
+  double power_tol = 0.0;
+  int qp_max_iter = 0, qp_active_set_iter = 0;
+  double qp_eps_abs = 0.0, qp_eps_rel = 0.0;
 };
 
 // What one step produced (StepResult's fields, in the step's own buffers).
@@ -131,11 +134,9 @@ class Controller {
   Mat67 J_L_;
   Vec7 qdd_d_;
   Vec6 f_adm_, f_ctc_, na_;
-  Mat6 Lam_b_;
   // the torque law's reference state of eq. 6-7
   Vec7 q_star_, dq_star_;
   bool have_ref_ = false;
-  Vec7 a_, a_ext_;
 };
 
 }  // namespace a3cqp

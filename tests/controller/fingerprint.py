@@ -24,14 +24,9 @@ STEPS = 1500
 OUTPUTS = ("tau", "qdd_star", "f_star", "f_env_L", "f_ctc", "weights_L")
 
 
-def law_weights(w_breve) -> np.ndarray:
-    from services.agents import law
-
-    return law.weights(np.asarray(w_breve, dtype=float))
-
-
 def record(path: Path = FIXTURE) -> dict:
     """Run the lockstep loop and save its inputs and outputs to ``path``; returns them."""
+    from services.agents import law
     from services.common.config import load_config
     from services.controller.controller import QPController
     from services.sim.world import SimWorld
@@ -57,7 +52,7 @@ def record(path: Path = FIXTURE) -> dict:
             w_breve = np.array([[-0.5, 1.0, -s], [-0.5, 1.0, -s], [-s, -s, s], [s, -s, -s], [s, -s, -s],
                                 [s, -s, -s]])
         if k % 10 == 0:
-            w = law_weights(w_breve + rng.uniform(-0.3, 0.3, (6, 3)))
+            w = law.weights(w_breve + rng.uniform(-0.3, 0.3, (6, 3)))
             f_d = np.array([0.0, 0.0, rng.uniform(8.0, 12.0), 0.0, 0.0, 0.0])
             x_d = (p_d, quat)
         fresh = not (700 <= k < 760 or 1100 <= k < 1160)
